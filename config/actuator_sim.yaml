@@ -1,0 +1,24 @@
+# True plant (Section 4 of the paper) and sensor chain, for actuator_sim_node and the
+# offline tools (simulate, paper, montecarlo). ROS 2 params-file format.
+actuator_sim_node:
+  ros__parameters:
+    plant:
+      inertia_kgm2: 30.0  # kg·m², Load inertia J_m.
+      viscous_damping_nms_per_rad: 45.0  # N·m·s/rad, Viscous damping and friction coefficient B_m.
+      displacement_m3_per_rad: 0.00019167  # m³/rad, Volumetric displacement D_m of the vane actuator.
+      hydraulic_stiffness_n_per_m5: 4050000000000.0  # N/m⁵, Pressure gain 4·β_e/V_m of the chambers and hoses.
+      leakage_m5_per_ns: 9.5e-11  # m⁵/(N·s), Total internal leakage coefficient C_tm = C_sl.
+      valve_flow_gain: 3.765e-08  # m⁴/(s·V·√N), Valve flow gain k_to = C_d·w·√(1/ρ)·K_v·K_vi.
+      supply_pressure_pa: 21000000.0  # Pa, Supply pressure P_s (return at 0 Pa).
+      valve_time_constant_s: 0.005  # s, Servo-valve time constant τ_v of (5); 0 makes the valve ideal (7).
+      coulomb_friction_nm: 0.0  # N·m, Unmodelled Coulomb friction f̃ = -F_c·tanh(θ̇/v_s); 0 in the paper.
+      friction_velocity_rad_s: 0.01  # rad/s, Smoothing velocity v_s of the unmodelled friction.
+      initial_angle_rad: 0.0  # rad, Initial angle θ(0).
+      initial_velocity_rad_s: 0.0  # rad/s, Initial velocity θ̇(0).
+      initial_load_pressure_pa: 0.0  # Pa, Initial load pressure P_L(0).
+    sensor:
+      encoder_resolution_rad: 0.0  # rad, Encoder quantum (angle rounded to whole counts); 0 = ideal.
+      angle_noise_std_rad: 0.0  # rad, Angle noise standard deviation.
+      velocity_noise_std_rad_s: 0.0  # rad/s, Velocity noise standard deviation.
+      pressure_noise_std_pa: 0.0  # Pa, Load-pressure transducer noise standard deviation.
+      noise_seed: 0  # Seed of the sensor noise generator.

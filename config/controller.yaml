@@ -1,0 +1,38 @@
+# Controller parameters, tuned gains (README, "Tuned gains"): k_s1 = 6000, Gamma_33 = 1e5;
+# everything else as in the paper (Section 4).
+# controller_node and the offline tools read this file. ROS 2 params-file format.
+# control.controller is overridden by --controller on the command line.
+controller_node:
+  ros__parameters:
+    control:
+      controller: arcv  # Control law.
+      sample_period_s: 0.0002  # s, Control sample period.
+      command_limit_v: 10.0  # V, Valve command saturation |u| ≤ limit.
+      k1: 30.0  # 1/s, Sliding-surface gain k_1 of (21), p = ė + k_1·e.
+      ks1: 6000.0  # N·m·s/rad, Linear robust gain k_s1 of (25).
+      ks2: 0.0  # N·m·s/rad, Extra linear robust gain ("k_s2", Section 4).
+      robust_epsilon_w: 0.0  # N·m·rad/s, ε of the smooth robust term (29)-(30); 0 disables it.
+      uncertainty_bound_nm: 2.0  # N·m, δ_d of (15), used by (29).
+      gamma_j: 100000.0  # Adaptation rate Γ_11 for the inertia.
+      gamma_b: 100000.0  # Adaptation rate Γ_22 for the damping.
+      gamma_t: 100000.0  # Adaptation rate Γ_33 for the disturbance.
+      inertia_min_kgm2: 20.0  # kg·m², Lower bound of J in Ω_ψ (15).
+      inertia_max_kgm2: 40.0  # kg·m², Upper bound of J in Ω_ψ (15).
+      damping_min_nms_per_rad: 30.0  # N·m·s/rad, Lower bound of B_m in Ω_ψ (15).
+      damping_max_nms_per_rad: 60.0  # N·m·s/rad, Upper bound of B_m in Ω_ψ (15).
+      disturbance_min_nm: -1000.0  # N·m, Lower bound of T_ed in Ω_ψ (15).
+      disturbance_max_nm: 1000.0  # N·m, Upper bound of T_ed in Ω_ψ (15).
+      inertia_init_kgm2: 20.0  # kg·m², Initial estimate of J.
+      damping_init_nms_per_rad: 30.0  # N·m·s/rad, Initial estimate of B_m.
+      disturbance_init_nm: 0.0  # N·m, Initial estimate of T_ed.
+      alpha_up: 1.1  # α_up of the varying boundary (39), > 1.
+      alpha_down: 0.9  # α_down of the varying boundary (39), in (0, 1).
+      accel_filter_hz: 1000.0  # Hz, Cut-off of the acceleration estimator used by (39).
+      kp: 100.0  # V/rad, PID proportional gain.
+      ki: 10.0  # V/(rad·s), PID integral gain.
+      kd: 1.0  # V·s/rad, PID derivative gain (on the measured velocity).
+      displacement_m3_per_rad: 0.00019167  # m³/rad, Design-model D_m (known, Section 3.1).
+      leakage_m5_per_ns: 9.5e-11  # m⁵/(N·s), Design-model C_sl (known, Section 3.1).
+      valve_flow_gain: 3.765e-08  # m⁴/(s·V·√N), Design-model k_to of (11).
+      supply_pressure_pa: 21000000.0  # Pa, Design-model supply pressure P_s.
+      min_pressure_margin: 0.02  # Guard of (11): g(P_L, u) ≥ margin·P_s before the square root.

@@ -1,0 +1,153 @@
+"""The command line: ``python -m hydraulic_arc VERB`` for machines with or without ROS.
+
+Every verb exits 0 on success and 2 with a one-line ``hydraulic_arc: error: ...`` on bad
+input. Verbs that need ROS (``demo``) import rclpy only when they run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+from typing import Callable, Sequence
+
+from hydraulic_arc.params import CONFIG_DIR, ConfigError
+from hydraulic_arc.setup_config import CONTROLLERS, GAIN_SETS, SCENARIOS
+
+
+class CliError(Exception):
+    """Bad input on the command line: printed as one line, exit status 2."""
+
+
+def _add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--scenario', default='sine', help=f"one of {', '.join(SCENARIOS)}")
+    p.add_argument('--controller', default='arcv', help=f"one of {', '.join(CONTROLLERS)}")
+    p.add_argument('--gains', default='tuned', choices=sorted(GAIN_SETS),
+                   help='shipped gain set (config/controller.yaml or '
+                        'config/controller_paper_gains.yaml)')
+    p.add_argument('--params', type=pathlib.Path, default=None,
+                   help='params file whose controller_node.control.* entries overlay the '
+                        'gain set')
+    p.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR,
+                   help='folder with actuator_sim.yaml, controller*.yaml, scenarios.yaml')
+    p.add_argument('--duration', type=float, default=None,
+                   help="override the scenario's duration (s)")
+
+
+def _positive(value: float | None, name: str) -> None:
+    if value is not None and not value > 0:
+        raise CliError(f'{name} must be positive, got {value}')
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Run one closed-loop simulation and print its metrics."""
+    from hydraulic_arc.metrics import result_metrics
+    from hydraulic_arc.setup_config import load_setup
+    from hydraulic_arc.simulation import simulate
+
+    _positive(args.duration, '--duration')
+    setup = load_setup(args.scenario, args.controller, args.gains, args.config_dir,
+                       args.params)
+    scenario = setup.scenario
+    if args.duration is not None:
+        scenario = scenario.replace(duration_s=args.duration)
+    start = time.perf_counter()
+    result = simulate(scenario, setup.controller, setup.plant, setup.sensor, args.scenario)
+    wall = time.perf_counter() - start
+    metrics = result_metrics(result, setup.controller.command_limit_v)
+    if getattr(args, 'out', None) is not None:
+        from hydraulic_arc.recording import write_simulation_bag
+        write_simulation_bag(args.out, result, setup)
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        for key, value in metrics.items():
+            print(f'{key:28s} {value}')
+        print(f"{'wall_time_s':28s} {wall:.3f}")
+    return 0
+
+
+def cmd_paper(args: argparse.Namespace) -> int:
+    """Reproduce Section 4: 18 runs × 2 gain sets, figures and report.md."""
+    from hydraulic_arc.paper import run_paper
+
+    summary = run_paper(args.out, args.config_dir, figures=not args.no_figures)
+    print(f"{summary['runs']} runs in {summary['wall_s']:.1f} s "
+          f"(simulation {summary['simulation_s']:.1f} s); report: {args.out / 'report.md'}")
+    for gains in ('tuned', 'paper'):
+        for row in summary[f'claims_{gains}']:
+            print(f"[{gains:5s}] {'holds' if row['holds'] else 'FAILS'}: {row['claim']} "
+                  f"— {row['measured']}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser with every verb."""
+    parser = argparse.ArgumentParser(prog='python -m hydraulic_arc', description=__doc__)
+    verbs = parser.add_subparsers(dest='verb', metavar='VERB', required=True)
+
+    p = verbs.add_parser('simulate', help='run one closed-loop simulation, print metrics',
+                         description=cmd_simulate.__doc__)
+    _add_run_arguments(p)
+    p.add_argument('--json', action='store_true', help='print the metrics as one JSON object')
+    p.add_argument('--out', type=pathlib.Path, default=None,
+                   help='also write the run to this MCAP file (ros2 profile)')
+    p.set_defaults(func=cmd_simulate)
+
+    p = verbs.add_parser('paper', help="reproduce the paper's Section 4 (figures, report)",
+                         description=cmd_paper.__doc__)
+    p.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out/paper'),
+                   help='output folder (default out/paper)')
+    p.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR)
+    p.add_argument('--no-figures', action='store_true', help='metrics and report only')
+    p.set_defaults(func=cmd_paper)
+
+    for name, module, help_text in EXTRA_VERBS:
+        _add_optional_verb(verbs, name, module, help_text)
+    return parser
+
+
+#: Verbs implemented in their own modules: (verb, module, help). Each module provides
+#: ``add_arguments(parser)`` and ``run(args) -> int``.
+EXTRA_VERBS = (
+    ('demo', 'hydraulic_arc.demo', 'run the ROS nodes in closed loop on localhost DDS'),
+    ('analyze', 'hydraulic_arc.analysis', 'metrics and plots from recorded bags'),
+    ('replay', 'hydraulic_arc.replay', 'run a controller over the sensor streams of a bag'),
+    ('bench', 'hydraulic_arc.bench', 'measure speed against the targets'),
+    ('montecarlo', 'hydraulic_arc.montecarlo', 'robustness over the uncertainty set'),
+)
+
+
+def _add_optional_verb(verbs, name: str, module: str, help_text: str) -> None:
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        return
+    mod = importlib.import_module(module)
+    p = verbs.add_parser(name, help=help_text, description=(mod.__doc__ or '').split('\n')[0])
+    mod.add_arguments(p)
+    p.set_defaults(func=mod.run)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except (ConfigError, CliError, FileNotFoundError, IsADirectoryError,
+            PermissionError) as exc:
+        print(f'hydraulic_arc: error: {_one_line(exc)}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print('hydraulic_arc: interrupted', file=sys.stderr)
+        return 130
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    return ' '.join(text.split())

@@ -1,0 +1,73 @@
+"""The metrics object of DESIGN.md, computed from logged signals."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from hydraulic_arc.controllers import INTERNALS
+
+_I = {name: i for i, name in enumerate(INTERNALS)}
+
+
+def tracking_metrics(scenario: str, controller: str, t: np.ndarray, error: np.ndarray,
+                     internals: np.ndarray, command_limit_v: float,
+                     true_disturbance_nm: np.ndarray | None) -> dict[str, Any]:
+    """Return the DESIGN.md metrics of one run.
+
+    :param t: sample instants (s), starting at the run's start.
+    :param error: tracking error θ − y_d (rad) at those instants.
+    :param internals: (n, len(INTERNALS)) controller internals.
+    :param command_limit_v: the saturation limit in force.
+    :param true_disturbance_nm: T_ed at the samples where it is known (simulation), or None.
+    """
+    u = internals[:, _I['u']]
+    t_hat = internals[:, _I['t_hat']]
+    estimates = not np.all(np.isnan(t_hat))
+    after = (t - t[0]) >= 1.0
+    metrics: dict[str, Any] = {
+        'scenario': scenario,
+        'controller': controller,
+        'duration_s': float(t[-1] - t[0] + (t[1] - t[0] if t.size > 1 else 0.0)),
+        'steps': int(t.size),
+        'max_abs_error_rad': float(np.max(np.abs(error))),
+        'rms_error_rad': float(np.sqrt(np.mean(error ** 2))),
+        'max_abs_error_after_1s_rad': (float(np.max(np.abs(error[after])))
+                                       if after.any() else None),
+        'max_abs_command_v': float(np.max(np.abs(u))),
+        'command_saturated_fraction': float(np.mean(np.abs(u) >= command_limit_v * (1 - 1e-12))),
+        'estimates_final': None,
+        'estimate_in_bounds_fraction': None,
+        'T_estimate_rms_error_nm': None,
+    }
+    if estimates:
+        last = internals[-1]
+        metrics['estimates_final'] = {'J': float(last[_I['j_hat']]),
+                                      'B': float(last[_I['b_hat']]),
+                                      'T': float(last[_I['t_hat']])}
+        inside = ((t_hat >= internals[:, _I['t_low']])
+                  & (t_hat <= internals[:, _I['t_high']]))
+        metrics['estimate_in_bounds_fraction'] = float(np.mean(inside))
+        if true_disturbance_nm is not None:
+            metrics['T_estimate_rms_error_nm'] = float(
+                np.sqrt(np.mean((t_hat - true_disturbance_nm) ** 2)))
+    return metrics
+
+
+def result_metrics(result, command_limit_v: float) -> dict[str, Any]:
+    """Return the metrics of a :class:`hydraulic_arc.simulation.SimResult`."""
+    return tracking_metrics(result.scenario, result.controller, result.t, result.error,
+                            result.internals, command_limit_v, result.disturbance_nm)
+
+
+def is_finite_metrics(metrics: dict[str, Any]) -> bool:
+    """Return True when every number in a metrics object is finite."""
+    def finite(v: Any) -> bool:
+        if isinstance(v, dict):
+            return all(finite(x) for x in v.values())
+        if isinstance(v, float):
+            return math.isfinite(v)
+        return True
+    return finite(metrics)

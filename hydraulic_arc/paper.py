@@ -1,0 +1,220 @@
+"""The paper's Section 4, reproduced: 6 scenarios × 3 controllers, figures and a report.
+
+``run_paper(out_dir)`` runs the suite with the tuned gains (``out_dir``) and with the
+paper's gains (``out_dir/paper_gains``), writes ``metrics.json`` and the figures in each,
+and ``report.md``, which checks every claim of Section 4 for both gain sets side by side.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+from typing import Any
+
+import numpy as np
+
+from hydraulic_arc import plotting
+from hydraulic_arc.metrics import result_metrics
+from hydraulic_arc.params import CONFIG_DIR
+from hydraulic_arc.setup_config import CONTROLLERS, SCENARIOS, load_setup
+from hydraulic_arc.simulation import SimResult, simulate
+
+DISTURBED = ('sine_dist', 'fast_sine_dist', 'p2p_dist')
+
+#: (figure number, scenarios, controllers, title) of the paper's error figures.
+ERROR_FIGURES = (
+    (2, 'sine', CONTROLLERS, 'Figure 2: tracking error, parametric uncertainty only'),
+    (3, 'sine_dist', ('arcv', 'dcarc'), 'Figure 3: ARCs, with the 800 N·m disturbance'),
+    (5, 'fast_sine', CONTROLLERS, 'Figure 5: fast sine, parametric uncertainty only'),
+    (6, 'fast_sine_dist', CONTROLLERS, 'Figure 6: fast sine, with the disturbance'),
+    (7, 'fast_sine_dist', ('arcv', 'dcarc'), 'Figure 7: fast sine, ARCs, with disturbance'),
+    (9, 'p2p', CONTROLLERS, 'Figure 9: point to point, parametric uncertainty only'),
+    (10, 'p2p', ('arcv', 'dcarc'), 'Figure 10: point to point, ARCs only'),
+    (11, 'p2p_dist', CONTROLLERS, 'Figure 11: point to point, with the disturbance'),
+    (12, 'p2p_dist', ('arcv', 'dcarc'), 'Figure 12: point to point, ARCs, with disturbance'),
+)
+
+
+def run_suite(gains: str, config_dir: pathlib.Path = CONFIG_DIR
+              ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], SimResult]]:
+    """Run the 18 (scenario, controller) simulations of one gain set.
+
+    :return: the metrics objects (with ``gains`` added) and the results by key.
+    """
+    metrics, results = [], {}
+    for scenario in SCENARIOS:
+        for controller in CONTROLLERS:
+            setup = load_setup(scenario, controller, gains, config_dir)
+            result = simulate(setup.scenario, setup.controller, setup.plant, setup.sensor,
+                              scenario)
+            m = result_metrics(result, setup.controller.command_limit_v)
+            m['gains'] = gains
+            metrics.append(m)
+            results[scenario, controller] = result
+    return metrics, results
+
+
+def _trace(result: SimResult, controller: str) -> plotting.Trace:
+    return plotting.Trace(plotting.LABELS[controller], controller, result.t, result.error,
+                          result.internals, result.state[:, 2])
+
+
+def write_figures(results: dict, out_dir: pathlib.Path, gains: str,
+                  config_dir: pathlib.Path = CONFIG_DIR) -> list[str]:
+    """Write the PNGs that mirror the paper's Figures 2-12; return their file names."""
+    names = []
+    for number, scenario, controllers, title in ERROR_FIGURES:
+        name = f'fig{number:02d}_{scenario}_errors.png'
+        plotting.tracking_errors([_trace(results[scenario, c], c) for c in controllers],
+                                 f'{title} ({gains} gains)', out_dir / name)
+        names.append(name)
+    setup = load_setup('sine_dist', 'arcv', gains, config_dir)
+    cp = setup.controller
+    bounds = {'J': (cp.inertia_min_kgm2, cp.inertia_max_kgm2),
+              'B': (cp.damping_min_nms_per_rad, cp.damping_max_nms_per_rad),
+              'T': (cp.disturbance_min_nm, cp.disturbance_max_nm)}
+    truth = {'J': setup.plant.inertia_kgm2, 'B': setup.plant.viscous_damping_nms_per_rad}
+    arcv = results['sine_dist', 'arcv']
+    plotting.estimates([_trace(arcv, 'arcv'), _trace(results['sine_dist', 'dcarc'], 'dcarc')],
+                       bounds, f'Figure 4: parameter estimates, sine_dist ({gains} gains)',
+                       out_dir / 'fig04_sine_dist_estimates.png', truth, arcv.disturbance_nm)
+    names.append('fig04_sine_dist_estimates.png')
+    p2p = results['p2p', 'arcv']
+    plotting.profile(p2p.t, p2p.signal('yd'), p2p.signal('yd_dot'), p2p.signal('yd_ddot'),
+                     'Figure 8: point-to-point trajectory (ruckig, jerk-limited)',
+                     out_dir / 'fig08_p2p_profile.png')
+    names.append('fig08_p2p_profile.png')
+    return sorted(names)
+
+
+def _by_key(metrics: list[dict]) -> dict[tuple[str, str], dict]:
+    return {(m['scenario'], m['controller']): m for m in metrics}
+
+
+def evaluate_claims(metrics: list[dict]) -> list[dict[str, Any]]:
+    """Check each claim of Section 4 on one gain set's metrics.
+
+    :return: one row per claim: ``claim``, ``aim``, ``measured`` (text), ``holds`` (bool).
+    """
+    m = _by_key(metrics)
+    rows = []
+    ratios = {s: min(m[s, 'pid']['rms_error_rad'] / m[s, c]['rms_error_rad']
+                     for c in ('arcv', 'dcarc')) for s in SCENARIOS}
+    worst = min(ratios, key=ratios.get)
+    rows.append({'claim': 'All ARC controllers track far better than PID (Figs. 2, 5, 6, 9, 11)',
+                 'aim': 'rms error ≥ 10× smaller than PID in every scenario',
+                 'measured': f'smallest PID/ARC rms ratio {ratios[worst]:.1f} ({worst})',
+                 'holds': ratios[worst] >= 10.0})
+    undisturbed = ('sine', 'fast_sine', 'p2p')
+    rel = {s: m[s, 'arcv']['max_abs_error_after_1s_rad'] /
+           m[s, 'dcarc']['max_abs_error_after_1s_rad'] for s in undisturbed}
+    text = ', '.join(f'{s} {rel[s]:.2f}' for s in undisturbed)
+    rows.append({'claim': 'Without disturbance, ARC(v) performs like DCARC after the '
+                          'first moments (Fig. 2)',
+                 'aim': 'ARC(v)/DCARC max |e| after 1 s within [0.5, 2] and both < 1e-3 rad',
+                 'measured': f'ratio {text}',
+                 'holds': all(0.5 <= r <= 2.0 for r in rel.values()) and all(
+                     m[s, c]['max_abs_error_after_1s_rad'] < 1e-3
+                     for s in undisturbed for c in ('arcv', 'dcarc'))})
+    wins = {s: (m[s, 'arcv']['max_abs_error_after_1s_rad'],
+                m[s, 'dcarc']['max_abs_error_after_1s_rad']) for s in DISTURBED}
+    text = ', '.join(f'{s} {a:.2e} vs {d:.2e}' for s, (a, d) in wins.items())
+    rows.append({'claim': 'With the 800 N·m disturbance, ARC(v) has a shorter recovery and '
+                          'smaller transient error than DCARC (Figs. 3, 7, 12)',
+                 'aim': 'ARC(v) max |e| after 1 s < DCARC in all three disturbed scenarios',
+                 'measured': text,
+                 'holds': all(a < d for a, d in wins.values())})
+    inb = {s: m[s, 'arcv']['estimate_in_bounds_fraction'] for s in SCENARIOS}
+    rows.append({'claim': "ARC(v)'s estimates stay inside the varying boundary all the time "
+                          '(Fig. 4)',
+                 'aim': '100 % of samples in every scenario',
+                 'measured': f'min {100 * min(inb.values()):.2f} %',
+                 'holds': min(inb.values()) == 1.0})
+    t_final = m['sine_dist', 'dcarc']['estimates_final']['T']
+    frac = m['sine_dist', 'dcarc']['estimate_in_bounds_fraction']
+    pinned = abs(abs(t_final) - 1000.0) < 1e-6
+    rows.append({'claim': "DCARC's T_ed estimate drifts to its fixed bound (Fig. 4)",
+                 'aim': 'final T̂ at ±1000 N·m in sine_dist',
+                 'measured': f'final T̂ = {t_final:.1f} N·m; inside the band '
+                             f'{100 * frac:.1f} % of samples',
+                 'holds': pinned})
+    return rows
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return '–'
+    if isinstance(v, float):
+        return f'{v:.3g}'
+    return str(v)
+
+
+def metrics_table(metrics: list[dict]) -> str:
+    """Return a Markdown table of the main figures of each run."""
+    head = ('| scenario | controller | max \\|e\\| (rad) | rms e (rad) | max \\|e\\| after 1 s '
+            '(rad) | max \\|u\\| (V) | T̂ in band | final Ĵ, B̂, T̂ |\n|---|---|---|---|---|---|---|---|')
+    lines = [head]
+    for x in metrics:
+        est = x['estimates_final']
+        est_text = (f"{est['J']:.1f}, {est['B']:.1f}, {est['T']:.0f}" if est else '–')
+        inb = x['estimate_in_bounds_fraction']
+        lines.append(f"| {x['scenario']} | {x['controller']} | {_fmt(x['max_abs_error_rad'])} | "
+                     f"{_fmt(x['rms_error_rad'])} | {_fmt(x['max_abs_error_after_1s_rad'])} | "
+                     f"{_fmt(x['max_abs_command_v'])} | "
+                     f"{'–' if inb is None else f'{100 * inb:.1f} %'} | {est_text} |")
+    return '\n'.join(lines)
+
+
+def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
+                 wall_s: float, figures: list[str]) -> str:
+    """Write ``report.md``: the claims for both gain sets side by side, then the tables."""
+    claims_t, claims_p = evaluate_claims(tuned), evaluate_claims(paper)
+    lines = ['# Section 4 of Yu & Qi (2014), reproduced', '',
+             f'Generated by `python -m hydraulic_arc paper` in {wall_s:.1f} s '
+             '(36 closed-loop runs on the full-order plant, 0.2 ms sample period).', '',
+             '## Claims', '',
+             '| claim | aim | tuned gains | holds | paper gains | holds |',
+             '|---|---|---|---|---|---|']
+    for ct, cp in zip(claims_t, claims_p):
+        lines.append(f"| {ct['claim']} | {ct['aim']} | {ct['measured']} | "
+                     f"{'yes' if ct['holds'] else '**no**'} | {cp['measured']} | "
+                     f"{'yes' if cp['holds'] else '**no**'} |")
+    m = _by_key(tuned)
+    lines += ['', '## Targets (tuned gains)', '',
+              f"- `sine`, ARC(v), max |e| after 1 s: "
+              f"{m['sine', 'arcv']['max_abs_error_after_1s_rad']:.2e} rad (target ≤ 1e-4)",
+              f"- `sine_dist`, ARC(v), max |e| after 1 s: "
+              f"{m['sine_dist', 'arcv']['max_abs_error_after_1s_rad']:.2e} rad (target ≤ 2e-3)",
+              '', '## Tuned gains', '', metrics_table(tuned), '',
+              '## Paper gains (k1 = 30, ks1 = 400, Γ = diag{1e5, 1e5, 1e8})', '',
+              metrics_table(paper), '', '## Figures', '']
+    for name in figures:
+        lines.append(f'![{name}]({name})')
+    lines += ['', 'Paper-gain figures: `paper_gains/`.', '']
+    text = '\n'.join(lines)
+    (out_dir / 'report.md').write_text(text)
+    return text
+
+
+def run_paper(out_dir: pathlib.Path, config_dir: pathlib.Path = CONFIG_DIR,
+              figures: bool = True) -> dict[str, Any]:
+    """Run both gain sets, write metrics, figures and the report; return a summary."""
+    start = time.perf_counter()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paper_dir = out_dir / 'paper_gains'
+    paper_dir.mkdir(exist_ok=True)
+    tuned, tuned_results = run_suite('tuned', config_dir)
+    paper, paper_results = run_suite('paper', config_dir)
+    sim_s = time.perf_counter() - start
+    names: list[str] = []
+    if figures:
+        names = write_figures(tuned_results, out_dir, 'tuned', config_dir)
+        write_figures(paper_results, paper_dir, 'paper', config_dir)
+    (out_dir / 'metrics.json').write_text(json.dumps(tuned, indent=1))
+    (paper_dir / 'metrics.json').write_text(json.dumps(paper, indent=1))
+    wall_s = time.perf_counter() - start
+    write_report(out_dir, tuned, paper, wall_s, names)
+    return {'wall_s': wall_s, 'simulation_s': sim_s, 'runs': len(tuned) + len(paper),
+            'claims_tuned': evaluate_claims(tuned), 'claims_paper': evaluate_claims(paper),
+            'np': np.__version__}

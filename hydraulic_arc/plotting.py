@@ -1,0 +1,124 @@
+"""Figures; the only module that imports matplotlib (with the file-only Agg backend)."""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+
+from hydraulic_arc.controllers import INTERNALS  # noqa: E402
+
+COLOURS = {'arcv': 'tab:red', 'dcarc': 'tab:blue', 'pid': 'tab:green'}
+LABELS = {'arcv': 'ARC(v)', 'dcarc': 'DCARC', 'pid': 'PID'}
+
+
+class Trace:
+    """The signals a plot needs from one run, from a simulation or a bag.
+
+    :param label: legend label.
+    :param controller: 'arcv', 'dcarc', 'pid' or '' (colour choice).
+    :param t: time (s); ``error`` (rad), ``internals`` (n, len(INTERNALS)),
+        ``load_pressure_pa`` at the same instants.
+    """
+
+    def __init__(self, label, controller, t, error, internals, load_pressure_pa):
+        self.label, self.controller = label, controller
+        self.t, self.error, self.internals = t, error, internals
+        self.load_pressure_pa = load_pressure_pa
+
+    def signal(self, name: str):
+        """Return one internal by name."""
+        return self.internals[:, INTERNALS.index(name)]
+
+    def style(self, index: int) -> dict:
+        """Return line colour and label for this trace."""
+        colour = COLOURS.get(self.controller, f'C{index}')
+        return {'color': colour, 'label': self.label}
+
+
+def tracking_errors(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
+    """Plot tracking error against time for several runs on one axis, like Figures 2-12."""
+    fig, ax = plt.subplots(figsize=(8, 3.6), constrained_layout=True)
+    for i, tr in enumerate(traces):
+        ax.plot(tr.t, tr.error * 1e3, lw=0.8, **tr.style(i))
+    ax.set_xlabel('time (s)')
+    ax.set_ylabel('tracking error e (mrad)')
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc='upper right')
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def estimates(traces: Sequence[Trace], bounds: dict, title: str, path: pathlib.Path,
+              true_values: dict | None = None, true_disturbance=None) -> None:
+    """Plot Ĵ, B̂ and T̂ with the fixed bounds and ARC(v)'s varying band, like Figure 4."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, constrained_layout=True)
+    rows = (('j_hat', 'J (kg·m²)', 'J'), ('b_hat', 'B_m (N·m·s/rad)', 'B'),
+            ('t_hat', 'T_ed (N·m)', 'T'))
+    for ax, (name, ylabel, key) in zip(axes, rows):
+        for i, tr in enumerate(traces):
+            ax.plot(tr.t, tr.signal(name), lw=0.8, **tr.style(i))
+        low, high = bounds[key]
+        ax.axhline(low, color='k', ls='--', lw=0.7, label='fixed bounds (15)')
+        ax.axhline(high, color='k', ls='--', lw=0.7)
+        if true_values and key in true_values:
+            ax.axhline(true_values[key], color='0.5', ls=':', lw=1.0, label='true')
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+    band = [tr for tr in traces if tr.controller == 'arcv'] or list(traces)[:1]
+    if band:
+        tr = band[0]
+        axes[2].fill_between(tr.t, tr.signal('t_low'), tr.signal('t_high'), color='tab:red',
+                             alpha=0.2, lw=0, label='varying band (39)')
+    if true_disturbance is not None:
+        axes[2].plot(traces[0].t, true_disturbance, color='0.4', lw=0.6, label='true T_ed')
+    for ax in axes:
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles))
+        ax.legend(unique.values(), unique.keys(), loc='upper right', fontsize=7)
+    axes[-1].set_xlabel('time (s)')
+    axes[0].set_title(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def profile(t, y, v, a, title: str, path: pathlib.Path) -> None:
+    """Plot a reference's position, velocity and acceleration, like Figure 8."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+    for ax, data, label in zip(axes, (y, v, a), ('position (rad)', 'velocity (rad/s)',
+                                                  'acceleration (rad/s²)')):
+        ax.plot(t, data, color='k', lw=1.0)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel('time (s)')
+    axes[0].set_title(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def overview(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
+    """Plot error, valve command, load pressure and T̂ with its band, runs overlaid."""
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
+    for i, tr in enumerate(traces):
+        st = tr.style(i)
+        axes[0].plot(tr.t, tr.error * 1e3, lw=0.8, **st)
+        axes[1].plot(tr.t, tr.signal('u'), lw=0.8, **st)
+        axes[2].plot(tr.t, tr.load_pressure_pa * 1e-6, lw=0.8, **st)
+        axes[3].plot(tr.t, tr.signal('t_hat'), lw=0.8, **st)
+        if tr.controller == 'arcv' or len(traces) == 1:
+            axes[3].fill_between(tr.t, tr.signal('t_low'), tr.signal('t_high'),
+                                 color=st['color'], alpha=0.15, lw=0)
+    for ax, label in zip(axes, ('error (mrad)', 'valve command (V)', 'load pressure (MPa)',
+                                'T̂ and band (N·m)')):
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc='upper right', fontsize=8)
+    axes[-1].set_xlabel('time (s)')
+    axes[0].set_title(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

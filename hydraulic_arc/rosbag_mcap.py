@@ -1,0 +1,981 @@
+"""One bag format for the project: MCAP, profile ``ros2``, as rosbag2 (Jazzy) writes it.
+
+Everything the package records (offline simulations, the live recorder node) goes through
+:class:`BagWriter`, so a bag from a laptop and a bag from the rig open the same way in
+``ros2 bag``, Foxglove and PlotJuggler, and :func:`read_bag` reads both.
+
+What "as rosbag2 writes it" means here (rosbag2_storage_mcap, Jazzy):
+
+* header profile ``ros2``; schema encoding ``ros2msg``; message encoding ``cdr``;
+* schema name ``pkg/msg/Type``; schema data is the ``.msg`` file text, comments and all,
+  followed by each dependency (sorted by name, depth first, each once) as
+  ``\\n`` + 80 ``=`` + ``\\nMSG: pkg/Type\\n`` + its ``.msg`` text;
+* channel topic is the fully-resolved name (``/angle``); channel metadata has
+  ``offered_qos_profiles`` (the YAML of metadata version 9) and ``topic_type_hash``
+  (``RIHS01_...``);
+* a Metadata record named ``rosbag2`` whose ``serialized_metadata`` is the bag's
+  ``metadata.yaml`` content, with ``ros_distro: jazzy``.
+
+The ``.msg`` texts are read from an installed ROS (ament index or the pip wheels'
+``share/``) when there is one, and otherwise from copies vendored below, so the module
+needs neither rclpy nor a ROS install. CDR encoding uses ``mcap_ros2``'s dynamic serializer,
+whose bytes equal ``rclpy.serialization.serialize_message`` (tested).
+"""
+
+from __future__ import annotations
+
+import functools
+import heapq
+import os
+import pathlib
+import re
+import sys
+import warnings
+from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+from mcap_ros2 import __version__ as _MCAP_ROS2_VERSION
+from mcap_ros2._dynamic import serialize_dynamic
+from mcap_ros2.decoder import DecoderFactory
+import yaml
+
+PROFILE = 'ros2'
+SCHEMA_ENCODING = 'ros2msg'
+MESSAGE_ENCODING = 'cdr'
+ROS_DISTRO = 'jazzy'
+# rosbag2 Jazzy writes bag metadata version 9 (QoS policies as strings).
+METADATA_VERSION = 9
+LIBRARY = f'hydraulic_arc rosbag_mcap; mcap-ros2-support {_MCAP_ROS2_VERSION}'
+DEFAULT_CHUNK_SIZE = 1024 * 1024
+_DELIMITER = '=' * 80 + '\n'
+
+# Types the package writes, with their topic (relative names; the writer resolves them).
+TOPIC_TYPES: Dict[str, str] = {
+    'angle': 'sensor_msgs/msg/JointState',
+    'velocity': 'sensor_msgs/msg/JointState',
+    'load_pressure': 'sensor_msgs/msg/FluidPressure',
+    'valve_command': 'std_msgs/msg/Float64',
+    'controller_state': 'sensor_msgs/msg/JointState',
+    '/clock': 'rosgraph_msgs/msg/Clock',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+}
+
+
+class BagError(RuntimeError):
+    """A bag cannot be opened, written or read; the message is one line naming the path."""
+
+
+class TruncatedBagWarning(UserWarning):
+    """A bag had no readable summary (e.g. its writer was killed); read up to the damage."""
+
+
+# The .msg files of ROS 2 Jazzy (common_interfaces 5.3, rcl_interfaces 2.0), verbatim:
+# rosbag2 stores the file text as-is, so trailing spaces and comments matter.
+_VENDORED_MSG: Dict[str, str] = {
+    'sensor_msgs/msg/JointState': (
+        '# This is a message that holds data to describe the state of a set of'
+        ' torque controlled joints.\n'
+        '#\n'
+        '# The state of each joint (revolute or prismatic) is defined by:\n'
+        '#  * the position of the joint (rad or m),\n'
+        '#  * the velocity of the joint (rad/s or m/s) and\n'
+        '#  * the effort that is applied in the joint (Nm or N).\n'
+        '#\n'
+        '# Each joint is uniquely identified by its name\n'
+        '# The header specifies the time at which the joint states were'
+        ' recorded. All the joint states\n'
+        '# in one message have to be recorded at the same time.\n'
+        '#\n'
+        '# This message consists of a multiple arrays, one for each part of the joint state.\n'
+        '# The goal is to make each of the fields optional. When e.g. your joints have no\n'
+        '# effort associated with them, you can leave the effort array empty.\n'
+        '#\n'
+        '# All arrays in this message should have the same size, or be empty.\n'
+        '# This is the only way to uniquely associate the joint name with the correct\n'
+        '# states.\n'
+        '\n'
+        'std_msgs/Header header\n'
+        '\n'
+        'string[] name\n'
+        'float64[] position\n'
+        'float64[] velocity\n'
+        'float64[] effort\n'
+    ),
+    'sensor_msgs/msg/FluidPressure': (
+        '# Single pressure reading.  This message is appropriate for measuring the\n'
+        '# pressure inside of a fluid (air, water, etc).  This also includes\n'
+        '# atmospheric or barometric pressure.\n'
+        '#\n'
+        '# This message is not appropriate for force/pressure contact sensors.\n'
+        '\n'
+        'std_msgs/Header header # timestamp of the measurement\n'
+        '                             # frame_id is the location of the pressure sensor\n'
+        '\n'
+        'float64 fluid_pressure       # Absolute pressure reading in Pascals.\n'
+        '\n'
+        'float64 variance             # 0 is interpreted as variance unknown\n'
+    ),
+    'std_msgs/msg/Float64': (
+        '# This was originally provided as an example message.\n'
+        '# It is deprecated as of Foxy\n'
+        '# It is recommended to create your own semantically meaningful message.\n'
+        '# However if you would like to continue using this please use the'
+        ' equivalent in example_msgs.\n'
+        '\n'
+        'float64 data\n'
+    ),
+    'std_msgs/msg/Header': (
+        '# Standard metadata for higher-level stamped data types.\n'
+        '# This is generally used to communicate timestamped data\n'
+        '# in a particular coordinate frame.\n'
+        '\n'
+        '# Two-integer timestamp that is expressed as seconds and nanoseconds.\n'
+        'builtin_interfaces/Time stamp\n'
+        '\n'
+        '# Transform frame with which this data is associated.\n'
+        'string frame_id\n'
+    ),
+    'builtin_interfaces/msg/Time': (
+        '# This message communicates ROS Time defined here:\n'
+        '# https://design.ros2.org/articles/clock_and_time.html\n'
+        '\n'
+        '# The seconds component, valid over all int32 values.\n'
+        'int32 sec\n'
+        '\n'
+        '# The nanoseconds component, valid in the range [0, 1e9), to be added'
+        ' to the seconds component. \n'
+        '# e.g.\n'
+        '# The time -1.7 seconds is represented as {sec: -2, nanosec: 3e8}\n'
+        '# The time 1.7 seconds is represented as {sec: 1, nanosec: 7e8}\n'
+        'uint32 nanosec\n'
+    ),
+    'rosgraph_msgs/msg/Clock': (
+        '# This message communicates the current time.\n'
+        '#\n'
+        '# For more information, see https://design.ros2.org/articles/clock_and_time.html.\n'
+        'builtin_interfaces/Time clock\n'
+    ),
+    'diagnostic_msgs/msg/DiagnosticArray': (
+        '# This message is used to send diagnostic information about the state of the robot.\n'
+        'std_msgs/Header header # for timestamp\n'
+        'DiagnosticStatus[] status # an array of components being reported on\n'
+    ),
+    'diagnostic_msgs/msg/DiagnosticStatus': (
+        '# This message holds the status of an individual component of the robot.\n'
+        '\n'
+        '# Possible levels of operations.\n'
+        'byte OK=0\n'
+        'byte WARN=1\n'
+        'byte ERROR=2\n'
+        'byte STALE=3\n'
+        '\n'
+        '# Level of operation enumerated above.\n'
+        'byte level\n'
+        '# A description of the test/component reporting.\n'
+        'string name\n'
+        '# A description of the status.\n'
+        'string message\n'
+        '# A hardware unique string.\n'
+        'string hardware_id\n'
+        '# An array of values associated with the status.\n'
+        'KeyValue[] values\n'
+        '\n'
+    ),
+    'diagnostic_msgs/msg/KeyValue': (
+        '# What to label this value when viewing.\n'
+        'string key\n'
+        '# A value to track over time.\n'
+        'string value\n'
+    ),
+}
+_VENDORED_TYPE_HASH: Dict[str, str] = {
+    'sensor_msgs/msg/JointState':
+        'RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e',
+    'sensor_msgs/msg/FluidPressure':
+        'RIHS01_22dfb2b145a0bd5a31a1ac3882a1b32148b51d9b2f3bab250290d66f3595bc32',
+    'std_msgs/msg/Float64':
+        'RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a',
+    'std_msgs/msg/Header':
+        'RIHS01_f49fb3ae2cf070f793645ff749683ac6b06203e41c891e17701b1cb597ce6a01',
+    'builtin_interfaces/msg/Time':
+        'RIHS01_b106235e25a4c5ed35098aa0a61a3ee9c9b18d197f398b0e4206cea9acf9c197',
+    'rosgraph_msgs/msg/Clock':
+        'RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564',
+    'diagnostic_msgs/msg/DiagnosticArray':
+        'RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e',
+    'diagnostic_msgs/msg/DiagnosticStatus':
+        'RIHS01_b0e3e692ea2d54a8af2f4ef1930e81556a2db55216b771f8a7d2724ed47bf0e4',
+    'diagnostic_msgs/msg/KeyValue':
+        'RIHS01_d68081eaa540288c5440753baecef0c4e16e81a5f78ad68902ded5100413bb42',
+}
+
+_TYPE_RE = re.compile(r'^([a-zA-Z][a-zA-Z0-9_]*)/(?:(msg|srv)/)?([a-zA-Z][a-zA-Z0-9_]*)$')
+# The same pattern rosbag2 uses to find a .msg file's dependencies (field types at line start).
+_FIELD_TYPE_RE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
+_PRIMITIVES = frozenset((
+    'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
+    'int32', 'uint32', 'int64', 'uint64', 'string'))
+
+
+def normalize_type(msg_type: str) -> str:
+    """
+    Return the full ROS 2 type name ``pkg/msg/Type``.
+
+    :param msg_type: ``pkg/msg/Type`` or ``pkg/Type``.
+    :return: ``pkg/msg/Type``.
+    :raises BagError: if the name is not a message type name.
+    """
+    match = _TYPE_RE.match(msg_type)
+    if match is None:
+        raise BagError(f'not a ROS 2 message type name: {msg_type!r}')
+    return f'{match.group(1)}/{match.group(2) or "msg"}/{match.group(3)}'
+
+
+def _prefixes() -> List[pathlib.Path]:
+    """List the install prefixes to search for ``share/<pkg>/msg`` files, ament index first."""
+    prefixes = [pathlib.Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+                if p]
+    # The pip wheels install share/ into the environment's prefix, without AMENT_PREFIX_PATH.
+    prefixes.append(pathlib.Path(sys.prefix))
+    return prefixes
+
+
+@functools.lru_cache(maxsize=None)
+def _installed_file(full_type: str, suffix: str) -> Optional[str]:
+    """Return the text of an installed interface file, or None when there is none."""
+    pkg, sub, name = full_type.split('/')
+    for prefix in _prefixes():
+        candidate = prefix / 'share' / pkg / sub / f'{name}{suffix}'
+        try:
+            return candidate.read_text(encoding='utf-8')
+        except OSError:
+            continue
+    return None
+
+
+def _msg_text(full_type: str, use_installed: bool) -> str:
+    """Return one ``.msg`` file's text: installed copy if wanted and present, else vendored."""
+    text = _installed_file(full_type, '.msg') if use_installed else None
+    if text is None:
+        text = _VENDORED_MSG.get(full_type)
+    if text is None:
+        raise BagError(f'no message definition for {full_type} (not installed, not vendored)')
+    return text
+
+
+@functools.lru_cache(maxsize=None)
+def message_definition(msg_type: str, use_installed: bool = True) -> str:
+    """
+    Build the full ``ros2msg`` schema text of a type exactly as rosbag2's MCAP plugin does.
+
+    The root ``.msg`` text comes first; then, depth first, each dependency not yet written,
+    in sorted order of its name as the ``.msg`` file spells it (``std_msgs/Header``), as
+    ``\\n`` + a line of 80 ``=`` + ``\\nMSG: std_msgs/Header\\n`` + that file's text.
+
+    :param msg_type: ``pkg/msg/Type`` or ``pkg/Type``.
+    :param use_installed: read the ``.msg`` files of an installed ROS where there are some;
+        ``False`` uses only the vendored copies.
+    :return: The schema text.
+    :raises BagError: if a definition is found neither installed nor vendored.
+    """
+    seen = set()
+
+    def append_recursive(full_type: str, depth: int) -> str:
+        if depth <= 0:
+            raise BagError(f'message definition of {msg_type} nests too deep')
+        text = _msg_text(full_type, use_installed)
+        pkg = full_type.split('/')[0]
+        deps = set()
+        for match in _FIELD_TYPE_RE.finditer(text):
+            field_type = match.group(1)
+            if field_type in _PRIMITIVES:
+                continue
+            deps.add(field_type if '/' in field_type else f'{pkg}/{field_type}')
+        result = text
+        for dep in sorted(deps):
+            if dep not in seen:
+                seen.add(dep)
+                result += '\n' + _DELIMITER + 'MSG: ' + dep + '\n'
+                result += append_recursive(normalize_type(dep), depth - 1)
+        return result
+
+    return append_recursive(normalize_type(msg_type), 50)
+
+
+@functools.lru_cache(maxsize=None)
+def type_hash(msg_type: str) -> str:
+    """
+    Return the type description hash (``RIHS01_...``) that rosbag2 stores as ``topic_type_hash``.
+
+    :param msg_type: ``pkg/msg/Type`` or ``pkg/Type``.
+    :return: The hash from the installed ``.json`` type description, else the vendored one,
+        else ``''`` (what rosbag2 writes when it does not know the hash).
+    """
+    full_type = normalize_type(msg_type)
+    text = _installed_file(full_type, '.json')
+    if text is not None:
+        try:
+            for entry in yaml.safe_load(text).get('type_hashes', []):
+                if entry.get('type_name') == full_type:
+                    return str(entry['hash_string'])
+        except (yaml.YAMLError, AttributeError, KeyError, TypeError):
+            pass
+    return _VENDORED_TYPE_HASH.get(full_type, '')
+
+
+# rmw's RMW_DURATION_INFINITE, {9223372036 s, 854775807 ns}, as rosbag2 writes it.
+_INFINITE_NS = 9223372036854775807
+
+
+def _policy_name(value: Any) -> str:
+    """Return an rmw policy string (``keep_last``) for an rclpy enum, a string or None."""
+    if value is None:
+        return 'unknown'
+    name = getattr(value, 'name', value)
+    return str(name).lower()
+
+
+def _duration_ns(value: Any) -> int:
+    """Return nanoseconds for an rclpy Duration, an int of ns, or None (infinite)."""
+    if value is None:
+        return _INFINITE_NS
+    return int(getattr(value, 'nanoseconds', value))
+
+
+def qos_profiles_yaml(profiles: Optional[Sequence[Any]] = None) -> str:
+    """
+    Serialize offered QoS profiles as rosbag2 Jazzy stores them in ``offered_qos_profiles``.
+
+    The text is what yaml-cpp's ``YAML::Dump`` writes for metadata version 9: a block list,
+    policies as rmw strings, durations as ``sec``/``nsec``, no trailing newline.
+
+    :param profiles: rclpy ``QoSProfile`` objects (e.g. from ``get_publishers_info_by_topic``)
+        or dicts with the same keys; ``None`` means one profile: keep_last 10, reliable,
+        volatile, infinite durations, automatic liveliness (what the package's nodes offer).
+    :return: The YAML text; ``'[]'`` for an empty list.
+    """
+    if profiles is None:
+        profiles = [{'history': 'keep_last', 'depth': 10, 'reliability': 'reliable',
+                     'durability': 'volatile', 'liveliness': 'automatic'}]
+    if len(profiles) == 0:
+        return '[]'
+
+    def get(profile: Any, key: str) -> Any:
+        if isinstance(profile, dict):
+            return profile.get(key)
+        return getattr(profile, key, None)
+
+    blocks = []
+    for profile in profiles:
+        lines = [f'- history: {_policy_name(get(profile, "history"))}',
+                 f'  depth: {int(get(profile, "depth") or 0)}',
+                 f'  reliability: {_policy_name(get(profile, "reliability"))}',
+                 f'  durability: {_policy_name(get(profile, "durability"))}']
+        for key in ('deadline', 'lifespan', 'liveliness', 'liveliness_lease_duration'):
+            if key == 'liveliness':
+                lines.append(f'  liveliness: {_policy_name(get(profile, key))}')
+                continue
+            sec, nsec = divmod(_duration_ns(get(profile, key)), 1_000_000_000)
+            lines += [f'  {key}:', f'    sec: {sec}', f'    nsec: {nsec}']
+        avoid = bool(get(profile, 'avoid_ros_namespace_conventions'))
+        lines.append(f'  avoid_ros_namespace_conventions: {"true" if avoid else "false"}')
+        blocks.append('\n'.join(lines))
+    return '\n'.join(blocks)
+
+
+def resolve_topic(topic: str, namespace: str = '/') -> str:
+    """
+    Return the fully-resolved topic name that rosbag2 stores (leading ``/``).
+
+    :param topic: A relative (``angle``) or absolute (``/clock``) topic name.
+    :param namespace: The namespace relative names resolve in, e.g. ``/axis1``.
+    :return: The absolute name, e.g. ``/axis1/angle``.
+    :raises BagError: if the name is empty or uses ``~`` (private names need a node).
+    """
+    if not topic or topic.startswith('~'):
+        raise BagError(f'cannot resolve topic name {topic!r} without a node')
+    if topic.startswith('/'):
+        return topic
+    namespace = '/' + namespace.strip('/')
+    return namespace.rstrip('/') + '/' + topic
+
+
+# ---------------------------------------------------------------------------------------------
+# Messages as plain dicts (the shape mcap_ros2 encodes and rclpy messages convert to).
+
+def time_msg(stamp_ns: int) -> Dict[str, int]:
+    """
+    Return a builtin_interfaces/msg/Time dict.
+
+    :param stamp_ns: Time in integer nanoseconds.
+    :return: ``{'sec': ..., 'nanosec': ...}``, nanosec in [0, 1e9) as ROS requires.
+    """
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return {'sec': sec, 'nanosec': nanosec}
+
+
+def header(stamp_ns: int, frame_id: str = '') -> Dict[str, Any]:
+    """
+    Return a std_msgs/msg/Header dict.
+
+    :param stamp_ns: Stamp in integer nanoseconds.
+    :param frame_id: Frame name.
+    :return: The header dict.
+    """
+    return {'stamp': time_msg(stamp_ns), 'frame_id': str(frame_id)}
+
+
+def _floats(values: Iterable[Any]) -> List[float]:
+    """Return a list of Python floats (numpy arrays and scalars included)."""
+    return [float(v) for v in values]
+
+
+def joint_state(stamp_ns: int, name: Sequence[str] = (), position: Iterable[float] = (),
+                velocity: Iterable[float] = (), effort: Iterable[float] = (),
+                frame_id: str = '') -> Dict[str, Any]:
+    """
+    Return a sensor_msgs/msg/JointState dict.
+
+    :param stamp_ns: ``header.stamp`` in integer nanoseconds (the sample time).
+    :param name: Joint (or signal) names.
+    :param position: Positions (rad); ``angle`` uses ``position[0]``.
+    :param velocity: Velocities (rad/s); ``velocity`` uses ``velocity[0]``.
+    :param effort: Efforts (N·m).
+    :param frame_id: ``header.frame_id``.
+    :return: The message dict.
+    """
+    return {'header': header(stamp_ns, frame_id), 'name': [str(n) for n in name],
+            'position': _floats(position), 'velocity': _floats(velocity),
+            'effort': _floats(effort)}
+
+
+def named_vector(stamp_ns: int, values: Dict[str, float]) -> Dict[str, Any]:
+    """
+    Return a JointState used as a stamped named vector (the ``controller_state`` topic).
+
+    :param stamp_ns: Sample time in integer nanoseconds.
+    :param values: Signal name to value, in the order to publish.
+    :return: A JointState dict with ``name[]`` = signal names and ``position[]`` = values.
+    """
+    return joint_state(stamp_ns, name=list(values), position=list(values.values()))
+
+
+def fluid_pressure(stamp_ns: int, pa: float, variance: float = 0.0,
+                   frame_id: str = '') -> Dict[str, Any]:
+    """
+    Return a sensor_msgs/msg/FluidPressure dict.
+
+    :param stamp_ns: Sample time in integer nanoseconds.
+    :param pa: Pressure in Pa; signed for the load pressure P_L = P1 − P2.
+    :param variance: Variance (Pa²), 0 for unknown.
+    :param frame_id: ``header.frame_id``.
+    :return: The message dict.
+    """
+    return {'header': header(stamp_ns, frame_id), 'fluid_pressure': float(pa),
+            'variance': float(variance)}
+
+
+def float64(value: float) -> Dict[str, float]:
+    """
+    Return a std_msgs/msg/Float64 dict.
+
+    :param value: The value (e.g. valve command in V).
+    :return: ``{'data': value}``.
+    """
+    return {'data': float(value)}
+
+
+def clock(stamp_ns: int) -> Dict[str, Any]:
+    """
+    Return a rosgraph_msgs/msg/Clock dict.
+
+    :param stamp_ns: Clock time in integer nanoseconds.
+    :return: ``{'clock': Time}``.
+    """
+    return {'clock': time_msg(stamp_ns)}
+
+
+# diagnostic_msgs/msg/DiagnosticStatus levels.
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+
+def diagnostic_status(name: str, level: int, message: str, hardware_id: str = '',
+                      values: Any = ()) -> Dict[str, Any]:
+    """
+    Return a diagnostic_msgs/msg/DiagnosticStatus dict.
+
+    :param name: Component name, e.g. ``controller_node: loop``.
+    :param level: ``OK``, ``WARN``, ``ERROR`` or ``STALE``.
+    :param message: Human-readable summary.
+    :param hardware_id: Hardware identifier.
+    :param values: A mapping or (key, value) pairs; values are converted to strings.
+    :return: The status dict.
+    """
+    pairs = values.items() if isinstance(values, dict) else values
+    return {'level': int(level), 'name': str(name), 'message': str(message),
+            'hardware_id': str(hardware_id),
+            'values': [{'key': str(k), 'value': str(v)} for k, v in pairs]}
+
+
+def diagnostic_array(stamp_ns: int, statuses: Iterable[Dict[str, Any]]) -> Dict[str, Any]:
+    """
+    Return a diagnostic_msgs/msg/DiagnosticArray dict.
+
+    :param stamp_ns: Stamp in integer nanoseconds.
+    :param statuses: Status dicts from :func:`diagnostic_status`.
+    :return: The array dict.
+    """
+    return {'header': header(stamp_ns), 'status': list(statuses)}
+
+
+def to_plain(obj: Any) -> Any:
+    """
+    Convert an rclpy message (or nested arrays of numpy / array.array) to dicts and lists.
+
+    :param obj: An rclpy message object, dict, sequence or scalar.
+    :return: The same content as dicts, lists and Python scalars.
+    """
+    if isinstance(obj, dict):
+        return {k: to_plain(v) for k, v in obj.items()}
+    fields = getattr(obj, 'get_fields_and_field_types', None)
+    if callable(fields):
+        return {name: to_plain(getattr(obj, name)) for name in fields()}
+    if isinstance(obj, (bytes, bytearray)):
+        # rclpy gives a `byte` field as a one-byte bytes object.
+        return obj[0] if len(obj) == 1 else list(obj)
+    if isinstance(obj, str):
+        return obj
+    if hasattr(obj, 'tolist'):  # numpy arrays and scalars, array.array
+        return obj.tolist()
+    if isinstance(obj, (list, tuple)):
+        return [to_plain(v) for v in obj]
+    return obj
+
+
+@functools.lru_cache(maxsize=None)
+def _encoder(full_type: str, schema_text: str) -> Callable[[Any], bytes]:
+    """Return mcap_ros2's CDR encoder for a type and its schema text."""
+    return serialize_dynamic(full_type, schema_text)[full_type]
+
+
+def encode(msg_type: str, msg: Any, use_installed: bool = True) -> bytes:
+    """
+    Encode a message to CDR (the bytes rclpy's ``serialize_message`` gives).
+
+    :param msg_type: ``pkg/msg/Type``.
+    :param msg: A dict (see the helpers above) or an rclpy message object.
+    :param use_installed: as in :func:`message_definition`.
+    :return: The CDR bytes, with the 4-byte encapsulation header.
+    :raises BagError: if the message does not fit the type.
+    """
+    full_type = normalize_type(msg_type)
+    encoder = _encoder(full_type, message_definition(full_type, use_installed))
+    try:
+        return encoder(to_plain(msg))
+    except (ValueError, TypeError, KeyError, AttributeError, OverflowError) as err:
+        raise BagError(f'cannot encode {full_type}: {err}') from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+_COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+                'none': CompressionType.NONE, '': CompressionType.NONE}
+
+
+class _DirectFile:
+    """A write-only file with no user-space buffer.
+
+    The mcap Writer hands over whole chunks; writing each straight to the OS means that
+    after a SIGKILL the file holds every completed chunk, which :func:`read_bag` recovers.
+    """
+
+    def __init__(self, path: pathlib.Path) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            written = os.write(self._fd, view)
+            view = view[written:]
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+class BagWriter:
+    """
+    Write an MCAP bag as rosbag2 (Jazzy) does; use as a context manager.
+
+    ``path`` ending in ``.mcap`` writes that one file. Any other path is a rosbag2 bag folder
+    (created; it must not exist yet) holding ``<name>_0.mcap`` and, on close,
+    ``metadata.yaml``, so ``ros2 bag info/play`` take it on a rig.
+
+    Schemas and channels are registered on the first message of each type and topic.
+    """
+
+    def __init__(self, path: 'os.PathLike[str] | str', chunk_size: int = DEFAULT_CHUNK_SIZE,
+                 compression: str = 'zstd', namespace: str = '/',
+                 use_installed_definitions: bool = True) -> None:
+        """
+        Create the bag file now, so that a bad path fails here and not at the first write.
+
+        :param path: ``*.mcap`` file, or a bag folder to create.
+        :param chunk_size: Target uncompressed chunk size in bytes; smaller chunks lose less
+            data when the writer is killed.
+        :param compression: ``'zstd'``, ``'lz4'`` or ``'none'``.
+        :param namespace: Namespace that relative topic names resolve in.
+        :param use_installed_definitions: see :func:`message_definition`.
+        :raises BagError: if the file cannot be created or an argument is invalid.
+        """
+        if compression not in _COMPRESSION:
+            raise BagError(f'unknown compression {compression!r} (use zstd, lz4 or none)')
+        if int(chunk_size) <= 0:
+            raise BagError(f'chunk_size must be positive, got {chunk_size}')
+        self.path = pathlib.Path(path)
+        self.namespace = namespace
+        self._use_installed = use_installed_definitions
+        self._folder: Optional[pathlib.Path] = None
+        try:
+            if self.path.suffix == '.mcap':
+                self.file_path = self.path
+            else:
+                if self.path.exists():
+                    raise BagError(f'cannot create bag folder {self.path}: it already exists')
+                self.path.mkdir(parents=False)
+                self._folder = self.path
+                self.file_path = self.path / f'{self.path.name}_0.mcap'
+            self._file = _DirectFile(self.file_path)
+        except OSError as err:
+            raise BagError(f'cannot create bag {self.path}: {err.strerror or err}') from None
+        self._writer = Writer(self._file, chunk_size=int(chunk_size),
+                              compression=_COMPRESSION[compression])
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._schemas: Dict[str, int] = {}
+        self._channels: Dict[str, Tuple[int, str]] = {}
+        self._topic_meta: Dict[str, Dict[str, Any]] = {}
+        self._counts: Dict[str, int] = {}
+        self._start_ns: Optional[int] = None
+        self._end_ns: Optional[int] = None
+        self._closed = False
+
+    def __enter__(self) -> 'BagWriter':
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        # Close even on an exception: what was written stays readable.
+        self.close()
+
+    @property
+    def message_count(self) -> int:
+        """Return the number of messages written so far."""
+        return sum(self._counts.values())
+
+    def _channel(self, topic: str, msg_type: str, qos_yaml: Optional[str],
+                 topic_type_hash: Optional[str]) -> Tuple[int, str]:
+        """Return (channel id, resolved topic), registering schema and channel on first use."""
+        name = resolve_topic(topic, self.namespace)
+        full_type = normalize_type(msg_type)
+        known = self._channels.get(name)
+        if known is not None:
+            if known[1] != full_type:
+                raise BagError(f'topic {name} is {known[1]}, cannot write {full_type} to it')
+            return known[0], name
+        schema_id = self._schemas.get(full_type)
+        if schema_id is None:
+            text = message_definition(full_type, self._use_installed)
+            schema_id = self._writer.register_schema(full_type, SCHEMA_ENCODING,
+                                                     text.encode('utf-8'))
+            self._schemas[full_type] = schema_id
+        qos = qos_profiles_yaml() if qos_yaml is None else qos_yaml
+        type_hash_text = type_hash(full_type) if topic_type_hash is None else topic_type_hash
+        channel_id = self._writer.register_channel(
+            name, MESSAGE_ENCODING, schema_id,
+            {'offered_qos_profiles': qos, 'topic_type_hash': type_hash_text})
+        self._channels[name] = (channel_id, full_type)
+        self._topic_meta[name] = {'type': full_type, 'qos': qos, 'hash': type_hash_text}
+        self._counts[name] = 0
+        return channel_id, name
+
+    def write(self, topic: str, msg_type: str, msg: Any, log_time_ns: int,
+              publish_time_ns: Optional[int] = None) -> None:
+        """
+        Encode a message to CDR and write it.
+
+        :param topic: Topic name, relative (resolved in ``namespace``) or absolute.
+        :param msg_type: ``pkg/msg/Type``.
+        :param msg: A dict from the helpers above, or an rclpy message.
+        :param log_time_ns: Receive / log time in integer nanoseconds.
+        :param publish_time_ns: Publish time; defaults to ``log_time_ns``.
+        :raises BagError: if the writer is closed or the message does not fit its type.
+        """
+        data = encode(msg_type, msg, self._use_installed)
+        self.write_raw(topic, msg_type, data, log_time_ns, publish_time_ns)
+
+    def write_raw(self, topic: str, msg_type: str, cdr_bytes: bytes, log_time_ns: int,
+                  publish_time_ns: Optional[int] = None, qos_yaml: Optional[str] = None,
+                  topic_type_hash: Optional[str] = None) -> None:
+        """
+        Write already-serialized CDR bytes as received (the live recorder's path).
+
+        :param topic: Topic name, relative or absolute.
+        :param msg_type: ``pkg/msg/Type``.
+        :param cdr_bytes: The serialized message (e.g. from a ``raw=True`` subscription).
+        :param log_time_ns: Receive time in integer nanoseconds.
+        :param publish_time_ns: Publish time; defaults to ``log_time_ns``.
+        :param qos_yaml: ``offered_qos_profiles`` for the channel, used on the topic's first
+            message (see :func:`qos_profiles_yaml`); default: the package's publisher QoS.
+        :param topic_type_hash: ``topic_type_hash`` for the channel; default: the type's hash.
+        :raises BagError: if the writer is closed or the topic's type changes.
+        """
+        if self._closed:
+            raise BagError(f'bag {self.path} is closed')
+        log_time = int(log_time_ns)
+        if log_time < 0:
+            raise BagError(f'negative log time {log_time} on {topic}')
+        channel_id, name = self._channel(topic, msg_type, qos_yaml, topic_type_hash)
+        sequence = self._counts[name]
+        publish_time = log_time if publish_time_ns is None else int(publish_time_ns)
+        try:
+            self._writer.add_message(channel_id, log_time, bytes(cdr_bytes), publish_time,
+                                     sequence)
+        except OSError as err:
+            raise BagError(f'cannot write to bag {self.path}: {err.strerror or err}') from None
+        self._counts[name] = sequence + 1
+        self._start_ns = log_time if self._start_ns is None else min(self._start_ns, log_time)
+        self._end_ns = log_time if self._end_ns is None else max(self._end_ns, log_time)
+
+    def metadata(self) -> Dict[str, Any]:
+        """
+        Return the bag's rosbag2 metadata (``rosbag2_bagfile_information`` content).
+
+        :return: The metadata dict, version 9, ``ros_distro: jazzy``.
+        """
+        start = self._start_ns or 0
+        duration = (self._end_ns - start) if self._end_ns is not None else 0
+        topics = [{'topic_metadata': {'name': name, 'type': meta['type'],
+                                      'serialization_format': MESSAGE_ENCODING,
+                                      'offered_qos_profiles': meta['qos'],
+                                      'type_description_hash': meta['hash']},
+                   'message_count': self._counts[name]}
+                  for name, meta in self._topic_meta.items()]
+        relative = self.file_path.name if self._folder is not None else str(self.file_path)
+        return {
+            'version': METADATA_VERSION,
+            'storage_identifier': 'mcap',
+            'duration': {'nanoseconds': duration},
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': self.message_count,
+            'topics_with_message_count': topics,
+            'compression_format': '',
+            'compression_mode': '',
+            'relative_file_paths': [relative],
+            'files': [{'path': relative,
+                       'starting_time': {'nanoseconds_since_epoch': start},
+                       'duration': {'nanoseconds': duration},
+                       'message_count': self.message_count}],
+            'custom_data': {},
+            'ros_distro': ROS_DISTRO,
+        }
+
+    def close(self) -> None:
+        """Write the ``rosbag2`` metadata record, summary and index, and close the file."""
+        if self._closed:
+            return
+        self._closed = True
+        info = {'rosbag2_bagfile_information': self.metadata()}
+        text = yaml.safe_dump(info, sort_keys=False)
+        try:
+            self._writer.add_metadata('rosbag2', {'serialized_metadata': text})
+            self._writer.finish()
+        finally:
+            self._file.close()
+        if self._folder is not None:
+            try:
+                (self._folder / 'metadata.yaml').write_text(text, encoding='utf-8')
+            except OSError as err:
+                raise BagError(f'cannot write {self._folder}/metadata.yaml: '
+                               f'{err.strerror or err}') from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+def bag_files(path: 'os.PathLike[str] | str') -> List[pathlib.Path]:
+    """
+    Return the MCAP files of a bag: the file itself, or those a bag folder lists.
+
+    :param path: An ``.mcap`` file or a rosbag2 folder with ``metadata.yaml``.
+    :return: The file paths, in the order ``metadata.yaml`` lists them.
+    :raises BagError: if the path is neither.
+    """
+    path = pathlib.Path(path)
+    if path.is_file():
+        return [path]
+    meta_file = path / 'metadata.yaml'
+    if not path.is_dir():
+        raise BagError(f'no bag at {path}')
+    if not meta_file.is_file():
+        found = sorted(path.glob('*.mcap'))
+        if found:
+            return found
+        raise BagError(f'{path} is a folder without metadata.yaml or .mcap files')
+    try:
+        info = yaml.safe_load(meta_file.read_text(encoding='utf-8'))
+        info = info['rosbag2_bagfile_information']
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as err:
+        raise BagError(f'cannot read {meta_file}: {err}') from None
+    if info.get('storage_identifier', 'mcap') != 'mcap':
+        raise BagError(f'{path} uses storage {info.get("storage_identifier")!r}, not mcap')
+    files = [path / pathlib.Path(rel).name for rel in info.get('relative_file_paths', [])]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing or not files:
+        raise BagError(f'{path}: metadata.yaml lists missing files {missing or "(none)"}')
+    return files
+
+
+def _scan_damaged(stream: Any, path: pathlib.Path) -> Tuple[
+        Dict[int, Schema], Dict[int, Channel], List[Message], Optional[str]]:
+    """Read records in file order until the first damaged one (no summary needed)."""
+    schemas: Dict[int, Schema] = {}
+    channels: Dict[int, Channel] = {}
+    messages: List[Message] = []
+    damage = None
+
+    def take(record: Any) -> None:
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Message):
+            messages.append(record)
+
+    stream.seek(0)
+    reader = StreamReader(stream, emit_chunks=True)
+    try:
+        for record in reader.records:
+            if isinstance(record, Chunk):
+                # A chunk counts only when whole: breakup raises on a cut one.
+                for inner in breakup_chunk(record):
+                    take(inner)
+            else:
+                take(record)
+    except Exception as err:  # noqa: BLE001 - any parse failure marks the end of good data
+        damage = f'{type(err).__name__} near byte {stream.tell()}'
+    return schemas, channels, messages, damage
+
+
+def _iter_file(path: pathlib.Path, topics: Optional[set]) -> Iterator[Tuple[str, int, Any]]:
+    """Yield (topic, log_time_ns, decoded message) of one MCAP file in log-time order."""
+    with open(path, 'rb') as stream:
+        try:
+            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        except (McapError, ValueError) as err:
+            raise BagError(f'{path} is not an MCAP file: {err}') from None
+        try:
+            summary = reader.get_summary()
+        except Exception:  # noqa: BLE001 - a cut file has no footer, any error means that
+            summary = None
+        if summary is not None:
+            for _, channel, message, decoded in reader.iter_decoded_messages(
+                    topics=None if topics is None else sorted(topics), log_time_order=True):
+                yield channel.topic, message.log_time, decoded
+            return
+        schemas, channels, messages, damage = _scan_damaged(stream, path)
+    if damage is not None:
+        warnings.warn(f'{path}: bag was not closed (no summary); read {len(messages)} '
+                      f'messages from the complete chunks, stopped at {damage}',
+                      TruncatedBagWarning, stacklevel=3)
+    factory = DecoderFactory()
+    order = sorted(range(len(messages)), key=lambda i: (messages[i].log_time, i))
+    for i in order:
+        message = messages[i]
+        channel = channels.get(message.channel_id)
+        if channel is None or (topics is not None and channel.topic not in topics):
+            continue
+        decoder = factory.decoder_for(channel.message_encoding, schemas.get(channel.schema_id))
+        if decoder is None:
+            raise BagError(f'{path}: cannot decode {channel.topic} '
+                           f'({channel.message_encoding})')
+        yield channel.topic, message.log_time, decoder(message.data)
+
+
+def read_bag(path: 'os.PathLike[str] | str',
+             topics: Optional[Iterable[str]] = None) -> Iterator[Tuple[str, int, Any]]:
+    """
+    Yield every message of a bag in log-time order, decoded.
+
+    A file without a summary (its writer was killed) is read record by record up to the
+    damage, with a :class:`TruncatedBagWarning`, instead of failing.
+
+    :param path: An ``.mcap`` file or a rosbag2 bag folder (``metadata.yaml``).
+    :param topics: Only these fully-resolved topic names; ``None`` for all.
+    :return: An iterator of (topic, log_time_ns, message); messages are mcap_ros2 objects
+        with the ROS field names as attributes.
+    :raises BagError: if the path is not a bag.
+    """
+    files = bag_files(path)
+    wanted = None if topics is None else set(topics)
+    iterators = [_iter_file(f, wanted) for f in files]
+    if len(iterators) == 1:
+        yield from iterators[0]
+    else:
+        yield from heapq.merge(*iterators, key=lambda item: item[1])
+
+
+def bag_topics(path: 'os.PathLike[str] | str') -> Dict[str, Tuple[str, int]]:
+    """
+    Return each topic's type and message count.
+
+    :param path: An ``.mcap`` file or a rosbag2 bag folder.
+    :return: ``{topic: (type, count)}``; topics with no messages are included with 0.
+    :raises BagError: if the path is not a bag.
+    """
+    result: Dict[str, Tuple[str, int]] = {}
+    for file_path in bag_files(path):
+        with open(file_path, 'rb') as stream:
+            try:
+                reader = make_reader(stream)
+            except (McapError, ValueError) as err:
+                raise BagError(f'{file_path} is not an MCAP file: {err}') from None
+            try:
+                summary = reader.get_summary()
+            except Exception:  # noqa: BLE001 - a cut file has no footer, any error means that
+                summary = None
+            if summary is not None and summary.statistics is not None:
+                counts = summary.statistics.channel_message_counts
+                for channel_id, channel in summary.channels.items():
+                    schema = summary.schemas.get(channel.schema_id)
+                    name = schema.name if schema is not None else ''
+                    old = result.get(channel.topic, (name, 0))[1]
+                    result[channel.topic] = (name, old + counts.get(channel_id, 0))
+                continue
+            schemas, channels, messages, damage = _scan_damaged(stream, file_path)
+        if damage is not None:
+            warnings.warn(f'{file_path}: bag was not closed (no summary); counted '
+                          f'{len(messages)} messages up to {damage}', TruncatedBagWarning,
+                          stacklevel=2)
+        per_channel: Dict[int, int] = {}
+        for message in messages:
+            per_channel[message.channel_id] = per_channel.get(message.channel_id, 0) + 1
+        for channel_id, channel in channels.items():
+            schema = schemas.get(channel.schema_id)
+            name = schema.name if schema is not None else ''
+            old = result.get(channel.topic, (name, 0))[1]
+            result[channel.topic] = (name, old + per_channel.get(channel_id, 0))
+    return result

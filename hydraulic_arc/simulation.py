@@ -1,0 +1,208 @@
+"""Closed-loop simulation: the full-order plant, the sensors and one controller.
+
+One sample k: the sensors read x(t_k) (:func:`measure`), the controller computes u_k from
+the measurements and the reference, and the plant is integrated over [t_k, t_k + T_s]
+with u_k held (:func:`hydraulic_arc.plant.rk4_hold`). The loop is one compiled kernel;
+:func:`simulate` prepares its inputs and wraps its outputs in a :class:`SimResult`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from hydraulic_arc._jit import njit
+from hydraulic_arc.controllers import (INTERNALS, KINDS, controller_step,
+                                       initial_controller_state)
+from hydraulic_arc.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
+from hydraulic_arc.plant import initial_state, rk4_hold
+from hydraulic_arc.trajectories import sample_times, scenario_trajectory
+
+#: RK4 substeps per 0.2 ms sample; the tests show 2 agree with solve_ivp to < 1e-9 rad.
+DEFAULT_SUBSTEPS = 2
+
+
+@njit
+def measure(sensor, x: np.ndarray, noise: np.ndarray, k: int):
+    """Return the measured (θ, θ̇, P_L) of state ``x`` at sample ``k``.
+
+    The encoder rounds θ to whole counts; Gaussian noise, pre-drawn from the seeded
+    generator into ``noise[:, k]`` and already scaled, is added to each channel.
+    """
+    theta = x[0]
+    q = sensor.encoder_resolution_rad
+    if q > 0.0:
+        theta = q * math.floor(theta / q + 0.5)
+    return theta + noise[0, k], x[1] + noise[1, k], x[2] + noise[2, k]
+
+
+@njit
+def closed_loop(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
+                cstate: np.ndarray, reference: np.ndarray, noise: np.ndarray,
+                substeps: int, log_x: np.ndarray, log_meas: np.ndarray,
+                log_internals: np.ndarray) -> None:
+    """Run the sampled loop for ``reference.shape[1]`` samples, logging every sample.
+
+    :param x: plant state, advanced in place.
+    :param cstate: controller state, advanced in place.
+    :param reference: (3, n) array of y_d, ẏ_d, ÿ_d at the sample instants.
+    :param noise: (3, n) scaled sensor noise.
+    :param log_x: (n, 4) true state at each sample instant (before the step).
+    :param log_meas: (n, 3) measurements.
+    :param log_internals: (n, len(INTERNALS)) controller internals, u last.
+    """
+    ts = ctrl.sample_period_s
+    n = reference.shape[1]
+    for k in range(n):
+        t = k * ts
+        for j in range(4):
+            log_x[k, j] = x[j]
+        theta, omega, p_l = measure(sensor, x, noise, k)
+        log_meas[k, 0], log_meas[k, 1], log_meas[k, 2] = theta, omega, p_l
+        u = controller_step(kind, ctrl, cstate, theta, omega, p_l, reference[0, k],
+                            reference[1, k], reference[2, k], log_internals[k])
+        rk4_hold(plant, scenario, t, x, u, ts, substeps)
+
+
+@dataclasses.dataclass
+class SimResult:
+    """The logged signals of one closed-loop run, one row per sample."""
+
+    scenario: str
+    controller: str
+    t: np.ndarray                 #: sample instants (s)
+    state: np.ndarray             #: (n, 4) true θ (rad), θ̇ (rad/s), P_L (Pa), x_v (V)
+    measured: np.ndarray          #: (n, 3) measured θ, θ̇, P_L
+    internals: np.ndarray         #: (n, len(INTERNALS)) controller internals
+    disturbance_nm: np.ndarray    #: true T_ed(t_k) (N·m)
+    final_state: np.ndarray       #: state after the last sample
+
+    def signal(self, name: str) -> np.ndarray:
+        """Return one internal signal by its name in :data:`INTERNALS`."""
+        return self.internals[:, INTERNALS.index(name)]
+
+    @property
+    def error(self) -> np.ndarray:
+        """Return the true tracking error θ − y_d (rad)."""
+        return self.state[:, 0] - self.signal('yd')
+
+    @property
+    def command(self) -> np.ndarray:
+        """Return the valve command u (V)."""
+        return self.signal('u')
+
+
+def disturbance_series(scenario: ScenarioParams, t: np.ndarray) -> np.ndarray:
+    """Return T_ed at the times ``t``: the vectorised form of ``disturbance_torque``."""
+    return (scenario.disturbance_bias_nm + scenario.disturbance_amplitude_nm
+            * np.sin(scenario.disturbance_frequency_rad_s * t + scenario.disturbance_phase_rad))
+
+
+def scenario_reference(scenario: ScenarioParams, t: np.ndarray, angle_rad: float,
+                       velocity_rad_s: float) -> np.ndarray:
+    """Return the (3, n) reference table y_d, ẏ_d, ÿ_d of a scenario at the instants ``t``.
+
+    The trajectory starts at ``t[0]`` from the measured state, as (23) asks. The ROS
+    controller node uses this same table, so a lock-step run through ROS sees the very
+    same reference floats as :func:`simulate`.
+    """
+    trajectory = scenario_trajectory(scenario, angle_rad, velocity_rad_s, float(t[0]))
+    return np.ascontiguousarray(np.vstack(trajectory.sample_many(t)))
+
+
+def sensor_noise(sensor: SensorParams, n: int,
+                 rng: np.random.Generator | None = None) -> np.ndarray:
+    """Return the (3, n) scaled noise of angle, velocity and pressure.
+
+    :param rng: the generator to draw from; a fresh one seeded with ``noise_seed`` if None.
+    """
+    stds = np.array([sensor.angle_noise_std_rad, sensor.velocity_noise_std_rad_s,
+                     sensor.pressure_noise_std_pa])
+    if not stds.any():
+        return np.zeros((3, n))
+    if rng is None:
+        rng = np.random.default_rng(sensor.noise_seed)
+    return rng.standard_normal((3, n)) * stds[:, None]
+
+
+def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: PlantParams,
+             sensor: SensorParams | None = None, scenario_name: str = '',
+             substeps: int = DEFAULT_SUBSTEPS) -> SimResult:
+    """Run one closed-loop simulation.
+
+    :param scenario: reference, disturbance and duration.
+    :param controller: the controller and its gains (``controller.controller`` picks it).
+    :param plant: the true plant.
+    :param sensor: the measurement chain (ideal when None).
+    :param scenario_name: label carried into the result and its metrics.
+    :param substeps: RK4 substeps per sample.
+    """
+    sensor = sensor or SensorParams()
+    t = sample_times(scenario.duration_s, controller.sample_period_s)
+    x = initial_state(plant)
+    reference = scenario_reference(scenario, t, x[0], x[1])
+    noise = sensor_noise(sensor, t.size)
+    log_x = np.empty((t.size, 4))
+    log_meas = np.empty((t.size, 3))
+    log_int = np.empty((t.size, len(INTERNALS)))
+    cstate = initial_controller_state(controller)
+    scen_k = scenario.kernel()
+    closed_loop(KINDS[controller.controller], controller.kernel(), plant.kernel(), scen_k,
+                sensor.kernel(), x, cstate, reference, noise, substeps, log_x, log_meas,
+                log_int)
+    dist = disturbance_series(scenario, t)
+    return SimResult(scenario_name, controller.controller, t, log_x, log_meas, log_int,
+                     dist, x.copy())
+
+
+class ActuatorSim:
+    """The simulated actuator, one sample at a time: what ``actuator_sim_node`` wraps.
+
+    :meth:`measure` reads the sensors at sample k, :meth:`advance` integrates the plant
+    over one sample with the command held. Stepping it with the commands of a
+    :func:`simulate` run reproduces that run exactly: same kernels, same noise.
+    """
+
+    def __init__(self, plant: PlantParams, scenario: ScenarioParams,
+                 sensor: SensorParams | None = None, period_s: float = 0.0002,
+                 substeps: int = DEFAULT_SUBSTEPS) -> None:
+        self.plant = plant
+        self.scenario = scenario
+        self.sensor = sensor or SensorParams()
+        self.period_s = period_s
+        self.substeps = substeps
+        self._plant_k = plant.kernel()
+        self._scenario_k = scenario.kernel()
+        self._sensor_k = self.sensor.kernel()
+        self._block = int(round(scenario.duration_s / period_s))
+        self._rng = np.random.default_rng(self.sensor.noise_seed)
+        self._noise = sensor_noise(self.sensor, self._block, self._rng)
+        self._noise_start = 0
+        self.k = 0
+        self.x = initial_state(plant)
+
+    @property
+    def t(self) -> float:
+        """Return the time of the current sample, k·T_s (s)."""
+        return self.k * self.period_s
+
+    def measure(self) -> tuple[float, float, float]:
+        """Return the measured (θ rad, θ̇ rad/s, P_L Pa) at the current sample."""
+        i = self.k - self._noise_start
+        if i >= self._noise.shape[1]:  # past the scenario's length: draw the next block
+            self._noise_start = self.k
+            self._noise = sensor_noise(self.sensor, self._block, self._rng)
+            i = 0
+        return measure(self._sensor_k, self.x, self._noise, i)
+
+    def advance(self, command_v: float) -> None:
+        """Integrate the plant over one sample with ``command_v`` held, then k += 1."""
+        rk4_hold(self._plant_k, self._scenario_k, self.k * self.period_s, self.x,
+                 float(command_v), self.period_s, self.substeps)
+        self.k += 1
+
+    def disturbance_nm(self) -> float:
+        """Return the true T_ed at the current sample (N·m)."""
+        return float(disturbance_series(self.scenario, np.array([self.t]))[0])

@@ -1,0 +1,36 @@
+"""Install hydraulic_arc: pip on a machine without ROS, colcon (ament_python) on a rig."""
+
+import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'hydraulic_arc'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    description='Adaptive robust motion control of a hydraulic rotary servo axis (Yu & Qi 2014)',
+    license='Apache-2.0',
+    python_requires='>=3.10',
+    packages=find_packages(exclude=['test']),
+    package_data={PACKAGE: ['py.typed']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', glob.glob('config/*.yaml')),
+        (f'share/{PACKAGE}/launch', glob.glob('launch/*.py')),
+    ],
+    # rclpy and the ROS messages are deliberately absent: on a rig they come from the Jazzy
+    # install (a pip copy would shadow it); without ROS, requirements-ros.txt brings wheels.
+    install_requires=['numpy>=1.26', 'scipy>=1.11', 'matplotlib>=3.6', 'PyYAML>=6.0',
+                      'numba>=0.59', 'ruckig>=0.12', 'mcap>=1.2', 'mcap-ros2-support>=0.5'],
+    extras_require={'test': ['pytest>=7', 'hypothesis>=6']},
+    zip_safe=True,
+    entry_points={
+        'console_scripts': [
+            'controller_node = hydraulic_arc.nodes.controller_node:main',
+            'actuator_sim_node = hydraulic_arc.nodes.actuator_sim_node:main',
+            'recorder_node = hydraulic_arc.nodes.recorder_node:main',
+        ],
+    },
+)
