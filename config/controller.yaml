@@ -1,5 +1,5 @@
-# Controller parameters, tuned gains (README, "Tuned gains"): k_s1 = 6000, Gamma_33 = 1e5;
-# everything else as in the paper (Section 4).
+# Controller parameters, tuned gains (README, "Tuned gains"): k_s1 = 6000,
+# Gamma = diag{1e3, 1e3, 1e5}; everything else as in the paper (Section 4).
 # controller_node and the offline tools read this file. ROS 2 params-file format.
 # control.controller is overridden by --controller on the command line.
 controller_node:
@@ -13,8 +13,8 @@ controller_node:
       ks2: 0.0  # N·m·s/rad, Extra linear robust gain ("k_s2", Section 4).
       robust_epsilon_w: 0.0  # N·m·rad/s, ε of the smooth robust term (29)-(30); 0 disables it.
       uncertainty_bound_nm: 2.0  # N·m, δ_d of (15), used by (29).
-      gamma_j: 100000.0  # Adaptation rate Γ_11 for the inertia.
-      gamma_b: 100000.0  # Adaptation rate Γ_22 for the damping.
+      gamma_j: 1000.0  # Adaptation rate Γ_11 for the inertia.
+      gamma_b: 1000.0  # Adaptation rate Γ_22 for the damping.
       gamma_t: 100000.0  # Adaptation rate Γ_33 for the disturbance.
       inertia_min_kgm2: 20.0  # kg·m², Lower bound of J in Ω_ψ (15).
       inertia_max_kgm2: 40.0  # kg·m², Upper bound of J in Ω_ψ (15).

@@ -20,7 +20,8 @@ from hydraulic_arc.params import ControllerParams, PlantParams, ScenarioParams, 
 from hydraulic_arc.plant import initial_state, rk4_hold
 from hydraulic_arc.trajectories import sample_times, scenario_trajectory
 
-#: RK4 substeps per 0.2 ms sample; the tests show 2 agree with solve_ivp to < 1e-9 rad.
+#: RK4 substeps per 0.2 ms sample: 2 agree with solve_ivp (DOP853, rtol 1e-13) to 6e-10 rad
+#: and 0.07 Pa over 0.1 s of a sign-changing command (test_plant.py).
 DEFAULT_SUBSTEPS = 2
 
 

@@ -1,0 +1,114 @@
+"""Short closed-loop runs that check the paper's Section 4 claims, with tolerances.
+
+The runs are shortened (3 s) to keep CI fast; the full-length figures are in the paper
+report. Tolerances are the issue's aims, not our measured values.
+"""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hydraulic_arc.controllers import Controller
+from hydraulic_arc.metrics import result_metrics
+from hydraulic_arc.setup_config import load_setup
+from hydraulic_arc.simulation import ActuatorSim, scenario_reference, simulate
+from hydraulic_arc.trajectories import sample_times
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SHORT_S = 3.0
+
+
+def run(scenario, controller, gains='tuned', duration=SHORT_S, **sensor):
+    s = load_setup(scenario, controller, gains)
+    result = simulate(s.scenario.replace(duration_s=duration), s.controller, s.plant,
+                      s.sensor.replace(**sensor) if sensor else s.sensor, scenario)
+    return result_metrics(result, s.controller.command_limit_v), result
+
+
+@pytest.fixture(scope='module')
+def metrics():
+    return {(sc, c): run(sc, c)[0] for sc in ('sine', 'sine_dist', 'fast_sine_dist', 'p2p_dist')
+            for c in ('arcv', 'dcarc', 'pid')}
+
+
+@pytest.mark.parametrize('scenario', ['sine', 'sine_dist', 'fast_sine_dist', 'p2p_dist'])
+def test_arc_rms_error_at_least_10x_smaller_than_pid(metrics, scenario):
+    for c in ('arcv', 'dcarc'):
+        assert metrics[scenario, 'pid']['rms_error_rad'] >= 10 * metrics[scenario, c][
+            'rms_error_rad']
+
+
+@pytest.mark.parametrize('scenario', ['sine_dist', 'fast_sine_dist', 'p2p_dist'])
+def test_arcv_beats_dcarc_under_disturbance(metrics, scenario):
+    assert (metrics[scenario, 'arcv']['max_abs_error_after_1s_rad']
+            < metrics[scenario, 'dcarc']['max_abs_error_after_1s_rad'])
+
+
+def test_error_targets_of_the_issue(metrics):
+    assert metrics['sine', 'arcv']['max_abs_error_after_1s_rad'] <= 1e-4
+    assert metrics['sine_dist', 'arcv']['max_abs_error_after_1s_rad'] <= 2e-3
+
+
+@pytest.mark.parametrize('scenario', ['sine', 'sine_dist', 'fast_sine_dist', 'p2p_dist'])
+def test_arcv_estimate_always_inside_varying_band(metrics, scenario):
+    assert metrics[scenario, 'arcv']['estimate_in_bounds_fraction'] == 1.0
+    assert metrics[scenario, 'pid']['estimate_in_bounds_fraction'] is None
+
+
+def test_dcarc_with_paper_gains_pins_t_hat_at_its_fixed_bound():
+    m, result = run('sine_dist', 'dcarc', gains='paper')
+    t_hat = result.signal('t_hat')
+    assert np.mean(np.abs(np.abs(t_hat) - 1000.0) < 1e-9) > 0.2  # a fifth of the time at ±1000
+    assert m['estimate_in_bounds_fraction'] < 0.2
+
+
+def test_command_always_within_limit(metrics):
+    for m in metrics.values():
+        assert m['max_abs_command_v'] <= 10.0
+
+
+def test_sample_by_sample_stepping_reproduces_simulate():
+    # What the ROS lock-step path does: the sim object and the controller object, stepped
+    # one sample at a time, with sensor noise on: bit-identical to the compiled loop.
+    s = load_setup('sine_dist', 'arcv')
+    sensor = s.sensor.replace(velocity_noise_std_rad_s=1e-3, pressure_noise_std_pa=2e3,
+                              encoder_resolution_rad=1e-5, noise_seed=7)
+    scenario = s.scenario.replace(duration_s=0.3)
+    result = simulate(scenario, s.controller, s.plant, sensor)
+    sim, ctrl = ActuatorSim(s.plant, scenario, sensor), Controller(s.controller)
+    t = sample_times(0.3, s.controller.sample_period_s)
+    ref = scenario_reference(scenario, t, 0.0, 0.0)
+    commands = []
+    for k in range(t.size):
+        u = ctrl.step(*sim.measure(), *ref[:, k])
+        commands.append(u)
+        sim.advance(u)
+    np.testing.assert_array_equal(np.array(commands), result.command)
+    np.testing.assert_array_equal(sim.x, result.final_state)
+
+
+def test_noise_is_seeded_and_changes_the_run():
+    a = run('sine', 'arcv', duration=0.5, velocity_noise_std_rad_s=1e-3, noise_seed=1)[0]
+    b = run('sine', 'arcv', duration=0.5, velocity_noise_std_rad_s=1e-3, noise_seed=1)[0]
+    c = run('sine', 'arcv', duration=0.5, velocity_noise_std_rad_s=1e-3, noise_seed=2)[0]
+    assert a == b and a != c
+
+
+def test_pure_python_fallback_computes_the_same_run():
+    # NUMBA_DISABLE_JIT=1 runs the very same kernels as Python: same result to rounding.
+    code = ('import json, sys; from hydraulic_arc.cli import main; '
+            "sys.exit(main(['simulate', '--scenario', 'sine_dist', '--duration', '0.02', "
+            "'--json']))")
+    outs = []
+    for jit in ('0', '1'):
+        env = dict(os.environ, NUMBA_DISABLE_JIT=jit)
+        proc = subprocess.run([sys.executable, '-c', code], cwd=ROOT, env=env,
+                              capture_output=True, text=True, timeout=300, check=True)
+        outs.append(json.loads(proc.stdout))
+    for key in ('max_abs_error_rad', 'rms_error_rad', 'max_abs_command_v'):
+        assert outs[0][key] == pytest.approx(outs[1][key], rel=1e-12)

@@ -1,0 +1,60 @@
+"""Projection (16)-(19) and the varying boundary (39)."""
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from hydraulic_arc.params import ControllerParams
+from hydraulic_arc.projection import adapt, projected_rate, varying_disturbance_bounds
+
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+
+
+@given(estimate=st.floats(-10, 10), rate=finite, low=st.floats(-5, 0), width=st.floats(0, 5))
+def test_p1_p2_estimate_stays_in_bounds(estimate, rate, low, width):
+    high = low + width
+    assert low <= adapt(estimate, rate, low, high, 2e-4) <= high
+
+
+@given(estimate=st.floats(-1, 1), true=st.floats(-1, 1), tau=finite,
+       gamma=st.floats(1e-3, 1e6))
+def test_p3_projection_never_adds_energy(estimate, true, tau, gamma):
+    # (P3): ψ̃ᵀ(Γ⁻¹·Proj(Γτ) − τ) ≤ 0 for a true ψ inside the bounds [-1, 1].
+    proj = projected_rate(estimate, gamma * tau, -1.0, 1.0)
+    assert (estimate - true) * (proj / gamma - tau) <= 1e-12 * abs(tau)
+
+
+def test_projection_cases_of_16():
+    assert projected_rate(1.0, 5.0, -1.0, 1.0) == 0.0
+    assert projected_rate(-1.0, -5.0, -1.0, 1.0) == 0.0
+    assert projected_rate(1.0, -5.0, -1.0, 1.0) == -5.0
+    assert projected_rate(0.0, 5.0, -1.0, 1.0) == 5.0
+
+
+@pytest.mark.parametrize('t_meas', [500.0, -500.0])
+def test_varying_band_orders_and_scales(t_meas):
+    ctrl = ControllerParams().kernel()
+    # Choose P_L so that J·a + B·ω − P_L·D_m = t_meas with a = ω = 0.
+    p_l = -t_meas / ctrl.displacement_m3_per_rad
+    measured, low, high = varying_disturbance_bounds(ctrl, 30.0, 45.0, 0.0, 0.0, p_l)
+    assert measured == pytest.approx(t_meas, rel=1e-12)
+    assert low == pytest.approx(min(0.9 * t_meas, 1.1 * t_meas), rel=1e-12)
+    assert high == pytest.approx(max(0.9 * t_meas, 1.1 * t_meas), rel=1e-12)
+
+
+def test_varying_band_is_intersected_with_fixed_bounds():
+    ctrl = ControllerParams().kernel()
+    p_l = -1500.0 / ctrl.displacement_m3_per_rad  # T_meas = 1500 N·m > T_max
+    _, low, high = varying_disturbance_bounds(ctrl, 30.0, 45.0, 0.0, 0.0, p_l)
+    assert low == high == 1000.0
+    p_l = -950.0 / ctrl.displacement_m3_per_rad   # band [855, 1045] → [855, 1000]
+    _, low, high = varying_disturbance_bounds(ctrl, 30.0, 45.0, 0.0, 0.0, p_l)
+    assert (low, high) == (pytest.approx(855.0), 1000.0)
+
+
+def test_varying_band_uses_acceleration_and_velocity():
+    ctrl = ControllerParams().kernel()
+    measured, _, _ = varying_disturbance_bounds(ctrl, 30.0, 45.0, 2.0, 1.0, 1e6)
+    expected = 30.0 * 2.0 + 45.0 * 1.0 - 1e6 * ctrl.displacement_m3_per_rad
+    assert measured == pytest.approx(expected, rel=1e-12)
+    assert np.isfinite(measured)
