@@ -27,7 +27,7 @@ controller_node:
       disturbance_init_nm: 0.0  # N·m, Initial estimate of T_ed.
       alpha_up: 1.1  # α_up of the varying boundary (39), > 1.
       alpha_down: 0.9  # α_down of the varying boundary (39), in (0, 1).
-      accel_filter_hz: 1000.0  # Hz, Cut-off of the acceleration estimator used by (39).
+      accel_filter_hz: 300.0  # Hz, Cut-off of the acceleration estimator used by (39).
       kp: 100.0  # V/rad, PID proportional gain.
       ki: 10.0  # V/(rad·s), PID integral gain.
       kd: 1.0  # V·s/rad, PID derivative gain (on the measured velocity).
@@ -36,3 +36,20 @@ controller_node:
       valve_flow_gain: 3.765e-08  # m⁴/(s·V·√N), Design-model k_to of (11).
       supply_pressure_pa: 21000000.0  # Pa, Design-model supply pressure P_s.
       min_pressure_margin: 0.02  # Guard of (11): g(P_L, u) ≥ margin·P_s before the square root.
+    # Node options (docs/ros_nodes.md): the reference and how samples are assembled.
+    scenario: sine  # Scenario of scenarios.yaml whose reference is tracked.
+    scenarios_file: ''  # The scenarios.yaml to read; empty: the package one.
+    duration_s: 0.0  # s, Length of the reference table, 0: the scenario duration.
+    max_stamp_skew_s: 0.0  # s, 0: the three sensor messages share one stamp; > 0: newest within this skew.
+    autostart: false  # Configure and activate at start-up (no lifecycle manager needed).
+    diagnostics_period_s: 0.25  # s, Period of the /diagnostics status.
+    safety:
+      sensor_timeout_s: 0.1  # s, No complete sensor sample for this long latches a fault.
+      angle_min_rad: -6.5  # rad, Lowest plausible measured angle.
+      angle_max_rad: 6.5  # rad, Highest plausible measured angle.
+      velocity_limit_rad_s: 20.0  # rad/s, Largest plausible |velocity|.
+      following_error_limit_rad: 0.1  # rad, Largest tolerated tracking error |e|.
+      following_error_delay_s: 0.05  # s, |e| may exceed its limit this long before the fault.
+      soft_angle_min_rad: -3.0  # rad, Below it, no command that drives further down.
+      soft_angle_max_rad: 3.0  # rad, Above it, no command that drives further up.
+      reset_estimates_on_fault_reset: false  # A fault reset also returns the estimates to their initial values.

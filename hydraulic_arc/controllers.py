@@ -65,7 +65,7 @@ def _acceleration(ctrl, state: np.ndarray, omega: float) -> float:
 
     â_k = â_{k−1} + β·((θ̇_k − θ̇_{k−1})/T_s − â_{k−1}), β = 1 − exp(−2π·f_c·T_s): a
     first-order low-pass at f_c on the difference quotient. Its lag is T_s/2 + 1/(2π·f_c)
-    (0.26 ms at the defaults); the README quantifies what the lag costs ARC(v).
+    (0.63 ms at the default 300 Hz); the README quantifies what the lag costs ARC(v).
     """
     ts = ctrl.sample_period_s
     if state[S_STARTED] == 0.0:

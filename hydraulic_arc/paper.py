@@ -12,8 +12,6 @@ import pathlib
 import time
 from typing import Any
 
-import numpy as np
-
 from hydraulic_arc import plotting
 from hydraulic_arc.metrics import result_metrics
 from hydraulic_arc.params import CONFIG_DIR
@@ -142,6 +140,37 @@ def evaluate_claims(metrics: list[dict]) -> list[dict[str, Any]]:
     return rows
 
 
+def ablations(config_dir: pathlib.Path = CONFIG_DIR) -> list[dict[str, Any]]:
+    """Measure what the design choices cost or buy ARC(v) in ``sine_dist`` (tuned gains).
+
+    Rows: the acceleration estimator's cut-off with ideal and with noisy velocity (the lag
+    of the varying boundary (39)), and the full-order plant against the ideal valve that
+    the design model (7) assumes.
+    """
+    rows = []
+    base = load_setup('sine_dist', 'arcv', 'tuned', config_dir)
+
+    def one(label: str, controller=None, plant=None, sensor=None) -> None:
+        result = simulate(base.scenario, controller or base.controller, plant or base.plant,
+                          sensor or base.sensor, 'sine_dist')
+        m = result_metrics(result, base.controller.command_limit_v)
+        rows.append({'variant': label,
+                     'max_abs_error_after_1s_rad': m['max_abs_error_after_1s_rad'],
+                     'T_estimate_rms_error_nm': m['T_estimate_rms_error_nm']})
+
+    noisy = base.sensor.replace(velocity_noise_std_rad_s=1e-3, noise_seed=1)
+    for hz in (10.0, 30.0, 100.0, 300.0, 1000.0, 2000.0):
+        one(f'acceleration filter {hz:g} Hz, ideal sensors',
+            base.controller.replace(accel_filter_hz=hz))
+    for hz in (30.0, 100.0, 300.0, 1000.0, 2000.0):
+        one(f'acceleration filter {hz:g} Hz, velocity noise 1e-3 rad/s',
+            base.controller.replace(accel_filter_hz=hz), sensor=noisy)
+    one('ideal valve (τ_v = 0, as (7) assumes)', plant=base.plant.replace(
+        valve_time_constant_s=0.0))
+    one('full-order plant (τ_v = 5 ms), the default')
+    return rows
+
+
 def _fmt(v: Any) -> str:
     if v is None:
         return '–'
@@ -167,7 +196,8 @@ def metrics_table(metrics: list[dict]) -> str:
 
 
 def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
-                 wall_s: float, figures: list[str]) -> str:
+                 wall_s: float, figures: list[str],
+                 ablation_rows: list[dict] | None = None) -> str:
     """Write ``report.md``: the claims for both gain sets side by side, then the tables."""
     claims_t, claims_p = evaluate_claims(tuned), evaluate_claims(paper)
     lines = ['# Section 4 of Yu & Qi (2014), reproduced', '',
@@ -188,7 +218,15 @@ def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
               f"{m['sine_dist', 'arcv']['max_abs_error_after_1s_rad']:.2e} rad (target ≤ 2e-3)",
               '', '## Tuned gains', '', metrics_table(tuned), '',
               '## Paper gains (k1 = 30, ks1 = 400, Γ = diag{1e5, 1e5, 1e8})', '',
-              metrics_table(paper), '', '## Figures', '']
+              metrics_table(paper), '']
+    if ablation_rows:
+        lines += ['## Design choices, measured (ARC(v), sine_dist, tuned gains)', '',
+                  '| variant | max \\|e\\| after 1 s (rad) | rms T̂ − T_ed (N·m) |',
+                  '|---|---|---|']
+        lines += [f"| {r['variant']} | {r['max_abs_error_after_1s_rad']:.3g} | "
+                  f"{r['T_estimate_rms_error_nm']:.3g} |" for r in ablation_rows]
+        lines.append('')
+    lines += ['## Figures', '']
     for name in figures:
         lines.append(f'![{name}]({name})')
     lines += ['', 'Paper-gain figures: `paper_gains/`.', '']
@@ -213,8 +251,9 @@ def run_paper(out_dir: pathlib.Path, config_dir: pathlib.Path = CONFIG_DIR,
         write_figures(paper_results, paper_dir, 'paper', config_dir)
     (out_dir / 'metrics.json').write_text(json.dumps(tuned, indent=1))
     (paper_dir / 'metrics.json').write_text(json.dumps(paper, indent=1))
+    ablation_rows = ablations(config_dir)
     wall_s = time.perf_counter() - start
-    write_report(out_dir, tuned, paper, wall_s, names)
+    write_report(out_dir, tuned, paper, wall_s, names, ablation_rows)
     return {'wall_s': wall_s, 'simulation_s': sim_s, 'runs': len(tuned) + len(paper),
             'claims_tuned': evaluate_claims(tuned), 'claims_paper': evaluate_claims(paper),
-            'np': np.__version__}
+            'ablations': ablation_rows}

@@ -11,12 +11,36 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import os
 import pathlib
 from typing import Any, Mapping
 
 import yaml
 
-CONFIG_DIR = pathlib.Path(__file__).resolve().parent.parent / 'config'
+
+
+def find_config_dir() -> pathlib.Path:
+    """Return the shipped ``config/`` folder: source tree, colcon or pip install.
+
+    ``HYDRAULIC_ARC_CONFIG_DIR`` overrides; then the source checkout's ``config/``; then
+    ``<prefix>/share/hydraulic_arc/config`` above the installed package (colcon's and pip's
+    data_files layout).
+    """
+    override = os.environ.get('HYDRAULIC_ARC_CONFIG_DIR')
+    if override:
+        return pathlib.Path(override)
+    here = pathlib.Path(__file__).resolve()
+    source = here.parent.parent / 'config'
+    if (source / 'scenarios.yaml').is_file():
+        return source
+    for parent in here.parents:
+        installed = parent / 'share' / 'hydraulic_arc' / 'config'
+        if (installed / 'scenarios.yaml').is_file():
+            return installed
+    return source
+
+
+CONFIG_DIR = find_config_dir()
 
 
 class ConfigError(ValueError):
@@ -244,7 +268,7 @@ class ControllerParams(Params):
     alpha_down: float = spec(0.9, '', 'α_down of the varying boundary (39), in (0, 1).',
                              0.0, 1.0)
     accel_filter_hz: float = spec(
-        1000.0, 'Hz', 'Cut-off of the acceleration estimator used by (39).', 0.1, 1e5)
+        300.0, 'Hz', 'Cut-off of the acceleration estimator used by (39).', 0.1, 1e5)
     kp: float = spec(100.0, 'V/rad', 'PID proportional gain.', 0.0, 1e9)
     ki: float = spec(10.0, 'V/(rad·s)', 'PID integral gain.', 0.0, 1e9)
     kd: float = spec(1.0, 'V·s/rad', 'PID derivative gain (on the measured velocity).',
