@@ -104,32 +104,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--no-figures', action='store_true', help='metrics and report only')
     p.set_defaults(func=cmd_paper)
 
-    for name, module, help_text in EXTRA_VERBS:
-        _add_optional_verb(verbs, name, module, help_text)
+    for name, module, add, run, help_text in EXTRA_VERBS:
+        _add_optional_verb(verbs, name, module, add, run, help_text)
     return parser
 
 
-#: Verbs implemented in their own modules: (verb, module, help). Each module provides
-#: ``add_arguments(parser)`` and ``run(args) -> int``.
+#: Verbs implemented in their own modules: (verb, module, add-arguments function, run
+#: function, help). The module is imported only to build the parser; rclpy is imported
+#: by the run function, never at import time.
 EXTRA_VERBS = (
-    ('demo', 'hydraulic_arc.demo', 'run the ROS nodes in closed loop on localhost DDS'),
-    ('analyze', 'hydraulic_arc.analysis', 'metrics and plots from recorded bags'),
-    ('replay', 'hydraulic_arc.replay', 'run a controller over the sensor streams of a bag'),
-    ('bench', 'hydraulic_arc.bench', 'measure speed against the targets'),
-    ('montecarlo', 'hydraulic_arc.montecarlo', 'robustness over the uncertainty set'),
+    ('demo', 'hydraulic_arc.demo', 'add_demo_arguments', 'run_demo',
+     'run the ROS nodes in closed loop on localhost DDS'),
+    ('analyze', 'hydraulic_arc.analysis', 'add_arguments', 'run',
+     'metrics and plots from recorded bags'),
+    ('replay', 'hydraulic_arc.replay', 'add_arguments', 'run',
+     'run a controller over the sensor streams of a bag'),
+    ('bench', 'hydraulic_arc.bench', 'add_arguments', 'run', 'measure speed against the targets'),
+    ('montecarlo', 'hydraulic_arc.montecarlo', 'add_arguments', 'run',
+     'robustness over the uncertainty set'),
 )
 
 
-def _add_optional_verb(verbs, name: str, module: str, help_text: str) -> None:
+def _add_optional_verb(verbs, name: str, module: str, add: str, run: str,
+                       help_text: str) -> None:
     import importlib
     import importlib.util
 
-    if importlib.util.find_spec(module) is None:
+    if importlib.util.find_spec(module) is None:  # TODO(lead): drop once all verbs landed
         return
     mod = importlib.import_module(module)
     p = verbs.add_parser(name, help=help_text, description=(mod.__doc__ or '').split('\n')[0])
-    mod.add_arguments(p)
-    p.set_defaults(func=mod.run)
+    getattr(mod, add)(p)
+    p.set_defaults(func=getattr(mod, run))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

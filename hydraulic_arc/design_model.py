@@ -66,3 +66,13 @@ def scaled_parameters(inertia_kgm2: float, damping_nms_per_rad: float,
     s_c = leakage_m5_per_ns / displacement_m3_per_rad
     return (s_c * inertia_kgm2, displacement_m3_per_rad + s_c * damping_nms_per_rad,
             s_c * disturbance_nm)
+
+
+def pressure_time_constant_s(plant) -> float:
+    """Return V_m/(4·β_e·C_sl) of (9), the lag the simplification (10) neglects (s).
+
+    (9) asks for it to be below a small σ such as 0.01 s; Section 4's values give 2.6 ms.
+
+    :param plant: a :class:`hydraulic_arc.params.PlantParams`.
+    """
+    return 1.0 / (plant.hydraulic_stiffness_n_per_m5 * plant.leakage_m5_per_ns)

@@ -207,9 +207,9 @@ def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
              '| claim | aim | tuned gains | holds | paper gains | holds |',
              '|---|---|---|---|---|---|']
     for ct, cp in zip(claims_t, claims_p):
-        lines.append(f"| {ct['claim']} | {ct['aim']} | {ct['measured']} | "
-                     f"{'yes' if ct['holds'] else '**no**'} | {cp['measured']} | "
-                     f"{'yes' if cp['holds'] else '**no**'} |")
+        cells = [ct['claim'], ct['aim'], ct['measured'], 'yes' if ct['holds'] else '**no**',
+                 cp['measured'], 'yes' if cp['holds'] else '**no**']
+        lines.append('| ' + ' | '.join(c.replace('|', '\\|') for c in cells) + ' |')
     m = _by_key(tuned)
     lines += ['', '## Targets (tuned gains)', '',
               f"- `sine`, ARC(v), max |e| after 1 s: "

@@ -114,18 +114,25 @@ class Params:
         return dataclasses.replace(self, **changes)
 
     def kernel(self) -> tuple:
-        """Return the numeric fields as a named tuple the compiled kernels can read."""
-        cls = type(self)
-        nt = _KERNEL_TYPES.get(cls)
-        if nt is None:
-            numeric = [f.name for f in dataclasses.fields(cls)
-                       if f.type in ('float', 'int', 'bool')]
-            nt = collections.namedtuple(cls.__name__ + 'Kernel', numeric)
-            _KERNEL_TYPES[cls] = nt
+        """Return the numeric fields as floats in a named tuple the compiled kernels read."""
+        nt = _KERNEL_TYPES[type(self)]
         return nt(*(float(getattr(self, name)) for name in nt._fields))
 
 
 _KERNEL_TYPES: dict[type, type] = {}
+
+
+def _register_kernel_type(cls: type) -> type:
+    """Create ``<Class>Kernel``, the named tuple of a Params class's numeric fields.
+
+    It is a module-level class (importable by name) so that numba's on-disk cache, which
+    keys compiled kernels on their argument types, finds it again in the next process.
+    """
+    numeric = [f.name for f in dataclasses.fields(cls) if f.type in ('float', 'int', 'bool')]
+    nt = collections.namedtuple(cls.__name__ + 'Kernel', numeric, module=__name__)
+    _KERNEL_TYPES[cls] = nt
+    globals()[nt.__name__] = nt
+    return nt
 
 
 def _coerce(owner: str, f: dataclasses.Field, value: Any, where: str) -> Any:
@@ -341,6 +348,10 @@ class ScenarioParams(Params):
                                               0.0, 1e5)
     disturbance_phase_rad: float = spec(0.0, 'rad', 'Phase of T_ed(t).', -10.0, 10.0)
     disturbance_bias_nm: float = spec(0.0, 'N·m', 'Constant part of T_ed(t).', -1e7, 1e7)
+
+
+for _cls in (PlantParams, SensorParams, ControllerParams, ScenarioParams):
+    _register_kernel_type(_cls)
 
 
 def read_params_file(path: str | pathlib.Path) -> dict[str, dict[str, Any]]:

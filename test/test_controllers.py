@@ -129,3 +129,11 @@ def test_set_params_keeps_estimates_and_refuses_law_change():
         ctrl.set_params(ControllerParams(controller='pid'))
     ctrl.reset()
     assert ctrl.state[0] == 20.0
+
+
+def test_section_4_plant_satisfies_condition_9(plant_params):
+    from hydraulic_arc.design_model import pressure_time_constant_s
+
+    # (9): V_m/(4·β_e·C_sl) < σ = 0.01 s, which licenses the reduced model (10).
+    assert pressure_time_constant_s(plant_params) == pytest.approx(1 / 384.75, rel=1e-9)
+    assert pressure_time_constant_s(plant_params) < 0.01
