@@ -41,15 +41,25 @@ class Trace:
 
 
 def tracking_errors(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
-    """Plot tracking error against time for several runs on one axis, like Figures 2-12."""
-    fig, ax = plt.subplots(figsize=(8, 3.6), constrained_layout=True)
-    for i, tr in enumerate(traces):
-        ax.plot(tr.t, tr.error * 1e3, lw=0.8, **tr.style(i))
-    ax.set_xlabel('time (s)')
-    ax.set_ylabel('tracking error e (mrad)')
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc='upper right')
+    """Plot tracking error against time for several runs, like Figures 2-12.
+
+    When PID is among the runs, a second panel shows the ARC controllers alone, whose
+    errors are invisible on PID's scale (the paper's "scaled ARCs" figures).
+    """
+    zoom = [tr for tr in traces if tr.controller != 'pid']
+    panels = [list(traces)] + ([zoom] if zoom and len(zoom) < len(traces) else [])
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 3.4 * len(panels)), sharex=True,
+                             constrained_layout=True, squeeze=False)
+    for ax, group in zip(axes[:, 0], panels):
+        for i, tr in enumerate(group):
+            ax.plot(tr.t, tr.error * 1e3, lw=0.8, **tr.style(i))
+        ax.set_ylabel('tracking error e (mrad)')
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc='upper right')
+    if len(panels) > 1:
+        axes[1, 0].set_title('ARC controllers only', fontsize=9)
+    axes[-1, 0].set_xlabel('time (s)')
+    axes[0, 0].set_title(title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
