@@ -22,3 +22,17 @@ actuator_sim_node:
       velocity_noise_std_rad_s: 0.0  # rad/s, Velocity noise standard deviation.
       pressure_noise_std_pa: 0.0  # Pa, Load-pressure transducer noise standard deviation.
       noise_seed: 0  # Seed of the sensor noise generator.
+    # Node options (docs/ros_nodes.md).
+    mode: lockstep  # lockstep: owns /clock, one sample per command; realtime: wall-clock timer.
+    scenario: sine  # Scenario of scenarios.yaml: its disturbance T_ed(t) acts on the plant.
+    scenarios_file: ''  # The scenarios.yaml to read; empty: the package one.
+    duration_s: 0.0  # s, Run length, 0: the scenario duration.
+    stop_at_end: true  # Stop stepping after duration_s (else run on).
+    sample_period_s: 0.0002  # s, Sample period T_s (the controller's).
+    substeps: 2  # RK4 substeps per sample.
+    autostart: true  # Start once a valve_command publisher is matched; false: wait for ~/start.
+    command_limit_v: 10.0  # V, The valve input saturates at +/- this.
+    command_timeout_s: 0.05  # s, realtime: a command older than this is replaced by 0 V.
+    resend_period_s: 0.5  # s, lockstep: re-send an unanswered sample after this long.
+    max_catch_up_steps: 250  # realtime: most samples integrated per timer tick.
+    diagnostics_period_s: 0.25  # s, Period of the /diagnostics status.

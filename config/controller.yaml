@@ -44,7 +44,7 @@ controller_node:
     autostart: false  # Configure and activate at start-up (no lifecycle manager needed).
     diagnostics_period_s: 0.25  # s, Period of the /diagnostics status.
     safety:
-      sensor_timeout_s: 0.1  # s, No complete sensor sample for this long latches a fault.
+      sensor_timeout_s: 0.25  # s, No complete sensor sample for this long latches a fault.
       angle_min_rad: -6.5  # rad, Lowest plausible measured angle.
       angle_max_rad: 6.5  # rad, Highest plausible measured angle.
       velocity_limit_rad_s: 20.0  # rad/s, Largest plausible |velocity|.

@@ -1,0 +1,386 @@
+"""The ``demo`` verb: the simulated axis and the controller as two ROS 2 processes.
+
+``python -m hydraulic_arc demo`` starts ``actuator_sim_node`` and ``controller_node`` (and
+any :data:`EXTRA_NODES`, e.g. the recorder) as separate processes on localhost DDS
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, its own ``ROS_DOMAIN_ID``), configures and
+activates the controller through its lifecycle services, starts the simulator, collects
+``controller_state`` and prints the metrics object of DESIGN.md with the loop speed.
+
+In lock-step mode the metrics equal ``python -m hydraulic_arc simulate`` for the same
+scenario and controller (``--compare`` checks it to 1e-9 relative). rclpy is imported only
+when the demo runs, so ``--help`` works without ROS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from hydraulic_arc.controllers import I_E, INTERNALS
+from hydraulic_arc.metrics import result_metrics, tracking_metrics
+from hydraulic_arc.params import CONFIG_DIR, ConfigError
+from hydraulic_arc.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, RunSetup,
+                                        load_setup)
+from hydraulic_arc.simulation import DEFAULT_SUBSTEPS, disturbance_series, simulate
+
+
+@dataclasses.dataclass
+class NodeCommand:
+    """One child process of the demo: a name (for messages) and its argv."""
+
+    name: str
+    argv: list[str]
+
+
+#: Hook for more processes (the recorder): functions (args, setup, config_dir) returning a
+#: NodeCommand, or None to start nothing. They start after the simulator and controller.
+EXTRA_NODES: list[Callable[[argparse.Namespace, RunSetup, pathlib.Path],
+                           NodeCommand | None]] = []
+
+#: Sensor timeout of the controller in lock-step runs (s of wall clock).
+LOCKSTEP_SENSOR_TIMEOUT_S = 5.0
+
+#: Default sample period of --mode realtime (s): a 0.2 ms loop of three sensor topics and a
+#: command is beyond what rclpy delivers on two cores (about 600 round trips/s measured).
+REALTIME_PERIOD_S = 0.002
+
+#: Relative tolerance of ``--compare`` (the core guarantees bit identity; 1e-9 is the spec).
+COMPARE_RTOL = 1e-9
+
+
+def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the demo verb's options to ``parser``."""
+    parser.add_argument('--scenario', default='sine_dist', choices=SCENARIOS,
+                        help='scenario of config/scenarios.yaml (default: %(default)s)')
+    parser.add_argument('--controller', default='arcv', choices=CONTROLLERS,
+                        help='control law (default: %(default)s)')
+    parser.add_argument('--mode', default='lockstep', choices=('lockstep', 'realtime'),
+                        help='lockstep: the simulator owns /clock and waits for each '
+                        'command; realtime: wall-clock sampling (default: %(default)s)')
+    parser.add_argument('--gains', default='tuned', choices=tuple(GAIN_SETS),
+                        help='gain set (default: %(default)s)')
+    parser.add_argument('--duration', type=float, default=1.0, metavar='S',
+                        help='simulated seconds; 0 runs the full scenario '
+                        '(default: %(default)s)')
+    parser.add_argument('--period', type=float, default=None, metavar='S',
+                        help='sample period of both nodes (default: the config\'s 0.2 ms in '
+                        f'lockstep, {REALTIME_PERIOD_S * 1e3:g} ms in realtime, which is what '
+                        'rclpy keeps up with on a small machine)')
+    parser.add_argument('--domain-id', type=int, default=None, metavar='N',
+                        help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived '
+                        'from the process id)')
+    parser.add_argument('--compare', action='store_true',
+                        help='also run simulate and report whether the metrics agree')
+    parser.add_argument('--timeout', type=float, default=300.0, metavar='S',
+                        help='give up after this many wall seconds (default: %(default)s)')
+    parser.add_argument('--json', action='store_true', help='print only the metrics JSON')
+    parser.add_argument('--save', metavar='NPZ', default=None,
+                        help='also write the collected controller_state (t, k, internals, '
+                        'fault) to this .npz file')
+
+
+def _domain_id(requested: int | None) -> int:
+    if requested is not None:
+        if not 0 <= requested <= 232:
+            raise ConfigError(f'--domain-id must lie in 0..232, got {requested}')
+        return requested
+    env = os.environ.get('ROS_DOMAIN_ID', '')
+    if env.isdigit():
+        return int(env)
+    return 1 + os.getpid() % 100
+
+
+def node_commands(args: argparse.Namespace, setup: RunSetup,
+                  config: pathlib.Path) -> list[NodeCommand]:
+    """Return the simulator and controller processes (then :data:`EXTRA_NODES`)."""
+    py = [sys.executable, '-m']
+    duration = repr(float(setup.scenario.duration_s))
+    period = repr(float(setup.controller.sample_period_s))
+    gains = config / GAIN_SETS[args.gains]
+    sim = py + ['hydraulic_arc.nodes.actuator_sim_node', '--ros-args',
+                '--params-file', str(config / 'actuator_sim.yaml'),
+                '-p', f'mode:={args.mode}', '-p', f'scenario:={args.scenario}',
+                '-p', f'duration_s:={duration}', '-p', f'sample_period_s:={period}',
+                '-p', f'substeps:={DEFAULT_SUBSTEPS}', '-p', 'autostart:=false']
+    ctrl = py + ['hydraulic_arc.nodes.controller_node', '--ros-args',
+                 '--params-file', str(gains),
+                 '-p', f'control.controller:={args.controller}',
+                 '-p', f'scenario:={args.scenario}', '-p', f'duration_s:={duration}',
+                 '-p', f"use_sim_time:={'true' if args.mode == 'lockstep' else 'false'}"]
+    ctrl += ['-p', f'control.sample_period_s:={period}',
+             '-p', f'control.accel_filter_hz:={float(setup.controller.accel_filter_hz)!r}']
+    if args.mode == 'lockstep':
+        # The loop runs at whatever pace the CPUs allow: a stall of a shared machine is no
+        # sensor failure, so the wall-clock sensor timeout is relaxed.
+        ctrl += ['-p', f'safety.sensor_timeout_s:={LOCKSTEP_SENSOR_TIMEOUT_S!r}']
+    commands = [NodeCommand('actuator_sim_node', sim), NodeCommand('controller_node', ctrl)]
+    for extra in EXTRA_NODES:
+        command = extra(args, setup, config)
+        if command is not None:
+            commands.append(command)
+    return commands
+
+
+class _Children:
+    """The demo's child processes; stops every one of them, whatever happens."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        self.env = env
+        self.logdir = pathlib.Path(tempfile.mkdtemp(prefix='hydraulic_arc_demo_'))
+        self.procs: list[tuple[str, subprocess.Popen, pathlib.Path]] = []
+
+    def start(self, command: NodeCommand) -> None:
+        log = self.logdir / f'{command.name}.log'
+        with open(log, 'wb') as out:
+            proc = subprocess.Popen(command.argv, stdout=out, stderr=subprocess.STDOUT,
+                                    env=self.env, stdin=subprocess.DEVNULL)
+        self.procs.append((command.name, proc, log))
+
+    def check_alive(self) -> None:
+        for name, proc, log in self.procs:
+            if proc.poll() is not None:
+                raise RuntimeError(f'{name} exited with status {proc.returncode}: '
+                                   f'{self.tail(log)}')
+
+    @staticmethod
+    def tail(log: pathlib.Path) -> str:
+        try:
+            lines = log.read_text(errors='replace').strip().splitlines()
+        except OSError:
+            return ''
+        return lines[-1] if lines else '(no output)'
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
+        """Send SIGINT to every child, then SIGKILL what is left; return exit statuses."""
+        for _, proc, _ in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        codes = {}
+        for name, proc, _ in self.procs:
+            try:
+                codes[name] = proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                codes[name] = proc.wait()
+        return codes
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """Run the demo verb; return the exit status (0 on success)."""
+    try:
+        setup = load_setup(args.scenario, args.controller, args.gains)
+        if args.duration is not None and args.duration < 0:
+            raise ConfigError(f'--duration must be >= 0, got {args.duration:g}')
+        if args.duration:
+            setup = dataclasses.replace(
+                setup, scenario=setup.scenario.replace(duration_s=float(args.duration)))
+        period = args.period or (REALTIME_PERIOD_S if args.mode == 'realtime' else None)
+        if period is not None:
+            ctrl = setup.controller
+            # Keep the acceleration estimator below Nyquist at a slower sampling.
+            setup = dataclasses.replace(setup, controller=ctrl.replace(
+                sample_period_s=float(period),
+                accel_filter_hz=min(ctrl.accel_filter_hz, 0.2 / period)))
+        domain = _domain_id(args.domain_id)
+    except ConfigError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    try:
+        import rclpy  # noqa: F401 - only to fail early with a clear message
+    except ImportError:
+        print('error: rclpy is not importable: pip install -r requirements-ros.txt, or '
+              'source a ROS 2 Jazzy install', file=sys.stderr)
+        return 2
+    children = _Children(dict(os.environ))
+    try:
+        metrics = _run(args, setup, children)
+    except (RuntimeError, TimeoutError) as exc:
+        codes = children.stop()
+        print(f'error: {exc} (logs in {children.logdir}; exit statuses {codes})',
+              file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        children.stop()
+        print('error: interrupted', file=sys.stderr)
+        return 130
+    codes = children.stop()
+    metrics['loop']['child_exit_status'] = codes
+    if args.compare:
+        reference = result_metrics(simulate(setup.scenario, setup.controller, setup.plant,
+                                            setup.sensor, args.scenario),
+                                   setup.controller.command_limit_v)
+        metrics['equals_simulate'] = metrics_agree(metrics, reference, COMPARE_RTOL)
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        print(json.dumps(metrics, indent=2))
+        loop = metrics['loop']
+        print(f"{loop['mode']}: {loop['steps']} steps in {loop['wall_s']:.2f} s wall, "
+              f"{loop['steps_per_s']:.0f} steps/s, real-time factor "
+              f"{loop['real_time_factor']:.3g}", file=sys.stderr)
+    failed = {name: code for name, code in codes.items() if code != 0}
+    if failed:
+        print(f'error: children exited with {failed} (logs in {children.logdir})',
+              file=sys.stderr)
+        return 1
+    if args.compare and not metrics['equals_simulate']:
+        print('error: lock-step metrics differ from simulate', file=sys.stderr)
+        return 1
+    return 0
+
+
+def metrics_agree(a: dict[str, Any], b: dict[str, Any], rtol: float) -> bool:
+    """Return True when the DESIGN.md metrics keys of two objects agree to ``rtol``."""
+    def close(x: Any, y: Any) -> bool:
+        if isinstance(x, dict) and isinstance(y, dict):
+            return x.keys() == y.keys() and all(close(x[k], y[k]) for k in x)
+        if isinstance(x, (int, float)) and isinstance(y, (int, float)):
+            if math.isnan(x) or math.isnan(y):
+                return math.isnan(x) and math.isnan(y)
+            return abs(x - y) <= rtol * max(abs(x), abs(y)) or x == y
+        return x == y
+    keys = [k for k in b if k in ('scenario', 'controller', 'duration_s', 'steps',
+                                  'max_abs_error_rad', 'rms_error_rad',
+                                  'max_abs_error_after_1s_rad', 'max_abs_command_v',
+                                  'command_saturated_fraction', 'estimates_final',
+                                  'estimate_in_bounds_fraction', 'T_estimate_rms_error_nm')]
+    return all(close(a.get(k), b[k]) for k in keys)
+
+
+def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict[str, Any]:
+    """Start the processes, drive the lifecycle, collect controller_state, return metrics."""
+    import rclpy
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.serialization import deserialize_message
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from hydraulic_arc.nodes.common import STATE_QOS, period_ns, stamp_to_ns
+
+    config = CONFIG_DIR
+    deadline = time.monotonic() + args.timeout
+    steps_total = int(round(setup.scenario.duration_s / setup.controller.sample_period_s))
+    received: list[bytes] = []
+    first_last = [0.0, 0.0]
+
+    def on_state(data: bytes) -> None:
+        now = time.monotonic()
+        if not received:
+            first_last[0] = now
+        first_last[1] = now
+        received.append(data)
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node('hydraulic_arc_demo')
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        sub = node.create_subscription(JointState, 'controller_state', on_state, STATE_QOS,
+                                       raw=True)
+        change = node.create_client(ChangeState, '/controller_node/change_state')
+        start = node.create_client(Trigger, '/actuator_sim_node/start')
+        for command in node_commands(args, setup, config):
+            children.start(command)
+
+        def wait(predicate: Callable[[], bool], what: str, limit_s: float) -> None:
+            until = min(deadline, time.monotonic() + limit_s)
+            while not predicate():
+                children.check_alive()
+                if time.monotonic() > until:
+                    raise TimeoutError(f'timed out waiting for {what}')
+                executor.spin_once(timeout_sec=0.05)
+
+        def call(client, request, what: str):
+            wait(client.service_is_ready, f'the {what} service', 60.0)
+            future = client.call_async(request)
+            wait(future.done, f'the {what} response', 30.0)
+            return future.result()
+
+        for transition, label in ((Transition.TRANSITION_CONFIGURE, 'configure'),
+                                  (Transition.TRANSITION_ACTIVATE, 'activate')):
+            result = call(change, ChangeState.Request(transition=Transition(id=transition)),
+                          f'controller {label}')
+            if not result.success:
+                raise RuntimeError(f'controller_node refused to {label}')
+        wait(lambda: sub.get_publisher_count() > 0, 'controller_state', 30.0)
+        started = call(start, Trigger.Request(), 'simulator start')
+        until = time.monotonic() + 30.0
+        while not started.success:     # endpoints not matched yet: ask again
+            if time.monotonic() > until:
+                raise RuntimeError(f'actuator_sim_node did not start: {started.message}')
+            executor.spin_once(timeout_sec=0.05)
+            started = call(start, Trigger.Request(), 'simulator start')
+        wall_start = time.monotonic()
+        if args.mode == 'lockstep':
+            wait(lambda: len(received) >= steps_total, f'{steps_total} controller states',
+                 args.timeout)
+        else:
+            run_s = setup.scenario.duration_s
+            wait(lambda: time.monotonic() - wall_start > run_s + 0.2, 'the real-time run',
+                 run_s + 30.0)
+        call(change, ChangeState.Request(transition=Transition(
+            id=Transition.TRANSITION_DEACTIVATE)), 'controller deactivate')
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    if not received:
+        raise RuntimeError('no controller_state received')
+
+    msgs = [deserialize_message(data, JointState) for data in received]
+    pns = period_ns(setup.controller.sample_period_s)
+    stamps = np.array([stamp_to_ns(m.header.stamp) for m in msgs], dtype=np.int64)
+    k = np.rint((stamps - stamps[0]) / pns).astype(np.int64)
+    values = np.array([np.asarray(m.position) for m in msgs])
+    internals = values[:, :len(INTERNALS)]
+    ts = setup.controller.sample_period_s
+    if args.mode == 'lockstep':
+        if not np.array_equal(k, np.arange(k.size)):
+            raise RuntimeError('lock-step controller states are not one per sample')
+        t = np.arange(k.size) * ts
+    else:
+        t = k * ts
+    if getattr(args, 'save', None):
+        np.savez(args.save, t=t, k=k, internals=internals, fault=values[:, len(INTERNALS)],
+                 names=np.array(INTERNALS))
+    metrics = tracking_metrics(args.scenario, args.controller, t, internals[:, I_E],
+                               internals, setup.controller.command_limit_v,
+                               disturbance_series(setup.scenario, t))
+    wall = max(first_last[1] - first_last[0], 1e-9)
+    sim_time = float(t[-1] - t[0]) + ts
+    metrics['mode'] = args.mode
+    faults = values[:, len(INTERNALS)]
+    metrics["faulted_samples"] = int(np.count_nonzero(faults))
+    metrics["fault_codes"] = sorted({int(f) for f in faults})
+    metrics['loop'] = {'mode': args.mode, 'steps': int(k.size), 'wall_s': wall,
+                       'steps_per_s': k.size / wall, 'real_time_factor': sim_time / wall,
+                       'samples_skipped': int(k[-1] + 1 - k.size)}
+    return metrics
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the demo standalone: ``python -m hydraulic_arc.demo``."""
+    parser = argparse.ArgumentParser(prog='hydraulic_arc demo', description=__doc__)
+    add_demo_arguments(parser)
+    return run_demo(parser.parse_args(argv))
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,281 @@
+"""actuator_sim_node: the simulated hydraulic axis (plant and sensors) on ROS 2 topics.
+
+Wraps :class:`hydraulic_arc.simulation.ActuatorSim`, which reproduces
+:func:`hydraulic_arc.simulation.simulate` exactly when stepped with the same commands.
+
+Modes (parameter ``mode``):
+
+- ``lockstep``: the node owns the clock. It publishes /clock and the three sensor topics of
+  sample k (one header stamp, k·T_s), then waits; the next ``valve_command`` is the command
+  of sample k, the plant advances one sample and sample k + 1 goes out. No timers pace the
+  loop, so it runs as fast as the two processes can exchange messages, and the run equals
+  ``simulate``. An unanswered sample is re-sent after ``resend_period_s``.
+- ``realtime``: a steady-clock timer at the sample period; the plant is integrated up to the
+  wall-clock time with the last command held (whole samples, at most
+  ``max_catch_up_steps`` per tick), then the sensors are published. A command older than
+  ``command_timeout_s`` is replaced by 0 V.
+
+Stepping starts on the ``~/start`` service (std_srvs/Trigger), or by itself with
+``autostart``; either only once a ``valve_command`` publisher and a subscriber of each
+sensor topic are matched (the service answers success=false until then).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import FluidPressure, JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from hydraulic_arc.nodes.common import (CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS,
+                                        dataclass_from_node, declare_dataclass, diagnostics,
+                                        load_named_scenario, ns_to_stamp, period_ns, run)
+from hydraulic_arc.params import Params, PlantParams, SensorParams, spec
+from hydraulic_arc.safety import OK, WARN
+from hydraulic_arc.simulation import DEFAULT_SUBSTEPS, ActuatorSim
+
+
+@dataclasses.dataclass(frozen=True)
+class ActuatorSimOptions(Params):
+    """Top-level parameters of actuator_sim_node (besides ``plant.*`` and ``sensor.*``)."""
+
+    mode: str = spec('lockstep', '', 'lockstep: owns /clock, one sample per command; '
+                     'realtime: wall-clock timer, last command held.',
+                     choices=('lockstep', 'realtime'), read_only=True)
+    scenario: str = spec('sine', '', 'Scenario of scenarios.yaml: its disturbance T_ed(t) '
+                         'acts on the plant.', read_only=True)
+    scenarios_file: str = spec('', '', 'The scenarios.yaml to read; empty: the package one.',
+                               read_only=True)
+    duration_s: float = spec(0.0, 's', 'Run length, 0: the scenario duration.', 0.0, 1e5,
+                             read_only=True)
+    stop_at_end: bool = spec(True, '', 'Stop stepping after duration_s (else run on).',
+                             read_only=True)
+    sample_period_s: float = spec(0.0002, 's', 'Sample period T_s (the controller\'s).',
+                                  1e-6, 1.0, read_only=True)
+    substeps: int = spec(DEFAULT_SUBSTEPS, '', 'RK4 substeps per sample.', 1, 1000,
+                         read_only=True)
+    autostart: bool = spec(True, '', 'Start stepping once a valve_command publisher is '
+                           'matched; false: wait for ~/start.', read_only=True)
+    command_limit_v: float = spec(10.0, 'V', 'The valve input saturates at ± this.',
+                                  0.0, 100.0)
+    command_timeout_s: float = spec(0.05, 's', 'realtime: a command older than this is '
+                                    'replaced by 0 V.', 1e-4, 60.0)
+    resend_period_s: float = spec(0.5, 's', 'lockstep: re-send an unanswered sample after '
+                                  'this long (wall clock).', 1e-3, 60.0)
+    max_catch_up_steps: int = spec(250, '', 'realtime: most samples integrated per timer '
+                                   'tick; beyond it the plant falls behind the wall clock.',
+                                   1, 100000)
+    diagnostics_period_s: float = spec(0.25, 's', 'Period of the /diagnostics status.',
+                                       0.01, 10.0, read_only=True)
+
+
+class ActuatorSimNode(Node):
+    """Publish the simulated sensors, apply the valve command to the plant."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('actuator_sim_node', **kwargs)
+        declare_dataclass(self, PlantParams, 'plant.')
+        declare_dataclass(self, SensorParams, 'sensor.')
+        declare_dataclass(self, ActuatorSimOptions)
+        self.options = dataclass_from_node(self, ActuatorSimOptions)
+        opts = self.options
+        scenario = load_named_scenario(opts.scenario, opts.scenarios_file, opts.duration_s)
+        self.sim = ActuatorSim(dataclass_from_node(self, PlantParams, 'plant.'), scenario,
+                               dataclass_from_node(self, SensorParams, 'sensor.'),
+                               opts.sample_period_s, opts.substeps)
+        warm_up = ActuatorSim(self.sim.plant, scenario, self.sim.sensor, opts.sample_period_s,
+                              opts.substeps)
+        warm_up.measure()
+        warm_up.advance(0.0)    # compile (or load) the kernels before the first sample
+        self.steps_total = int(round(scenario.duration_s / opts.sample_period_s))
+        self.lockstep = opts.mode == 'lockstep'
+        self.state = 'waiting'
+        self._period_ns = period_ns(opts.sample_period_s)
+        self._start_ns = 0
+        self._awaiting = False
+        self._sent_at = 0.0
+        self._wall_start = 0.0
+        self._wall_end = 0.0
+        self._held_v = 0.0
+        self._held_at = -math.inf
+        self._stale = False
+        self._behind = False
+        self._resends = 0
+        self._angle, self._velocity = JointState(), JointState()
+        self._angle.name = ['axis']
+        self._velocity.name = ['axis']
+        self._pressure = FluidPressure()
+        self._clock_msg = ClockMsg()
+        self._angle_pub = self.create_publisher(JointState, 'angle', CONTROL_QOS)
+        self._velocity_pub = self.create_publisher(JointState, 'velocity', CONTROL_QOS)
+        self._pressure_pub = self.create_publisher(FluidPressure, 'load_pressure', CONTROL_QOS)
+        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+                           if self.lockstep else None)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                               DIAGNOSTICS_QOS)
+        self._valve_sub = self.create_subscription(Float64, 'valve_command', self._on_command,
+                                                   CONTROL_QOS)
+        self.create_service(Trigger, '~/start', self._on_start)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.05, self._on_watchdog, clock=steady)
+        self.create_timer(opts.diagnostics_period_s, self._publish_diagnostics, clock=steady)
+        self._tick = (None if self.lockstep else
+                      self.create_timer(opts.sample_period_s, self._on_tick, clock=steady,
+                                        autostart=False))
+        if self.lockstep:
+            self._publish_clock(0)
+
+    # -- stepping ----------------------------------------------------------------------
+    def matched(self) -> bool:
+        """Return True when the sensors have a subscriber and the command a publisher.
+
+        Reliable QoS loses nothing once matched, so a lock-step run never has to guess
+        whether a sample or its command went missing.
+        """
+        return (self._valve_sub.get_publisher_count() > 0
+                and all(p.get_subscription_count() > 0 for p in
+                        (self._angle_pub, self._velocity_pub, self._pressure_pub)))
+
+    def start(self) -> tuple[bool, str]:
+        """Start stepping; return (started, why not)."""
+        if self.state != 'waiting':
+            return False, f'already {self.state}'
+        if not self.matched():
+            return False, 'not yet matched: no valve_command publisher or sensor subscriber'
+        self.state = 'running'
+        self._wall_start = time.monotonic()
+        if self.lockstep:
+            self._start_ns = 0
+            self._publish_sample()
+        else:
+            self._start_ns = self.get_clock().now().nanoseconds
+            self._publish_sample()
+            self._tick.reset()
+        self.get_logger().info(f'started ({self.options.mode}, {self.steps_total} steps)')
+        return True, 'started'
+
+    def _finish(self) -> None:
+        self.state = 'finished'
+        self._wall_end = time.monotonic()
+        if self._tick is not None:
+            self._tick.cancel()
+        rate, rtf = self.loop_speed()
+        self.get_logger().info(f'finished: {self.sim.k} steps, {rate:.0f} steps/s, '
+                               f'real-time factor {rtf:.3g}')
+
+    def loop_speed(self) -> tuple[float, float]:
+        """Return (steps per wall second, real-time factor) since the start."""
+        if self.state == 'waiting':
+            return 0.0, 0.0
+        end = self._wall_end if self.state == 'finished' else time.monotonic()
+        wall = max(end - self._wall_start, 1e-9)
+        return self.sim.k / wall, self.sim.t / wall
+
+    def _limit(self, command_v: float) -> float:
+        if not math.isfinite(command_v):
+            return 0.0
+        limit = self.options.command_limit_v
+        return min(max(command_v, -limit), limit)
+
+    def _on_command(self, msg: Float64) -> None:
+        command = self._limit(msg.data)
+        self._held_v = command
+        if not self.lockstep:
+            self._held_at = time.monotonic()
+            return
+        if self.state != 'running' or not self._awaiting:
+            return
+        self._awaiting = False
+        self.sim.advance(command)
+        if self.options.stop_at_end and self.sim.k >= self.steps_total:
+            self._finish()
+            return
+        self._publish_sample()
+
+    def _on_tick(self) -> None:
+        if self.state != 'running':
+            return
+        now = time.monotonic()
+        due = int((now - self._wall_start) / self.options.sample_period_s)
+        n = due - self.sim.k
+        if n <= 0:
+            return
+        self._behind = n > self.options.max_catch_up_steps
+        n = min(n, self.options.max_catch_up_steps)
+        self._stale = now - self._held_at > self.options.command_timeout_s
+        command = 0.0 if self._stale else self._held_v
+        for _ in range(n):
+            self.sim.advance(command)
+            if self.options.stop_at_end and self.sim.k >= self.steps_total:
+                self._finish()
+                return
+        self._publish_sample()
+
+    def _publish_clock(self, ns: int) -> None:
+        self._clock_msg.clock = ns_to_stamp(ns)
+        self._clock_pub.publish(self._clock_msg)
+
+    def _publish_sample(self) -> None:
+        """Publish the sensors of the current sample (and /clock in lock-step)."""
+        ns = self._start_ns + self.sim.k * self._period_ns
+        stamp = ns_to_stamp(ns)
+        theta, omega, p_l = self.sim.measure()
+        if self.lockstep:
+            self._publish_clock(ns)
+        self._angle.header.stamp = stamp
+        self._angle.position = [float(theta)]
+        self._velocity.header.stamp = stamp
+        self._velocity.velocity = [float(omega)]
+        self._pressure.header.stamp = stamp
+        self._pressure.fluid_pressure = float(p_l)
+        self._angle_pub.publish(self._angle)
+        self._velocity_pub.publish(self._velocity)
+        self._pressure_pub.publish(self._pressure)
+        self._awaiting = True
+        self._sent_at = time.monotonic()
+
+    # -- supervision -------------------------------------------------------------------
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response):
+        response.success, response.message = self.start()
+        return response
+
+    def _on_watchdog(self) -> None:
+        if self.state == 'waiting' and self.options.autostart:
+            self.start()
+        elif (self.state == 'running' and self.lockstep and self._awaiting
+              and time.monotonic() - self._sent_at > self.options.resend_period_s):
+            self._resends += 1
+            self._publish_sample()
+
+    def _publish_diagnostics(self) -> None:
+        rate, rtf = self.loop_speed()
+        level, message = OK, self.state
+        if self.state == 'waiting':
+            level, message = WARN, 'waiting for start (valve_command publisher or ~/start)'
+        elif self.state == 'running' and not self.lockstep and self._stale:
+            level, message = WARN, 'valve command timed out: plant driven with 0 V'
+        elif self.state == 'running' and self._behind:
+            level, message = WARN, 'real-time loop behind: plant time lags the wall clock'
+        values = {'mode': self.options.mode, 'state': self.state, 'step': self.sim.k,
+                  'sim_time_s': self.sim.t, 'steps_total': self.steps_total,
+                  'steps_per_s': rate, 'real_time_factor': rtf, 'resends': self._resends,
+                  'command_v': self._held_v}
+        self._diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
+                                           f'{self.get_name()}: simulated axis', level,
+                                           message, values))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run actuator_sim_node until Ctrl-C or SIGTERM."""
+    return run(ActuatorSimNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

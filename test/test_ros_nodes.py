@@ -1,0 +1,422 @@
+"""Real ROS 2 tests: the nodes as processes on localhost DDS, driven from this process.
+
+Every test runs on ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` with a domain id of this
+module (derived from the process id), and stops every process it starts.
+"""
+
+import json
+import math
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from lifecycle_msgs.msg import Transition  # noqa: E402
+from lifecycle_msgs.srv import ChangeState  # noqa: E402
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import (GetParameters, SetParameters,  # noqa: E402
+                                SetParametersAtomically)
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from hydraulic_arc.controllers import INTERNALS  # noqa: E402
+from hydraulic_arc.metrics import result_metrics  # noqa: E402
+from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
+                                        STATE_QOS, ns_to_stamp)
+from hydraulic_arc.setup_config import load_setup  # noqa: E402
+from hydraulic_arc.simulation import simulate  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+CONFIG = ROOT / 'config'
+DOMAIN = 10 + os.getpid() % 80          # this module's ids: DOMAIN .. DOMAIN + 4 (<= 93)
+FAULT = len(INTERNALS)                  # index of the fault bits in controller_state
+I_E = INTERNALS.index('e')
+PERIOD_NS = 200_000
+
+
+def _env(domain: int) -> dict:
+    env = dict(os.environ)
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain),
+               PYTHONUNBUFFERED='1')
+    return env
+
+
+class Procs:
+    """Child processes of one test; all are stopped at the end."""
+
+    def __init__(self, tmp_path: pathlib.Path, domain: int) -> None:
+        self.tmp_path = tmp_path
+        self.env = _env(domain)
+        self.procs = []
+
+    def start(self, name: str, argv: list) -> subprocess.Popen:
+        log = open(self.tmp_path / f'{name}.log', 'wb')
+        proc = subprocess.Popen([sys.executable, '-m'] + argv, stdout=log,
+                                stderr=subprocess.STDOUT, env=self.env, cwd=ROOT)
+        self.procs.append((proc, log))
+        return proc
+
+    def stop(self) -> None:
+        for proc, _ in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc, log in self.procs:
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            log.close()
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path, DOMAIN)
+    yield p
+    p.stop()
+
+
+@pytest.fixture(scope='module')
+def ros():
+    """This process's own rclpy context and node on the module's domain."""
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_DOMAIN_ID'] = str(DOMAIN)
+    rclpy.init()
+    node = rclpy.create_node('test_ros_nodes')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    yield Ros(node, executor)
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+class Ros:
+    """Publishers, subscribers and clients of the test node, with a spin-until helper."""
+
+    def __init__(self, node, executor) -> None:
+        self.node = node
+        self.executor = executor
+        self.commands, self.states, self.diags = [], [], []
+        node.create_subscription(Float64, 'valve_command',
+                                 lambda m: self.commands.append(m.data), CONTROL_QOS)
+        node.create_subscription(JointState, 'controller_state', self.states.append,
+                                 STATE_QOS)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append,
+                                 DIAGNOSTICS_QOS)
+        self.angle = node.create_publisher(JointState, 'angle', CONTROL_QOS)
+        self.velocity = node.create_publisher(JointState, 'velocity', CONTROL_QOS)
+        self.pressure = node.create_publisher(FluidPressure, 'load_pressure', CONTROL_QOS)
+        self.ns = 10 ** 9
+
+    def spin_until(self, predicate, timeout: float = 10.0, what: str = '') -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, srv_type, name: str, request, timeout: float = 20.0):
+        client = self.node.create_client(srv_type, name)
+        try:
+            self.spin_until(client.service_is_ready, timeout, name)
+            future = client.call_async(request)
+            self.spin_until(future.done, timeout, f'{name} response')
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def clear(self) -> None:
+        self.commands.clear()
+        self.states.clear()
+        self.diags.clear()
+
+    def sample(self, theta: float, omega: float = 0.0, p_l: float = 0.0,
+               wait: bool = True) -> float | None:
+        """Publish one complete sample (next stamp) and return the command answering it."""
+        self.ns += PERIOD_NS
+        stamp = ns_to_stamp(self.ns)
+        angle = JointState(name=['axis'], position=[theta])
+        angle.header.stamp = stamp
+        vel = JointState(name=['axis'], velocity=[omega])
+        vel.header.stamp = stamp
+        pres = FluidPressure(fluid_pressure=p_l)
+        pres.header.stamp = stamp
+        n = len(self.states)
+        self.angle.publish(angle)
+        self.velocity.publish(vel)
+        self.pressure.publish(pres)
+        if not wait:
+            return None
+        self.spin_until(lambda: len(self.states) > n, 5.0, 'controller_state')
+        return self.states[-1].position[-2]   # 'u', the command sent with this state
+
+    def diag(self, node: str):
+        """Return the latest status of a node on /diagnostics, or None."""
+        for array in reversed(self.diags):
+            for status in array.status:
+                if status.name.startswith(node):
+                    return status
+        return None
+
+    def lifecycle(self, *transitions: int) -> None:
+        for t in transitions:
+            result = self.call(ChangeState, '/controller_node/change_state',
+                               ChangeState.Request(transition=Transition(id=t)))
+            assert result.success, f'transition {t} refused'
+
+
+def _level(status) -> int:
+    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
+
+
+CONTROLLER = ['hydraulic_arc.nodes.controller_node', '--ros-args',
+              '--params-file', str(CONFIG / 'controller.yaml'), '-p', 'autostart:=true',
+              '-p', 'scenario:=sine', '-p', 'safety.sensor_timeout_s:=0.3',
+              '-p', 'safety.following_error_limit_rad:=0.05',
+              '-p', 'safety.following_error_delay_s:=0.001']
+
+
+@pytest.fixture(scope='module')
+def controller(ros, tmp_path_factory):
+    """One controller_node (autostart) that the safety tests feed with samples directly."""
+    p = Procs(tmp_path_factory.mktemp('controller'), DOMAIN)
+    p.start('controller_node', CONTROLLER)
+    ros.spin_until(lambda: ros.diag('controller_node') is not None, 30.0, 'controller')
+    yield p
+    p.stop()
+
+
+@pytest.fixture
+def fresh(ros, controller):
+    """Re-arm the controller (deactivate, activate): faults cleared, new reference."""
+    ros.lifecycle(Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE)
+    ros.clear()
+    return ros
+
+
+def _wait_diag(ros, node: str, level: int, text: str = '') -> None:
+    ros.spin_until(lambda: (s := ros.diag(node)) is not None and _level(s) == level
+                   and text in s.message, 5.0, f'{node} diagnostics {level} {text!r}')
+
+
+# -- closed loop ------------------------------------------------------------------------
+def _demo(tmp_path, *args: str, domain: int) -> dict:
+    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.demo', '--json',
+                          '--domain-id', str(domain), *args], capture_output=True,
+                         text=True, timeout=120, cwd=ROOT, env=_env(domain))
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_lockstep_equals_simulate(tmp_path):
+    """0.5 s of sine_dist with ARC(v) through two processes equals simulate to 1e-9."""
+    metrics = _demo(tmp_path, '--scenario', 'sine_dist', '--controller', 'arcv',
+                    '--duration', '0.5', '--compare', domain=DOMAIN + 1)
+    setup = load_setup('sine_dist', 'arcv')
+    ref = result_metrics(simulate(setup.scenario.replace(duration_s=0.5), setup.controller,
+                                  setup.plant, setup.sensor, 'sine_dist'),
+                         setup.controller.command_limit_v)
+    assert metrics['equals_simulate'] is True
+    assert metrics['steps'] == ref['steps'] == 2500
+    for key in ('max_abs_error_rad', 'rms_error_rad', 'max_abs_command_v',
+                'T_estimate_rms_error_nm', 'estimate_in_bounds_fraction'):
+        assert metrics[key] == pytest.approx(ref[key], rel=1e-9, abs=0.0), key
+    for key in ('J', 'B', 'T'):
+        assert metrics['estimates_final'][key] == pytest.approx(
+            ref['estimates_final'][key], rel=1e-9, abs=0.0)
+    # It tracks: sub-milliradian error under the 800 N·m disturbance (simulate: 0.97 mrad).
+    assert metrics['max_abs_error_rad'] < 2e-3
+    assert metrics['loop']['steps_per_s'] > 50
+
+
+def test_realtime_tracks_and_both_nodes_report(ros, procs):
+    """Real-time mode (2 ms sampling, see demo.REALTIME_PERIOD_S) tracks 0.5 sin t."""
+    period = ['-p', 'sample_period_s:=0.002']
+    procs.start('sim', ['hydraulic_arc.nodes.actuator_sim_node', '--ros-args',
+                        '--params-file', str(CONFIG / 'actuator_sim.yaml'),
+                        '-p', 'mode:=realtime', '-p', 'scenario:=sine',
+                        '-p', 'stop_at_end:=false', '-p', 'autostart:=true',
+                        '-r', '__ns:=/rt'] + period)
+    procs.start('ctrl', ['hydraulic_arc.nodes.controller_node', '--ros-args',
+                         '--params-file', str(CONFIG / 'controller.yaml'),
+                         '-p', 'autostart:=true', '-p', 'scenario:=sine',
+                         '-p', 'control.sample_period_s:=0.002',
+                         '-p', 'control.accel_filter_hz:=100.0', '-r', '__ns:=/rt'])
+    states = []
+    ros.node.create_subscription(JointState, '/rt/controller_state', states.append,
+                                 STATE_QOS)
+    ros.spin_until(lambda: len(states) > 0, 40.0, 'real-time controller_state')
+    ros.spin_for(2.0)
+    assert ros.diag('actuator_sim_node') is not None
+    errors = [abs(s.position[I_E]) for s in states]
+    stamps = [s.header.stamp.sec + 1e-9 * s.header.stamp.nanosec for s in states]
+    span = stamps[-1] - stamps[0]
+    assert span > 1.5                          # the plant ran near real time
+    assert len(states) / span > 100            # at least 100 control steps per second
+    assert all(s.position[FAULT] == 0.0 for s in states)
+    assert max(errors) < 0.05                  # tracks (offline at 2 ms: 2.1 mrad)
+    sim = ros.diag('actuator_sim_node')
+    ctrl = ros.diag('controller_node')
+    assert _level(ctrl) == 0 and _level(sim) in (0, 1), (ctrl.message, sim.message)
+
+
+# -- safety paths -----------------------------------------------------------------------
+def test_normal_sample_gives_a_command_and_no_fault(fresh):
+    u = fresh.sample(0.0)
+    assert math.isfinite(u) and abs(u) <= 10.0
+    u = fresh.sample(-0.002)           # behind the reference: drive positive
+    assert u > 0.0
+    assert fresh.states[-1].position[FAULT] == 0.0
+    assert fresh.commands[-1] == u
+
+
+@pytest.mark.parametrize('bad', [(math.nan, 0.0, 0.0), (0.0, 0.0, 3e7), (0.0, 50.0, 0.0)])
+def test_implausible_sensor_gives_zero_latched_fault_and_reset(fresh, bad):
+    fresh.sample(0.0)
+    assert fresh.sample(*bad) == 0.0
+    assert fresh.commands[-1] == 0.0
+    assert int(fresh.states[-1].position[FAULT]) & 2
+    assert fresh.sample(-0.002) == 0.0     # latched: good samples still get 0 V
+    _wait_diag(fresh, 'controller_node', 2, 'implausible')
+    result = fresh.call(Trigger, '/controller_node/reset_fault', Trigger.Request())
+    assert result.success, result.message
+    assert 'estimates kept' in result.message
+    fresh.sample(0.0)
+    assert fresh.sample(-0.002) > 0.0       # controlling again, reference restarted
+
+
+def test_reset_refused_while_the_cause_persists(fresh):
+    fresh.sample(0.0)
+    fresh.sample(math.inf)
+    result = fresh.call(Trigger, '/controller_node/reset_fault', Trigger.Request())
+    assert not result.success and 'implausible' in result.message
+
+
+def test_sensor_timeout_gives_zero_and_error(fresh):
+    fresh.sample(0.0)
+    fresh.sample(-0.002)
+    n = len(fresh.commands)
+    fresh.spin_for(0.6)                          # timeout 0.3 s
+    assert fresh.commands[n:] and all(u == 0.0 for u in fresh.commands[n:])
+    _wait_diag(fresh, 'controller_node', 2, 'timeout')
+
+
+def test_following_error_latches(fresh):
+    fresh.sample(0.0)
+    fresh.sample(0.0)
+    for _ in range(10):                          # 0.1 rad off for 2 ms > delay 1 ms
+        u = fresh.sample(0.1)
+    assert u == 0.0
+    assert int(fresh.states[-1].position[FAULT]) & 4
+    _wait_diag(fresh, 'controller_node', 2, 'following error')
+    assert fresh.sample(0.0) == 0.0              # latched
+
+
+def test_soft_limit_cuts_commands_towards_it(fresh):
+    fresh.sample(3.05)                           # above the soft limit 3.0 rad
+    assert fresh.sample(3.048, -0.1) == 0.0      # the law wants positive: cut
+    assert int(fresh.states[-1].position[FAULT]) == 8
+    _wait_diag(fresh, 'controller_node', 1, 'soft angle limit')
+    assert fresh.sample(3.052, 0.1) < 0.0        # back towards the range: allowed
+
+
+def test_rejected_parameter_change_keeps_old_values(fresh):
+    def value(v: float) -> ParameterValue:
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v)
+
+    def get(*names):
+        res = fresh.call(GetParameters, '/controller_node/get_parameters',
+                         GetParameters.Request(names=list(names)))
+        return [v.double_value for v in res.values]
+
+    # Validated as a whole: a good ks1 and a J lower bound above the upper bound (40).
+    bad = [Parameter(name='control.ks1', value=value(123.0)),
+           Parameter(name='control.inertia_min_kgm2', value=value(50.0))]
+    result = fresh.call(SetParametersAtomically, '/controller_node/set_parameters_atomically',
+                        SetParametersAtomically.Request(parameters=bad)).result
+    assert not result.successful and 'inertia_min_kgm2' in result.reason
+    assert get('control.ks1', 'control.inertia_min_kgm2') == [6000.0, 20.0]
+    result = fresh.call(SetParameters, '/controller_node/set_parameters',
+                        SetParameters.Request(parameters=bad[1:])).results
+    assert not result[0].successful and 'must be less than' in result[0].reason
+    assert get('control.inertia_min_kgm2') == [20.0]
+    out_of_range = SetParameters.Request(parameters=[
+        Parameter(name='control.k1', value=value(-1.0))])
+    result = fresh.call(SetParameters, '/controller_node/set_parameters', out_of_range)
+    assert not result.results[0].successful
+    assert get('control.k1') == [30.0]
+    good = SetParameters.Request(parameters=[Parameter(name='control.ks1',
+                                                       value=value(5000.0))])
+    result = fresh.call(SetParameters, '/controller_node/set_parameters', good)
+    assert result.results[0].successful
+    assert get('control.ks1') == [5000.0]
+    fresh.call(SetParameters, '/controller_node/set_parameters', SetParameters.Request(
+        parameters=[Parameter(name='control.ks1', value=value(6000.0))]))
+
+
+def test_sigterm_publishes_zero_and_exits_cleanly(ros, procs):
+    ros.clear()
+    proc = procs.start('term', CONTROLLER + ['-r', '__node:=controller_node',
+                                             '-r', '__ns:=/term'])
+    commands = []
+    ros.node.create_subscription(Float64, '/term/valve_command',
+                                 lambda m: commands.append(m.data), CONTROL_QOS)
+    pubs = [ros.node.create_publisher(t, f'/term/{name}', CONTROL_QOS) for t, name in
+            ((JointState, 'angle'), (JointState, 'velocity'), (FluidPressure, 'load_pressure'))]
+    ros.spin_until(lambda: all(p.get_subscription_count() for p in pubs), 30.0, 'subs')
+    ros.spin_for(0.3)
+    for i, theta in enumerate((0.0, -0.002, -0.004)):
+        stamp = ns_to_stamp(10 ** 9 + i * PERIOD_NS)
+        msgs = [JointState(name=['axis'], position=[theta]),
+                JointState(name=['axis'], velocity=[0.1]), FluidPressure()]
+        for pub, msg in zip(pubs, msgs):
+            msg.header.stamp = stamp
+            pub.publish(msg)
+    # Answers to the three samples (the 0 V of configure may come before the match).
+    ros.spin_until(lambda: len(commands) >= 3 and commands[-1] != 0.0, 10.0, 'commands')
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(10) == 0
+    ros.spin_for(0.3)
+    assert commands[-1] == 0.0
+
+
+def test_one_joint_state_for_angle_and_velocity_with_stamp_skew(ros, procs):
+    """A driver's single JointState serves angle and velocity by remapping both to it."""
+    procs.start('remap', ['hydraulic_arc.nodes.controller_node', '--ros-args',
+                          '--params-file', str(CONFIG / 'controller.yaml'),
+                          '-p', 'autostart:=true', '-p', 'max_stamp_skew_s:=0.001',
+                          '-r', '__ns:=/remap', '-r', 'angle:=joint_states',
+                          '-r', 'velocity:=joint_states'])
+    states = []
+    ros.node.create_subscription(JointState, '/remap/controller_state', states.append,
+                                 STATE_QOS)
+    joint = ros.node.create_publisher(JointState, '/remap/joint_states', CONTROL_QOS)
+    pressure = ros.node.create_publisher(FluidPressure, '/remap/load_pressure', CONTROL_QOS)
+    ros.spin_until(lambda: joint.get_subscription_count() >= 2
+                   and pressure.get_subscription_count() >= 1, 30.0, 'remapped subs')
+    ros.spin_for(0.3)
+    for i, theta in enumerate((0.0, -0.002)):
+        js = JointState(name=['axis'], position=[theta], velocity=[0.0])
+        js.header.stamp = ns_to_stamp(10 ** 9 + i * PERIOD_NS)
+        pr = FluidPressure(fluid_pressure=0.0)
+        pr.header.stamp = ns_to_stamp(10 ** 9 + i * PERIOD_NS + 300_000)   # 0.3 ms later
+        joint.publish(js)
+        pressure.publish(pr)
+        ros.spin_until(lambda: len(states) > i, 5.0, f'state {i}')
+    assert [s.position[FAULT] for s in states] == [0.0, 0.0]
+    # The sample time is the newest stamp; the second sample lags the reference: u > 0.
+    assert states[-1].header.stamp.nanosec == PERIOD_NS + 300_000
+    assert states[-1].position[-2] > 0.0
