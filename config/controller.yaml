@@ -12,7 +12,7 @@ controller_node:
       ks1: 6000.0  # N·m·s/rad, Linear robust gain k_s1 of (25).
       ks2: 0.0  # N·m·s/rad, Extra linear robust gain ("k_s2", Section 4).
       robust_epsilon_w: 0.0  # N·m·rad/s, ε of the smooth robust term (29)-(30); 0 disables it.
-      uncertainty_bound_nm: 2.0  # N·m, δ_d of (15), used by (29).
+      uncertainty_bound_nm: 2.0  # N·m, δ_d of (15): unmodelled-torque bound, in (29) and the (39) band.
       gamma_j: 1000.0  # Adaptation rate Γ_11 for the inertia.
       gamma_b: 1000.0  # Adaptation rate Γ_22 for the damping.
       gamma_t: 100000.0  # Adaptation rate Γ_33 for the disturbance.

@@ -144,8 +144,8 @@ def ablations(config_dir: pathlib.Path = CONFIG_DIR) -> list[dict[str, Any]]:
     """Measure what the design choices cost or buy ARC(v) in ``sine_dist`` (tuned gains).
 
     Rows: the acceleration estimator's cut-off with ideal and with noisy velocity (the lag
-    of the varying boundary (39)), and the full-order plant against the ideal valve that
-    the design model (7) assumes.
+    of the varying boundary (39)), the band without its δ_d margin, and the full-order plant
+    against the ideal valve that the design model (7) assumes.
     """
     rows = []
     base = load_setup('sine_dist', 'arcv', 'tuned', config_dir)
@@ -165,6 +165,8 @@ def ablations(config_dir: pathlib.Path = CONFIG_DIR) -> list[dict[str, Any]]:
     for hz in (30.0, 100.0, 300.0, 1000.0, 2000.0):
         one(f'acceleration filter {hz:g} Hz, velocity noise 1e-3 rad/s',
             base.controller.replace(accel_filter_hz=hz), sensor=noisy)
+    one('varying band (39) as printed: no δ_d margin',
+        base.controller.replace(uncertainty_bound_nm=0.0))
     one('ideal valve (τ_v = 0, as (7) assumes)', plant=base.plant.replace(
         valve_time_constant_s=0.0))
     one('full-order plant (τ_v = 5 ms), the default')

@@ -253,7 +253,9 @@ class ControllerParams(Params):
                       0.0, 1e8)
     robust_epsilon_w: float = spec(
         0.0, 'N·m·rad/s', 'ε of the smooth robust term (29)-(30); 0 disables it.', 0.0, 1e12)
-    uncertainty_bound_nm: float = spec(2.0, 'N·m', 'δ_d of (15), used by (29).', 0.0, 1e6)
+    uncertainty_bound_nm: float = spec(
+        2.0, 'N·m', 'δ_d of (15): bound of the unmodelled torque, used by (29) and as the '
+        'margin of the varying band (39).', 0.0, 1e6)
     gamma_j: float = spec(1e5, '', 'Adaptation rate Γ_11 for the inertia.', 0.0, 1e15)
     gamma_b: float = spec(1e5, '', 'Adaptation rate Γ_22 for the damping.', 0.0, 1e15)
     gamma_t: float = spec(1e8, '', 'Adaptation rate Γ_33 for the disturbance.', 0.0, 1e15)

@@ -45,15 +45,17 @@ def varying_disturbance_bounds(ctrl, inertia_hat: float, damping_hat: float,
     T_meas = J_m·θ̈ + B_m·θ̇ − P_L·D_m is the disturbance torque that (1) attributes to the
     measurements, with the current estimates of J_m and B_m and the estimated acceleration.
     (39) scales it by α_up > 1 and 0 < α_down < 1; for T_meas < 0 the two swap, so the band
-    is [min, max] of the two. The band is then intersected with the fixed bounds (17); if it
-    lies wholly outside them, it collapses onto the nearer fixed bound.
+    is [min, max] of the two. (39) neglects the unmodelled torque f̃, which Assumption 1
+    (15) bounds by δ_d, so T_ed lies within δ_d of T_meas even when α·T_meas → 0: the band
+    is widened by δ_d on each side (0 gives (39) as printed). It is then intersected with the
+    fixed bounds (17); if it lies wholly outside them, it collapses onto the nearer bound.
     """
     t_meas = (inertia_hat * accel_est + damping_hat * omega
               - load_pressure_pa * ctrl.displacement_m3_per_rad)
     a = ctrl.alpha_up * t_meas
     b = ctrl.alpha_down * t_meas
-    low = min(a, b)
-    high = max(a, b)
+    low = min(a, b) - ctrl.uncertainty_bound_nm
+    high = max(a, b) + ctrl.uncertainty_bound_nm
     low = clip(low, ctrl.disturbance_min_nm, ctrl.disturbance_max_nm)
     high = clip(high, ctrl.disturbance_min_nm, ctrl.disturbance_max_nm)
     return t_meas, low, high

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from hydraulic_arc.params import ControllerParams
 from hydraulic_arc.projection import adapt, projected_rate, varying_disturbance_bounds
@@ -10,12 +10,14 @@ from hydraulic_arc.projection import adapt, projected_rate, varying_disturbance_
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 
 
+@settings(deadline=None)  # the first call compiles the kernel
 @given(estimate=st.floats(-10, 10), rate=finite, low=st.floats(-5, 0), width=st.floats(0, 5))
 def test_p1_p2_estimate_stays_in_bounds(estimate, rate, low, width):
     high = low + width
     assert low <= adapt(estimate, rate, low, high, 2e-4) <= high
 
 
+@settings(deadline=None)
 @given(estimate=st.floats(-1, 1), true=st.floats(-1, 1), tau=finite,
        gamma=st.floats(1e-3, 1e6))
 def test_p3_projection_never_adds_energy(estimate, true, tau, gamma):
@@ -38,8 +40,18 @@ def test_varying_band_orders_and_scales(t_meas):
     p_l = -t_meas / ctrl.displacement_m3_per_rad
     measured, low, high = varying_disturbance_bounds(ctrl, 30.0, 45.0, 0.0, 0.0, p_l)
     assert measured == pytest.approx(t_meas, rel=1e-12)
-    assert low == pytest.approx(min(0.9 * t_meas, 1.1 * t_meas), rel=1e-12)
-    assert high == pytest.approx(max(0.9 * t_meas, 1.1 * t_meas), rel=1e-12)
+    # [min, max] of the two scaled values, widened by δ_d = 2 N·m on each side.
+    assert low == pytest.approx(min(0.9 * t_meas, 1.1 * t_meas) - 2.0, rel=1e-12)
+    assert high == pytest.approx(max(0.9 * t_meas, 1.1 * t_meas) + 2.0, rel=1e-12)
+
+
+def test_band_without_margin_is_39_as_printed():
+    ctrl = ControllerParams(uncertainty_bound_nm=0.0).kernel()
+    p_l = -100.0 / ctrl.displacement_m3_per_rad
+    _, low, high = varying_disturbance_bounds(ctrl, 30.0, 45.0, 0.0, 0.0, p_l)
+    assert (low, high) == (pytest.approx(90.0), pytest.approx(110.0))
+    _, low, high = varying_disturbance_bounds(ctrl, 30.0, 45.0, 0.0, 0.0, 0.0)
+    assert low == high == 0.0
 
 
 def test_varying_band_is_intersected_with_fixed_bounds():
@@ -47,9 +59,9 @@ def test_varying_band_is_intersected_with_fixed_bounds():
     p_l = -1500.0 / ctrl.displacement_m3_per_rad  # T_meas = 1500 N·m > T_max
     _, low, high = varying_disturbance_bounds(ctrl, 30.0, 45.0, 0.0, 0.0, p_l)
     assert low == high == 1000.0
-    p_l = -950.0 / ctrl.displacement_m3_per_rad   # band [855, 1045] → [855, 1000]
+    p_l = -950.0 / ctrl.displacement_m3_per_rad   # band [853, 1047] → [853, 1000]
     _, low, high = varying_disturbance_bounds(ctrl, 30.0, 45.0, 0.0, 0.0, p_l)
-    assert (low, high) == (pytest.approx(855.0), 1000.0)
+    assert (low, high) == (pytest.approx(853.0), 1000.0)
 
 
 def test_varying_band_uses_acceleration_and_velocity():
