@@ -1,0 +1,274 @@
+"""Batch simulation: many closed-loop runs at once, one compiled parallel kernel.
+
+Each run has its own true plant, scenario (disturbance) and sensor chain; all runs share one
+controller design (the nominal model, which is what a robustness study asks for). The runs
+are spread over the cores by numba's ``prange``; each run calls the very kernels of
+:func:`hydraulic_arc.simulation.closed_loop` (:func:`~hydraulic_arc.simulation.measure`,
+:func:`~hydraulic_arc.controllers.controller_step`, :func:`~hydraulic_arc.plant.rk4_hold`)
+in the same order, so a run of the batch is bit-for-bit the run :func:`simulate` gives.
+
+Per-run parameters travel as numpy record arrays whose fields are those of the kernel
+tuples (``PlantParams.kernel()`` …): the kernels read ``plant.inertia_kgm2`` from a record
+exactly as from a named tuple. Nothing is logged per sample; each run reduces to the
+summary of :data:`SUMMARY_FIELDS` (the metrics of :mod:`hydraulic_arc.metrics`), so 1,000
+runs × 50,000 samples need kilobytes, not gigabytes. Full traces of chosen runs (the worst
+ones) come from re-running them singly with :func:`hydraulic_arc.simulation.simulate`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from hydraulic_arc import _jit
+from hydraulic_arc._jit import njit, prange
+from hydraulic_arc.controllers import (I_B, I_J, I_T, I_THIGH, I_TLOW, I_U, INTERNALS,
+                                       KINDS, controller_step, initial_controller_state)
+from hydraulic_arc.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
+from hydraulic_arc.plant import disturbance_torque, initial_state, rk4_hold
+from hydraulic_arc.simulation import (DEFAULT_SUBSTEPS, measure, scenario_reference,
+                                      sensor_noise)
+from hydraulic_arc.trajectories import sample_times
+
+#: Per-run summary, in the order of the kernel's output columns. Units: rad, V, N·m.
+SUMMARY_FIELDS = (
+    'max_abs_error_rad', 'rms_error_rad', 'max_abs_error_after_1s_rad',
+    'time_of_max_abs_error_after_1s_s', 'max_abs_command_v', 'command_saturated_fraction',
+    'estimate_in_bounds_fraction', 'T_estimate_rms_error_nm', 'J_final', 'B_final', 'T_final')
+(M_MAX_E, M_RMS_E, M_MAX_E_AFTER, M_T_MAX_E, M_MAX_U, M_SAT, M_IN_BAND, M_T_RMS, M_J, M_B,
+ M_T) = range(len(SUMMARY_FIELDS))
+
+_N_INTERNALS = len(INTERNALS)
+
+#: Disturbance fields of a scenario; the reference does not depend on them.
+_DISTURBANCE_FIELDS = ('disturbance_amplitude_nm', 'disturbance_frequency_rad_s',
+                       'disturbance_phase_rad', 'disturbance_bias_nm')
+
+
+@njit
+def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
+                cstate: np.ndarray, reference: np.ndarray, noise: np.ndarray, substeps: int,
+                first_after: int, saturation_v: float, out: np.ndarray) -> None:
+    """Run one closed loop as :func:`~hydraulic_arc.simulation.closed_loop` does; summarise.
+
+    :param first_after: index of the first sample at or after 1 s (``n`` when none).
+    :param saturation_v: |u| at or above which a sample counts as saturated.
+    :param out: the (len(SUMMARY_FIELDS),) summary, written in place; fields that do not
+        apply (no sample after 1 s, no T_ed estimate for PID) are NaN.
+    """
+    ts = ctrl.sample_period_s
+    n = reference.shape[1]
+    internals = np.zeros(_N_INTERNALS)
+    max_e = 0.0
+    sum_e2 = 0.0
+    max_e_after = -1.0
+    t_max_e_after = math.nan
+    max_u = 0.0
+    saturated = 0
+    in_band = 0
+    sum_t2 = 0.0
+    for k in range(n):
+        t = k * ts
+        e_true = x[0] - reference[0, k]
+        theta, omega, p_l = measure(sensor, x, noise, k)
+        u = controller_step(kind, ctrl, cstate, theta, omega, p_l, reference[0, k],
+                            reference[1, k], reference[2, k], internals)
+        # The metrics of the logged run, accumulated instead of logged.
+        a = abs(e_true)
+        if a > max_e:
+            max_e = a
+        sum_e2 += e_true * e_true
+        if k >= first_after and a > max_e_after:
+            max_e_after = a
+            t_max_e_after = t
+        au = abs(internals[I_U])
+        if au > max_u:
+            max_u = au
+        if au >= saturation_v:
+            saturated += 1
+        t_hat = internals[I_T]
+        if t_hat >= internals[I_TLOW] and t_hat <= internals[I_THIGH]:
+            in_band += 1
+        dt = t_hat - disturbance_torque(scenario, t)
+        sum_t2 += dt * dt
+        rk4_hold(plant, scenario, t, x, u, ts, substeps)
+    out[M_MAX_E] = max_e
+    out[M_RMS_E] = math.sqrt(sum_e2 / n)
+    out[M_MAX_E_AFTER] = max_e_after if first_after < n else math.nan
+    out[M_T_MAX_E] = t_max_e_after
+    out[M_MAX_U] = max_u
+    out[M_SAT] = saturated / n
+    estimates = not math.isnan(internals[I_T])
+    out[M_IN_BAND] = in_band / n if estimates else math.nan
+    out[M_T_RMS] = math.sqrt(sum_t2 / n) if estimates else math.nan
+    out[M_J] = internals[I_J]
+    out[M_B] = internals[I_B]
+    out[M_T] = internals[I_T]
+
+
+@njit(parallel=True)
+def batch_closed_loop(kind: int, ctrl, plants: np.ndarray, scenarios: np.ndarray,
+                      sensors: np.ndarray, x0: np.ndarray, cstate0: np.ndarray,
+                      references: np.ndarray, ref_index: np.ndarray, noise: np.ndarray,
+                      noise_index: np.ndarray, substeps: int, first_after: int,
+                      saturation_v: float, summary: np.ndarray,
+                      final_state: np.ndarray) -> None:
+    """Run ``plants.shape[0]`` closed loops in parallel, one summary row each.
+
+    :param kind: ARCV, DCARC or PID; ``ctrl``: a one-record array of its kernel fields,
+        shared by every run.
+    :param plants: record array of per-run ``PlantParams`` kernel fields; ``scenarios``
+        and ``sensors`` likewise.
+    :param x0: (runs, 4) initial plant states; ``cstate0``: the initial controller state.
+    :param references: (m, 3, n) reference tables; run i uses ``references[ref_index[i]]``.
+    :param noise: (q, 3, n) scaled sensor noise; run i uses ``noise[noise_index[i]]``.
+    :param summary: (runs, len(SUMMARY_FIELDS)), written; ``final_state``: (runs, 4).
+    """
+    for i in prange(plants.shape[0]):
+        x = x0[i].copy()
+        cstate = cstate0.copy()
+        run_summary(kind, ctrl[0], plants[i], scenarios[i], sensors[i], x, cstate,
+                    references[ref_index[i]], noise[noise_index[i]], substeps, first_after,
+                    saturation_v, summary[i])
+        for j in range(4):
+            final_state[i, j] = x[j]
+
+
+def kernel_records(params: Sequence[Any]) -> np.ndarray:
+    """Return the kernel tuples of ``params`` as one aligned record array.
+
+    :param params: parameter objects of one class (``PlantParams`` …).
+    """
+    tuples = [p.kernel() for p in params]
+    if not tuples:
+        raise ValueError('no parameters given')
+    dtype = np.dtype([(name, np.float64) for name in tuples[0]._fields], align=True)
+    # A recarray: plain Python (no numba, or NUMBA_DISABLE_JIT=1) reads its rows' fields
+    # by attribute too; numba types it as the plain record array it is.
+    return np.array([tuple(t) for t in tuples], dtype=dtype).view(np.recarray)
+
+
+@dataclasses.dataclass
+class BatchResult:
+    """The per-run summaries of one batch, one entry per run (see :data:`SUMMARY_FIELDS`)."""
+
+    controller: str
+    summary: np.ndarray       #: (runs, len(SUMMARY_FIELDS))
+    final_state: np.ndarray   #: (runs, 4) plant state after the last sample
+    duration_s: float
+    steps: int                #: samples per run
+
+    def field(self, name: str) -> np.ndarray:
+        """Return one summary column by its name in :data:`SUMMARY_FIELDS`."""
+        return self.summary[:, SUMMARY_FIELDS.index(name)]
+
+    def __len__(self) -> int:
+        return self.summary.shape[0]
+
+    def metrics(self, i: int) -> dict[str, Any]:
+        """Return run ``i``'s summary with the key names of the DESIGN.md metrics."""
+        row = self.summary[i]
+
+        def num(v: float) -> float | None:
+            return None if math.isnan(v) else float(v)
+        out: dict[str, Any] = {'controller': self.controller, 'duration_s': self.duration_s,
+                               'steps': self.steps}
+        for name in SUMMARY_FIELDS[:8]:
+            out[name] = num(row[SUMMARY_FIELDS.index(name)])
+        out['estimates_final'] = (None if math.isnan(row[M_T]) else
+                                  {'J': float(row[M_J]), 'B': float(row[M_B]),
+                                   'T': float(row[M_T])})
+        return out
+
+
+def set_threads(jobs: int | None) -> int:
+    """Use ``jobs`` numba threads (all cores when None or 0); return the number in use."""
+    if _jit.numba is None:
+        return 1
+    limit = _jit.numba.config.NUMBA_NUM_THREADS
+    if jobs is not None and jobs < 0:
+        raise ValueError(f'jobs must be positive, got {jobs}')
+    _jit.numba.set_num_threads(limit if not jobs else min(int(jobs), limit))
+    return _jit.numba.get_num_threads()
+
+
+def _reference_key(scenario: ScenarioParams, plant: PlantParams) -> tuple:
+    base = scenario.replace(**{name: 0.0 for name in _DISTURBANCE_FIELDS})
+    return base, plant.initial_angle_rad, plant.initial_velocity_rad_s
+
+
+def simulate_batch(scenarios: Sequence[ScenarioParams], controller: ControllerParams,
+                   plants: Sequence[PlantParams],
+                   sensors: Sequence[SensorParams] | None = None,
+                   substeps: int = DEFAULT_SUBSTEPS, chunk_runs: int = 64,
+                   progress: Callable[[int], None] | None = None) -> BatchResult:
+    """Run one closed loop per (scenario, plant, sensor) triple with one controller design.
+
+    :param scenarios: per-run scenarios; they may differ in their disturbance, and in their
+        reference too, but not in their duration.
+    :param controller: the controller and its gains, the same for every run.
+    :param plants: per-run true plants, as many as scenarios.
+    :param sensors: per-run sensor chains (ideal when None); each run draws its noise from
+        its own ``noise_seed``, as :func:`~hydraulic_arc.simulation.simulate` does.
+    :param substeps: RK4 substeps per sample.
+    :param chunk_runs: runs per kernel call: bounds the memory of the pre-drawn noise
+        (1.2 MB per noisy run of 10 s) and sets the progress granularity.
+    :param progress: called with the number of runs finished after each chunk.
+    :raises ValueError: on mismatched lengths or durations.
+    """
+    runs = len(plants)
+    if runs == 0:
+        raise ValueError('a batch needs at least one run')
+    sensors = list(sensors) if sensors is not None else [SensorParams()] * runs
+    if len(scenarios) != runs or len(sensors) != runs:
+        raise ValueError(f'{len(scenarios)} scenarios, {runs} plants and {len(sensors)} '
+                         'sensors: one of each per run')
+    if chunk_runs < 1:
+        raise ValueError(f'chunk_runs must be positive, got {chunk_runs}')
+    ts = controller.sample_period_s
+    t = sample_times(scenarios[0].duration_s, ts)
+    n = t.size
+    if any(int(round(s.duration_s / ts)) != n for s in scenarios):
+        raise ValueError('every scenario of a batch must have the same duration')
+    after = (t - t[0]) >= 1.0
+    first_after = int(np.argmax(after)) if after.any() else n
+    kind = KINDS[controller.controller]
+    # A record, not the kernel tuple: numba's disk cache cannot key the dynamically made
+    # named-tuple classes, so a tuple argument would recompile this kernel in every process.
+    ctrl = kernel_records([controller])
+    cstate0 = initial_controller_state(controller)
+    saturation_v = controller.command_limit_v * (1 - 1e-12)  # as metrics.tracking_metrics
+    x0_all = np.array([initial_state(p) for p in plants])
+    # One reference table per distinct (reference, initial state): usually just one.
+    ref_keys: dict[tuple, int] = {}
+    ref_index_all = np.empty(runs, dtype=np.int64)
+    tables = []
+    for i, (scen, plant) in enumerate(zip(scenarios, plants)):
+        key = _reference_key(scen, plant)
+        if key not in ref_keys:
+            ref_keys[key] = len(tables)
+            tables.append(scenario_reference(scen, t, x0_all[i, 0], x0_all[i, 1]))
+        ref_index_all[i] = ref_keys[key]
+    references = np.ascontiguousarray(np.stack(tables))
+    plant_rec = kernel_records(plants)
+    scen_rec = kernel_records(scenarios)
+    sensor_rec = kernel_records(sensors)
+    summary = np.empty((runs, len(SUMMARY_FIELDS)))
+    final_state = np.empty((runs, 4))
+    for start in range(0, runs, chunk_runs):
+        stop = min(start + chunk_runs, runs)
+        blocks = [sensor_noise(s, n) for s in sensors[start:stop]]
+        noise = np.ascontiguousarray(np.stack(blocks))
+        noise_index = np.arange(stop - start, dtype=np.int64)
+        batch_closed_loop(kind, ctrl, plant_rec[start:stop], scen_rec[start:stop],
+                          sensor_rec[start:stop], x0_all[start:stop], cstate0, references,
+                          ref_index_all[start:stop], noise, noise_index, substeps,
+                          first_after, saturation_v, summary[start:stop],
+                          final_state[start:stop])
+        if progress is not None:
+            progress(stop)
+    return BatchResult(controller.controller, summary, final_state,
+                       float(n * ts), int(n))

@@ -1,0 +1,150 @@
+"""The batch kernel against the single-run path: same runs, same numbers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hydraulic_arc.batch import SUMMARY_FIELDS, kernel_records, simulate_batch
+from hydraulic_arc.metrics import result_metrics
+from hydraulic_arc.params import SensorParams
+from hydraulic_arc.simulation import simulate
+
+#: Short runs keep the test fast; 1.5 s still has samples after 1 s.
+DURATION_S = 1.5
+
+
+def _runs(setup_for, controller):
+    """Return three different runs: plant, disturbance, reference kind and noise differ."""
+    base = setup_for('sine_dist', controller)
+    p2p = setup_for('p2p_dist', controller).scenario
+    plants = [base.plant.replace(inertia_kgm2=21.0, viscous_damping_nms_per_rad=58.0),
+              base.plant.replace(supply_pressure_pa=19e6, leakage_m5_per_ns=1.2e-10),
+              base.plant.replace(inertia_kgm2=39.0, initial_angle_rad=0.01)]
+    scenarios = [base.scenario.replace(duration_s=DURATION_S),
+                 base.scenario.replace(duration_s=DURATION_S, disturbance_amplitude_nm=950.0,
+                                       disturbance_frequency_rad_s=55.0),
+                 p2p.replace(duration_s=DURATION_S, move_start_s=0.2)]
+    sensors = [SensorParams(),
+               SensorParams(angle_noise_std_rad=5e-6, velocity_noise_std_rad_s=1e-3,
+                            pressure_noise_std_pa=2e4, noise_seed=7),
+               SensorParams(encoder_resolution_rad=1e-5, velocity_noise_std_rad_s=2e-3,
+                            noise_seed=8)]
+    return base.controller, plants, scenarios, sensors
+
+
+@pytest.mark.parametrize('controller', ['arcv', 'dcarc', 'pid'])
+def test_batch_equals_single_runs(setup_for, controller):
+    design, plants, scenarios, sensors = _runs(setup_for, controller)
+    batch = simulate_batch(scenarios, design, plants, sensors)
+    for i in range(len(plants)):
+        single = simulate(scenarios[i], design, plants[i], sensors[i])
+        # Same kernels in the same order: the final state is bit-for-bit the same.
+        np.testing.assert_array_equal(batch.final_state[i], single.final_state)
+        expected = result_metrics(single, design.command_limit_v)
+        got = batch.metrics(i)
+        for key in ('max_abs_error_rad', 'max_abs_error_after_1s_rad', 'max_abs_command_v',
+                    'command_saturated_fraction', 'estimate_in_bounds_fraction',
+                    'estimates_final'):
+            assert got[key] == expected[key], key  # maxima, counts, last values: exact
+        # Sums: numpy's pairwise summation against a running sum (and np.sin against
+        # math.sin for the true T_ed) differ in the last bits only.
+        assert got['rms_error_rad'] == pytest.approx(expected['rms_error_rad'], rel=1e-12)
+        if expected['T_estimate_rms_error_nm'] is None:
+            assert got['T_estimate_rms_error_nm'] is None
+        else:
+            assert got['T_estimate_rms_error_nm'] == pytest.approx(
+                expected['T_estimate_rms_error_nm'], rel=1e-9)
+        after = single.t >= 1.0
+        t_peak = single.t[after][np.argmax(np.abs(single.error[after]))]
+        assert batch.field('time_of_max_abs_error_after_1s_s')[i] == t_peak
+
+
+def test_chunks_and_progress_do_not_change_results(setup_for):
+    design, plants, scenarios, sensors = _runs(setup_for, 'arcv')
+    seen = []
+    one = simulate_batch(scenarios, design, plants, sensors, chunk_runs=1,
+                         progress=seen.append)
+    whole = simulate_batch(scenarios, design, plants, sensors)
+    assert seen == [1, 2, 3]
+    np.testing.assert_array_equal(one.summary, whole.summary)
+    np.testing.assert_array_equal(one.final_state, whole.final_state)
+
+
+def test_short_runs_have_no_after_1s_metric(setup_for):
+    base = setup_for('sine', 'pid')
+    scenario = base.scenario.replace(duration_s=0.5)
+    batch = simulate_batch([scenario], base.controller, [base.plant])
+    expected = result_metrics(simulate(scenario, base.controller, base.plant),
+                              base.controller.command_limit_v)
+    assert expected['max_abs_error_after_1s_rad'] is None
+    assert batch.metrics(0)['max_abs_error_after_1s_rad'] is None
+    assert math.isnan(batch.field('max_abs_error_after_1s_rad')[0])
+    assert batch.metrics(0)['estimates_final'] is None  # PID estimates nothing
+    assert len(batch) == 1 and batch.steps == 2500
+
+
+def test_rejects_inconsistent_batches(setup_for):
+    base = setup_for('sine', 'arcv')
+    short = base.scenario.replace(duration_s=1.0)
+    with pytest.raises(ValueError, match='one of each per run'):
+        simulate_batch([short, short], base.controller, [base.plant])
+    with pytest.raises(ValueError, match='same duration'):
+        simulate_batch([short, short.replace(duration_s=2.0)], base.controller,
+                       [base.plant, base.plant])
+    with pytest.raises(ValueError, match='at least one run'):
+        simulate_batch([], base.controller, [])
+
+
+def test_kernel_records_carry_every_kernel_field(plant_params):
+    records = kernel_records([plant_params, plant_params.replace(inertia_kgm2=25.0)])
+    fields = plant_params.kernel()._fields
+    assert records.dtype.names == fields
+    assert records['inertia_kgm2'].tolist() == [30.0, 25.0]
+    assert len(SUMMARY_FIELDS) == len(set(SUMMARY_FIELDS))
+
+
+# The bench verb (its figures come from the batch and single-run paths above). No timing
+# is asserted: a loaded machine is slower, not wrong.
+
+def test_bench_quick_json_reports_every_key(capsys):
+    from hydraulic_arc import cli
+    from hydraulic_arc.bench import KEYS
+
+    assert cli.main(['bench', '--json', '--quick', '--no-ros']) == 0
+    report = __import__('json').loads(capsys.readouterr().out)
+    for key, *_ in KEYS:
+        assert key in report, key
+        value = report[key]
+        if value is None:
+            assert report['notes'][key], f'{key} is null without a reason'
+        else:
+            assert math.isfinite(value) and value > 0, key
+    for key in ('offline_steps_per_s', 'offline_realtime_factor', 'paper_suite_s',
+                'step_us_p50', 'step_us_p99', 'mcap_raw_msgs_per_s'):
+        assert report[key] is not None, key  # measurable on any machine
+    assert report['step_us_p50'] <= report['step_us_p99']
+    assert set(report['details']['offline_per_controller']) == {'arcv', 'dcarc', 'pid'}
+    assert report['targets']['offline_realtime_factor']['met'] in (True, False)
+    assert report['targets']['ros_lockstep_ratio']['met'] is None  # not measured here
+
+
+def test_bench_ros_roundtrip_floor():
+    pytest.importorskip('rclpy')
+    from hydraulic_arc.bench import measure_roundtrip
+
+    rate = measure_roundtrip(0.5, 'events')
+    assert math.isfinite(rate) and rate > 10.0  # round trips did complete
+
+
+def test_bench_reads_the_demo_loop_figures_by_key_words():
+    from hydraulic_arc.bench import _find, _microseconds
+
+    loop = {'mode': 'realtime', 'controller_latency_us': {'p50': 12.0, 'p99': 40.0},
+            'late_fraction': 0.01}
+    assert _find(loop, 'latency', 'p99') == ('controller_latency_us.p99', 40.0)
+    assert _find(loop, 'late') == ('late_fraction', 0.01)  # not 'latency'
+    assert _find({'steps': 3}, 'late') is None
+    assert _microseconds('latency_s_p50', 2e-5) == pytest.approx(20.0)
+    assert _microseconds('latency_ms_p50', 0.02) == pytest.approx(20.0)
+    assert _microseconds('latency_us_p50', 20.0) == 20.0
