@@ -2,7 +2,8 @@
 
 Everything the package records (offline simulations, the live recorder node) goes through
 :class:`BagWriter`, so a bag from a laptop and a bag from the rig open the same way in
-``ros2 bag``, Foxglove and PlotJuggler, and :func:`read_bag` reads both.
+``ros2 bag``, Foxglove and PlotJuggler, and :func:`read_bag` (decoded) and
+:func:`read_bag_raw` (CDR bytes as recorded) read both.
 
 What "as rosbag2 writes it" means here (rosbag2_storage_mcap, Jazzy):
 
@@ -686,6 +687,23 @@ class BagWriter:
         """Return the number of messages written so far."""
         return sum(self._counts.values())
 
+    @property
+    def counts(self) -> Dict[str, int]:
+        """Return the number of messages written so far per resolved topic (a copy)."""
+        return dict(self._counts)
+
+    def _io_error(self, err: OSError) -> BagError:
+        return BagError(f'cannot write to bag {self.path}: {err.strerror or err}')
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f'bag {self.path} is closed')
+
+    def _note_times(self, low: int, high: int) -> None:
+        """Widen the bag's time span (for the rosbag2 metadata) to [low, high] ns."""
+        self._start_ns = low if self._start_ns is None else min(self._start_ns, low)
+        self._end_ns = high if self._end_ns is None else max(self._end_ns, high)
+
     def _channel(self, topic: str, msg_type: str, qos_yaml: Optional[str],
                  topic_type_hash: Optional[str]) -> Tuple[int, str]:
         """Return (channel id, resolved topic), registering schema and channel on first use."""
@@ -743,8 +761,7 @@ class BagWriter:
         :param topic_type_hash: ``topic_type_hash`` for the channel; default: the type's hash.
         :raises BagError: if the writer is closed or the topic's type changes.
         """
-        if self._closed:
-            raise BagError(f'bag {self.path} is closed')
+        self._check_open()
         log_time = int(log_time_ns)
         if log_time < 0:
             raise BagError(f'negative log time {log_time} on {topic}')
@@ -755,10 +772,75 @@ class BagWriter:
             self._writer.add_message(channel_id, log_time, bytes(cdr_bytes), publish_time,
                                      sequence)
         except OSError as err:
-            raise BagError(f'cannot write to bag {self.path}: {err.strerror or err}') from None
+            raise self._io_error(err) from None
         self._counts[name] = sequence + 1
-        self._start_ns = log_time if self._start_ns is None else min(self._start_ns, log_time)
-        self._end_ns = log_time if self._end_ns is None else max(self._end_ns, log_time)
+        self._note_times(log_time, log_time)
+
+    def write_interleaved(self, topics: Sequence[Tuple[str, str]],
+                          messages: Sequence[Sequence[bytes]], log_times: Sequence[int],
+                          extra: Optional[Dict[int, Sequence[Tuple[str, str, bytes]]]] = None
+                          ) -> None:
+        """
+        Write sample k of every stream at ``log_times[k]``, stream by stream, k by k.
+
+        The bulk path of offline bags: the same records as :meth:`write_raw` with the
+        default QoS and type hash, with the per-message checks done once per stream.
+
+        :param topics: (topic, ``pkg/msg/Type``) per stream.
+        :param messages: per stream, one CDR message per sample.
+        :param log_times: (n,) log (= publish) times in integer nanoseconds.
+        :param extra: sample index → (topic, type, CDR) written after that sample's
+            messages (e.g. ``/diagnostics``), through :meth:`write_raw`.
+        :raises BagError: if the writer is closed, the streams differ in length, a time is
+            negative or the file cannot be written.
+        """
+        n = len(log_times)
+        if any(len(m) != n for m in messages):
+            raise BagError('write_interleaved: every stream needs one message per sample')
+        if n == 0:
+            return
+        self._check_open()
+        times = [int(t) for t in log_times]
+        if min(times) < 0:
+            raise BagError('negative log time')
+        channels = []
+        for topic, msg_type in topics:
+            channel_id, name = self._channel(topic, msg_type, None, None)
+            channels.append((channel_id, name, self._counts[name]))
+        add = self._writer.add_message
+        extra = extra or {}
+        streams = [(cid, msgs, base) for (cid, _, base), msgs in zip(channels, messages)]
+        k = -1
+        try:
+            for k in range(n):
+                t = times[k]
+                for cid, msgs, base in streams:
+                    add(cid, t, msgs[k], t, base + k)
+                if k in extra:
+                    for topic, msg_type, data in extra[k]:
+                        self.write_raw(topic, msg_type, data, t)
+        except OSError as err:
+            raise self._io_error(err) from None
+        finally:
+            done = k + 1
+            for _, name, base in channels:
+                self._counts[name] = base + done
+        if done:
+            self._note_times(min(times[:done]), max(times[:done]))
+
+    def add_metadata(self, name: str, data: Dict[str, Any]) -> None:
+        """
+        Write an MCAP Metadata record (outside the chunks, so it survives a killed writer).
+
+        :param name: Record name, e.g. ``hydraulic_arc``; ``rosbag2`` is written on close.
+        :param data: Keys and values, converted to strings.
+        :raises BagError: if the writer is closed or the file cannot be written.
+        """
+        self._check_open()
+        try:
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        except OSError as err:
+            raise self._io_error(err) from None
 
     def metadata(self) -> Dict[str, Any]:
         """
@@ -880,39 +962,72 @@ def _scan_damaged(stream: Any, path: pathlib.Path) -> Tuple[
     return schemas, channels, messages, damage
 
 
-def _iter_file(path: pathlib.Path, topics: Optional[set]) -> Iterator[Tuple[str, int, Any]]:
-    """Yield (topic, log_time_ns, decoded message) of one MCAP file in log-time order."""
+def _open_summary(stream: Any, path: pathlib.Path) -> Tuple[Any, Any]:
+    """Return (reader, summary) of an open MCAP file; summary None when the file has none."""
+    try:
+        reader = make_reader(stream)
+    except (McapError, ValueError) as err:
+        raise BagError(f'{path} is not an MCAP file: {err}') from None
+    try:
+        summary = reader.get_summary()
+    except Exception:  # noqa: BLE001 - a cut file has no footer, any error means that
+        summary = None
+    return reader, summary
+
+
+#: What :func:`read_bag_raw` yields: the mcap records (schema may be None), undecoded.
+RawRecord = Tuple[Optional[Schema], Channel, Message]
+
+
+def _iter_raw_file(path: pathlib.Path, wanted: Optional[Callable[[str], bool]],
+                   log_time_order: bool) -> Iterator[RawRecord]:
+    """Yield (schema, channel, message) of one MCAP file; a cut file up to the damage."""
     with open(path, 'rb') as stream:
-        try:
-            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        except (McapError, ValueError) as err:
-            raise BagError(f'{path} is not an MCAP file: {err}') from None
-        try:
-            summary = reader.get_summary()
-        except Exception:  # noqa: BLE001 - a cut file has no footer, any error means that
-            summary = None
+        reader, summary = _open_summary(stream, path)
         if summary is not None:
-            for _, channel, message, decoded in reader.iter_decoded_messages(
-                    topics=None if topics is None else sorted(topics), log_time_order=True):
-                yield channel.topic, message.log_time, decoded
+            topics = None if wanted is None else [
+                c.topic for c in summary.channels.values() if wanted(c.topic)]
+            yield from reader.iter_messages(topics=topics, log_time_order=log_time_order)
             return
         schemas, channels, messages, damage = _scan_damaged(stream, path)
     if damage is not None:
         warnings.warn(f'{path}: bag was not closed (no summary); read {len(messages)} '
                       f'messages from the complete chunks, stopped at {damage}',
-                      TruncatedBagWarning, stacklevel=3)
-    factory = DecoderFactory()
-    order = sorted(range(len(messages)), key=lambda i: (messages[i].log_time, i))
+                      TruncatedBagWarning, stacklevel=4)
+    order: Iterable[int] = range(len(messages))
+    if log_time_order:
+        order = sorted(order, key=lambda i: (messages[i].log_time, i))
     for i in order:
         message = messages[i]
         channel = channels.get(message.channel_id)
-        if channel is None or (topics is not None and channel.topic not in topics):
-            continue
-        decoder = factory.decoder_for(channel.message_encoding, schemas.get(channel.schema_id))
-        if decoder is None:
-            raise BagError(f'{path}: cannot decode {channel.topic} '
-                           f'({channel.message_encoding})')
-        yield channel.topic, message.log_time, decoder(message.data)
+        if channel is not None and (wanted is None or wanted(channel.topic)):
+            yield schemas.get(channel.schema_id), channel, message
+
+
+def read_bag_raw(path: 'os.PathLike[str] | str', wanted: Optional[Callable[[str], bool]] = None,
+                 log_time_order: bool = True) -> Iterator[RawRecord]:
+    """
+    Yield every message of a bag undecoded, as the mcap records ``(schema, channel, message)``.
+
+    A file without a summary (its writer was killed) is read record by record up to the
+    damage, with a :class:`TruncatedBagWarning`, instead of failing.
+
+    :param path: An ``.mcap`` file or a rosbag2 bag folder (``metadata.yaml``).
+    :param wanted: Keep only the fully-resolved topics for which this returns True;
+        ``None`` keeps all.
+    :param log_time_order: Log-time order across the bag's files; ``False`` gives each
+        file's messages in file order, file after file (faster).
+    :return: An iterator of ``(Schema or None, Channel, Message)``: ``channel.topic``,
+        ``channel.metadata`` (``offered_qos_profiles``, ``topic_type_hash``),
+        ``message.log_time``, ``message.publish_time`` and ``message.data`` (CDR).
+    :raises BagError: if the path is not a bag.
+    """
+    iterators = [_iter_raw_file(f, wanted, log_time_order) for f in bag_files(path)]
+    if len(iterators) == 1 or not log_time_order:
+        for iterator in iterators:
+            yield from iterator
+    else:
+        yield from heapq.merge(*iterators, key=lambda item: item[2].log_time)
 
 
 def read_bag(path: 'os.PathLike[str] | str',
@@ -929,13 +1044,19 @@ def read_bag(path: 'os.PathLike[str] | str',
         with the ROS field names as attributes.
     :raises BagError: if the path is not a bag.
     """
-    files = bag_files(path)
-    wanted = None if topics is None else set(topics)
-    iterators = [_iter_file(f, wanted) for f in files]
-    if len(iterators) == 1:
-        yield from iterators[0]
-    else:
-        yield from heapq.merge(*iterators, key=lambda item: item[1])
+    wanted = None if topics is None else set(topics).__contains__
+    factory = DecoderFactory()
+    decoders: Dict[Tuple[str, int], Callable[[bytes], Any]] = {}
+    for schema, channel, message in read_bag_raw(path, wanted):
+        key = (channel.message_encoding, channel.schema_id)
+        decoder = decoders.get(key)
+        if decoder is None:
+            decoder = factory.decoder_for(channel.message_encoding, schema)
+            if decoder is None:
+                raise BagError(f'{path}: cannot decode {channel.topic} '
+                               f'({channel.message_encoding})')
+            decoders[key] = decoder
+        yield channel.topic, message.log_time, decoder(message.data)
 
 
 def bag_topics(path: 'os.PathLike[str] | str') -> Dict[str, Tuple[str, int]]:
@@ -949,14 +1070,7 @@ def bag_topics(path: 'os.PathLike[str] | str') -> Dict[str, Tuple[str, int]]:
     result: Dict[str, Tuple[str, int]] = {}
     for file_path in bag_files(path):
         with open(file_path, 'rb') as stream:
-            try:
-                reader = make_reader(stream)
-            except (McapError, ValueError) as err:
-                raise BagError(f'{file_path} is not an MCAP file: {err}') from None
-            try:
-                summary = reader.get_summary()
-            except Exception:  # noqa: BLE001 - a cut file has no footer, any error means that
-                summary = None
+            _, summary = _open_summary(stream, file_path)
             if summary is not None and summary.statistics is not None:
                 counts = summary.statistics.channel_message_counts
                 for channel_id, channel in summary.channels.items():

@@ -3,7 +3,6 @@
 import os
 import pathlib
 import sys
-import time
 import warnings
 
 from mcap.reader import make_reader
@@ -11,6 +10,7 @@ from mcap_ros2.decoder import DecoderFactory
 import pytest
 import yaml
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 from hydraulic_arc import rosbag_mcap as rb  # noqa: E402
@@ -137,6 +137,32 @@ def test_write_raw_stores_bytes_as_received(tmp_path):
     assert [m.data for _, _, m in rb.read_bag(path)] == [-2.0]
 
 
+def test_interleaved_counts_metadata_and_raw_reading(tmp_path):
+    path = tmp_path / 'bulk.mcap'
+    floats = [rb.encode('std_msgs/msg/Float64', rb.float64(v)) for v in (1.0, 2.0, 3.0)]
+    clocks = [rb.encode('rosgraph_msgs/msg/Clock', rb.clock(t)) for t in (10, 20, 30)]
+    with rb.BagWriter(path, chunk_size=64) as bag:
+        bag.add_metadata('run', {'controller': 'arcv', 'k': 3})
+        bag.write_interleaved([('/clock', 'rosgraph_msgs/msg/Clock'),
+                               ('u', 'std_msgs/msg/Float64')], [clocks, floats], [10, 20, 30])
+        bag.write_raw('u', 'std_msgs/msg/Float64', floats[0], 25)
+        assert bag.counts == {'/clock': 3, '/u': 4} and bag.message_count == 7
+    with pytest.raises(rb.BagError, match='closed'):
+        bag.add_metadata('late', {})
+    with open(path, 'rb') as f:
+        reader = make_reader(f)
+        assert {m.name: m.metadata for m in reader.iter_metadata()}['run'] == {
+            'controller': 'arcv', 'k': '3'}
+        # Per-topic sequence numbers continue from write_interleaved to write_raw (t = 25).
+        assert [m.sequence for _, _, m in reader.iter_messages(topics=['/u'])] == [0, 1, 3, 2]
+    got = [(c.topic, m.log_time, m.data) for _, c, m in rb.read_bag_raw(path)]
+    assert [t for _, t, _ in got] == [10, 10, 20, 20, 25, 30, 30]
+    assert [d for topic, _, d in got if topic == '/u'] == [floats[0], floats[1], floats[0],
+                                                           floats[2]]
+    only = [c.topic for _, c, _ in rb.read_bag_raw(path, lambda t: t == '/clock')]
+    assert only == ['/clock'] * 3
+
+
 def test_truncated_bag_reads_complete_chunks_with_warning(tmp_path):
     path = tmp_path / 'run.mcap'
     with rb.BagWriter(path, chunk_size=512) as bag:
@@ -151,6 +177,9 @@ def test_truncated_bag_reads_complete_chunks_with_warning(tmp_path):
     assert got == [float(i) for i in range(len(got))]
     with pytest.warns(rb.TruncatedBagWarning):
         assert rb.bag_topics(cut)['/valve_command'][1] == len(got)
+    with pytest.warns(rb.TruncatedBagWarning):
+        raw = [m.data for _, _, m in rb.read_bag_raw(cut, log_time_order=False)]
+    assert raw == [rb.encode('std_msgs/msg/Float64', rb.float64(v)) for v in got]
 
 
 def test_unwritable_path_raises_one_line_error(tmp_path):
@@ -234,38 +263,17 @@ def test_cdr_matches_rclpy_serialize_message():
         assert deserialize_message(ours, type(ros_msg)) == ros_msg
 
 
-def test_cdr_identical_to_raw_subscription_bytes(monkeypatch):
-    rclpy = pytest.importorskip('rclpy')
-    from rclpy.node import Node
+def test_cdr_identical_to_raw_subscription_bytes():
+    pytest.importorskip('rclpy')
+    from ros_helpers import raw_round_trip
 
+    samples = list(zip(_sample_messages(), _rclpy_messages()))
     # No traffic leaves loopback; a domain of its own per run.
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(51 + os.getpid() % 50))
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    try:
-        node = Node('rosbag_mcap_test', context=context)
-        executor = rclpy.executors.SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        samples = list(zip(_sample_messages(), _rclpy_messages()))
-        got = {}
-        pubs = []
-        for i, ((_, _, _), ros_msg) in enumerate(samples):
-            topic = f't{i}'
-            node.create_subscription(type(ros_msg), topic,
-                                     lambda b, i=i: got.setdefault(i, b), 10, raw=True)
-            pubs.append(node.create_publisher(type(ros_msg), topic, 10))
-        deadline = time.monotonic() + 10.0
-        while len(got) < len(samples) and time.monotonic() < deadline:
-            for pub, (_, ros_msg) in zip(pubs, samples):
-                pub.publish(ros_msg)
-            executor.spin_once(timeout_sec=0.05)
-        assert len(got) == len(samples)
-        for i, ((_, msg_type, as_dict), _) in enumerate(samples):
-            assert got[i] == rb.encode(msg_type, as_dict), msg_type
-        node.destroy_node()
-    finally:
-        rclpy.shutdown(context=context)
+    got = raw_round_trip([ros_msg for _, ros_msg in samples], 51 + os.getpid() % 50,
+                         'rosbag_mcap_test')
+    assert None not in got
+    for ((_, msg_type, as_dict), _), data in zip(samples, got):
+        assert data == rb.encode(msg_type, as_dict), msg_type
 
 
 def test_vendored_definitions_match_installed():

@@ -1,0 +1,533 @@
+"""Metrics and plots from recorded bags: ``python -m hydraulic_arc analyze BAG... [--plot DIR]``.
+
+A pipeline in the shape of tracetools_analysis:
+
+1. load: :func:`load_raw` reads the bag's messages undecoded (an ``.mcap`` file or a rosbag2
+   folder with ``metadata.yaml``, e.g. from ``ros2 bag record -s mcap``); a bag whose
+   writer was killed is read up to the damage with a ``TruncatedBagWarning``;
+2. process: :func:`process` decodes the sensor and ``controller_state`` streams into arrays
+   (vectorised for fixed-layout messages) and aligns them by header stamp;
+3. data model: :class:`RunData`, one per bag;
+4. metrics: :func:`run_metrics`, :func:`hydraulic_arc.metrics.tracking_metrics` with
+   error = measured angle − y_d (from ``controller_state``);
+5. plots: :func:`plot_runs`, several bags overlaid on one figure.
+
+``T_estimate_rms_error_nm`` needs the true disturbance: it is null for a rig bag, and
+computed from the scenario for a bag that says it came from a simulated plant (the
+``hydraulic_arc`` metadata record of ``simulate --out``), via
+:func:`hydraulic_arc.simulation.disturbance_series`. The module never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import pathlib
+import struct
+import sys
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from hydraulic_arc import recording
+from hydraulic_arc import rosbag_mcap as rb
+from hydraulic_arc.controllers import INTERNALS
+
+#: Topics (relative to the axis namespace) that analyze needs, and those it uses if present.
+REQUIRED = ('angle', 'controller_state')
+OPTIONAL = ('velocity', 'load_pressure', 'valve_command')
+
+
+class AnalysisError(ValueError):
+    """A bag cannot be analysed; the message is one line naming the bag and what is missing."""
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. Load
+
+@dataclasses.dataclass
+class RawTopic:
+    """The undecoded messages of one topic, in file order."""
+
+    topic: str
+    msg_type: str
+    qos_yaml: str
+    type_hash: str
+    log_times_ns: List[int] = dataclasses.field(default_factory=list)
+    publish_times_ns: List[int] = dataclasses.field(default_factory=list)
+    data: List[bytes] = dataclasses.field(default_factory=list)
+
+
+def load_raw(path: 'str | pathlib.Path',
+             wanted: Optional[Callable[[str], bool]] = None) -> Dict[str, RawTopic]:
+    """
+    Read the messages of a bag, undecoded.
+
+    :param path: an ``.mcap`` file or a rosbag2 bag folder.
+    :param wanted: keep only the topics for which this returns True; None keeps all.
+    :return: ``{resolved topic: RawTopic}``.
+    :raises hydraulic_arc.rosbag_mcap.BagError: if the path is not a bag.
+    """
+    topics: Dict[str, RawTopic] = {}
+    for schema, channel, message in rb.read_bag_raw(path, wanted, log_time_order=False):
+        raw = topics.get(channel.topic)
+        if raw is None:
+            raw = RawTopic(channel.topic, schema.name if schema is not None else '',
+                           channel.metadata.get('offered_qos_profiles', ''),
+                           channel.metadata.get('topic_type_hash', ''))
+            topics[channel.topic] = raw
+        raw.log_times_ns.append(message.log_time)
+        raw.publish_times_ns.append(message.publish_time)
+        raw.data.append(message.data)
+    return topics
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. Process: CDR → arrays
+
+class _Cdr:
+    """Read little- or big-endian CDR (XCDR1) field by field (the general, slow path)."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        self.end = '<' if data[1] & 1 else '>'
+        self.pos = 4
+
+    def _align(self, size: int) -> None:
+        self.pos += (-(self.pos - 4)) % size
+
+    def _scalar(self, code: str, size: int) -> Any:
+        self._align(size)
+        (value,) = struct.unpack_from(self.end + code, self.data, self.pos)
+        self.pos += size
+        return value
+
+    def u32(self) -> int:
+        return self._scalar('I', 4)
+
+    def i32(self) -> int:
+        return self._scalar('i', 4)
+
+    def f64(self) -> float:
+        return self._scalar('d', 8)
+
+    def string(self) -> str:
+        size = self.u32()
+        text = self.data[self.pos:self.pos + size - 1].decode('utf-8')
+        self.pos += size
+        return text
+
+    def f64_seq(self) -> List[float]:
+        count = self.u32()
+        if count == 0:
+            return []
+        self._align(8)
+        values = list(struct.unpack_from(f'{self.end}{count}d', self.data, self.pos))
+        self.pos += 8 * count
+        return values
+
+    def stamp_ns(self) -> int:
+        sec = self.i32()
+        return sec * 1_000_000_000 + self.u32()
+
+
+def _parse_joint_state(data: bytes) -> Tuple[int, str, List[str], List[List[float]]]:
+    reader = _Cdr(data)
+    stamp = reader.stamp_ns()
+    frame_id = reader.string()
+    names = [reader.string() for _ in range(reader.u32())]
+    arrays = [reader.f64_seq() for _ in range(3)]
+    return stamp, frame_id, names, arrays
+
+
+def _parse_fluid_pressure(data: bytes) -> Tuple[int, str, float]:
+    reader = _Cdr(data)
+    stamp = reader.stamp_ns()
+    frame_id = reader.string()
+    return stamp, frame_id, reader.f64()
+
+
+def _fast_rows(datas: Sequence[bytes], template: recording.CdrTemplate) -> Optional[np.ndarray]:
+    """Return the messages as a structured array if all share the template's layout."""
+    if any(len(d) != template.size for d in datas):
+        return None
+    blob = b''.join(datas)
+    raw = np.frombuffer(blob, dtype=np.uint8).reshape(len(datas), template.size)
+    fixed = np.ones(template.size, dtype=bool)
+    for name in template.dtype.names:
+        offset = template.dtype.fields[name][1]
+        fixed[offset:offset + template.dtype.fields[name][0].itemsize] = False
+    reference = np.frombuffer(template.template, dtype=np.uint8)
+    if not np.array_equal(raw[:, fixed], np.broadcast_to(reference[fixed],
+                                                         (len(datas), int(fixed.sum())))):
+        return None
+    return np.frombuffer(blob, dtype=template.dtype)
+
+
+def _stamps(rows: np.ndarray) -> np.ndarray:
+    return rows['sec'].astype(np.int64) * 1_000_000_000 + rows['nanosec'].astype(np.int64)
+
+
+@dataclasses.dataclass
+class JointStates:
+    """Decoded JointState messages: stamps and, per field, an (n, m) array (NaN-padded)."""
+
+    stamps_ns: np.ndarray
+    names: List[str]
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+def decode_joint_states(datas: Sequence[bytes]) -> JointStates:
+    """
+    Decode JointState CDR messages; vectorised when names and array sizes never change.
+
+    :param datas: the messages.
+    :return: the arrays; with changing layouts, names are those of the first message and
+        the arrays are padded with NaN to the longest.
+    """
+    if not datas:
+        empty = np.empty((0, 0))
+        return JointStates(np.empty(0, dtype=np.int64), [], empty, empty, empty)
+    _, frame_id, names, arrays = _parse_joint_state(datas[0])
+    if datas[0][1] & 1:
+        template = recording.joint_state_template(names, *(len(a) for a in arrays),
+                                                  frame_id=frame_id)
+        rows = _fast_rows(datas, template)
+        if rows is not None:
+            out = []
+            for field, array in zip(('position', 'velocity', 'effort'), arrays):
+                out.append(rows[field].reshape(len(datas), len(array)).astype(np.float64)
+                           if array else np.empty((len(datas), 0)))
+            return JointStates(_stamps(rows), names, *out)
+    parsed = [_parse_joint_state(d) for d in datas]
+    stamps = np.array([p[0] for p in parsed], dtype=np.int64)
+    out = []
+    for i in range(3):
+        width = max(len(p[3][i]) for p in parsed)
+        array = np.full((len(parsed), width), np.nan)
+        for row, p in enumerate(parsed):
+            array[row, :len(p[3][i])] = p[3][i]
+        out.append(array)
+    return JointStates(stamps, names, *out)
+
+
+def decode_fluid_pressure(datas: Sequence[bytes]) -> Tuple[np.ndarray, np.ndarray]:
+    """Return (stamps_ns, fluid_pressure) of FluidPressure CDR messages."""
+    if not datas:
+        return np.empty(0, dtype=np.int64), np.empty(0)
+    _, frame_id, _ = _parse_fluid_pressure(datas[0])
+    if datas[0][1] & 1:
+        rows = _fast_rows(datas, recording.fluid_pressure_template(frame_id))
+        if rows is not None:
+            return _stamps(rows), rows['fluid_pressure'][:, 0].astype(np.float64)
+    parsed = [_parse_fluid_pressure(d) for d in datas]
+    return (np.array([p[0] for p in parsed], dtype=np.int64),
+            np.array([p[2] for p in parsed], dtype=np.float64))
+
+
+def decode_float64(datas: Sequence[bytes]) -> np.ndarray:
+    """Return the values of Float64 CDR messages."""
+    return np.array([_Cdr(d).f64() for d in datas], dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. Data model
+
+@dataclasses.dataclass
+class RunData:
+    """One recorded run, aligned on the samples that have both angle and controller_state."""
+
+    path: str
+    label: str
+    controller: str
+    scenario: str
+    namespace: str
+    stamps_ns: np.ndarray                #: (n,) sample stamps (ns)
+    angle_rad: np.ndarray                #: (n,) measured θ
+    velocity_rad_s: Optional[np.ndarray]  #: (n,) measured θ̇, None without the topic
+    load_pressure_pa: np.ndarray         #: (n,) measured P_L, NaN without the topic
+    internals: np.ndarray                #: (n, len(INTERNALS)), NaN where a name is absent
+    fault: Optional[np.ndarray]          #: (n,) fault code where controller_state has one
+    log_times_ns: np.ndarray             #: (n,) log time of each sample's controller_state
+    metadata: Dict[str, Dict[str, str]]  #: the bag's MCAP metadata records by name
+    counts: Dict[str, int]               #: messages per topic in the bag
+    samples_dropped: Dict[str, int]      #: per stream, stamp gaps (missing samples)
+    true_disturbance_nm: Optional[np.ndarray] = None
+    command_limit_v: float = 10.0
+
+    @property
+    def t(self) -> np.ndarray:
+        """Return the sample stamps in seconds."""
+        return self.stamps_ns / 1e9
+
+    @property
+    def error(self) -> np.ndarray:
+        """Return the tracking error θ − y_d (rad), from the measured angle."""
+        return self.angle_rad - self.internals[:, INTERNALS.index('yd')]
+
+    def signal(self, name: str) -> np.ndarray:
+        """Return one internal by its name in :data:`INTERNALS`."""
+        return self.internals[:, INTERNALS.index(name)]
+
+
+def find_namespace(topics: Sequence[str], namespace: Optional[str] = None) -> str:
+    """
+    Return the namespace (``/`` or ``/axis1/``) whose ``angle`` topic the bag holds.
+
+    :param topics: the bag's topics.
+    :param namespace: the namespace asked for; None picks the only one there is.
+    :raises AnalysisError: when none or several fit.
+    """
+    if namespace is not None:
+        return '/' + namespace.strip('/') + '/' if namespace.strip('/') else '/'
+    found = sorted({t[:-len('angle')] for t in topics
+                    if t.endswith('/angle') and t[:-len('angle')] + 'controller_state' in topics})
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        found = sorted({t[:-len('angle')] for t in topics if t.endswith('/angle')})
+        if len(found) == 1:
+            return found[0]
+        return '/'
+    raise AnalysisError(f"several axes in the bag ({', '.join(found)}): pick one with "
+                        '--namespace')
+
+
+def _gaps(stamps: np.ndarray, period_ns: Optional[int]) -> int:
+    """Return how many samples are missing between consecutive stamps."""
+    if stamps.size < 2 or not period_ns:
+        return 0
+    steps = np.round(np.diff(np.sort(stamps)) / period_ns).astype(np.int64)
+    return int(np.sum(np.clip(steps - 1, 0, None)))
+
+
+def _period_ns(stamps: np.ndarray) -> Optional[int]:
+    if stamps.size < 2:
+        return None
+    diffs = np.diff(np.sort(stamps))
+    diffs = diffs[diffs > 0]
+    return int(np.median(diffs)) if diffs.size else None
+
+
+def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] = None,
+            metadata: Optional[Dict[str, Dict[str, str]]] = None,
+            require: Sequence[str] = REQUIRED, label: Optional[str] = None) -> RunData:
+    """
+    Turn a bag's messages into a :class:`RunData`.
+
+    :param raw: from :func:`load_raw`.
+    :param path: the bag's path (for labels and messages).
+    :param namespace: the axis namespace; None detects it.
+    :param metadata: the bag's metadata records (:func:`hydraulic_arc.recording.bag_metadata`).
+    :param require: topics (relative) that must be present.
+    :param label: legend label; default: controller and bag name.
+    :raises AnalysisError: naming the missing topics.
+    """
+    metadata = metadata or {}
+    ns = find_namespace(list(raw), namespace)
+    missing = [ns + name for name in require if ns + name not in raw or not raw[ns + name].data]
+    if missing:
+        present = ', '.join(sorted(raw)) or 'none'
+        raise AnalysisError(f"{path}: missing topic(s) {', '.join(missing)} "
+                            f'(bag has: {present})')
+    angle_js = decode_joint_states(raw[ns + 'angle'].data)
+    if angle_js.position.shape[1] < 1:
+        raise AnalysisError(f'{path}: {ns}angle carries no position[0]')
+    angle_stamps, angle_rad = angle_js.stamps_ns, angle_js.position[:, 0]
+    has_state = ns + 'controller_state' in raw and raw[ns + 'controller_state'].data
+    if has_state:
+        state = decode_joint_states(raw[ns + 'controller_state'].data)
+        state_stamps = state.stamps_ns
+        state_log = np.asarray(raw[ns + 'controller_state'].log_times_ns, dtype=np.int64)
+        if 'yd' not in state.names:
+            raise AnalysisError(f'{path}: {ns}controller_state has no yd entry in name[]')
+    else:
+        state_stamps = angle_stamps
+        state_log = np.asarray(raw[ns + 'angle'].log_times_ns, dtype=np.int64)
+    # Align on the stamps present in both streams (first occurrence of each).
+    stamps, i_angle, i_state = np.intersect1d(angle_stamps, state_stamps, assume_unique=False,
+                                              return_indices=True)
+    if stamps.size == 0:
+        raise AnalysisError(f'{path}: no sample stamp appears in both {ns}angle and '
+                            f'{ns}controller_state')
+    internals = np.full((stamps.size, len(INTERNALS)), np.nan)
+    fault = None
+    if has_state:
+        for j, name in enumerate(state.names):
+            if name in INTERNALS and j < state.position.shape[1]:
+                internals[:, INTERNALS.index(name)] = state.position[i_state, j]
+        if 'fault' in state.names:
+            fault = state.position[i_state, state.names.index('fault')]
+    velocity = None
+    if ns + 'velocity' in raw and raw[ns + 'velocity'].data:
+        vel = decode_joint_states(raw[ns + 'velocity'].data)
+        if vel.velocity.shape[1] >= 1:
+            velocity = _lookup(vel.stamps_ns, vel.velocity[:, 0], stamps)
+    pressure = np.full(stamps.size, np.nan)
+    if ns + 'load_pressure' in raw and raw[ns + 'load_pressure'].data:
+        p_stamps, p_values = decode_fluid_pressure(raw[ns + 'load_pressure'].data)
+        pressure = _lookup(p_stamps, p_values, stamps)
+    period = _period_ns(stamps)
+    dropped = {'angle': _gaps(angle_stamps, period)}
+    if has_state:
+        dropped['controller_state'] = _gaps(state_stamps, period)
+    info = metadata.get(recording.METADATA_NAME, {})
+    controller = info.get('controller', '')
+    scenario = info.get('scenario', '')
+    limit = float(info.get('command_limit_v', 10.0))
+    true_dist = None
+    setup = None
+    if info.get('simulated_plant') == 'true':
+        setup = recording.run_setup_from_metadata(info)
+    if setup is not None:
+        from hydraulic_arc.simulation import disturbance_series
+        true_dist = disturbance_series(setup.scenario, stamps / 1e9)
+    name = pathlib.Path(path).name if path else 'bag'
+    from hydraulic_arc.plotting import LABELS
+    text = label or (f'{LABELS.get(controller, controller)} ({name})' if controller else name)
+    return RunData(str(path), text, controller, scenario, ns, stamps, angle_rad[i_angle],
+                   velocity, pressure, internals, fault, state_log[i_state], metadata,
+                   {t: len(r.data) for t, r in raw.items()}, dropped, true_dist, limit)
+
+
+def _lookup(stamps: np.ndarray, values: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """Return values at the wanted stamps (NaN where a stamp is absent)."""
+    order = np.argsort(stamps, kind='stable')
+    sorted_stamps = stamps[order]
+    idx = np.clip(np.searchsorted(sorted_stamps, wanted), 0, max(len(stamps) - 1, 0))
+    out = np.full(wanted.size, np.nan)
+    if stamps.size:
+        hit = sorted_stamps[idx] == wanted
+        out[hit] = values[order][idx[hit]]
+    return out
+
+
+def load_run(path: 'str | pathlib.Path', namespace: Optional[str] = None,
+             require: Sequence[str] = REQUIRED, label: Optional[str] = None) -> RunData:
+    """
+    Load and process one bag (steps 1-3).
+
+    :raises AnalysisError: if the bag is not a bag or lacks what is needed.
+    """
+    names = tuple(REQUIRED) + tuple(OPTIONAL)
+    try:
+        raw = load_raw(path, lambda topic: topic.rsplit('/', 1)[-1] in names)
+        metadata = recording.bag_metadata(path)
+    except rb.BagError as err:
+        raise AnalysisError(str(err)) from None
+    return process(raw, str(path), namespace, metadata, require, label)
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. Metrics
+
+def run_metrics(run: RunData) -> Dict[str, Any]:
+    """
+    Return the DESIGN.md metrics of a recorded run, plus ``bag`` and ``samples_dropped``.
+
+    ``T_estimate_rms_error_nm`` is null unless the bag came from a simulated plant whose
+    scenario it records.
+    """
+    from hydraulic_arc.metrics import tracking_metrics
+
+    metrics = tracking_metrics(run.scenario, run.controller, run.t, run.error,
+                               run.internals, run.command_limit_v, run.true_disturbance_nm)
+    metrics['bag'] = run.path
+    metrics['samples_dropped'] = dict(run.samples_dropped)
+    if run.fault is not None:
+        metrics['fault_fraction'] = float(np.mean(np.nan_to_num(run.fault) != 0))
+    return metrics
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. Plots
+
+def traces(runs: Sequence[RunData]) -> List[Any]:
+    """Return one :class:`hydraulic_arc.plotting.Trace` per run."""
+    from hydraulic_arc.plotting import Trace
+
+    return [Trace(run.label, run.controller, run.t, run.error, run.internals,
+                  run.load_pressure_pa) for run in runs]
+
+
+def plot_runs(runs: Sequence[RunData], folder: 'str | pathlib.Path',
+              title: Optional[str] = None) -> List[pathlib.Path]:
+    """
+    Write ``overview.png`` and ``tracking_errors.png`` with all runs overlaid.
+
+    :return: the files written.
+    """
+    from hydraulic_arc import plotting
+
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    title = title or ' vs '.join(run.label for run in runs)
+    items = traces(runs)
+    files = [folder / 'overview.png', folder / 'tracking_errors.png']
+    plotting.overview(items, title, files[0])
+    plotting.tracking_errors(items, title, files[1])
+    return files
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``analyze`` arguments."""
+    parser.add_argument('bags', nargs='+', type=pathlib.Path, metavar='BAG',
+                        help='.mcap files or rosbag2 folders (metadata.yaml)')
+    parser.add_argument('--plot', type=pathlib.Path, default=None, metavar='DIR',
+                        help='write overview.png and tracking_errors.png (runs overlaid)')
+    parser.add_argument('--json', action='store_true',
+                        help='print one metrics JSON object per bag, one per line')
+    parser.add_argument('--namespace', default=None,
+                        help='axis namespace of the topics (default: the only one there is)')
+    parser.add_argument('--label', action='append', default=None,
+                        help='legend label, once per bag in order')
+    parser.add_argument('--title', default=None, help='figure title')
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``analyze``: metrics of each bag, optionally plots; exit status 0."""
+    import warnings
+
+    from hydraulic_arc.cli import CliError
+
+    labels = args.label or []
+    if labels and len(labels) != len(args.bags):
+        raise CliError(f'--label given {len(labels)} times for {len(args.bags)} bags')
+    runs = []
+    for i, bag in enumerate(args.bags):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter('always', rb.TruncatedBagWarning)
+            try:
+                runs.append(load_run(bag, args.namespace, label=labels[i] if labels else None))
+            except AnalysisError as err:
+                raise CliError(str(err)) from None
+        for warning in caught:
+            print(f'hydraulic_arc: warning: {warning.message}', file=sys.stderr, flush=True)
+    for item in runs:
+        metrics = _json_safe(run_metrics(item))
+        if args.json:
+            print(json.dumps(metrics))
+        else:
+            print(f'# {item.path}')
+            for key, value in metrics.items():
+                print(f'{key:28s} {value}')
+    if args.plot is not None:
+        for path in plot_runs(runs, args.plot, args.title):
+            if not args.json:
+                print(f'wrote {path}')
+    return 0

@@ -1,0 +1,318 @@
+"""Record the axis topics into one MCAP bag per run: ``ros2 run hydraulic_arc recorder_node``.
+
+Raw subscriptions (``raw=True``): the bag stores the CDR bytes exactly as DDS delivered
+them, through :meth:`hydraulic_arc.rosbag_mcap.BagWriter.write_raw`, with each topic's
+offered QoS and type hash in its channel metadata as rosbag2 does. QoS: reliable,
+keep-last ``queue_depth`` (10000 = 2 s at 5 kHz per topic).
+
+Nothing lost: SIGINT and SIGTERM close the file (summary and index). After a SIGKILL the
+file lacks its summary; every completed chunk is still readable
+(:func:`hydraulic_arc.rosbag_mcap.read_bag` warns and reads up to the damage), so at most
+one chunk is lost: with the default 1 MiB chunk size about 0.3 s of a 5 kHz run
+(docs/recording.md). An unwritable folder or a full disk is a one-line error at start
+(exit status 1); a write that fails later stops the recorder with what was written kept.
+
+Per topic the node counts messages and, on the stamped sensor topics, samples missing
+between consecutive header stamps; both go into a log line at close and on /diagnostics.
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib
+import pathlib
+import shutil
+import struct
+import time
+from typing import Any, Dict, Iterator, List, Optional, Tuple
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from hydraulic_arc import recording
+from hydraulic_arc import rosbag_mcap as rb
+
+DEFAULT_TOPICS = ['angle', 'velocity', 'load_pressure', 'valve_command', 'controller_state',
+                  '/diagnostics']
+#: Topics whose header stamp is checked for gaps.
+STAMPED = ('angle', 'velocity', 'load_pressure', 'controller_state')
+_STAMP = struct.Struct('<iI')
+
+
+class RecorderError(RuntimeError):
+    """The recorder cannot start or continue; the message is one line."""
+
+
+#: Most messages :func:`take_queued` takes in one go, so that timers still get their turn.
+DRAIN_MAX = 1000
+_take_works = True
+
+
+def take_queued(sub: Any, limit: int = DRAIN_MAX) -> Iterator[Tuple[Any, Dict[str, Any]]]:
+    """
+    Yield up to ``limit`` messages already queued on a subscription, without the executor.
+
+    Why: rclpy's executor delivers one message per wake-up, ~0.25 ms each on the 2-core dev
+    machine; taking straight from the subscription costs ~10 µs, which is what lets one
+    recorder keep up with a 5 kHz lock-step run (docs/recording.md). It uses
+    ``sub.handle.take_message(msg_type, raw)``, the call rclpy's own executor makes
+    (``Executor._take_subscription``), which is rclpy-internal (rclpy 7.1, Jazzy). Where that
+    attribute is missing or takes other arguments (another rclpy version), this yields
+    nothing from then on: the executor then delivers every message through the public
+    callback path, one per wake-up; slower, nothing lost.
+
+    :param sub: an rclpy Subscription.
+    :param limit: the most messages to take.
+    :return: an iterator of (message, message info dict), the callback's arguments.
+    """
+    global _take_works
+    if not _take_works:
+        return
+    try:
+        handle, msg_type, raw = sub.handle, sub.msg_type, sub.raw
+        take = handle.take_message
+    except AttributeError:
+        _take_works = False
+        return
+    with handle:
+        for _ in range(limit):
+            try:
+                taken = take(msg_type, raw)
+            except TypeError:
+                _take_works = False
+                return
+            if taken is None:
+                return
+            yield taken[0], taken[1]
+
+
+def _message_class(msg_type: str) -> Any:
+    pkg, _, name = rb.normalize_type(msg_type).split('/')
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)
+
+
+class RecorderNode(Node):
+    """Subscribe raw to the axis topics and write them into one MCAP bag."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder_node', **kwargs)
+        d = self.declare_parameter
+        d('output_dir', '.', ParameterDescriptor(
+            description='Folder for the bag (must exist and be writable).', read_only=True))
+        d('file_name', '', ParameterDescriptor(
+            description='Bag file name; empty: hydraulic_arc_YYYYmmdd_HHMMSS.mcap.',
+            read_only=True))
+        d('chunk_size', rb.DEFAULT_CHUNK_SIZE, ParameterDescriptor(
+            description='MCAP chunk size (bytes, uncompressed); at most one chunk is lost '
+                        'on SIGKILL.', read_only=True,
+            integer_range=[IntegerRange(from_value=4096, to_value=1 << 30, step=1)]))
+        d('compression', 'zstd', ParameterDescriptor(
+            description='Chunk compression: zstd, lz4 or none.', read_only=True))
+        d('topics', DEFAULT_TOPICS, ParameterDescriptor(
+            description='Topics to record (relative names resolve in the node namespace); '
+                        'NAME:pkg/msg/Type for topics of other types. /clock is added '
+                        'when use_sim_time is true.', read_only=True))
+        d('queue_depth', 10000, ParameterDescriptor(
+            description='Subscription queue depth per topic (keep last, reliable).',
+            read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=1000000, step=1)]))
+        d('sample_period_s', 0.0002, ParameterDescriptor(
+            description='Expected sample period of the stamped topics, for gap counting '
+                        '(s).', read_only=True))
+        d('min_free_mb', 64, ParameterDescriptor(
+            description='Refuse to start with less free disk space than this (MiB).',
+            read_only=True,
+            integer_range=[IntegerRange(from_value=0, to_value=1 << 30, step=1)]))
+        value = lambda name: self.get_parameter(name).value  # noqa: E731
+        folder = pathlib.Path(value('output_dir')).expanduser()
+        name = value('file_name') or datetime.datetime.now().strftime(
+            'hydraulic_arc_%Y%m%d_%H%M%S.mcap')
+        self.path = folder / name
+        if not folder.is_dir():
+            raise RecorderError(f'output_dir {folder} is not a folder')
+        free_mb = shutil.disk_usage(folder).free / 2 ** 20
+        if free_mb < value('min_free_mb'):
+            raise RecorderError(f'only {free_mb:.0f} MiB free in {folder} '
+                                f"(min_free_mb {value('min_free_mb')})")
+        if self.path.exists():
+            raise RecorderError(f'{self.path} exists: not overwriting it')
+        try:
+            self.bag = rb.BagWriter(self.path, chunk_size=value('chunk_size'),
+                                    compression=value('compression'),
+                                    namespace=self.get_namespace())
+        except rb.BagError as err:
+            raise RecorderError(str(err)) from None
+        self.period_ns = int(round(value('sample_period_s') * 1e9))
+        topics = list(value('topics'))
+        self.use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        if self.use_sim_time and '/clock' not in topics:
+            topics.append('/clock')
+        self.bag.add_metadata(recording.METADATA_NAME, {
+            'format': recording.METADATA_FORMAT, 'source': 'recorder_node',
+            'namespace': self.get_namespace(), 'topics': ' '.join(topics),
+            'started_at': datetime.datetime.now().astimezone().isoformat(),
+            'simulated_plant': 'unknown'})
+        self.topics: List[str] = []
+        self.dropped: Dict[str, int] = {}
+        self._last_stamp: Dict[str, int] = {}
+        self._qos_done: Dict[str, bool] = {}
+        self.failure: Optional[str] = None
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=value('queue_depth'),
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self._subs = []
+        for entry in topics:
+            topic, _, msg_type = entry.partition(':')
+            if not msg_type:
+                msg_type = rb.TOPIC_TYPES.get(topic) or rb.TOPIC_TYPES.get(
+                    topic.rsplit('/', 1)[-1], '')
+            if not msg_type:
+                raise RecorderError(f'topic {topic}: unknown type, give it as '
+                                    f'{topic}:pkg/msg/Type')
+            resolved = self.resolve_topic_name(topic)
+            self.topics.append(resolved)
+            stamped = topic.rsplit('/', 1)[-1] in STAMPED
+            if stamped:
+                self.dropped[resolved] = 0
+            callback = self._callback(resolved, rb.normalize_type(msg_type), stamped)
+            sub = self.create_subscription(_message_class(msg_type), topic, callback, qos,
+                                           raw=True)
+            callback.holder['sub'] = sub
+            self._subs.append(sub)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        # Wakes the executor so that SIGINT/SIGTERM are handled within 0.2 s even when idle.
+        self.create_timer(0.2, lambda: None, clock=steady)
+        self.get_logger().info(f'recording {", ".join(self.topics)} to {self.path}')
+
+    @property
+    def counts(self) -> Dict[str, int]:
+        """Return the messages written per recorded topic (the bag's counts; 0 for none)."""
+        written = self.bag.counts
+        return {topic: written.get(topic, 0) for topic in self.topics}
+
+    def _callback(self, topic: str, msg_type: str, stamped: bool) -> Any:
+        bag = self.bag
+        period = self.period_ns
+        holder: Dict[str, Any] = {}
+
+        def record(data: bytes, info: Dict[str, Any]) -> None:
+            if self.use_sim_time:
+                log_ns = self.get_clock().now().nanoseconds
+            else:
+                log_ns = int(info.get('received_timestamp') or time.time_ns())
+            if topic not in self._qos_done:
+                self._qos_done[topic] = True
+                qos_yaml, type_hash = self._offered_qos(topic)
+            else:
+                qos_yaml = type_hash = None
+            try:
+                bag.write_raw(topic, msg_type, data, log_ns,
+                              info.get('source_timestamp') or log_ns, qos_yaml, type_hash)
+            except rb.BagError as err:
+                self.failure = str(err)
+                self.get_logger().error(f'{err}; stopping, what was written is kept')
+                raise RecorderError(self.failure) from None
+            if stamped and len(data) >= 12 and data[1] == 1:
+                sec, nsec = _STAMP.unpack_from(data, 4)
+                stamp = sec * 1_000_000_000 + nsec
+                last = self._last_stamp.get(topic)
+                if last is not None and period > 0 and stamp - last > period * 3 // 2:
+                    self.dropped[topic] += int(round((stamp - last) / period)) - 1
+                self._last_stamp[topic] = stamp
+
+        def on_message(data: bytes, info: Dict[str, Any]) -> None:
+            if self.failure is not None:
+                return
+            record(data, info)
+            sub = holder.get('sub')
+            if sub is not None:
+                for taken, taken_info in take_queued(sub):
+                    record(taken, taken_info)
+
+        on_message.holder = holder  # type: ignore[attr-defined]
+        return on_message
+
+    def _offered_qos(self, topic: str) -> tuple:
+        """Return (offered_qos_profiles YAML, type hash) of the topic's publishers."""
+        try:
+            infos = self.get_publishers_info_by_topic(topic)
+        except Exception:  # noqa: BLE001 - graph queries may fail during shutdown
+            return None, None
+        if not infos:
+            return None, None
+        type_hash = str(getattr(infos[0], 'topic_type_hash', '') or '') or None
+        if type_hash is not None and not type_hash.startswith('RIHS'):
+            type_hash = None
+        return rb.qos_profiles_yaml([i.qos_profile for i in infos]), type_hash
+
+    def summary_line(self) -> str:
+        """Return the one-line count of messages and drops per topic."""
+        parts = [f'{t} {n}' + (f' (dropped {self.dropped[t]})' if t in self.dropped else '')
+                 for t, n in self.counts.items()]
+        return f'{self.path}: ' + ', '.join(parts)
+
+    def _publish_diagnostics(self) -> None:
+        drops = sum(self.dropped.values())
+        level = DiagnosticStatus.ERROR if self.failure else (
+            DiagnosticStatus.WARN if drops else DiagnosticStatus.OK)
+        message = self.failure or (f'{drops} samples missing' if drops else 'recording')
+        values = [KeyValue(key='file', value=str(self.path))]
+        values += [KeyValue(key=f'count {t}', value=str(n)) for t, n in self.counts.items()]
+        values += [KeyValue(key=f'dropped {t}', value=str(n)) for t, n in self.dropped.items()]
+        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: bag',
+                                  message=message, hardware_id='hydraulic_arc', values=values)
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(array)
+
+    def close(self) -> None:
+        """Close the bag (summary and index) and log the counts."""
+        try:
+            self.bag.close()
+        except (rb.BagError, OSError) as err:
+            self.get_logger().error(f'closing {self.path}: {err}; chunks written are kept')
+        total = sum(self.counts.values())
+        log = self.get_logger().warning if total == 0 else self.get_logger().info
+        log(f'closed {self.summary_line()}' + (' — no message recorded' if total == 0 else ''))
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run recorder_node until Ctrl-C or SIGTERM; close the bag in every case."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    from hydraulic_arc.nodes.common import init
+
+    init(args)  # SIGINT and SIGTERM raise KeyboardInterrupt; the context stays usable
+    node = None
+    status = 0
+    try:
+        node = RecorderNode()
+        # rclpy's EventsExecutor does not deliver raw messages with message info here;
+        # the single-threaded executor does (measured rate: docs/recording.md).
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RecorderError as err:
+        print(f'recorder_node: error: {err}', flush=True)
+        status = 1
+    finally:
+        if node is not None:
+            node.close()
+            if node.failure is not None:
+                status = 1
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

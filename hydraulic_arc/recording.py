@@ -1,0 +1,444 @@
+"""Write a simulated run as the MCAP bag a live lock-step run would have recorded.
+
+``python -m hydraulic_arc simulate --out run.mcap`` calls :func:`write_simulation_bag`.
+Per sample k (stamp k·T_s as ROS time, log time the same) the bag holds, in this order,
+what the lock-step nodes publish: ``/clock``, ``angle``, ``velocity``, ``load_pressure``,
+``valve_command`` and ``controller_state``; ``/diagnostics`` a few times a second; and a
+Metadata record ``hydraulic_arc`` with the scenario, the controller, the gain set and one
+params-file YAML holding every parameter of the run (readable by ``--params``).
+
+Speed: the fixed-layout messages are CDR-encoded in bulk with numpy (a structured array
+per topic, one ``tobytes``), not one message at a time through the generic encoder, and
+written with :meth:`hydraulic_arc.rosbag_mcap.BagWriter.write_interleaved`.
+:class:`CdrTemplate` checks at construction that its bytes equal ``mcap_ros2``'s encoder
+for the same message (which in turn equals what DDS carries; see the tests), so the fast
+path cannot silently write different bytes. The module never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+from mcap.reader import make_reader
+from mcap.records import Metadata
+from mcap.stream_reader import StreamReader
+import numpy as np
+import yaml
+
+from hydraulic_arc import __version__
+from hydraulic_arc import rosbag_mcap as rb
+from hydraulic_arc.controllers import INTERNALS
+
+#: Name of the MCAP Metadata record with the run's set-up.
+METADATA_NAME = 'hydraulic_arc'
+#: Version of the content of that record.
+METADATA_FORMAT = '1'
+#: Joint name in ``angle`` / ``velocity`` (``name[0]``).
+JOINT_NAME = 'axis'
+#: Default period of the ``/diagnostics`` messages of an offline bag (s), as the nodes.
+DIAGNOSTICS_PERIOD_S = 0.25
+#: ``controller_state`` ``name[]``: the internals, then the fault code (0 = none), exactly
+#: what ``controller_node`` publishes (``controller_node.STATE_NAMES``; a test checks).
+CONTROLLER_STATE_NAMES: Tuple[str, ...] = tuple(INTERNALS) + ('fault',)
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+FLUID_PRESSURE = 'sensor_msgs/msg/FluidPressure'
+FLOAT64 = 'std_msgs/msg/Float64'
+CLOCK = 'rosgraph_msgs/msg/Clock'
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+
+#: Topics of one lock-step sample, in publication order, with their types.
+SAMPLE_TOPICS: Tuple[Tuple[str, str], ...] = (
+    ('/clock', CLOCK),
+    ('angle', JOINT_STATE),
+    ('velocity', JOINT_STATE),
+    ('load_pressure', FLUID_PRESSURE),
+    ('valve_command', FLOAT64),
+    ('controller_state', JOINT_STATE),
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bulk CDR encoding
+
+class _CdrLayout:
+    """Lay out one CDR (XCDR1, little endian) message, recording where its numbers go."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray(b'\x00\x01\x00\x00')  # encapsulation: CDR_LE, no options
+        self.fields: List[Tuple[str, str, int, int]] = []  # (name, numpy type, offset, count)
+
+    def align(self, size: int) -> None:
+        # Alignment counts from the end of the 4-byte encapsulation header.
+        self.buf += b'\x00' * ((-(len(self.buf) - 4)) % size)
+
+    def u32(self, value: int) -> None:
+        self.align(4)
+        self.buf += int(value).to_bytes(4, 'little')
+
+    def stamp(self) -> None:
+        self.align(4)
+        self.fields.append(('sec', '<i4', len(self.buf), 1))
+        self.fields.append(('nanosec', '<u4', len(self.buf) + 4, 1))
+        self.buf += b'\x00' * 8
+
+    def string(self, text: str) -> None:
+        data = text.encode('utf-8') + b'\x00'
+        self.u32(len(data))
+        self.buf += data
+
+    def doubles(self, name: str, count: int, sequence: bool) -> None:
+        if sequence:
+            self.u32(count)
+        if count:
+            self.align(8)
+            self.fields.append((name, '<f8', len(self.buf), count))
+            self.buf += b'\x00' * (8 * count)
+
+
+class CdrTemplate:
+    """
+    Encode many messages of one fixed layout at once.
+
+    A layout is fixed when only numbers change from message to message: the header stamp
+    and float64 fields or float64 arrays of a fixed length. Construction checks the
+    template against the generic encoder (:func:`hydraulic_arc.rosbag_mcap.encode`) with
+    distinct test values in every field and raises ``AssertionError`` if a byte differs.
+
+    :param msg_type: the message type.
+    :param layout: the laid-out message.
+    :param example: ``fill(values) -> dict`` building the same message for the generic
+        encoder from ``{field: value}``, used for the self-check.
+    """
+
+    def __init__(self, msg_type: str, layout: _CdrLayout, example: Any) -> None:
+        self.msg_type = msg_type
+        self.template = bytes(layout.buf)
+        self.size = len(self.template)
+        names, formats, offsets = [], [], []
+        for name, fmt, offset, count in layout.fields:
+            names.append(name)
+            formats.append(fmt if name in ('sec', 'nanosec') else (fmt, (count,)))
+            offsets.append(offset)
+        self.dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
+                               'itemsize': self.size})
+        self._fields = {name: count for name, _, _, count in layout.fields}
+        self._check(example)
+
+    def _check(self, example: Any) -> None:
+        values: Dict[str, Any] = {'sec': 7, 'nanosec': 123456789}
+        for i, (name, count) in enumerate(self._fields.items()):
+            if name not in ('sec', 'nanosec'):
+                values[name] = [0.5 + i + 0.25 * j for j in range(count)]
+        columns = {k: np.asarray([v]) for k, v in values.items() if k not in ('sec', 'nanosec')}
+        ours = self.pack(np.array([7 * 1_000_000_000 + 123456789]), **columns)[0]
+        theirs = rb.encode(self.msg_type, example(values), use_installed=False)
+        assert ours == theirs, f'fast CDR encoder disagrees with mcap_ros2 for {self.msg_type}'
+
+    def pack(self, stamps_ns: Optional[np.ndarray] = None, **columns: np.ndarray) -> List[bytes]:
+        """
+        Return one CDR message (bytes) per row.
+
+        :param stamps_ns: integer nanosecond stamps (for layouts with a stamp).
+        :param columns: per field, an array of shape (n,) or (n, count).
+        :return: the messages, each exactly :attr:`size` bytes.
+        """
+        n = len(stamps_ns) if stamps_ns is not None else len(next(iter(columns.values())))
+        rows = np.empty(n, dtype=self.dtype)
+        raw = rows.view(np.uint8).reshape(n, self.size)
+        raw[:] = np.frombuffer(self.template, dtype=np.uint8)
+        if 'sec' in self._fields:
+            stamps = np.asarray(stamps_ns, dtype=np.int64)
+            rows['sec'] = stamps // 1_000_000_000
+            rows['nanosec'] = stamps % 1_000_000_000
+        for name, values in columns.items():
+            count = self._fields[name]
+            values = np.asarray(values, dtype=np.float64)
+            rows[name] = values.reshape(n, count)
+        blob = rows.tobytes()
+        size = self.size
+        return [blob[i:i + size] for i in range(0, n * size, size)]
+
+
+def _header_layout(layout: _CdrLayout, frame_id: str) -> None:
+    layout.stamp()
+    layout.string(frame_id)
+
+
+def _time_dict(values: Mapping[str, Any]) -> Dict[str, int]:
+    return {'sec': int(values['sec']), 'nanosec': int(values['nanosec'])}
+
+
+def float64_template() -> CdrTemplate:
+    """Return the template of ``std_msgs/msg/Float64`` (column ``data``)."""
+    layout = _CdrLayout()
+    layout.doubles('data', 1, sequence=False)
+    return CdrTemplate(FLOAT64, layout, lambda v: {'data': v['data'][0]})
+
+
+def clock_template() -> CdrTemplate:
+    """Return the template of ``rosgraph_msgs/msg/Clock`` (stamp only)."""
+    layout = _CdrLayout()
+    layout.stamp()
+    return CdrTemplate(CLOCK, layout, lambda v: {'clock': _time_dict(v)})
+
+
+def fluid_pressure_template(frame_id: str = '') -> CdrTemplate:
+    """Return the ``sensor_msgs/msg/FluidPressure`` template (``fluid_pressure``, ``variance``)."""
+    layout = _CdrLayout()
+    _header_layout(layout, frame_id)
+    layout.doubles('fluid_pressure', 1, sequence=False)
+    layout.doubles('variance', 1, sequence=False)
+    return CdrTemplate(FLUID_PRESSURE, layout, lambda v: {
+        'header': {'stamp': _time_dict(v), 'frame_id': frame_id},
+        'fluid_pressure': v['fluid_pressure'][0], 'variance': v['variance'][0]})
+
+
+def joint_state_template(names: Sequence[str], n_position: int = 0, n_velocity: int = 0,
+                         n_effort: int = 0, frame_id: str = '') -> CdrTemplate:
+    """
+    Return the template of a ``sensor_msgs/msg/JointState`` with fixed names and array sizes.
+
+    :param names: ``name[]``.
+    :param n_position: length of ``position[]`` (column ``position``); likewise the others.
+    :param frame_id: ``header.frame_id``.
+    """
+    layout = _CdrLayout()
+    _header_layout(layout, frame_id)
+    layout.u32(len(names))
+    for name in names:
+        layout.string(name)
+    sizes = {'position': n_position, 'velocity': n_velocity, 'effort': n_effort}
+    for field, count in sizes.items():
+        layout.doubles(field, count, sequence=True)
+
+    def example(v: Mapping[str, Any]) -> Dict[str, Any]:
+        return {'header': {'stamp': _time_dict(v), 'frame_id': frame_id},
+                'name': list(names),
+                **{field: list(v.get(field, [])) for field in sizes}}
+
+    return CdrTemplate(JOINT_STATE, layout, example)
+
+
+# ---------------------------------------------------------------------------------------------
+# The messages of one sample, as the lock-step nodes publish them
+
+def sample_stamps_ns(t: np.ndarray) -> np.ndarray:
+    """Return the ROS stamps (integer ns) of sample instants ``t`` (s): round(t·1e9)."""
+    return np.round(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
+
+
+def encode_samples(stamps_ns: np.ndarray, measured: np.ndarray,
+                   internals: np.ndarray, names: Sequence[str] = INTERNALS,
+                   fault_code: Optional[np.ndarray] = None) -> Dict[str, List[bytes]]:
+    """
+    Return the CDR messages of every sample, per topic of :data:`SAMPLE_TOPICS`.
+
+    :param stamps_ns: (n,) sample stamps.
+    :param measured: (n, 3) measured angle (rad), velocity (rad/s), load pressure (Pa).
+    :param internals: (n, len(names)) controller internals, ``u`` among them.
+    :param names: the internals' names.
+    :param fault_code: (n,) fault code appended as ``fault`` (zeros when None), so that
+        ``controller_state`` carries :data:`CONTROLLER_STATE_NAMES`.
+    :return: ``{topic: [bytes, ...]}``.
+    """
+    stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+    measured = np.asarray(measured, dtype=np.float64)
+    internals = np.asarray(internals, dtype=np.float64)
+    u = internals[:, list(names).index('u')]
+    faults = np.zeros(len(stamps_ns)) if fault_code is None else np.asarray(fault_code)
+    state = np.column_stack([internals, faults.astype(np.float64)])
+    names = list(names) + ['fault']
+    return {
+        '/clock': clock_template().pack(stamps_ns),
+        'angle': joint_state_template([JOINT_NAME], n_position=1).pack(
+            stamps_ns, position=measured[:, 0]),
+        'velocity': joint_state_template([JOINT_NAME], n_velocity=1).pack(
+            stamps_ns, velocity=measured[:, 1]),
+        'load_pressure': fluid_pressure_template().pack(
+            stamps_ns, fluid_pressure=measured[:, 2], variance=np.zeros(len(stamps_ns))),
+        'valve_command': float64_template().pack(data=u),
+        'controller_state': joint_state_template(names, n_position=len(names)).pack(
+            stamps_ns, position=state),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+def params_yaml(setup: Any) -> str:
+    """
+    Return one params-file YAML with every parameter of a run.
+
+    Nodes ``actuator_sim_node`` (``plant.*``, ``sensor.*``), ``controller_node``
+    (``control.*``) and ``/**`` (``scenarios.<name>.*``), the layout of ``config/``.
+
+    :param setup: a :class:`hydraulic_arc.setup_config.RunSetup`.
+    """
+    doc = {
+        'actuator_sim_node': {'ros__parameters': {'plant': setup.plant.to_mapping(),
+                                                  'sensor': setup.sensor.to_mapping()}},
+        'controller_node': {'ros__parameters': {'control': setup.controller.to_mapping()}},
+        '/**': {'ros__parameters': {'scenarios': {
+            setup.scenario_name or 'run': setup.scenario.to_mapping()}}},
+    }
+    return yaml.safe_dump(doc, sort_keys=False)
+
+
+def gain_set_name(controller: Any) -> str:
+    """Return 'tuned' or 'paper' when controller params equal a shipped gain set, else 'custom'."""
+    from hydraulic_arc.params import ConfigError
+    from hydraulic_arc.setup_config import GAIN_SETS, load_controller
+
+    for gains in GAIN_SETS:
+        try:
+            if load_controller(controller.controller, gains) == controller:
+                return gains
+        except (ConfigError, OSError):
+            continue
+    return 'custom'
+
+
+def run_metadata(setup: Any, source: str) -> Dict[str, str]:
+    """
+    Return the ``hydraulic_arc`` Metadata record of a run.
+
+    :param setup: a :class:`hydraulic_arc.setup_config.RunSetup`.
+    :param source: what produced the bag, e.g. ``simulate``.
+    """
+    return {
+        'format': METADATA_FORMAT,
+        'source': source,
+        'package_version': __version__,
+        'scenario': setup.scenario_name,
+        'controller': setup.controller.controller,
+        'gains': gain_set_name(setup.controller),
+        'sample_period_s': repr(float(setup.controller.sample_period_s)),
+        'command_limit_v': repr(float(setup.controller.command_limit_v)),
+        'simulated_plant': 'true',
+        'params': params_yaml(setup),
+    }
+
+
+def _diagnostics(stamp_ns: int, k: int, n: int, setup: Any) -> List[Tuple[str, str, bytes]]:
+    """Return the two OK DiagnosticArrays the nodes publish, one status each (as they do)."""
+    sim = rb.diagnostic_status(
+        'actuator_sim_node: simulated axis', rb.OK, 'running', 'hydraulic_arc',
+        {'mode': 'lockstep', 'state': 'running', 'step': k, 'steps_total': n})
+    ctrl = rb.diagnostic_status(
+        'controller_node: axis controller', rb.OK, 'ok', 'hydraulic_arc',
+        {'lifecycle': 'active', 'controller': setup.controller.controller,
+         'scenario': setup.scenario_name, 'fault': 'none', 'fault_code': 0, 'samples': k + 1})
+    return [('/diagnostics', DIAGNOSTIC_ARRAY,
+             rb.encode(DIAGNOSTIC_ARRAY, rb.diagnostic_array(stamp_ns, [status])))
+            for status in (sim, ctrl)]
+
+
+def write_simulation_bag(path: 'os.PathLike[str] | str', result: Any, setup: Any,
+                         decimate: int = 1, chunk_size: int = rb.DEFAULT_CHUNK_SIZE,
+                         compression: str = 'zstd',
+                         diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S) -> Dict[str, Any]:
+    """
+    Write a simulated run as the bag a live lock-step run records.
+
+    :param path: ``*.mcap`` file, or a rosbag2 bag folder to create.
+    :param result: a :class:`hydraulic_arc.simulation.SimResult`.
+    :param setup: the :class:`hydraulic_arc.setup_config.RunSetup` it ran with.
+    :param decimate: keep every N-th sample (1 = all, what a live run carries).
+    :param chunk_size: MCAP chunk size (bytes).
+    :param compression: ``zstd``, ``lz4`` or ``none``.
+    :param diagnostics_period_s: period of the ``/diagnostics`` messages (s); 0 for none.
+    :return: ``{'path', 'samples', 'messages'}``.
+    :raises hydraulic_arc.rosbag_mcap.BagError: if the bag cannot be written.
+    """
+    if int(decimate) < 1:
+        raise rb.BagError(f'decimate must be a positive integer, got {decimate}')
+    keep = slice(None, None, int(decimate))
+    stamps = sample_stamps_ns(result.t)[keep]
+    streams = encode_samples(stamps, result.measured[keep], result.internals[keep])
+    extra: Dict[int, List[Tuple[str, str, bytes]]] = {}
+    if diagnostics_period_s > 0 and len(stamps):
+        period_ns = int(round(diagnostics_period_s * 1e9))
+        next_ns = int(stamps[0])
+        for k, stamp in enumerate(stamps.tolist()):
+            if stamp >= next_ns:
+                extra[k] = _diagnostics(stamp, k, len(stamps), setup)
+                next_ns = stamp + period_ns
+    with rb.BagWriter(path, chunk_size=chunk_size, compression=compression) as bag:
+        bag.add_metadata(METADATA_NAME, run_metadata(setup, 'simulate'))
+        bag.write_interleaved(SAMPLE_TOPICS, [streams[t] for t, _ in SAMPLE_TOPICS], stamps,
+                              extra)
+    return {'path': str(path), 'samples': int(len(stamps)), 'messages': bag.message_count}
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading the metadata back
+
+def _metadata_of_file(path: pathlib.Path) -> Dict[str, Dict[str, str]]:
+    found: Dict[str, Dict[str, str]] = {}
+    with open(path, 'rb') as stream:
+        try:
+            reader = make_reader(stream)
+            for record in reader.iter_metadata():
+                found[record.name] = dict(record.metadata)
+            return found
+        except Exception:  # noqa: BLE001 - a cut file has no summary: scan it instead
+            pass
+        stream.seek(0)
+        try:
+            for record in StreamReader(stream, skip_magic=False).records:
+                if isinstance(record, Metadata):
+                    found[record.name] = dict(record.metadata)
+        except Exception:  # noqa: BLE001 - stop at the damage, keep what came before
+            pass
+    return found
+
+
+def bag_metadata(path: 'os.PathLike[str] | str') -> Dict[str, Dict[str, str]]:
+    """
+    Return the MCAP Metadata records of a bag by name (``hydraulic_arc``, ``rosbag2``, ...).
+
+    :param path: an ``.mcap`` file or a rosbag2 bag folder; a truncated file is scanned.
+    """
+    found: Dict[str, Dict[str, str]] = {}
+    for file_path in rb.bag_files(path):
+        for name, data in _metadata_of_file(file_path).items():
+            found.setdefault(name, data)
+    return found
+
+
+def run_setup_from_metadata(meta: Mapping[str, str]) -> Optional[Any]:
+    """
+    Rebuild the :class:`~hydraulic_arc.setup_config.RunSetup` stored in a bag, if any.
+
+    :param meta: the ``hydraulic_arc`` record (see :func:`bag_metadata`).
+    :return: the set-up, or None when the record carries no parameters.
+    :raises hydraulic_arc.params.ConfigError: if the stored parameters are invalid.
+    """
+    from hydraulic_arc.params import (ConfigError, ControllerParams, PlantParams,
+                                      ScenarioParams, SensorParams)
+    from hydraulic_arc.setup_config import RunSetup
+
+    text = meta.get('params')
+    if not text:
+        return None
+    try:
+        doc = yaml.safe_load(text)
+        sim = doc['actuator_sim_node']['ros__parameters']
+        control = doc['controller_node']['ros__parameters']['control']
+        (name, scenario), = doc['/**']['ros__parameters']['scenarios'].items()
+    except (yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+        raise ConfigError(f'bag metadata: unreadable params ({err})') from None
+    return RunSetup(str(name), ScenarioParams.from_mapping(scenario, 'bag metadata'),
+                    ControllerParams.from_mapping(control, 'bag metadata'),
+                    PlantParams.from_mapping(sim['plant'], 'bag metadata'),
+                    SensorParams.from_mapping(sim['sensor'], 'bag metadata'))
+
+
+__all__ = ['CdrTemplate', 'SAMPLE_TOPICS', 'METADATA_NAME', 'JOINT_NAME',
+           'bag_metadata', 'encode_samples', 'float64_template', 'clock_template',
+           'fluid_pressure_template', 'joint_state_template', 'params_yaml',
+           'run_metadata', 'run_setup_from_metadata', 'sample_stamps_ns',
+           'write_simulation_bag']
