@@ -173,6 +173,34 @@ def ablations(config_dir: pathlib.Path = CONFIG_DIR) -> list[dict[str, Any]]:
     return rows
 
 
+LEAKAGE_SCALES = (0.7, 0.85, 1.0, 1.3)
+
+
+def leakage_robustness(config_dir: pathlib.Path = CONFIG_DIR) -> list[dict[str, Any]]:
+    """Measure ARC(v) and DCARC when the true leakage C_tm differs from the design C_sl.
+
+    A smaller true leakage raises the plant's torque per volt above what the design model
+    (11)-(12) assumes, eating the loop's gain margin; this is where the Monte Carlo study
+    finds ARC(v) breaking. Rows: law and design C_sl, then max |e| after 1 s in ``sine``
+    and ``sine_dist`` for each true-leakage scale in :data:`LEAKAGE_SCALES`.
+    """
+    rows = []
+    for law, design_scale in (('arcv', 1.0), ('dcarc', 1.0), ('arcv', 0.75)):
+        row: dict[str, Any] = {'controller': law, 'design_leakage_scale': design_scale}
+        for scenario in ('sine', 'sine_dist'):
+            setup = load_setup(scenario, law, 'tuned', config_dir)
+            ctrl = setup.controller.replace(
+                leakage_m5_per_ns=setup.controller.leakage_m5_per_ns * design_scale)
+            for scale in LEAKAGE_SCALES:
+                plant = setup.plant.replace(
+                    leakage_m5_per_ns=setup.plant.leakage_m5_per_ns * scale)
+                result = simulate(setup.scenario, ctrl, plant, setup.sensor, scenario)
+                m = result_metrics(result, ctrl.command_limit_v)
+                row[f'{scenario}@{scale:g}'] = m['max_abs_error_after_1s_rad']
+        rows.append(row)
+    return rows
+
+
 def _fmt(v: Any) -> str:
     if v is None:
         return '–'
@@ -199,7 +227,8 @@ def metrics_table(metrics: list[dict]) -> str:
 
 def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
                  wall_s: float, figures: list[str],
-                 ablation_rows: list[dict] | None = None) -> str:
+                 ablation_rows: list[dict] | None = None,
+                 leakage_rows: list[dict] | None = None) -> str:
     """Write ``report.md``: the claims for both gain sets side by side, then the tables."""
     claims_t, claims_p = evaluate_claims(tuned), evaluate_claims(paper)
     lines = ['# Section 4 of Yu & Qi (2014), reproduced', '',
@@ -228,6 +257,16 @@ def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
         lines += [f"| {r['variant']} | {r['max_abs_error_after_1s_rad']:.3g} | "
                   f"{r['T_estimate_rms_error_nm']:.3g} |" for r in ablation_rows]
         lines.append('')
+    if leakage_rows:
+        heads = [f'{sc} C_tm ×{k:g}' for sc in ('sine', 'sine_dist') for k in LEAKAGE_SCALES]
+        lines += ['## True leakage against the design model (max |e| after 1 s, rad)', '',
+                  '| controller | design C_sl | ' + ' | '.join(heads) + ' |',
+                  '|---|---|' + '---|' * len(heads)]
+        for r in leakage_rows:
+            values = [r[f'{sc}@{k:g}'] for sc in ('sine', 'sine_dist') for k in LEAKAGE_SCALES]
+            lines.append(f"| {r['controller']} | ×{r['design_leakage_scale']:g} | "
+                         + ' | '.join(f'{v:.2g}' for v in values) + ' |')
+        lines.append('')
     lines += ['## Figures', '']
     for name in figures:
         lines.append(f'![{name}]({name})')
@@ -254,8 +293,9 @@ def run_paper(out_dir: pathlib.Path, config_dir: pathlib.Path = CONFIG_DIR,
     (out_dir / 'metrics.json').write_text(json.dumps(tuned, indent=1))
     (paper_dir / 'metrics.json').write_text(json.dumps(paper, indent=1))
     ablation_rows = ablations(config_dir)
+    leakage_rows = leakage_robustness(config_dir)
     wall_s = time.perf_counter() - start
-    write_report(out_dir, tuned, paper, wall_s, names, ablation_rows)
+    write_report(out_dir, tuned, paper, wall_s, names, ablation_rows, leakage_rows)
     return {'wall_s': wall_s, 'simulation_s': sim_s, 'runs': len(tuned) + len(paper),
             'claims_tuned': evaluate_claims(tuned), 'claims_paper': evaluate_claims(paper),
-            'ablations': ablation_rows}
+            'ablations': ablation_rows, 'leakage': leakage_rows}
