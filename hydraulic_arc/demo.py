@@ -7,8 +7,12 @@ activates the controller through its lifecycle services, starts the simulator, c
 ``controller_state`` and prints the metrics object of DESIGN.md with the loop speed.
 
 In lock-step mode the metrics equal ``python -m hydraulic_arc simulate`` for the same
-scenario and controller (``--compare`` checks it to 1e-9 relative). rclpy is imported only
-when the demo runs, so ``--help`` works without ROS.
+scenario and controller (``--compare`` checks it to 1e-9 relative). ``--compose`` runs
+both nodes in one process with one executor (:mod:`hydraulic_arc.nodes.composed`). The
+``loop`` block carries the speed and the controller's own ``~/loop_stats``: latency from
+the sample's last message to the command publish (``latency_us_p50``, ``latency_us_p99``)
+and, in real time, ``late_fraction``. rclpy is imported only when the demo runs, so
+``--help`` works without ROS.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import json
 import math
 import os
 import pathlib
+import shlex
 import signal
 import subprocess
 import sys
@@ -52,8 +57,8 @@ EXTRA_NODES: list[Callable[[argparse.Namespace, RunSetup, pathlib.Path],
 #: Sensor timeout of the controller in lock-step runs (s of wall clock).
 LOCKSTEP_SENSOR_TIMEOUT_S = 5.0
 
-#: Default sample period of --mode realtime (s): a 0.2 ms loop of three sensor topics and a
-#: command is beyond what rclpy delivers on two cores (about 600 round trips/s measured).
+#: Default sample period of --mode realtime (s): at 0.2 ms two processes on two cores answer
+#: only a few samples in a hundred in time (docs/ros_nodes.md); at 2 ms most of them.
 REALTIME_PERIOD_S = 0.002
 
 #: Relative tolerance of ``--compare`` (the core guarantees bit identity; 1e-9 is the spec).
@@ -81,6 +86,9 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--domain-id', type=int, default=None, metavar='N',
                         help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived '
                         'from the process id)')
+    parser.add_argument('--compose', action='store_true',
+                        help='run the simulator and the controller in one process with one '
+                        'executor (hydraulic_arc.nodes.composed), still over DDS topics')
     parser.add_argument('--compare', action='store_true',
                         help='also run simulate and report whether the metrics agree')
     parser.add_argument('--timeout', type=float, default=300.0, metavar='S',
@@ -125,7 +133,14 @@ def node_commands(args: argparse.Namespace, setup: RunSetup,
         # The loop runs at whatever pace the CPUs allow: a stall of a shared machine is no
         # sensor failure, so the wall-clock sensor timeout is relaxed.
         ctrl += ['-p', f'safety.sensor_timeout_s:={LOCKSTEP_SENSOR_TIMEOUT_S!r}']
-    commands = [NodeCommand('actuator_sim_node', sim), NodeCommand('controller_node', ctrl)]
+    if getattr(args, 'compose', False):
+        # One process, one executor; each node gets its own ROS arguments (cli_args).
+        commands = [NodeCommand('composed', py + [
+            'hydraulic_arc.nodes.composed', '--sim-args', shlex.join(sim[3:]),
+            '--controller-args', shlex.join(ctrl[3:])])]
+    else:
+        commands = [NodeCommand('actuator_sim_node', sim),
+                    NodeCommand('controller_node', ctrl)]
     for extra in EXTRA_NODES:
         command = extra(args, setup, config)
         if command is not None:
@@ -267,13 +282,13 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
     import rclpy
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.serialization import deserialize_message
     from rclpy.signals import SignalHandlerOptions
+    from rclpy.task import Future
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from hydraulic_arc.nodes.common import STATE_QOS, period_ns, stamp_to_ns
+    from hydraulic_arc.nodes.common import STATE_QOS, make_executor, period_ns, stamp_to_ns
 
     config = CONFIG_DIR
     deadline = time.monotonic() + args.timeout
@@ -281,17 +296,21 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
     received: list[bytes] = []
     first_last = [0.0, 0.0]
 
+    all_received = Future()      # done at the lock-step run's last controller_state
+
     def on_state(data: bytes) -> None:
         now = time.monotonic()
         if not received:
             first_last[0] = now
         first_last[1] = now
         received.append(data)
+        if len(received) == steps_total:
+            all_received.set_result(True)
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = rclpy.create_node('hydraulic_arc_demo')
-        executor = SingleThreadedExecutor()
+        executor = make_executor()     # the nodes' executor: the lightest on the CPUs
         executor.add_node(node)
         sub = node.create_subscription(JointState, 'controller_state', on_state, STATE_QOS,
                                        raw=True)
@@ -300,18 +319,23 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
         for command in node_commands(args, setup, config):
             children.start(command)
 
-        def wait(predicate: Callable[[], bool], what: str, limit_s: float) -> None:
+        def wait(predicate: Callable[[], bool], what: str, limit_s: float,
+                 done: Future | None = None) -> None:
+            """Spin until ``predicate()``; with ``done``, in slices that end when it does."""
             until = min(deadline, time.monotonic() + limit_s)
             while not predicate():
                 children.check_alive()
                 if time.monotonic() > until:
                     raise TimeoutError(f'timed out waiting for {what}')
-                executor.spin_once(timeout_sec=0.05)
+                if done is None:
+                    executor.spin_once(timeout_sec=0.05)
+                else:   # many messages per slice, not one Python round per message
+                    executor.spin_until_future_complete(done, timeout_sec=0.1)
 
         def call(client, request, what: str):
             wait(client.service_is_ready, f'the {what} service', 60.0)
             future = client.call_async(request)
-            wait(future.done, f'the {what} response', 30.0)
+            wait(future.done, f'the {what} response', 30.0, future)
             return future.result()
 
         for transition, label in ((Transition.TRANSITION_CONFIGURE, 'configure'),
@@ -331,11 +355,13 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
         wall_start = time.monotonic()
         if args.mode == 'lockstep':
             wait(lambda: len(received) >= steps_total, f'{steps_total} controller states',
-                 args.timeout)
+                 args.timeout, all_received)
         else:
             run_s = setup.scenario.duration_s
             wait(lambda: time.monotonic() - wall_start > run_s + 0.2, 'the real-time run',
-                 run_s + 30.0)
+                 run_s + 30.0, Future())
+        stats = call(node.create_client(Trigger, '/controller_node/loop_stats'),
+                     Trigger.Request(), 'controller loop_stats')
         call(change, ChangeState.Request(transition=Transition(
             id=Transition.TRANSITION_DEACTIVATE)), 'controller deactivate')
         node.destroy_node()
@@ -369,10 +395,34 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
     faults = values[:, len(INTERNALS)]
     metrics["faulted_samples"] = int(np.count_nonzero(faults))
     metrics["fault_codes"] = sorted({int(f) for f in faults})
-    metrics['loop'] = {'mode': args.mode, 'steps': int(k.size), 'wall_s': wall,
+    metrics['loop'] = {'mode': args.mode, 'composed': bool(getattr(args, 'compose', False)),
+                       'executor': os.environ.get('HYDRAULIC_ARC_EXECUTOR', 'events'),
+                       'steps': int(k.size), 'wall_s': wall,
                        'steps_per_s': k.size / wall, 'real_time_factor': sim_time / wall,
-                       'samples_skipped': int(k[-1] + 1 - k.size)}
+                       'samples_skipped': int(k[-1] + 1 - k.size),
+                       **_loop_stats(stats.message if stats.success else '{}')}
     return metrics
+
+
+def _loop_stats(message: str) -> dict[str, Any]:
+    """Return the controller's ``~/loop_stats`` figures for the ``loop`` block.
+
+    ``latency_us_p50`` / ``_p99``: sample complete (receipt of its last message) to command
+    published, inside controller_node; ``late_fraction``: share of the samples due that were
+    answered more than one period after their stamp or never arrived (real time only).
+    """
+    try:
+        stats = json.loads(message)
+    except json.JSONDecodeError:
+        return {}
+    out = {key: stats.get(key) for key in ('latency_us_p50', 'latency_us_p99',
+                                           'latency_us_max', 'compute_us_p50',
+                                           'compute_us_p99')}
+    if stats.get('late_fraction') is not None:
+        out['late_fraction'] = stats['late_fraction']
+        out['late_samples'] = stats.get('late_samples')
+    out['controller_samples'] = stats.get('samples')
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:

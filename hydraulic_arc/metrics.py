@@ -26,14 +26,20 @@ def tracking_metrics(scenario: str, controller: str, t: np.ndarray, error: np.nd
     u = internals[:, _I['u']]
     t_hat = internals[:, _I['t_hat']]
     estimates = not np.all(np.isnan(t_hat))
-    after = (t - t[0]) >= 1.0
+    # Samples a live controller refused (a non-finite or implausible measurement) carry no
+    # error: they are left out of the error figures and counted instead.
+    valid = np.isfinite(error)
+    if not valid.any():
+        raise ValueError('no sample with a finite tracking error')
+    after = ((t - t[0]) >= 1.0) & valid
+    err = error[valid]
     metrics: dict[str, Any] = {
         'scenario': scenario,
         'controller': controller,
         'duration_s': float(t[-1] - t[0] + (t[1] - t[0] if t.size > 1 else 0.0)),
         'steps': int(t.size),
-        'max_abs_error_rad': float(np.max(np.abs(error))),
-        'rms_error_rad': float(np.sqrt(np.mean(error ** 2))),
+        'max_abs_error_rad': float(np.max(np.abs(err))),
+        'rms_error_rad': float(np.sqrt(np.mean(err ** 2))),
         'max_abs_error_after_1s_rad': (float(np.max(np.abs(error[after])))
                                        if after.any() else None),
         'max_abs_command_v': float(np.max(np.abs(u))),
@@ -41,18 +47,20 @@ def tracking_metrics(scenario: str, controller: str, t: np.ndarray, error: np.nd
         'estimates_final': None,
         'estimate_in_bounds_fraction': None,
         'T_estimate_rms_error_nm': None,
+        'samples_without_error': int(t.size - valid.sum()),
     }
     if estimates:
-        last = internals[-1]
+        has = np.isfinite(t_hat)
+        last = internals[np.flatnonzero(has)[-1]]
         metrics['estimates_final'] = {'J': float(last[_I['j_hat']]),
                                       'B': float(last[_I['b_hat']]),
                                       'T': float(last[_I['t_hat']])}
-        inside = ((t_hat >= internals[:, _I['t_low']])
-                  & (t_hat <= internals[:, _I['t_high']]))
+        inside = ((t_hat[has] >= internals[has, _I['t_low']])
+                  & (t_hat[has] <= internals[has, _I['t_high']]))
         metrics['estimate_in_bounds_fraction'] = float(np.mean(inside))
         if true_disturbance_nm is not None:
             metrics['T_estimate_rms_error_nm'] = float(
-                np.sqrt(np.mean((t_hat - true_disturbance_nm) ** 2)))
+                np.sqrt(np.mean((t_hat[has] - true_disturbance_nm[has]) ** 2)))
     return metrics
 
 

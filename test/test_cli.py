@@ -44,3 +44,20 @@ def test_paper_writes_metrics_figures_and_report(tmp_path, capsys):
     report = (tmp_path / 'report.md').read_text()
     assert report.count('| yes |') + report.count('| **no** |') >= 5
     assert 'paper gains' in report and 'acceleration filter' in report
+
+
+def test_metrics_leave_out_refused_samples():
+    import numpy as np
+
+    from hydraulic_arc.controllers import INTERNALS
+    from hydraulic_arc.metrics import tracking_metrics
+
+    t = np.arange(10) * 0.5
+    error = np.full(10, 1e-3)
+    error[4] = np.nan                      # a sample the live controller refused
+    internals = np.zeros((10, len(INTERNALS)))
+    internals[4, :] = np.nan
+    m = tracking_metrics('sine', 'arcv', t, error, internals, 10.0, np.zeros(10))
+    assert m['max_abs_error_rad'] == 1e-3 and m['rms_error_rad'] == pytest.approx(1e-3)
+    assert m['samples_without_error'] == 1
+    assert m['estimate_in_bounds_fraction'] == 1.0 and m['T_estimate_rms_error_nm'] == 0.0

@@ -35,7 +35,9 @@ def test_arc_law_first_step_by_hand(law):
     t = 0.0 + TS * params.gamma_t * p
     t_meas = 20.0 * 0.0 + 30.0 * omega - p_l * params.displacement_m3_per_rad  # a_est = 0
     if law == 'arcv':
-        t = min(max(t, min(0.9 * t_meas, 1.1 * t_meas)), max(0.9 * t_meas, 1.1 * t_meas))
+        # (39) with the δ_d = 2 N·m margin on each side.
+        t = min(max(t, min(0.9 * t_meas, 1.1 * t_meas) - 2.0), max(0.9 * t_meas, 1.1 * t_meas)
+                + 2.0)
     else:
         t = min(max(t, -1000.0), 1000.0)
     u_t = j * yd2 + b * yd1 - t - params.ks1 * p

@@ -9,6 +9,7 @@ import math
 import os
 import pathlib
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -24,14 +25,19 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa:
 from rcl_interfaces.srv import (GetParameters, SetParameters,  # noqa: E402
                                 SetParametersAtomically)
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
+from hydraulic_arc import recording  # noqa: E402
 from hydraulic_arc.controllers import INTERNALS  # noqa: E402
 from hydraulic_arc.metrics import result_metrics  # noqa: E402
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
-                                        STATE_QOS, ns_to_stamp)
+                                        STATE_QOS, CdrMessage, ns_to_stamp,
+                                        parse_float64, parse_fluid_pressure,
+                                        parse_joint_state, stamp_to_ns)
 from hydraulic_arc.setup_config import load_setup  # noqa: E402
 from hydraulic_arc.simulation import simulate  # noqa: E402
 
@@ -212,6 +218,60 @@ def _wait_diag(ros, node: str, level: int, text: str = '') -> None:
                    and text in s.message, 5.0, f'{node} diagnostics {level} {text!r}')
 
 
+# -- wire helpers (no DDS) ----------------------------------------------------------------
+@pytest.mark.parametrize('names, position, velocity, frame', [
+    (['axis'], [0.25], [-1.5], ''),
+    (['a', 'long_joint_name', 'c'], [1.0, 2.0, 3.0], [4.0, 5.0, 6.0], 'base_link'),
+    ([], [], [7.0], 'x'),
+    (['axis'], [0.5], [], 'odd'),
+])
+def test_parse_joint_state_reads_any_layout(names, position, velocity, frame):
+    """The raw reader finds position[0] / velocity[0] behind any names and frame_id."""
+    msg = JointState(name=names, position=position, velocity=velocity, effort=[9.0])
+    msg.header.stamp = ns_to_stamp(12 * 10 ** 9 + 345)
+    msg.header.frame_id = frame
+    # serialize_message may leave padding uninitialised; the numbers are what is read.
+    data = bytes(serialize_message(msg))
+    for array, values in ((0, position), (1, velocity)):
+        ns, value = parse_joint_state(data, array)
+        assert ns == 12 * 10 ** 9 + 345
+        if values:
+            assert value == values[0]          # exact: the same eight bytes
+        else:
+            assert math.isnan(value)           # empty: the sample is implausible
+    assert parse_joint_state(data[:10], 0) is None
+
+
+def test_parse_fluid_pressure_and_float64():
+    msg = FluidPressure(fluid_pressure=-2.5e6, variance=3.0)
+    msg.header.stamp = ns_to_stamp(7 * 10 ** 9 + 1)
+    msg.header.frame_id = 'p'
+    assert parse_fluid_pressure(bytes(serialize_message(msg))) == (7 * 10 ** 9 + 1, -2.5e6)
+    assert parse_float64(bytes(serialize_message(Float64(data=-3.25)))) == -3.25
+    assert parse_float64(b'\x00\x01') is None
+
+
+def test_pre_serialised_messages_decode_as_the_normal_ones():
+    """What the nodes publish as bytes is the message a normal publisher would send."""
+    stamp = 3 * 10 ** 9 + 200_000
+    angle = CdrMessage(recording.joint_state_template(['axis'], n_position=1), 'position')
+    msg = deserialize_message(angle.pack(stamp, 0.125), JointState)
+    assert (stamp_to_ns(msg.header.stamp), list(msg.name), list(msg.position),
+            list(msg.velocity)) == (stamp, ['axis'], [0.125], [])
+    names = [f'n{i}' for i in range(20)]
+    state = CdrMessage(recording.joint_state_template(names, n_position=20), 'position')
+    values = [0.5 * i for i in range(20)]
+    msg = deserialize_message(state.pack_doubles(stamp, struct.pack('<20d', *values)),
+                              JointState)
+    assert list(msg.name) == names and list(msg.position) == values
+    with pytest.raises(ValueError):
+        state.pack_doubles(stamp, b'\x00' * 8)
+    command = CdrMessage(recording.float64_template(), 'data')
+    assert deserialize_message(command.pack(0, -9.5), Float64).data == -9.5
+    clock = CdrMessage(recording.clock_template())
+    assert stamp_to_ns(deserialize_message(clock.pack(stamp), Clock).clock) == stamp
+
+
 # -- closed loop ------------------------------------------------------------------------
 def _demo(tmp_path, *args: str, domain: int) -> dict:
     out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.demo', '--json',
@@ -240,6 +300,30 @@ def test_lockstep_equals_simulate(tmp_path):
     # It tracks: sub-milliradian error under the 800 N·m disturbance (simulate: 0.97 mrad).
     assert metrics['max_abs_error_rad'] < 2e-3
     assert metrics['loop']['steps_per_s'] > 50
+
+
+def test_composed_lockstep_equals_simulate(tmp_path):
+    """The same run with both nodes in one process (one executor) equals simulate too."""
+    metrics = _demo(tmp_path, '--scenario', 'sine_dist', '--controller', 'arcv',
+                    '--duration', '0.5', '--compare', '--compose', domain=DOMAIN + 2)
+    assert metrics['equals_simulate'] is True
+    loop = metrics['loop']
+    assert loop['composed'] is True and loop['steps'] == 2500
+    assert loop['child_exit_status'] == {'composed': 0}
+    # The controller's own latency figures: sample complete -> command published.
+    assert 0.0 < loop['latency_us_p50'] <= loop['latency_us_p99'] <= loop['latency_us_max']
+    assert loop['controller_samples'] == 2500
+    assert 'late_fraction' not in loop          # lock-step: stamps are simulated time
+
+
+def test_realtime_demo_reports_latency_and_late_samples(tmp_path):
+    metrics = _demo(tmp_path, '--mode', 'realtime', '--scenario', 'sine',
+                    '--duration', '1.0', domain=DOMAIN + 3)
+    loop = metrics['loop']
+    assert 0.0 < loop['latency_us_p50'] <= loop['latency_us_p99']
+    assert 0.0 <= loop['late_fraction'] <= 1.0
+    # The controller counted what the demo collected (the simulator stopped before).
+    assert abs(loop['controller_samples'] - loop['steps']) <= 1
 
 
 def test_realtime_tracks_and_both_nodes_report(ros, procs):
@@ -291,6 +375,9 @@ def test_implausible_sensor_gives_zero_latched_fault_and_reset(fresh, bad):
     assert int(fresh.states[-1].position[FAULT]) & 2
     assert fresh.sample(-0.002) == 0.0     # latched: good samples still get 0 V
     _wait_diag(fresh, 'controller_node', 2, 'implausible')
+    # Waiting for /diagnostics can outlast the 0.3 s sensor timeout: one more good sample
+    # makes the cause demonstrably gone (fresh and plausible) before the reset.
+    assert fresh.sample(-0.002) == 0.0
     result = fresh.call(Trigger, '/controller_node/reset_fault', Trigger.Request())
     assert result.success, result.message
     assert 'estimates kept' in result.message

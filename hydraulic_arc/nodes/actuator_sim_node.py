@@ -15,6 +15,10 @@ Modes (parameter ``mode``):
   ``max_catch_up_steps`` per tick), then the sensors are published. A command older than
   ``command_timeout_s`` is replaced by 0 V.
 
+The sensors and /clock are published as pre-serialised CDR (:class:`~hydraulic_arc.nodes.
+common.CdrMessage`: the bytes a normal publisher would send) and the command is read from
+the raw bytes: the conversions of Python messages were most of the node's time per step.
+
 Stepping starts on the ``~/start`` service (std_srvs/Trigger), or by itself with
 ``autostart``; either only once a ``valve_command`` publisher and a subscriber of each
 sensor topic are matched (the service answers success=false until then).
@@ -34,9 +38,11 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from hydraulic_arc.nodes.common import (CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS,
+from hydraulic_arc import recording
+from hydraulic_arc.nodes.common import (CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, CdrMessage,
                                         dataclass_from_node, declare_dataclass, diagnostics,
-                                        load_named_scenario, ns_to_stamp, period_ns, run)
+                                        load_named_scenario, parse_float64, period_ns,
+                                        raw_publisher, raw_subscription, run)
 from hydraulic_arc.params import Params, PlantParams, SensorParams, spec
 from hydraulic_arc.safety import OK, WARN
 from hydraulic_arc.simulation import DEFAULT_SUBSTEPS, ActuatorSim
@@ -108,20 +114,22 @@ class ActuatorSimNode(Node):
         self._stale = False
         self._behind = False
         self._resends = 0
-        self._angle, self._velocity = JointState(), JointState()
-        self._angle.name = ['axis']
-        self._velocity.name = ['axis']
-        self._pressure = FluidPressure()
-        self._clock_msg = ClockMsg()
-        self._angle_pub = self.create_publisher(JointState, 'angle', CONTROL_QOS)
-        self._velocity_pub = self.create_publisher(JointState, 'velocity', CONTROL_QOS)
-        self._pressure_pub = self.create_publisher(FluidPressure, 'load_pressure', CONTROL_QOS)
-        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+        joint = recording.JOINT_NAME
+        self._angle = CdrMessage(recording.joint_state_template([joint], n_position=1),
+                                 'position')
+        self._velocity = CdrMessage(recording.joint_state_template([joint], n_velocity=1),
+                                    'velocity')
+        self._pressure = CdrMessage(recording.fluid_pressure_template(), 'fluid_pressure')
+        self._clock_msg = CdrMessage(recording.clock_template())
+        self._angle_pub = raw_publisher(self, JointState, 'angle', CONTROL_QOS)
+        self._velocity_pub = raw_publisher(self, JointState, 'velocity', CONTROL_QOS)
+        self._pressure_pub = raw_publisher(self, FluidPressure, 'load_pressure', CONTROL_QOS)
+        self._clock_pub = (raw_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
                            if self.lockstep else None)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                DIAGNOSTICS_QOS)
-        self._valve_sub = self.create_subscription(Float64, 'valve_command', self._on_command,
-                                                   CONTROL_QOS)
+        self._valve_sub = raw_subscription(self, Float64, 'valve_command', self._on_command,
+                                           CONTROL_QOS)
         self.create_service(Trigger, '~/start', self._on_start)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.05, self._on_watchdog, clock=steady)
@@ -184,8 +192,11 @@ class ActuatorSimNode(Node):
         limit = self.options.command_limit_v
         return min(max(command_v, -limit), limit)
 
-    def _on_command(self, msg: Float64) -> None:
-        command = self._limit(msg.data)
+    def _on_command(self, data: bytes) -> None:
+        command = parse_float64(data)
+        if command is None:
+            return
+        command = self._limit(command)
         self._held_v = command
         if not self.lockstep:
             self._held_at = time.monotonic()
@@ -219,27 +230,19 @@ class ActuatorSimNode(Node):
         self._publish_sample()
 
     def _publish_clock(self, ns: int) -> None:
-        self._clock_msg.clock = ns_to_stamp(ns)
-        self._clock_pub.publish(self._clock_msg)
+        self._clock_pub.publish(self._clock_msg.pack(ns))
 
     def _publish_sample(self) -> None:
         """Publish the sensors of the current sample (and /clock in lock-step)."""
         ns = self._start_ns + self.sim.k * self._period_ns
-        stamp = ns_to_stamp(ns)
         theta, omega, p_l = self.sim.measure()
         if self.lockstep:
             self._publish_clock(ns)
-        self._angle.header.stamp = stamp
-        self._angle.position = [float(theta)]
-        self._velocity.header.stamp = stamp
-        self._velocity.velocity = [float(omega)]
-        self._pressure.header.stamp = stamp
-        self._pressure.fluid_pressure = float(p_l)
-        self._angle_pub.publish(self._angle)
-        self._velocity_pub.publish(self._velocity)
-        self._pressure_pub.publish(self._pressure)
         self._awaiting = True
         self._sent_at = time.monotonic()
+        self._angle_pub.publish(self._angle.pack(ns, theta))
+        self._velocity_pub.publish(self._velocity.pack(ns, omega))
+        self._pressure_pub.publish(self._pressure.pack(ns, p_l))
 
     # -- supervision -------------------------------------------------------------------
     def _on_start(self, request: Trigger.Request, response: Trigger.Response):

@@ -1,7 +1,15 @@
-"""Helpers the nodes share: parameters from dataclass metadata, QoS, time, start-up, spin.
+"""Helpers the nodes share: parameters from dataclass metadata, QoS, time, wire, spin.
 
 Nothing here holds control logic; it converts between the pure core (float seconds,
 frozen dataclasses) and ROS (nanosecond stamps, parameter descriptors, messages).
+
+The hot topics (sensors, valve command, controller state, /clock) go over the wire as
+pre-serialised CDR: :class:`CdrMessage` fills the bytes of
+:mod:`hydraulic_arc.recording`'s templates (checked byte for byte against the generic
+encoder when built), and the ``parse_*`` functions read the few numbers a node needs out of
+a raw subscription's bytes. A normal subscriber sees exactly the message a normal
+publisher would have sent; what it saves is rclpy's conversion of a Python message to C
+and back, about half of a publish and most of a take.
 """
 
 from __future__ import annotations
@@ -11,18 +19,25 @@ import math
 import os
 import pathlib
 import signal
-from typing import Any, Callable, Iterable, Mapping
+import struct
+import threading
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+from sensor_msgs.msg import FluidPressure, JointState
+from std_msgs.msg import Float64
 
 from hydraulic_arc.params import CONFIG_DIR, ConfigError, ScenarioParams
 from hydraulic_arc.setup_config import load_scenarios
@@ -61,6 +76,139 @@ def ns_to_stamp(ns: int) -> Time:
 def period_ns(period_s: float) -> int:
     """Return a sample period in whole nanoseconds (0.2 ms is exactly 200000 ns)."""
     return int(round(period_s * 1e9))
+
+
+# -- wire: pre-serialised CDR out, a few numbers in -----------------------------------------
+_STAMP = struct.Struct('<iI')
+_U32 = struct.Struct('<I')
+_F64 = struct.Struct('<d')
+_CDR_LE = 1       # second byte of the encapsulation header: CDR, little endian
+_NO_PUB_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+_NO_SUB_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
+
+
+class CdrMessage:
+    """One pre-serialised message of a fixed layout: constant bytes once, numbers per call.
+
+    Built from a :class:`hydraulic_arc.recording.CdrTemplate` (whose bytes are checked
+    against the generic encoder at construction). ``pack`` writes the stamp and the values
+    of one float64 field into the template and returns the CDR bytes for
+    ``Publisher.publish`` (rclpy sends ``bytes`` with ``publish_raw``, unchanged).
+
+    :param template: the message layout, e.g. ``recording.joint_state_template(['axis'], 1)``.
+    :param field: the float64 field (or fixed-length array) that ``pack`` fills; None for a
+        message of a stamp only (rosgraph_msgs/Clock).
+    """
+
+    def __init__(self, template: Any, field: str | None = None) -> None:
+        fields = template.dtype.fields
+        self._buf = bytearray(template.template)
+        self._stamp_at = fields['sec'][1] if 'sec' in fields else -1
+        dtype, self._at = fields[field][:2] if field else (None, 0)
+        self.count = (dtype.shape[0] if dtype.shape else 1) if field else 0
+        self._values = struct.Struct(f'<{self.count}d')
+
+    def pack(self, stamp_ns: int, *values: float) -> bytes:
+        """Return the message with this stamp (ignored without a header) and values."""
+        if self._stamp_at >= 0:
+            _STAMP.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, 1_000_000_000))
+        self._values.pack_into(self._buf, self._at, *values)
+        return bytes(self._buf)
+
+    def pack_doubles(self, stamp_ns: int, doubles: bytes) -> bytes:
+        """Return the message with this stamp and the field's values as raw float64 bytes.
+
+        :raises ValueError: when ``doubles`` does not hold exactly the field's count.
+        """
+        if len(doubles) != 8 * self.count:
+            raise ValueError(f'{len(doubles)} bytes for {self.count} float64 values')
+        if self._stamp_at >= 0:
+            _STAMP.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, 1_000_000_000))
+        self._buf[self._at:self._at + 8 * self.count] = doubles
+        return bytes(self._buf)
+
+
+def _align(offset: int, size: int) -> int:
+    # CDR aligns relative to the end of the 4-byte encapsulation header.
+    return offset + (4 - offset) % size
+
+
+def _stamp_of(data: bytes) -> int:
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def parse_joint_state(data: bytes, array: int) -> tuple[int, float] | None:
+    """Return (stamp ns, first element) of a raw JointState's position (0) or velocity (1).
+
+    The element is NaN when that array is empty (the controller's plausibility check then
+    rejects the sample). Any name list and frame_id are read through; a big-endian message
+    is deserialised the ordinary way.
+
+    :return: None for bytes that are no JointState.
+    """
+    try:
+        if data[1] != _CDR_LE:
+            msg = deserialize_message(data, JointState)
+            values = (msg.position, msg.velocity)[array]
+            return (stamp_to_ns(msg.header.stamp), values[0] if len(values) else math.nan)
+        offset = 16 + _U32.unpack_from(data, 12)[0]          # past header.frame_id
+        offset = _align(offset, 4)
+        names = _U32.unpack_from(data, offset)[0]
+        offset += 4
+        for _ in range(names):
+            offset = _align(offset, 4)
+            offset += 4 + _U32.unpack_from(data, offset)[0]
+        for index in range(array + 1):
+            offset = _align(offset, 4)
+            count = _U32.unpack_from(data, offset)[0]
+            offset = _align(offset + 4, 8) if count else offset + 4
+            if index == array:
+                value = _F64.unpack_from(data, offset)[0] if count else math.nan
+                return _stamp_of(data), value
+            offset += 8 * count
+    except (struct.error, IndexError, TypeError, ValueError, RuntimeError):
+        return None
+    return None
+
+
+def parse_fluid_pressure(data: bytes) -> tuple[int, float] | None:
+    """Return (stamp ns, fluid_pressure) of a raw FluidPressure; None for bad bytes."""
+    try:
+        if data[1] != _CDR_LE:
+            msg = deserialize_message(data, FluidPressure)
+            return stamp_to_ns(msg.header.stamp), msg.fluid_pressure
+        offset = _align(16 + _U32.unpack_from(data, 12)[0], 8)
+        return _stamp_of(data), _F64.unpack_from(data, offset)[0]
+    except (struct.error, IndexError, TypeError, ValueError, RuntimeError):
+        return None
+
+
+def parse_float64(data: bytes) -> float | None:
+    """Return the ``data`` of a raw std_msgs/Float64; None for bad bytes."""
+    try:
+        if data[1] != _CDR_LE:
+            return deserialize_message(data, Float64).data
+        return _F64.unpack_from(data, 4)[0]
+    except (struct.error, IndexError, TypeError, ValueError, RuntimeError):
+        return None
+
+
+def raw_publisher(node: Node, msg_type: type, topic: str, qos: QoSProfile):
+    """Create a publisher for pre-serialised bytes (:class:`CdrMessage`) on a hot topic.
+
+    rclpy's default QoS event handlers (an incompatible-QoS and an incompatible-type
+    warning) are left out: each is one more entity the executor polls on every wake-up.
+    """
+    return node.create_publisher(msg_type, topic, qos, event_callbacks=_NO_PUB_EVENTS)
+
+
+def raw_subscription(node: Node, msg_type: type, topic: str, callback: Callable[[bytes], None],
+                     qos: QoSProfile, callback_group: Any = None):
+    """Subscribe to a hot topic as CDR bytes, without the default QoS event handlers."""
+    return node.create_subscription(msg_type, topic, callback, qos, raw=True,
+                                    event_callbacks=_NO_SUB_EVENTS,
+                                    callback_group=callback_group)
 
 
 # -- parameters ----------------------------------------------------------------------------
@@ -175,58 +323,100 @@ def _text(value: Any) -> str:
 
 
 # -- start-up and spin --------------------------------------------------------------------
+#: Longest the spin loop stays in the executor before it looks at the stop request (s).
+SPIN_SLICE_S = 0.1
+
+
 def _sigterm_as_interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def init(args: list[str] | None) -> None:
-    """Initialise rclpy so that Ctrl-C and SIGTERM leave the context usable in ``finally``.
+def init(args: list[str] | None, stop: threading.Event | None = None) -> None:
+    """Initialise rclpy so that Ctrl-C and SIGTERM leave the context usable for 0 V.
 
     rclpy's own handlers shut the context down at once, after which a node can no longer
-    publish its 0 V. Here both signals raise KeyboardInterrupt in the spinning thread
-    instead (the nodes' timers wake the executor within a fraction of a second).
+    publish its 0 V. Here, without ``stop``, both signals raise KeyboardInterrupt in the
+    spinning thread (what a ``SingleThreadedExecutor.spin()`` loop needs: recorder_node).
+    With ``stop`` they only set it, so nothing is raised in the middle of a callback;
+    :func:`spin` sees it within :data:`SPIN_SLICE_S` (the EventsExecutor's own ``spin()``
+    would never return to Python to run a handler at all).
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if stop is None:
+        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        return
+
+    def request_stop(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, request_stop)
+    signal.signal(signal.SIGINT, request_stop)
 
 
-def make_executor():
-    """Return the single-threaded executor.
+def make_executor(context: Any = None):
+    """Return the executor the nodes spin: rclpy's EventsExecutor, or the default one.
 
-    rclpy's experimental EventsExecutor was tried: with it, steady-clock timers did not
-    fire and SIGTERM did not end the spin, so the watchdog and the 0 V on exit would be
-    lost. ``HYDRAULIC_ARC_EXECUTOR=events`` still selects it, for measurements.
+    The EventsExecutor dispatches each DDS event straight to its callback, where the
+    SingleThreadedExecutor rebuilds and scans a wait set of every entity (subscriptions,
+    timers, the lifecycle and parameter services, QoS event handlers) on every wake-up:
+    for a two-process lock-step loop that is the difference between ~1,000 and ~2,000+
+    steps/s (docs/ros_nodes.md). Its own ``spin()`` never returns to Python, so signals
+    would not be seen: :func:`spin` runs it in slices instead.
+    ``HYDRAULIC_ARC_EXECUTOR=single`` selects the SingleThreadedExecutor.
     """
-    if os.environ.get('HYDRAULIC_ARC_EXECUTOR', 'single') == 'events':
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    return SingleThreadedExecutor()
+    if os.environ.get('HYDRAULIC_ARC_EXECUTOR', 'events') == 'single':
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
 
 
-def run(node_factory: Callable[[], Node], args: list[str] | None,
-        on_exit: Callable[[Node], None] | None = None) -> int:
-    """Create a node, spin it until Ctrl-C/SIGTERM, run ``on_exit`` (0 V) and clean up.
+def spin(executor: Any, stop: threading.Event) -> None:
+    """Spin until ``stop`` is set (a signal) or the context is shut down."""
+    never = Future()       # spin in slices: the executor returns to Python between them
+    while not stop.is_set() and executor.context.ok():
+        executor.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
 
+
+def run_nodes(factories: Sequence[tuple[Callable[[], Node], Callable[[Node], None] | None]],
+              args: list[str] | None) -> int:
+    """Create nodes, spin them in one executor until Ctrl-C/SIGTERM, run their exit hooks.
+
+    :param factories: (node factory, ``on_exit(node)`` or None) per node, created in order;
+        the exit hooks (the controller's 0 V) run in the same order, while the context is
+        still valid.
     :return: the process exit status, 0 on a clean stop, 1 on a configuration error.
     """
-    init(args)
-    node = None
+    stop = threading.Event()
+    init(args, stop)
+    nodes: list[tuple[Node, Callable[[Node], None] | None]] = []
     status = 0
     try:
-        node = node_factory()
         executor = make_executor()
-        executor.add_node(node)
-        executor.spin()
+        for factory, on_exit in factories:
+            node = factory()
+            nodes.append((node, on_exit))
+            executor.add_node(node)
+        spin(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
         print(f'error: {exc}', flush=True)
         status = 1
     finally:
-        if node is not None:
+        for node, on_exit in nodes:
             if on_exit is not None and rclpy.ok():
                 on_exit(node)
+        for node, _ in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def run(node_factory: Callable[[], Node], args: list[str] | None,
+        on_exit: Callable[[Node], None] | None = None) -> int:
+    """Create one node, spin it until Ctrl-C/SIGTERM, run ``on_exit`` (0 V) and clean up.
+
+    :return: the process exit status, 0 on a clean stop, 1 on a configuration error.
+    """
+    return run_nodes([(node_factory, on_exit)], args)

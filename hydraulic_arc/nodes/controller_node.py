@@ -13,13 +13,19 @@ Lifecycle states (rclpy.lifecycle):
 
 The node is wiring only: the control law is :class:`hydraulic_arc.controllers.Controller`,
 the safety logic :class:`hydraulic_arc.safety.SafetySupervisor`.
+
+The sensors are read from raw CDR bytes and the command and ``controller_state`` go out
+pre-serialised (:mod:`hydraulic_arc.nodes.common`); ``~/loop_stats`` (std_srvs/Trigger)
+answers with the loop's latency and late samples as JSON (:class:`LoopStats`).
 """
 
 from __future__ import annotations
 
 import array
 import dataclasses
+import json
 import math
+import struct
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -32,11 +38,13 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
+from hydraulic_arc import recording
 from hydraulic_arc.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNALS, Controller
-from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, changes_of,
-                                        dataclass_from_node, declare_dataclass, diagnostics,
-                                        load_named_scenario, ns_to_stamp, period_ns, run,
-                                        stamp_to_ns)
+from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, CdrMessage,
+                                        changes_of, dataclass_from_node, declare_dataclass,
+                                        diagnostics, load_named_scenario, parse_fluid_pressure,
+                                        parse_joint_state, period_ns, raw_publisher,
+                                        raw_subscription, run)
 from hydraulic_arc.params import ConfigError, ControllerParams, Params, spec
 from hydraulic_arc.safety import OK, WARN, SafetyParams, SafetySupervisor, fault_names
 from hydraulic_arc.simulation import scenario_reference
@@ -45,6 +53,61 @@ from hydraulic_arc.trajectories import PointToPoint, sample_times, scenario_traj
 #: Names of controller_state: the internals, then the fault bits (hydraulic_arc.safety.Fault).
 STATE_NAMES = list(INTERNALS) + ['fault']
 _PENDING_MAX = 64
+_F64 = struct.Struct('<d')
+
+
+class LoopStats:
+    """Latency of the answers and the share of late samples, for ``~/loop_stats``.
+
+    The latency of a sample runs from the receipt of the message that completes it (the
+    start of its callback) to the return of the command's publish, ``perf_counter_ns``;
+    ``compute`` is the part before the publish call (parsing, safety, control law). The
+    latest :attr:`WINDOW` samples are kept. A sample is late when its command goes
+    out more than one sample period after its stamp (system clock: meaningful where the
+    stamps are the system time, as the simulator's in real-time mode; off with
+    ``use_sim_time``), and skipped when no sample with its index k arrived at all.
+    """
+
+    WINDOW = 1 << 17          # 26 s at 5 kHz
+
+    def __init__(self) -> None:
+        self._latency_ns = array.array('q', bytes(8 * self.WINDOW))
+        self._compute_ns = array.array('q', bytes(8 * self.WINDOW))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self.answered = 0
+        self.late = 0
+        self.skipped = 0
+
+    def add(self, latency_ns: int, compute_ns: int, late: bool, skipped: int) -> None:
+        """Count one answered sample, and the samples skipped before it."""
+        self._latency_ns[self.answered % self.WINDOW] = latency_ns
+        self._compute_ns[self.answered % self.WINDOW] = compute_ns
+        self.answered += 1
+        self.late += late
+        self.skipped += skipped
+
+    def summary(self, wall_stamps: bool) -> dict:
+        """Return the figures (latency in µs), ``late_fraction`` null without wall stamps."""
+        n = min(self.answered, self.WINDOW)
+
+        def percentiles(values: array.array) -> list:
+            if not n:
+                return [None, None, None]
+            return np.percentile(np.frombuffer(values, dtype=np.int64)[:n] / 1e3,
+                                 [50, 99, 100]).tolist()
+
+        p50, p99, top = percentiles(self._latency_ns)
+        c50, c99, _ = percentiles(self._compute_ns)
+        due = self.answered + self.skipped
+        late = (self.late + self.skipped) / due if wall_stamps and due else None
+        return {'samples': self.answered, 'latency_us_p50': p50, 'latency_us_p99': p99,
+                'latency_us_max': top, 'compute_us_p50': c50, 'compute_us_p99': c99,
+                'latency_window': n,
+                'late_samples': self.late if wall_stamps else None,
+                'skipped_samples': self.skipped, 'late_fraction': late}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,16 +147,20 @@ class ControllerNode(LifecycleNode):
         self.controller: Controller | None = None
         self.lifecycle = 'unconfigured'
         self._subscriptions = []
-        self._command = Float64()
-        self._state = JointState()
+        self._command = CdrMessage(recording.float64_template(), 'data')
+        self._state = CdrMessage(recording.joint_state_template(
+            STATE_NAMES, n_position=len(STATE_NAMES)), 'position')
+        self.stats = LoopStats()
+        self._received_ns = 0
+        self._wall_stamps = not self.get_parameter('use_sim_time').value
         self._last_command_v = 0.0
         self._samples = 0
         self._steps = 0
         self._rate_mark = (time.monotonic(), 0)
         self._rate_hz = 0.0
         self._reset_run()
-        self._command_pub = self.create_publisher(Float64, 'valve_command', CONTROL_QOS)
-        self._state_pub = self.create_publisher(JointState, 'controller_state', STATE_QOS)
+        self._command_pub = raw_publisher(self, Float64, 'valve_command', CONTROL_QOS)
+        self._state_pub = raw_publisher(self, JointState, 'controller_state', STATE_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -101,6 +168,7 @@ class ControllerNode(LifecycleNode):
         self.create_timer(self.options.diagnostics_period_s, self._publish_diagnostics,
                           clock=steady)
         self.create_service(Trigger, '~/reset_fault', self._on_reset_fault)
+        self.create_service(Trigger, '~/loop_stats', self._on_loop_stats)
         if self.options.autostart:
             self.trigger_configure()
             self.trigger_activate()
@@ -120,10 +188,10 @@ class ControllerNode(LifecycleNode):
         # sensor timeout.
         Controller(self.control_params).step(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._subscriptions = [
-            self.create_subscription(JointState, 'angle', self._on_angle, CONTROL_QOS),
-            self.create_subscription(JointState, 'velocity', self._on_velocity, CONTROL_QOS),
-            self.create_subscription(FluidPressure, 'load_pressure', self._on_pressure,
-                                     CONTROL_QOS),
+            raw_subscription(self, JointState, 'angle', self._on_angle, CONTROL_QOS),
+            raw_subscription(self, JointState, 'velocity', self._on_velocity, CONTROL_QOS),
+            raw_subscription(self, FluidPressure, 'load_pressure', self._on_pressure,
+                             CONTROL_QOS),
             self.create_subscription(Float64, 'target_angle', self._on_target, CONTROL_QOS)]
         self.lifecycle = 'inactive'
         self._publish_command(0.0)
@@ -136,6 +204,7 @@ class ControllerNode(LifecycleNode):
         self.controller.reset()
         self.supervisor.arm()
         self._reset_run()
+        self.stats.reset()
         self.lifecycle = 'active'
         return super().on_activate(state)
 
@@ -173,20 +242,28 @@ class ControllerNode(LifecycleNode):
         self._trajectory = None
         self._last_ns = -1
         self._last_k = -1
+        self._counted_k = -1
         self._pending: dict[int, list] = {}
         self._latest = [None, None, None]
         self._fresh = [False, False, False]
 
-    def _on_angle(self, msg: JointState) -> None:
-        self._feed(0, stamp_to_ns(msg.header.stamp),
-                   msg.position[0] if len(msg.position) else math.nan)
+    def _on_angle(self, data: bytes) -> None:
+        self._received_ns = time.perf_counter_ns()
+        stamped = parse_joint_state(data, 0)
+        if stamped is not None:
+            self._feed(0, *stamped)
 
-    def _on_velocity(self, msg: JointState) -> None:
-        self._feed(1, stamp_to_ns(msg.header.stamp),
-                   msg.velocity[0] if len(msg.velocity) else math.nan)
+    def _on_velocity(self, data: bytes) -> None:
+        self._received_ns = time.perf_counter_ns()
+        stamped = parse_joint_state(data, 1)
+        if stamped is not None:
+            self._feed(1, *stamped)
 
-    def _on_pressure(self, msg: FluidPressure) -> None:
-        self._feed(2, stamp_to_ns(msg.header.stamp), msg.fluid_pressure)
+    def _on_pressure(self, data: bytes) -> None:
+        self._received_ns = time.perf_counter_ns()
+        stamped = parse_fluid_pressure(data)
+        if stamped is not None:
+            self._feed(2, *stamped)
 
     def _feed(self, channel: int, ns: int, value: float) -> None:
         """Assemble complete samples: same stamp, or newest of each within the skew."""
@@ -250,14 +327,19 @@ class ControllerNode(LifecycleNode):
             internals[I_YD], internals[I_YD1], internals[I_YD2] = yd, yd1, yd2
             u = 0.0
         internals[I_U] = u
+        computed_ns = time.perf_counter_ns()
         self._publish_command(u)
-        state = self._state
-        state.header.stamp = ns_to_stamp(ns)
-        state.name = STATE_NAMES
-        values = array.array('d', internals.tobytes())
-        values.append(float(self.supervisor.fault_code))
-        state.position = values
-        self._state_pub.publish(state)
+        self._count_answer(ns, k, computed_ns)
+        self._state_pub.publish(self._state.pack_doubles(
+            ns, internals.tobytes() + _F64.pack(self.supervisor.fault_code)))
+
+    def _count_answer(self, ns: int, k: int, computed_ns: int) -> None:
+        latency_ns = time.perf_counter_ns() - self._received_ns
+        late = (self._wall_stamps
+                and time.time_ns() - ns > period_ns(self.control_params.sample_period_s))
+        skipped = k - self._counted_k - 1 if self._counted_k >= 0 else 0
+        self._counted_k = k
+        self.stats.add(latency_ns, computed_ns - self._received_ns, late, max(skipped, 0))
 
     def _start_reference(self, ns: int, theta: float, omega: float) -> None:
         """Start the scenario's reference at this sample from the measured state (23)."""
@@ -303,8 +385,7 @@ class ControllerNode(LifecycleNode):
         if not math.isfinite(command_v):   # never reached: the supervisor limits first
             command_v = 0.0
         self._last_command_v = command_v
-        self._command.data = command_v
-        self._command_pub.publish(self._command)
+        self._command_pub.publish(self._command.pack(0, command_v))
 
     def publish_zero(self) -> None:
         """Publish 0 V and wait briefly until the subscribers have it (shutdown path)."""
@@ -356,6 +437,13 @@ class ControllerNode(LifecycleNode):
         self.get_logger().info(f'reset_fault: {response.message}')
         return response
 
+    def _on_loop_stats(self, request: Trigger.Request,
+                       response: Trigger.Response) -> Trigger.Response:
+        """Answer with :meth:`LoopStats.summary` as JSON (since the last activation)."""
+        response.success = True
+        response.message = json.dumps(self.stats.summary(self._wall_stamps))
+        return response
+
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         """Validate a parameter change as a whole; keep the running values on rejection."""
         control = changes_of(parameters, 'control.')
@@ -379,13 +467,14 @@ class ControllerNode(LifecycleNode):
         return SetParametersResult(successful=True)
 
 
-def _stop(node: ControllerNode) -> None:
+def publish_zero_on_exit(node: ControllerNode) -> None:
+    """Exit hook of :func:`hydraulic_arc.nodes.common.run_nodes`: send 0 V, wait for acks."""
     node.publish_zero()
 
 
 def main(args: list[str] | None = None) -> int:
     """Run controller_node until Ctrl-C or SIGTERM; 0 V is the last command it sends."""
-    return run(ControllerNode, args, _stop)
+    return run(ControllerNode, args, publish_zero_on_exit)
 
 
 if __name__ == '__main__':
