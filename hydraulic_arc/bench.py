@@ -454,7 +454,8 @@ def run_demo_json(mode: str, duration_s: float, domain: int, extra: list[str],
     """
     argv = [sys.executable, '-m', 'hydraulic_arc', 'demo', '--json', '--scenario',
             'sine_dist', '--controller', 'arcv', '--mode', mode, '--duration', str(duration_s),
-            '--domain-id', str(domain), '--timeout', str(timeout_s)] + extra
+            '--domain-id', str(domain), '--timeout', str(timeout_s),
+            '--no-record'] + extra   # the loop alone: the recorder is measured on its own
     try:
         out = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s + 30,
                              env=_ros_env(domain))

@@ -93,10 +93,48 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help='also run simulate and report whether the metrics agree')
     parser.add_argument('--timeout', type=float, default=300.0, metavar='S',
                         help='give up after this many wall seconds (default: %(default)s)')
+    parser.add_argument('--record', metavar='MCAP', default=None,
+                        help='record the run with recorder_node into this file (default: '
+                        'out/demo/<scenario>_<controller>_<time>.mcap)')
+    parser.add_argument('--no-record', action='store_true', help='do not record the run')
     parser.add_argument('--json', action='store_true', help='print only the metrics JSON')
     parser.add_argument('--save', metavar='NPZ', default=None,
                         help='also write the collected controller_state (t, k, internals, '
                         'fault) to this .npz file')
+
+
+#: Name of the recorder's status on /diagnostics, whose ``count <topic>`` values tell the
+#: demo when everything is on disk.
+RECORDER_STATUS = 'recorder_node: bag'
+
+
+def bag_path(args: argparse.Namespace) -> pathlib.Path | None:
+    """Return the file the demo records into, or None with ``--no-record``."""
+    if getattr(args, 'no_record', False):
+        return None
+    if getattr(args, 'record', None):
+        return pathlib.Path(args.record).resolve()
+    stamp = time.strftime('%Y%m%d_%H%M%S')
+    return (pathlib.Path('out') / 'demo'
+            / f'{args.scenario}_{args.controller}_{stamp}.mcap').resolve()
+
+
+def recorder_command(args: argparse.Namespace, setup: RunSetup,
+                     config: pathlib.Path) -> NodeCommand | None:
+    """Return the recorder process of the run (all topics, /clock in lock-step)."""
+    path = bag_path(args)
+    if path is None:
+        return None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sim_time = 'true' if args.mode == 'lockstep' else 'false'
+    return NodeCommand('recorder_node', [
+        sys.executable, '-m', 'hydraulic_arc.nodes.recorder_node', '--ros-args',
+        '-p', f'output_dir:={path.parent}', '-p', f'file_name:={path.name}',
+        '-p', f'use_sim_time:={sim_time}',
+        '-p', f'sample_period_s:={float(setup.controller.sample_period_s)!r}'])
+
+
+EXTRA_NODES.append(recorder_command)
 
 
 def _domain_id(requested: int | None) -> int:
@@ -286,6 +324,7 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
     from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
     from sensor_msgs.msg import JointState
+    from diagnostic_msgs.msg import DiagnosticArray
     from std_srvs.srv import Trigger
 
     from hydraulic_arc.nodes.common import STATE_QOS, make_executor, period_ns, stamp_to_ns
@@ -345,6 +384,19 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
             if not result.success:
                 raise RuntimeError(f'controller_node refused to {label}')
         wait(lambda: sub.get_publisher_count() > 0, 'controller_state', 30.0)
+        path = bag_path(args)
+        recorded: dict[str, int] = {}
+        if path is not None:
+            # The recorder must be listening before the first sample is published.
+            wait(lambda: node.count_subscribers('/valve_command') >= 2
+                 and node.count_subscribers('/controller_state') >= 2, 'the recorder', 30.0)
+
+            def on_diagnostics(msg: DiagnosticArray) -> None:
+                for status in msg.status:
+                    if status.name == RECORDER_STATUS:
+                        recorded.update({kv.key[len('count '):]: int(kv.value)
+                                         for kv in status.values if kv.key.startswith('count ')})
+            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 50)
         started = call(start, Trigger.Request(), 'simulator start')
         until = time.monotonic() + 30.0
         while not started.success:     # endpoints not matched yet: ask again
@@ -360,6 +412,10 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
             run_s = setup.scenario.duration_s
             wait(lambda: time.monotonic() - wall_start > run_s + 0.2, 'the real-time run',
                  run_s + 30.0, Future())
+        if path is not None and args.mode == 'lockstep':
+            # Stop the recorder only once it reports every controller state on disk.
+            wait(lambda: recorded.get('/controller_state', 0) >= steps_total,
+                 'the recorder to catch up', 120.0, Future())
         stats = call(node.create_client(Trigger, '/controller_node/loop_stats'),
                      Trigger.Request(), 'controller loop_stats')
         call(change, ChangeState.Request(transition=Transition(
@@ -401,6 +457,8 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
                        'steps_per_s': k.size / wall, 'real_time_factor': sim_time / wall,
                        'samples_skipped': int(k[-1] + 1 - k.size),
                        **_loop_stats(stats.message if stats.success else '{}')}
+    if path is not None:
+        metrics['bag'] = str(path)
     return metrics
 
 

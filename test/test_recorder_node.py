@@ -165,3 +165,33 @@ def test_take_queued_falls_back_to_the_executor_without_the_internal_call(monkey
     assert list(recorder_node.take_queued(OtherRclpySubscription())) == []
     # Not tried again: the executor's public path delivers every message from then on.
     assert recorder_node._take_works is False
+
+
+def test_demo_records_a_live_lockstep_run_that_replay_reproduces(tmp_path):
+    # The real nodes in lock-step, recorded by recorder_node: every sample is in the bag,
+    # and re-running the same controller over the recorded sensors gives the very same
+    # command, bit for bit.
+    import json
+    import os
+    import subprocess
+
+    bag = tmp_path / 'demo.mcap'
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='65')
+    proc = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'demo', '--scenario',
+                           'sine_dist', '--controller', 'arcv', '--duration', '0.3',
+                           '--record', str(bag), '--json'], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    metrics = json.loads(proc.stdout)
+    assert metrics['bag'] == str(bag)
+    topics = rb.bag_topics(bag)
+    for topic in ('/angle', '/velocity', '/load_pressure', '/controller_state'):
+        assert topics[topic][1] == 1500, topic
+    run = analysis.load_run(bag)
+    assert analysis.run_metrics(run)['samples_dropped'] == {'angle': 0, 'controller_state': 0}
+    out = tmp_path / 'replayed.mcap'
+    proc = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'replay', str(bag),
+                           '--controller', 'arcv', '--out', str(out)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert 'command_max_abs_difference_v   0.0' in proc.stdout
