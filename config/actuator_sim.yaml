@@ -22,7 +22,7 @@ actuator_sim_node:
       velocity_noise_std_rad_s: 0.0  # rad/s, Velocity noise standard deviation.
       pressure_noise_std_pa: 0.0  # Pa, Load-pressure transducer noise standard deviation.
       noise_seed: 0  # Seed of the sensor noise generator.
-    # Node options (docs/ros_nodes.md).
+    # Node options (the README, "ROS 2 nodes").
     mode: lockstep  # lockstep: owns /clock, one sample per command; realtime: wall-clock timer.
     scenario: sine  # Scenario of scenarios.yaml: its disturbance T_ed(t) acts on the plant.
     scenarios_file: ''  # The scenarios.yaml to read; empty: the package one.

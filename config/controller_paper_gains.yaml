@@ -35,7 +35,7 @@ controller_node:
       valve_flow_gain: 3.765e-08  # m⁴/(s·V·√N), Design-model k_to of (11).
       supply_pressure_pa: 21000000.0  # Pa, Design-model supply pressure P_s.
       min_pressure_margin: 0.02  # Guard of (11): g(P_L, u) ≥ margin·P_s before the square root.
-    # Node options (docs/ros_nodes.md): the reference and how samples are assembled.
+    # Node options (the README, "ROS 2 nodes"): the reference and how samples are assembled.
     scenario: sine  # Scenario of scenarios.yaml whose reference is tracked.
     scenarios_file: ''  # The scenarios.yaml to read; empty: the package one.
     duration_s: 0.0  # s, Length of the reference table, 0: the scenario duration.

@@ -128,10 +128,7 @@ EXTRA_VERBS = (
 def _add_optional_verb(verbs, name: str, module: str, add: str, run: str,
                        help_text: str) -> None:
     import importlib
-    import importlib.util
 
-    if importlib.util.find_spec(module) is None:  # TODO(lead): drop once all verbs landed
-        return
     mod = importlib.import_module(module)
     p = verbs.add_parser(name, help=help_text, description=(mod.__doc__ or '').split('\n')[0])
     getattr(mod, add)(p)

@@ -212,7 +212,8 @@ def _fmt(v: Any) -> str:
 def metrics_table(metrics: list[dict]) -> str:
     """Return a Markdown table of the main figures of each run."""
     head = ('| scenario | controller | max \\|e\\| (rad) | rms e (rad) | max \\|e\\| after 1 s '
-            '(rad) | max \\|u\\| (V) | T̂ in band | final Ĵ, B̂, T̂ |\n|---|---|---|---|---|---|---|---|')
+            '(rad) | max \\|u\\| (V) | T̂ in band | final Ĵ, B̂, T̂ |\n'
+            '|---|---|---|---|---|---|---|---|')
     lines = [head]
     for x in metrics:
         est = x['estimates_final']

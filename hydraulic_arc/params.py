@@ -18,7 +18,6 @@ from typing import Any, Mapping
 import yaml
 
 
-
 def find_config_dir() -> pathlib.Path:
     """Return the shipped ``config/`` folder: source tree, colcon or pip install.
 

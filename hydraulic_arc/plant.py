@@ -109,4 +109,3 @@ def initial_state(plant_params) -> np.ndarray:
     """Return the initial state vector (θ, θ̇, P_L, x_v) of a PlantParams."""
     return np.array([plant_params.initial_angle_rad, plant_params.initial_velocity_rad_s,
                      plant_params.initial_load_pressure_pa, 0.0])
-

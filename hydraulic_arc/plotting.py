@@ -100,8 +100,8 @@ def estimates(traces: Sequence[Trace], bounds: dict, title: str, path: pathlib.P
 def profile(t, y, v, a, title: str, path: pathlib.Path) -> None:
     """Plot a reference's position, velocity and acceleration, like Figure 8."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
-    for ax, data, label in zip(axes, (y, v, a), ('position (rad)', 'velocity (rad/s)',
-                                                  'acceleration (rad/s²)')):
+    labels = ('position (rad)', 'velocity (rad/s)', 'acceleration (rad/s²)')
+    for ax, data, label in zip(axes, (y, v, a), labels):
         ax.plot(t, data, color='k', lw=1.0)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)

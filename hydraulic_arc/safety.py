@@ -253,7 +253,7 @@ class SafetySupervisor:
 def parameter_table(cls: type, prefix: str = '') -> list[tuple[str, str, str, str, str]]:
     """Return rows (name, unit, default, range, description) of a parameter dataclass.
 
-    The README and docs/ros_nodes.md tables are generated from these rows.
+    The README parameter tables are generated from these rows.
     """
     rows = []
     for f in dataclasses.fields(cls):

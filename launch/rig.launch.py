@@ -6,7 +6,7 @@
 A driver that publishes one sensor_msgs/JointState with both position and velocity is
 served by remapping ``angle`` and ``velocity`` to that same topic. The controller starts
 unconfigured: bring it up with ``ros2 lifecycle set /axis/controller_node configure`` and
-``... activate`` once the driver runs (docs/ros_nodes.md, "Rig bring-up").
+``... activate`` once the driver runs (the README, "ROS 2 nodes", "Rig bring-up").
 """
 
 import os

@@ -9,7 +9,7 @@ Nothing lost: SIGINT and SIGTERM close the file (summary and index). After a SIG
 file lacks its summary; every completed chunk is still readable
 (:func:`hydraulic_arc.rosbag_mcap.read_bag` warns and reads up to the damage), so at most
 one chunk is lost: with the default 1 MiB chunk size about 0.3 s of a 5 kHz run
-(docs/recording.md). An unwritable folder or a full disk is a one-line error at start
+(the README, "Recording"). An unwritable folder or a full disk is a one-line error at start
 (exit status 1); a write that fails later stops the recorder with what was written kept.
 
 Per topic the node counts messages and, on the stamped sensor topics, samples missing
@@ -59,7 +59,7 @@ def take_queued(sub: Any, limit: int = DRAIN_MAX) -> Iterator[Tuple[Any, Dict[st
 
     Why: rclpy's executor delivers one message per wake-up, ~0.25 ms each on the 2-core dev
     machine; taking straight from the subscription costs ~10 µs, which is what lets one
-    recorder keep up with a 5 kHz lock-step run (docs/recording.md). It uses
+    recorder keep up with a 5 kHz lock-step run (the README, "Recording"). It uses
     ``sub.handle.take_message(msg_type, raw)``, the call rclpy's own executor makes
     (``Executor._take_subscription``), which is rclpy-internal (rclpy 7.1, Jazzy). Where that
     attribute is missing or takes other arguments (another rclpy version), this yields
@@ -295,7 +295,7 @@ def main(args: Optional[List[str]] = None) -> int:
     try:
         node = RecorderNode()
         # rclpy's EventsExecutor does not deliver raw messages with message info here;
-        # the single-threaded executor does (measured rate: docs/recording.md).
+        # the single-threaded executor does (measured rate: the README, "Recording").
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
