@@ -213,9 +213,23 @@ def fresh(ros, controller):
     return ros
 
 
-def _wait_diag(ros, node: str, level: int, text: str = '') -> None:
-    ros.spin_until(lambda: (s := ros.diag(node)) is not None and _level(s) == level
-                   and text in s.message, 5.0, f'{node} diagnostics {level} {text!r}')
+def _wait_diag(ros, node: str, level: int, text: str = '', keep=None) -> None:
+    """Spin until ``node`` reports ``level`` with ``text`` on /diagnostics (5 s at most).
+
+    :param keep: a sample (θ, θ̇, P_L) re-sent every 0.1 s meanwhile: /diagnostics comes at
+        4 Hz, and without samples the 0.3 s sensor timeout of these tests would latch a
+        second fault while the test waits.
+    """
+    def seen() -> bool:
+        status = ros.diag(node)
+        return status is not None and _level(status) == level and text in status.message
+
+    deadline = time.monotonic() + 5.0
+    while not seen():
+        assert time.monotonic() < deadline, f'no {node} diagnostics {level} {text!r}'
+        if keep is not None:
+            ros.sample(*keep)
+        ros.spin_for(0.1)
 
 
 # -- wire helpers (no DDS) ----------------------------------------------------------------
@@ -274,7 +288,8 @@ def test_pre_serialised_messages_decode_as_the_normal_ones():
 
 # -- closed loop ------------------------------------------------------------------------
 def _demo(tmp_path, *args: str, domain: int) -> dict:
-    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.demo', '--json',
+    """Run the demo without its recorder (test_recorder_node covers the recorded demo)."""
+    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.demo', '--json', '--no-record',
                           '--domain-id', str(domain), *args], capture_output=True,
                          text=True, timeout=120, cwd=ROOT, env=_env(domain))
     assert out.returncode == 0, out.stderr[-2000:]
@@ -374,10 +389,8 @@ def test_implausible_sensor_gives_zero_latched_fault_and_reset(fresh, bad):
     assert fresh.commands[-1] == 0.0
     assert int(fresh.states[-1].position[FAULT]) & 2
     assert fresh.sample(-0.002) == 0.0     # latched: good samples still get 0 V
-    _wait_diag(fresh, 'controller_node', 2, 'implausible')
-    # Waiting for /diagnostics can outlast the 0.3 s sensor timeout: one more good sample
-    # makes the cause demonstrably gone (fresh and plausible) before the reset.
-    assert fresh.sample(-0.002) == 0.0
+    _wait_diag(fresh, 'controller_node', 2, 'implausible', keep=(-0.002,))
+    assert fresh.sample(-0.002) == 0.0     # fresh and plausible: the cause is gone
     result = fresh.call(Trigger, '/controller_node/reset_fault', Trigger.Request())
     assert result.success, result.message
     assert 'estimates kept' in result.message
@@ -408,7 +421,7 @@ def test_following_error_latches(fresh):
         u = fresh.sample(0.1)
     assert u == 0.0
     assert int(fresh.states[-1].position[FAULT]) & 4
-    _wait_diag(fresh, 'controller_node', 2, 'following error')
+    _wait_diag(fresh, 'controller_node', 2, 'following error', keep=(0.0,))
     assert fresh.sample(0.0) == 0.0              # latched
 
 
@@ -416,7 +429,7 @@ def test_soft_limit_cuts_commands_towards_it(fresh):
     fresh.sample(3.05)                           # above the soft limit 3.0 rad
     assert fresh.sample(3.048, -0.1) == 0.0      # the law wants positive: cut
     assert int(fresh.states[-1].position[FAULT]) == 8
-    _wait_diag(fresh, 'controller_node', 1, 'soft angle limit')
+    _wait_diag(fresh, 'controller_node', 1, 'soft angle limit', keep=(3.048, -0.1))
     assert fresh.sample(3.052, 0.1) < 0.0        # back towards the range: allowed
 
 
