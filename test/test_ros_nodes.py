@@ -359,7 +359,10 @@ def test_realtime_tracks_and_both_nodes_report(ros, procs):
                                  STATE_QOS)
     ros.spin_until(lambda: len(states) > 0, 40.0, 'real-time controller_state')
     ros.spin_for(2.0)
-    assert ros.diag('actuator_sim_node') is not None
+    # Both nodes report at 4 Hz; on a loaded machine the first report may come late.
+    ros.spin_until(lambda: ros.diag('actuator_sim_node') is not None
+                   and ros.diag('controller_node') is not None, 15.0,
+                   'diagnostics from both nodes')
     errors = [abs(s.position[I_E]) for s in states]
     stamps = [s.header.stamp.sec + 1e-9 * s.header.stamp.nanosec for s in states]
     span = stamps[-1] - stamps[0]
