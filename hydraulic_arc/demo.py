@@ -109,14 +109,18 @@ RECORDER_STATUS = 'recorder_node: bag'
 
 
 def bag_path(args: argparse.Namespace) -> pathlib.Path | None:
-    """Return the file the demo records into, or None with ``--no-record``."""
+    """Return the file the demo records into, or None with ``--no-record``.
+
+    The default name is timestamped once per run and kept on ``args``, so the recorder and
+    the metrics name the same file.
+    """
     if getattr(args, 'no_record', False):
         return None
-    if getattr(args, 'record', None):
-        return pathlib.Path(args.record).resolve()
-    stamp = time.strftime('%Y%m%d_%H%M%S')
-    return (pathlib.Path('out') / 'demo'
-            / f'{args.scenario}_{args.controller}_{stamp}.mcap').resolve()
+    if not getattr(args, 'record', None):
+        stamp = time.strftime('%Y%m%d_%H%M%S')
+        args.record = str(pathlib.Path('out') / 'demo'
+                          / f'{args.scenario}_{args.controller}_{stamp}.mcap')
+    return pathlib.Path(args.record).resolve()
 
 
 def recorder_command(args: argparse.Namespace, setup: RunSetup,

@@ -61,3 +61,17 @@ def test_metrics_leave_out_refused_samples():
     assert m['max_abs_error_rad'] == 1e-3 and m['rms_error_rad'] == pytest.approx(1e-3)
     assert m['samples_without_error'] == 1
     assert m['estimate_in_bounds_fraction'] == 1.0 and m['T_estimate_rms_error_nm'] == 0.0
+
+
+def test_demo_names_one_bag_per_run():
+    # The recorder and the metrics must name the same default file, even across a second.
+    import argparse
+    import time
+
+    from hydraulic_arc.demo import bag_path
+
+    args = argparse.Namespace(scenario='sine', controller='pid', record=None, no_record=False)
+    first = bag_path(args)
+    time.sleep(1.1)
+    assert bag_path(args) == first and first.name.startswith('sine_pid_')
+    assert bag_path(argparse.Namespace(no_record=True)) is None
