@@ -287,9 +287,19 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
         'simulation_s': sum(sim_times.values()),
         'wall_s': time.perf_counter() - start,
         'controllers': entries,
+        'better_fraction': better_fraction(entries),
         'samples': {name: values.tolist() for name, values in samples.items()},
     }
     return report, worst_results
+
+
+def better_fraction(entries: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """Return, for each pair of controllers, the share of plants where the first has the
+    smaller max |e| after 1 s (every controller saw the same draws)."""
+    errors = {c: np.asarray(e['per_run']['max_abs_error_after_1s_rad'])
+              for c, e in entries.items()}
+    return {a: {b: float(np.mean(errors[a] < errors[b])) for b in errors if b != a}
+            for a in errors}
 
 
 def write_csv(path: pathlib.Path, report: dict[str, Any]) -> None:
@@ -494,6 +504,9 @@ def run(args: argparse.Namespace, echo: Callable[[str], None] = print) -> int:
              f"B={p['viscous_damping_nms_per_rad']:.1f} "
              f"T={p['disturbance_amplitude_nm']:.0f}@{p['disturbance_frequency_rad_s']:.1f} "
              f"Ps×{p['supply_pressure_scale']:.2f} Ctm×{p['leakage_scale']:.2f}")
+    for a, others in report['better_fraction'].items():
+        echo(f'{a} has the smaller error than ' + ', '.join(
+            f'{b} in {100 * v:.1f} %' for b, v in others.items()) + ' of the runs')
     echo(f'wrote {args.out}/montecarlo.json, montecarlo_runs.csv'
          + ('' if args.no_plot else ', montecarlo.png'))
     return 0

@@ -173,6 +173,34 @@ def ablations(config_dir: pathlib.Path = CONFIG_DIR) -> list[dict[str, Any]]:
     return rows
 
 
+#: One-at-a-time changes from the tuned gains that the gain study runs.
+GAIN_VARIANTS = (
+    {}, {'ks1': 400.0}, {'ks1': 2000.0}, {'ks1': 4000.0}, {'ks1': 8000.0}, {'ks1': 10000.0},
+    {'ks1': 15000.0}, {'k1': 60.0}, {'k1': 120.0}, {'gamma_t': 1e8},
+    {'gamma_j': 1e2, 'gamma_b': 1e2}, {'gamma_j': 1e5, 'gamma_b': 1e5})
+
+
+def gain_study(config_dir: pathlib.Path = CONFIG_DIR) -> list[dict[str, Any]]:
+    """Measure how the tuned gains were chosen: one change at a time, ARC(v) and DCARC.
+
+    :return: rows with the change, and max |e| after 1 s in ``sine`` and ``sine_dist`` for
+        both laws.
+    """
+    rows = []
+    for change in GAIN_VARIANTS:
+        row: dict[str, Any] = {'change': ', '.join(f'{k} = {v:g}' for k, v in change.items())
+                               or 'tuned gains'}
+        for scenario in ('sine', 'sine_dist'):
+            for law in ('arcv', 'dcarc'):
+                setup = load_setup(scenario, law, 'tuned', config_dir)
+                ctrl = setup.controller.replace(**change)
+                result = simulate(setup.scenario, ctrl, setup.plant, setup.sensor, scenario)
+                row[f'{scenario}/{law}'] = result_metrics(
+                    result, ctrl.command_limit_v)['max_abs_error_after_1s_rad']
+        rows.append(row)
+    return rows
+
+
 LEAKAGE_SCALES = (0.7, 0.85, 1.0, 1.3)
 
 
@@ -229,7 +257,8 @@ def metrics_table(metrics: list[dict]) -> str:
 def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
                  wall_s: float, figures: list[str],
                  ablation_rows: list[dict] | None = None,
-                 leakage_rows: list[dict] | None = None) -> str:
+                 leakage_rows: list[dict] | None = None,
+                 gain_rows: list[dict] | None = None) -> str:
     """Write ``report.md``: the claims for both gain sets side by side, then the tables."""
     claims_t, claims_p = evaluate_claims(tuned), evaluate_claims(paper)
     lines = ['# Section 4 of Yu & Qi (2014), reproduced', '',
@@ -257,6 +286,14 @@ def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
                   '|---|---|---|']
         lines += [f"| {r['variant']} | {r['max_abs_error_after_1s_rad']:.3g} | "
                   f"{r['T_estimate_rms_error_nm']:.3g} |" for r in ablation_rows]
+        lines.append('')
+    if gain_rows:
+        keys = ('sine/arcv', 'sine/dcarc', 'sine_dist/arcv', 'sine_dist/dcarc')
+        lines += ['## Gain study: one change at a time from the tuned gains '
+                  '(max |e| after 1 s, rad)', '',
+                  '| change | ' + ' | '.join(keys) + ' |', '|---|' + '---|' * len(keys)]
+        lines += [f"| {r['change']} | " + ' | '.join(f'{r[k]:.2g}' for k in keys) + ' |'
+                  for r in gain_rows]
         lines.append('')
     if leakage_rows:
         heads = [f'{sc} C_tm ×{k:g}' for sc in ('sine', 'sine_dist') for k in LEAKAGE_SCALES]
@@ -295,8 +332,9 @@ def run_paper(out_dir: pathlib.Path, config_dir: pathlib.Path = CONFIG_DIR,
     (paper_dir / 'metrics.json').write_text(json.dumps(paper, indent=1))
     ablation_rows = ablations(config_dir)
     leakage_rows = leakage_robustness(config_dir)
+    gain_rows = gain_study(config_dir)
     wall_s = time.perf_counter() - start
-    write_report(out_dir, tuned, paper, wall_s, names, ablation_rows, leakage_rows)
+    write_report(out_dir, tuned, paper, wall_s, names, ablation_rows, leakage_rows, gain_rows)
     return {'wall_s': wall_s, 'simulation_s': sim_s, 'runs': len(tuned) + len(paper),
             'claims_tuned': evaluate_claims(tuned), 'claims_paper': evaluate_claims(paper),
-            'ablations': ablation_rows, 'leakage': leakage_rows}
+            'ablations': ablation_rows, 'leakage': leakage_rows, 'gains': gain_rows}
