@@ -176,7 +176,9 @@ def controller_step(kind: int, ctrl, state: np.ndarray, theta: float, omega: flo
     p = e_dot + ctrl.k1 * e
     out[I_E] = e
     out[I_P] = p
-    saved = state.copy()
+    # The previous state, kept in registers rather than a copied array (this is the
+    # per-sample path), to fall back on if absurd inputs overflow it below.
+    saved = (state[0], state[1], state[2], state[3], state[4], state[5], state[6])
     if kind == PID:
         u_raw = _pid_step(ctrl, state, e, e_dot, out)
     else:
@@ -184,7 +186,8 @@ def controller_step(kind: int, ctrl, state: np.ndarray, theta: float, omega: flo
     state[S_STARTED] = 1.0
     for i in range(STATE_SIZE):
         if not math.isfinite(state[i]):  # overflow on absurd inputs: keep the last state
-            state[:] = saved
+            for j in range(STATE_SIZE):
+                state[j] = saved[j]
             break
     u = _saturate(ctrl, u_raw)
     out[I_URAW] = u_raw

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -68,14 +67,3 @@ def result_metrics(result, command_limit_v: float) -> dict[str, Any]:
     """Return the metrics of a :class:`hydraulic_arc.simulation.SimResult`."""
     return tracking_metrics(result.scenario, result.controller, result.t, result.error,
                             result.internals, command_limit_v, result.disturbance_nm)
-
-
-def is_finite_metrics(metrics: dict[str, Any]) -> bool:
-    """Return True when every number in a metrics object is finite."""
-    def finite(v: Any) -> bool:
-        if isinstance(v, dict):
-            return all(finite(x) for x in v.values())
-        if isinstance(v, float):
-            return math.isfinite(v)
-        return True
-    return finite(metrics)

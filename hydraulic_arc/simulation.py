@@ -203,7 +203,3 @@ class ActuatorSim:
         rk4_hold(self._plant_k, self._scenario_k, self.k * self.period_s, self.x,
                  float(command_v), self.period_s, self.substeps)
         self.k += 1
-
-    def disturbance_nm(self) -> float:
-        """Return the true T_ed at the current sample (N·m)."""
-        return float(disturbance_series(self.scenario, np.array([self.t]))[0])
