@@ -2,6 +2,6 @@
 
 import sys
 
-from hydraulic_arc.cli import main
+from hydraulic_arc.tools.cli import main
 
 sys.exit(main())

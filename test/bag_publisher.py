@@ -20,7 +20,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 sys.path.insert(0, __file__.rsplit('/', 2)[0])
 
-from hydraulic_arc import analysis  # noqa: E402
+from hydraulic_arc.tools import analysis  # noqa: E402
 from hydraulic_arc.nodes.recorder_node import _message_class  # noqa: E402
 
 #: Name of the recorder's DiagnosticStatus (``<node name>: bag``).

@@ -9,7 +9,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from hydraulic_arc.setup_config import load_plant, load_setup  # noqa: E402
+from hydraulic_arc.core.setup_config import load_plant, load_setup  # noqa: E402
 
 
 @pytest.fixture(scope='session')

@@ -15,10 +15,12 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 from test_recording import short_run  # noqa: E402
 
-from hydraulic_arc import analysis, recording, replay  # noqa: E402
-from hydraulic_arc import rosbag_mcap as rb  # noqa: E402
-from hydraulic_arc.cli import main  # noqa: E402
-from hydraulic_arc.metrics import result_metrics  # noqa: E402
+from hydraulic_arc.tools import analysis
+from hydraulic_arc.bags import recording
+from hydraulic_arc.tools import replay  # noqa: E402
+from hydraulic_arc.bags import rosbag_mcap as rb  # noqa: E402
+from hydraulic_arc.tools.cli import main  # noqa: E402
+from hydraulic_arc.core.metrics import result_metrics  # noqa: E402
 
 DESIGN_KEYS = ('scenario', 'controller', 'duration_s', 'steps', 'max_abs_error_rad',
                'rms_error_rad', 'max_abs_error_after_1s_rad', 'max_abs_command_v',

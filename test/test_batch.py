@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from hydraulic_arc.batch import SUMMARY_FIELDS, kernel_records, simulate_batch
-from hydraulic_arc.metrics import result_metrics
-from hydraulic_arc.params import SensorParams
-from hydraulic_arc.simulation import simulate
+from hydraulic_arc.core.batch import SUMMARY_FIELDS, kernel_records, simulate_batch
+from hydraulic_arc.core.metrics import result_metrics
+from hydraulic_arc.core.params import SensorParams
+from hydraulic_arc.core.simulation import simulate
 
 #: Short runs keep the test fast; 1.5 s still has samples after 1 s.
 DURATION_S = 1.5
@@ -108,8 +108,8 @@ def test_kernel_records_carry_every_kernel_field(plant_params):
 # is asserted: a loaded machine is slower, not wrong.
 
 def test_bench_quick_json_reports_every_key(capsys):
-    from hydraulic_arc import cli
-    from hydraulic_arc.bench import KEYS
+    from hydraulic_arc.tools import cli
+    from hydraulic_arc.tools.bench import KEYS
 
     assert cli.main(['bench', '--json', '--quick', '--no-ros']) == 0
     report = __import__('json').loads(capsys.readouterr().out)
@@ -131,14 +131,14 @@ def test_bench_quick_json_reports_every_key(capsys):
 
 def test_bench_ros_roundtrip_floor():
     pytest.importorskip('rclpy')
-    from hydraulic_arc.bench import measure_roundtrip
+    from hydraulic_arc.tools.bench import measure_roundtrip
 
     rate = measure_roundtrip(0.5, 'events')
     assert math.isfinite(rate) and rate > 10.0  # round trips did complete
 
 
 def test_bench_reads_the_demo_loop_figures_by_key_words():
-    from hydraulic_arc.bench import _find, _microseconds
+    from hydraulic_arc.tools.bench import _find, _microseconds
 
     loop = {'mode': 'realtime', 'controller_latency_us': {'p50': 12.0, 'p99': 40.0},
             'late_fraction': 0.01}

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from hydraulic_arc.cli import main
+from hydraulic_arc.tools.cli import main
 
 DESIGN_KEYS = {'scenario', 'controller', 'duration_s', 'steps', 'max_abs_error_rad',
                'rms_error_rad', 'max_abs_error_after_1s_rad', 'max_abs_command_v',
@@ -49,8 +49,8 @@ def test_paper_writes_metrics_figures_and_report(tmp_path, capsys):
 def test_metrics_leave_out_refused_samples():
     import numpy as np
 
-    from hydraulic_arc.controllers import INTERNALS
-    from hydraulic_arc.metrics import tracking_metrics
+    from hydraulic_arc.core.controllers import INTERNALS
+    from hydraulic_arc.core.metrics import tracking_metrics
 
     t = np.arange(10) * 0.5
     error = np.full(10, 1e-3)
@@ -68,7 +68,7 @@ def test_demo_names_one_bag_per_run():
     import argparse
     import time
 
-    from hydraulic_arc.demo import bag_path
+    from hydraulic_arc.tools.demo import bag_path
 
     args = argparse.Namespace(scenario='sine', controller='pid', record=None, no_record=False)
     first = bag_path(args)

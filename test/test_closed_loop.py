@@ -13,11 +13,11 @@ import sys
 import numpy as np
 import pytest
 
-from hydraulic_arc.controllers import Controller
-from hydraulic_arc.metrics import result_metrics
-from hydraulic_arc.setup_config import load_setup
-from hydraulic_arc.simulation import ActuatorSim, scenario_reference, simulate
-from hydraulic_arc.trajectories import sample_times
+from hydraulic_arc.core.controllers import Controller
+from hydraulic_arc.core.metrics import result_metrics
+from hydraulic_arc.core.setup_config import load_setup
+from hydraulic_arc.core.simulation import ActuatorSim, scenario_reference, simulate
+from hydraulic_arc.core.trajectories import sample_times
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SHORT_S = 3.0
@@ -101,7 +101,7 @@ def test_noise_is_seeded_and_changes_the_run():
 
 def test_pure_python_fallback_computes_the_same_run():
     # NUMBA_DISABLE_JIT=1 runs the very same kernels as Python: same result to rounding.
-    code = ('import json, sys; from hydraulic_arc.cli import main; '
+    code = ('import json, sys; from hydraulic_arc.tools.cli import main; '
             "sys.exit(main(['simulate', '--scenario', 'sine_dist', '--duration', '0.02', "
             "'--json']))")
     outs = []

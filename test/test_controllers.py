@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from hydraulic_arc.controllers import (ARCV, DCARC, INTERNALS, PID, Controller,
+from hydraulic_arc.core.controllers import (ARCV, DCARC, INTERNALS, PID, Controller,
                                        controller_step, initial_controller_state)
-from hydraulic_arc.design_model import flow_gain, scaled_parameters, valve_voltage
-from hydraulic_arc.params import ControllerParams
+from hydraulic_arc.core.design_model import flow_gain, scaled_parameters, valve_voltage
+from hydraulic_arc.core.params import ControllerParams
 
 TS = 2e-4
 IDX = {n: i for i, n in enumerate(INTERNALS)}
@@ -134,7 +134,7 @@ def test_set_params_keeps_estimates_and_refuses_law_change():
 
 
 def test_section_4_plant_satisfies_condition_9(plant_params):
-    from hydraulic_arc.design_model import pressure_time_constant_s
+    from hydraulic_arc.core.design_model import pressure_time_constant_s
 
     # (9): V_m/(4·β_e·C_sl) < σ = 0.01 s, which licenses the reduced model (10).
     assert pressure_time_constant_s(plant_params) == pytest.approx(1 / 384.75, rel=1e-9)

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from hydraulic_arc import cli
-from hydraulic_arc.montecarlo import RANGES, sample_uncertainty, spearman
-from hydraulic_arc.setup_config import load_plant, load_scenario
+from hydraulic_arc.tools import cli
+from hydraulic_arc.tools.montecarlo import RANGES, sample_uncertainty, spearman
+from hydraulic_arc.core.setup_config import load_plant, load_scenario
 
 
 @pytest.fixture(scope='module')
@@ -118,7 +118,7 @@ def test_bad_input_is_a_one_line_error(argv, tmp_path, capsys):
 
 
 def test_breaking_parameter_is_the_one_that_moves_the_share():
-    from hydraulic_arc.montecarlo import breaking_parameter
+    from hydraulic_arc.tools.montecarlo import breaking_parameter
 
     def bins(*shares):
         return [{'low': i, 'high': i + 1, 'runs': 10, 'within_target_fraction': s}

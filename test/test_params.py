@@ -8,8 +8,8 @@ import sys
 import pytest
 import yaml
 
-from hydraulic_arc.params import ConfigError, ControllerParams, PlantParams, read_params_file
-from hydraulic_arc.setup_config import (CONTROLLERS, SCENARIOS, load_controller, load_plant,
+from hydraulic_arc.core.params import ConfigError, ControllerParams, PlantParams, read_params_file
+from hydraulic_arc.core.setup_config import (CONTROLLERS, SCENARIOS, load_controller, load_plant,
                                         load_scenario, load_setup)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from hydraulic_arc.params import ScenarioParams
-from hydraulic_arc.plant import derivative, load_flow, rk4_hold
+from hydraulic_arc.core.params import ScenarioParams
+from hydraulic_arc.core.plant import derivative, load_flow, rk4_hold
 
 QUIET = ScenarioParams(disturbance_amplitude_nm=0.0).kernel()
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from hydraulic_arc.params import ControllerParams
-from hydraulic_arc.projection import adapt, projected_rate, varying_disturbance_bounds
+from hydraulic_arc.core.params import ControllerParams
+from hydraulic_arc.core.projection import adapt, projected_rate, varying_disturbance_bounds
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 

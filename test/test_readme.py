@@ -4,8 +4,8 @@ import pathlib
 
 import pytest
 
-from hydraulic_arc.params import ControllerParams, PlantParams, SensorParams
-from hydraulic_arc.safety import SafetyParams, markdown_table, parameter_table
+from hydraulic_arc.core.params import ControllerParams, PlantParams, SensorParams
+from hydraulic_arc.core.safety import SafetyParams, markdown_table, parameter_table
 
 README = (pathlib.Path(__file__).resolve().parent.parent / 'README.md').read_text()
 

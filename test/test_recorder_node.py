@@ -18,8 +18,9 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 from ros_helpers import Processes, raw_round_trip  # noqa: E402
 from test_recording import short_run  # noqa: E402
 
-from hydraulic_arc import analysis, recording  # noqa: E402
-from hydraulic_arc import rosbag_mcap as rb  # noqa: E402
+from hydraulic_arc.tools import analysis
+from hydraulic_arc.bags import recording  # noqa: E402
+from hydraulic_arc.bags import rosbag_mcap as rb  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 ALL_TOPICS = "['angle','velocity','load_pressure','valve_command','controller_state'," \

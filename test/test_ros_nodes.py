@@ -31,15 +31,15 @@ from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from hydraulic_arc import recording  # noqa: E402
-from hydraulic_arc.controllers import INTERNALS  # noqa: E402
-from hydraulic_arc.metrics import result_metrics  # noqa: E402
+from hydraulic_arc.bags import recording  # noqa: E402
+from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
+from hydraulic_arc.core.metrics import result_metrics  # noqa: E402
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
                                         STATE_QOS, CdrMessage, ns_to_stamp,
                                         parse_float64, parse_fluid_pressure,
                                         parse_joint_state, stamp_to_ns)
-from hydraulic_arc.setup_config import load_setup  # noqa: E402
-from hydraulic_arc.simulation import simulate  # noqa: E402
+from hydraulic_arc.core.setup_config import load_setup  # noqa: E402
+from hydraulic_arc.core.simulation import simulate  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config'
@@ -289,7 +289,7 @@ def test_pre_serialised_messages_decode_as_the_normal_ones():
 # -- closed loop ------------------------------------------------------------------------
 def _demo(tmp_path, *args: str, domain: int) -> dict:
     """Run the demo without its recorder (test_recorder_node covers the recorded demo)."""
-    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.demo', '--json', '--no-record',
+    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.demo', '--json', '--no-record',
                           '--domain-id', str(domain), *args], capture_output=True,
                          text=True, timeout=120, cwd=ROOT, env=_env(domain))
     assert out.returncode == 0, out.stderr[-2000:]

@@ -1,4 +1,4 @@
-"""Tests for hydraulic_arc.rosbag_mcap: MCAP bags as rosbag2 (Jazzy) writes them."""
+"""Tests for hydraulic_arc.bags.rosbag_mcap: MCAP bags as rosbag2 (Jazzy) writes them."""
 
 import os
 import pathlib
@@ -13,7 +13,7 @@ import yaml
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-from hydraulic_arc import rosbag_mcap as rb  # noqa: E402
+from hydraulic_arc.bags import rosbag_mcap as rb  # noqa: E402
 
 NS = 1_000_000_000
 

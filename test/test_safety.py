@@ -6,9 +6,9 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
-from hydraulic_arc.controllers import Controller
-from hydraulic_arc.params import ConfigError, ControllerParams
-from hydraulic_arc.safety import (ERROR, OK, WARN, Fault, SafetyParams, SafetySupervisor,
+from hydraulic_arc.core.controllers import Controller
+from hydraulic_arc.core.params import ConfigError, ControllerParams
+from hydraulic_arc.core.safety import (ERROR, OK, WARN, Fault, SafetyParams, SafetySupervisor,
                                   fault_names, markdown_table, parameter_table)
 
 PS = 21e6

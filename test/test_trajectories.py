@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from hydraulic_arc.params import ScenarioParams
-from hydraulic_arc.trajectories import (Initialised, PointToPoint, Sine, sample_times,
+from hydraulic_arc.core.params import ScenarioParams
+from hydraulic_arc.core.trajectories import (Initialised, PointToPoint, Sine, sample_times,
                                         scenario_trajectory)
 
 TS = 2e-4

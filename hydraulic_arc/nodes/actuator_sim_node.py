@@ -1,7 +1,7 @@
 """actuator_sim_node: the simulated hydraulic axis (plant and sensors) on ROS 2 topics.
 
-Wraps :class:`hydraulic_arc.simulation.ActuatorSim`, which reproduces
-:func:`hydraulic_arc.simulation.simulate` exactly when stepped with the same commands.
+Wraps :class:`hydraulic_arc.core.simulation.ActuatorSim`, which reproduces
+:func:`hydraulic_arc.core.simulation.simulate` exactly when stepped with the same commands.
 
 Modes (parameter ``mode``):
 
@@ -38,14 +38,14 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from hydraulic_arc import recording
+from hydraulic_arc.bags import recording
 from hydraulic_arc.nodes.common import (CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, CdrMessage,
                                         dataclass_from_node, declare_dataclass, diagnostics,
                                         load_named_scenario, parse_float64, period_ns,
                                         raw_publisher, raw_subscription, run)
-from hydraulic_arc.params import Params, PlantParams, SensorParams, spec
-from hydraulic_arc.safety import OK, WARN
-from hydraulic_arc.simulation import DEFAULT_SUBSTEPS, ActuatorSim
+from hydraulic_arc.core.params import Params, PlantParams, SensorParams, spec
+from hydraulic_arc.core.safety import OK, WARN
+from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, ActuatorSim
 
 
 @dataclasses.dataclass(frozen=True)

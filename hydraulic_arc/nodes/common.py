@@ -5,7 +5,7 @@ frozen dataclasses) and ROS (nanosecond stamps, parameter descriptors, messages)
 
 The hot topics (sensors, valve command, controller state, /clock) go over the wire as
 pre-serialised CDR: :class:`CdrMessage` fills the bytes of
-:mod:`hydraulic_arc.recording`'s templates (checked byte for byte against the generic
+:mod:`hydraulic_arc.bags.recording`'s templates (checked byte for byte against the generic
 encoder when built), and the ``parse_*`` functions read the few numbers a node needs out of
 a raw subscription's bytes. A normal subscriber sees exactly the message a normal
 publisher would have sent; what it saves is rclpy's conversion of a Python message to C
@@ -39,8 +39,8 @@ from rclpy.task import Future
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 
-from hydraulic_arc.params import CONFIG_DIR, ConfigError, ScenarioParams
-from hydraulic_arc.setup_config import load_scenarios
+from hydraulic_arc.core.params import CONFIG_DIR, ConfigError, ScenarioParams
+from hydraulic_arc.core.setup_config import load_scenarios
 
 #: Sensors and valve command: reliable, so that a lock-step loop never loses a sample.
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
@@ -90,7 +90,7 @@ _NO_SUB_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 class CdrMessage:
     """One pre-serialised message of a fixed layout: constant bytes once, numbers per call.
 
-    Built from a :class:`hydraulic_arc.recording.CdrTemplate` (whose bytes are checked
+    Built from a :class:`hydraulic_arc.bags.recording.CdrTemplate` (whose bytes are checked
     against the generic encoder at construction). ``pack`` writes the stamp and the values
     of one float64 field into the template and returns the CDR bytes for
     ``Publisher.publish`` (rclpy sends ``bytes`` with ``publish_raw``, unchanged).
@@ -213,7 +213,7 @@ def raw_subscription(node: Node, msg_type: type, topic: str, callback: Callable[
 
 # -- parameters ----------------------------------------------------------------------------
 def descriptor(f: dataclasses.Field, name: str) -> ParameterDescriptor:
-    """Return the ROS parameter descriptor of a ``hydraulic_arc.params.spec`` field."""
+    """Return the ROS parameter descriptor of a ``hydraulic_arc.core.params.spec`` field."""
     meta = f.metadata
     unit = meta.get('unit', '')
     text = meta.get('description', '') + (f' [{unit}]' if unit else '')

@@ -11,8 +11,8 @@ Lifecycle states (rclpy.lifecycle):
   (23)); every complete sample is answered with one command;
 - ``deactivate`` (and ``shutdown``, Ctrl-C, SIGTERM) publish 0 V.
 
-The node is wiring only: the control law is :class:`hydraulic_arc.controllers.Controller`,
-the safety logic :class:`hydraulic_arc.safety.SafetySupervisor`.
+The node is wiring only: the control law is :class:`hydraulic_arc.core.controllers.Controller`,
+the safety logic :class:`hydraulic_arc.core.safety.SafetySupervisor`.
 
 The sensors are read from raw CDR bytes and the command and ``controller_state`` go out
 pre-serialised (:mod:`hydraulic_arc.nodes.common`); ``~/loop_stats`` (std_srvs/Trigger)
@@ -38,19 +38,19 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from hydraulic_arc import recording
-from hydraulic_arc.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNALS, Controller
+from hydraulic_arc.bags import recording
+from hydraulic_arc.core.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNALS, Controller
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, CdrMessage,
                                         changes_of, dataclass_from_node, declare_dataclass,
                                         diagnostics, load_named_scenario, parse_fluid_pressure,
                                         parse_joint_state, period_ns, raw_publisher,
                                         raw_subscription, run)
-from hydraulic_arc.params import ConfigError, ControllerParams, Params, spec
-from hydraulic_arc.safety import OK, WARN, SafetyParams, SafetySupervisor, fault_names
-from hydraulic_arc.simulation import scenario_reference
-from hydraulic_arc.trajectories import PointToPoint, sample_times, scenario_trajectory
+from hydraulic_arc.core.params import ConfigError, ControllerParams, Params, spec
+from hydraulic_arc.core.safety import OK, WARN, SafetyParams, SafetySupervisor, fault_names
+from hydraulic_arc.core.simulation import scenario_reference
+from hydraulic_arc.core.trajectories import PointToPoint, sample_times, scenario_trajectory
 
-#: Names of controller_state: the internals, then the fault bits (hydraulic_arc.safety.Fault).
+#: Names of controller_state: the internals, then the fault bits (hydraulic_arc.core.safety.Fault).
 STATE_NAMES = list(INTERNALS) + ['fault']
 _PENDING_MAX = 64
 _F64 = struct.Struct('<d')

@@ -1,13 +1,13 @@
 """Record the axis topics into one MCAP bag per run: ``ros2 run hydraulic_arc recorder_node``.
 
 Raw subscriptions (``raw=True``): the bag stores the CDR bytes exactly as DDS delivered
-them, through :meth:`hydraulic_arc.rosbag_mcap.BagWriter.write_raw`, with each topic's
+them, through :meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_raw`, with each topic's
 offered QoS and type hash in its channel metadata as rosbag2 does. QoS: reliable,
 keep-last ``queue_depth`` (10000 = 2 s at 5 kHz per topic).
 
 Nothing lost: SIGINT and SIGTERM close the file (summary and index). After a SIGKILL the
 file lacks its summary; every completed chunk is still readable
-(:func:`hydraulic_arc.rosbag_mcap.read_bag` warns and reads up to the damage), so at most
+(:func:`hydraulic_arc.bags.rosbag_mcap.read_bag` warns and reads up to the damage), so at most
 one chunk is lost: with the default 1 MiB chunk size about 0.3 s of a 5 kHz run
 (the README, "Recording"). An unwritable folder or a full disk is a one-line error at start
 (exit status 1); a write that fails later stops the recorder with what was written kept.
@@ -34,8 +34,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from hydraulic_arc import recording
-from hydraulic_arc import rosbag_mcap as rb
+from hydraulic_arc.bags import recording
+from hydraulic_arc.bags import rosbag_mcap as rb
 
 DEFAULT_TOPICS = ['angle', 'velocity', 'load_pressure', 'valve_command', 'controller_state',
                   '/diagnostics']

@@ -9,7 +9,7 @@ params-file YAML holding every parameter of the run (readable by ``--params``).
 
 Speed: the fixed-layout messages are CDR-encoded in bulk with numpy (a structured array
 per topic, one ``tobytes``), not one message at a time through the generic encoder, and
-written with :meth:`hydraulic_arc.rosbag_mcap.BagWriter.write_interleaved`.
+written with :meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_interleaved`.
 :class:`CdrTemplate` checks at construction that its bytes equal ``mcap_ros2``'s encoder
 for the same message (which in turn equals what DDS carries; see the tests), so the fast
 path cannot silently write different bytes. The module never imports rclpy.
@@ -28,8 +28,8 @@ import numpy as np
 import yaml
 
 from hydraulic_arc import __version__
-from hydraulic_arc import rosbag_mcap as rb
-from hydraulic_arc.controllers import INTERNALS
+from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.core.controllers import INTERNALS
 
 #: Name of the MCAP Metadata record with the run's set-up.
 METADATA_NAME = 'hydraulic_arc'
@@ -104,7 +104,7 @@ class CdrTemplate:
 
     A layout is fixed when only numbers change from message to message: the header stamp
     and float64 fields or float64 arrays of a fixed length. Construction checks the
-    template against the generic encoder (:func:`hydraulic_arc.rosbag_mcap.encode`) with
+    template against the generic encoder (:func:`hydraulic_arc.bags.rosbag_mcap.encode`) with
     distinct test values in every field and raises ``AssertionError`` if a byte differs.
 
     :param msg_type: the message type.
@@ -275,7 +275,7 @@ def params_yaml(setup: Any) -> str:
     Nodes ``actuator_sim_node`` (``plant.*``, ``sensor.*``), ``controller_node``
     (``control.*``) and ``/**`` (``scenarios.<name>.*``), the layout of ``config/``.
 
-    :param setup: a :class:`hydraulic_arc.setup_config.RunSetup`.
+    :param setup: a :class:`hydraulic_arc.core.setup_config.RunSetup`.
     """
     doc = {
         'actuator_sim_node': {'ros__parameters': {'plant': setup.plant.to_mapping(),
@@ -289,8 +289,8 @@ def params_yaml(setup: Any) -> str:
 
 def gain_set_name(controller: Any) -> str:
     """Return 'tuned' or 'paper' when controller params equal a shipped gain set, else 'custom'."""
-    from hydraulic_arc.params import ConfigError
-    from hydraulic_arc.setup_config import GAIN_SETS, load_controller
+    from hydraulic_arc.core.params import ConfigError
+    from hydraulic_arc.core.setup_config import GAIN_SETS, load_controller
 
     for gains in GAIN_SETS:
         try:
@@ -305,7 +305,7 @@ def run_metadata(setup: Any, source: str) -> Dict[str, str]:
     """
     Return the ``hydraulic_arc`` Metadata record of a run.
 
-    :param setup: a :class:`hydraulic_arc.setup_config.RunSetup`.
+    :param setup: a :class:`hydraulic_arc.core.setup_config.RunSetup`.
     :param source: what produced the bag, e.g. ``simulate``.
     """
     return {
@@ -344,14 +344,14 @@ def write_simulation_bag(path: 'os.PathLike[str] | str', result: Any, setup: Any
     Write a simulated run as the bag a live lock-step run records.
 
     :param path: ``*.mcap`` file, or a rosbag2 bag folder to create.
-    :param result: a :class:`hydraulic_arc.simulation.SimResult`.
-    :param setup: the :class:`hydraulic_arc.setup_config.RunSetup` it ran with.
+    :param result: a :class:`hydraulic_arc.core.simulation.SimResult`.
+    :param setup: the :class:`hydraulic_arc.core.setup_config.RunSetup` it ran with.
     :param decimate: keep every N-th sample (1 = all, what a live run carries).
     :param chunk_size: MCAP chunk size (bytes).
     :param compression: ``zstd``, ``lz4`` or ``none``.
     :param diagnostics_period_s: period of the ``/diagnostics`` messages (s); 0 for none.
     :return: ``{'path', 'samples', 'messages'}``.
-    :raises hydraulic_arc.rosbag_mcap.BagError: if the bag cannot be written.
+    :raises hydraulic_arc.bags.rosbag_mcap.BagError: if the bag cannot be written.
     """
     if int(decimate) < 1:
         raise rb.BagError(f'decimate must be a positive integer, got {decimate}')
@@ -411,15 +411,15 @@ def bag_metadata(path: 'os.PathLike[str] | str') -> Dict[str, Dict[str, str]]:
 
 def run_setup_from_metadata(meta: Mapping[str, str]) -> Optional[Any]:
     """
-    Rebuild the :class:`~hydraulic_arc.setup_config.RunSetup` stored in a bag, if any.
+    Rebuild the :class:`~hydraulic_arc.core.setup_config.RunSetup` stored in a bag, if any.
 
     :param meta: the ``hydraulic_arc`` record (see :func:`bag_metadata`).
     :return: the set-up, or None when the record carries no parameters.
-    :raises hydraulic_arc.params.ConfigError: if the stored parameters are invalid.
+    :raises hydraulic_arc.core.params.ConfigError: if the stored parameters are invalid.
     """
-    from hydraulic_arc.params import (ConfigError, ControllerParams, PlantParams,
+    from hydraulic_arc.core.params import (ConfigError, ControllerParams, PlantParams,
                                       ScenarioParams, SensorParams)
-    from hydraulic_arc.setup_config import RunSetup
+    from hydraulic_arc.core.setup_config import RunSetup
 
     text = meta.get('params')
     if not text:

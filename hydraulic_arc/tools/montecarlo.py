@@ -15,8 +15,8 @@ varying plant is what robustness means), and writes
   parameters, and the worst case's error trace for each controller.
 
 All controllers see the same draws (common random numbers), so their rows compare run by
-run. The simulations run in :func:`hydraulic_arc.batch.simulate_batch` on every core; the
-worst cases are re-run singly with :func:`hydraulic_arc.simulation.simulate` for their traces
+run. The simulations run in :func:`hydraulic_arc.core.batch.simulate_batch` on every core; the
+worst cases are re-run singly with :func:`hydraulic_arc.core.simulation.simulate` for their traces
 (and as a check: their metrics must equal the batch's).
 """
 
@@ -33,14 +33,14 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
-from hydraulic_arc.cli import CliError
-from hydraulic_arc.params import CONFIG_DIR, PlantParams, ScenarioParams, SensorParams
-from hydraulic_arc.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, load_controller,
+from hydraulic_arc.tools.cli import CliError
+from hydraulic_arc.core.params import CONFIG_DIR, PlantParams, ScenarioParams, SensorParams
+from hydraulic_arc.core.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, load_controller,
                                         load_plant, load_scenario)
 
 if TYPE_CHECKING:  # the kernels (numba) load when the study runs, not with the CLI
-    from hydraulic_arc.batch import BatchResult
-    from hydraulic_arc.simulation import SimResult
+    from hydraulic_arc.core.batch import BatchResult
+    from hydraulic_arc.core.simulation import SimResult
 
 #: The uncertainty set: (low, high) of each uniformly sampled quantity, and its unit.
 #: J and B_m span the bounds Ω_ψ of (15) that the controllers are designed for; the
@@ -228,9 +228,9 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
     :param target_rad: error target on max |e| after 1 s.
     :param jobs: numba threads; all cores when None or 0.
     """
-    from hydraulic_arc.batch import set_threads, simulate_batch
-    from hydraulic_arc.metrics import result_metrics
-    from hydraulic_arc.simulation import simulate
+    from hydraulic_arc.core.batch import set_threads, simulate_batch
+    from hydraulic_arc.core.metrics import result_metrics
+    from hydraulic_arc.core.simulation import simulate
 
     start = time.perf_counter()
     threads = set_threads(jobs)
@@ -346,10 +346,10 @@ def breaking_parameter(entry: dict[str, Any]) -> str | None:
 def plot(report: dict[str, Any], worst: dict[str, 'SimResult'], path: pathlib.Path) -> None:
     """Write the figure: distributions, error against the two leading parameters, worst cases.
 
-    matplotlib comes through :mod:`hydraulic_arc.plotting` (file-only Agg backend), imported
+    matplotlib comes through :mod:`hydraulic_arc.tools.plotting` (file-only Agg backend), imported
     here only, so the study itself runs without it.
     """
-    from hydraulic_arc.plotting import COLOURS, LABELS, plt
+    from hydraulic_arc.tools.plotting import COLOURS, LABELS, plt
 
     controllers = list(report['controllers'])
     target = report['error_target_rad']

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from hydraulic_arc.controllers import INTERNALS
+from hydraulic_arc.core.controllers import INTERNALS
 
 _I = {name: i for i, name in enumerate(INTERNALS)}
 
@@ -64,6 +64,6 @@ def tracking_metrics(scenario: str, controller: str, t: np.ndarray, error: np.nd
 
 
 def result_metrics(result, command_limit_v: float) -> dict[str, Any]:
-    """Return the metrics of a :class:`hydraulic_arc.simulation.SimResult`."""
+    """Return the metrics of a :class:`hydraulic_arc.core.simulation.SimResult`."""
     return tracking_metrics(result.scenario, result.controller, result.t, result.error,
                             result.internals, command_limit_v, result.disturbance_nm)

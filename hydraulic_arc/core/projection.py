@@ -8,7 +8,7 @@ true in discrete time, also when a varying bound moves past the estimate between
 
 from __future__ import annotations
 
-from hydraulic_arc._jit import njit
+from hydraulic_arc.core._jit import njit
 
 
 @njit

@@ -13,10 +13,10 @@ import math
 
 import numpy as np
 
-from hydraulic_arc._jit import njit
-from hydraulic_arc.design_model import valve_voltage
-from hydraulic_arc.params import ControllerParams
-from hydraulic_arc.projection import adapt, clip, varying_disturbance_bounds
+from hydraulic_arc.core._jit import njit
+from hydraulic_arc.core.design_model import valve_voltage
+from hydraulic_arc.core.params import ControllerParams
+from hydraulic_arc.core.projection import adapt, clip, varying_disturbance_bounds
 
 ARCV, DCARC, PID = 0, 1, 2
 KINDS = {'arcv': ARCV, 'dcarc': DCARC, 'pid': PID}

@@ -3,16 +3,16 @@
 Each run has its own true plant, scenario (disturbance) and sensor chain; all runs share one
 controller design (the nominal model, which is what a robustness study asks for). The runs
 are spread over the cores by numba's ``prange``; each run calls the very kernels of
-:func:`hydraulic_arc.simulation.closed_loop` (:func:`~hydraulic_arc.simulation.measure`,
-:func:`~hydraulic_arc.controllers.controller_step`, :func:`~hydraulic_arc.plant.rk4_hold`)
+:func:`hydraulic_arc.core.simulation.closed_loop` (:func:`~hydraulic_arc.core.simulation.measure`,
+:func:`~hydraulic_arc.core.controllers.controller_step`, :func:`~hydraulic_arc.core.plant.rk4_hold`)
 in the same order, so a run of the batch is bit-for-bit the run :func:`simulate` gives.
 
 Per-run parameters travel as numpy record arrays whose fields are those of the kernel
 tuples (``PlantParams.kernel()`` …): the kernels read ``plant.inertia_kgm2`` from a record
 exactly as from a named tuple. Nothing is logged per sample; each run reduces to the
-summary of :data:`SUMMARY_FIELDS` (the metrics of :mod:`hydraulic_arc.metrics`), so 1,000
+summary of :data:`SUMMARY_FIELDS` (the metrics of :mod:`hydraulic_arc.core.metrics`), so 1,000
 runs × 50,000 samples need kilobytes, not gigabytes. Full traces of chosen runs (the worst
-ones) come from re-running them singly with :func:`hydraulic_arc.simulation.simulate`.
+ones) come from re-running them singly with :func:`hydraulic_arc.core.simulation.simulate`.
 """
 
 from __future__ import annotations
@@ -23,15 +23,15 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from hydraulic_arc import _jit
-from hydraulic_arc._jit import njit, prange
-from hydraulic_arc.controllers import (I_B, I_J, I_T, I_THIGH, I_TLOW, I_U, INTERNALS,
+from hydraulic_arc.core import _jit
+from hydraulic_arc.core._jit import njit, prange
+from hydraulic_arc.core.controllers import (I_B, I_J, I_T, I_THIGH, I_TLOW, I_U, INTERNALS,
                                        KINDS, controller_step, initial_controller_state)
-from hydraulic_arc.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
-from hydraulic_arc.plant import disturbance_torque, initial_state, rk4_hold
-from hydraulic_arc.simulation import (DEFAULT_SUBSTEPS, measure, scenario_reference,
+from hydraulic_arc.core.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
+from hydraulic_arc.core.plant import disturbance_torque, initial_state, rk4_hold
+from hydraulic_arc.core.simulation import (DEFAULT_SUBSTEPS, measure, scenario_reference,
                                       sensor_noise)
-from hydraulic_arc.trajectories import sample_times
+from hydraulic_arc.core.trajectories import sample_times
 
 #: Per-run summary, in the order of the kernel's output columns. Units: rad, V, N·m.
 SUMMARY_FIELDS = (
@@ -52,7 +52,7 @@ _DISTURBANCE_FIELDS = ('disturbance_amplitude_nm', 'disturbance_frequency_rad_s'
 def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
                 cstate: np.ndarray, reference: np.ndarray, noise: np.ndarray, substeps: int,
                 first_after: int, saturation_v: float, out: np.ndarray) -> None:
-    """Run one closed loop as :func:`~hydraulic_arc.simulation.closed_loop` does; summarise.
+    """Run one closed loop as :func:`~hydraulic_arc.core.simulation.closed_loop` does; summarise.
 
     :param first_after: index of the first sample at or after 1 s (``n`` when none).
     :param saturation_v: |u| at or above which a sample counts as saturated.
@@ -212,7 +212,7 @@ def simulate_batch(scenarios: Sequence[ScenarioParams], controller: ControllerPa
     :param controller: the controller and its gains, the same for every run.
     :param plants: per-run true plants, as many as scenarios.
     :param sensors: per-run sensor chains (ideal when None); each run draws its noise from
-        its own ``noise_seed``, as :func:`~hydraulic_arc.simulation.simulate` does.
+        its own ``noise_seed``, as :func:`~hydraulic_arc.core.simulation.simulate` does.
     :param substeps: RK4 substeps per sample.
     :param chunk_runs: runs per kernel call: bounds the memory of the pre-drawn noise
         (1.2 MB per noisy run of 10 s) and sets the progress granularity.

@@ -26,7 +26,7 @@ import dataclasses
 import enum
 import math
 
-from hydraulic_arc.params import ConfigError, Params, spec
+from hydraulic_arc.core.params import ConfigError, Params, spec
 
 
 class Fault(enum.IntFlag):

@@ -8,14 +8,14 @@ A pipeline in the shape of tracetools_analysis:
 2. process: :func:`process` decodes the sensor and ``controller_state`` streams into arrays
    (vectorised for fixed-layout messages) and aligns them by header stamp;
 3. data model: :class:`RunData`, one per bag;
-4. metrics: :func:`run_metrics`, :func:`hydraulic_arc.metrics.tracking_metrics` with
+4. metrics: :func:`run_metrics`, :func:`hydraulic_arc.core.metrics.tracking_metrics` with
    error = measured angle − y_d (from ``controller_state``);
 5. plots: :func:`plot_runs`, several bags overlaid on one figure.
 
 ``T_estimate_rms_error_nm`` needs the true disturbance: it is null for a rig bag, and
 computed from the scenario for a bag that says it came from a simulated plant (the
 ``hydraulic_arc`` metadata record of ``simulate --out``), via
-:func:`hydraulic_arc.simulation.disturbance_series`. The module never imports rclpy.
+:func:`hydraulic_arc.core.simulation.disturbance_series`. The module never imports rclpy.
 """
 
 from __future__ import annotations
@@ -31,9 +31,9 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from hydraulic_arc import recording
-from hydraulic_arc import rosbag_mcap as rb
-from hydraulic_arc.controllers import INTERNALS
+from hydraulic_arc.bags import recording
+from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.core.controllers import INTERNALS
 
 #: Topics (relative to the axis namespace) that analyze needs, and those it uses if present.
 REQUIRED = ('angle', 'controller_state')
@@ -68,7 +68,7 @@ def load_raw(path: 'str | pathlib.Path',
     :param path: an ``.mcap`` file or a rosbag2 bag folder.
     :param wanted: keep only the topics for which this returns True; None keeps all.
     :return: ``{resolved topic: RawTopic}``.
-    :raises hydraulic_arc.rosbag_mcap.BagError: if the path is not a bag.
+    :raises hydraulic_arc.bags.rosbag_mcap.BagError: if the path is not a bag.
     """
     topics: Dict[str, RawTopic] = {}
     for schema, channel, message in rb.read_bag_raw(path, wanted, log_time_order=False):
@@ -322,7 +322,7 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     :param raw: from :func:`load_raw`.
     :param path: the bag's path (for labels and messages).
     :param namespace: the axis namespace; None detects it.
-    :param metadata: the bag's metadata records (:func:`hydraulic_arc.recording.bag_metadata`).
+    :param metadata: the bag's metadata records (:func:`hydraulic_arc.bags.recording.bag_metadata`).
     :param require: topics (relative) that must be present.
     :param label: legend label; default: controller and bag name.
     :raises AnalysisError: naming the missing topics.
@@ -384,10 +384,10 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     if info.get('simulated_plant') == 'true':
         setup = recording.run_setup_from_metadata(info)
     if setup is not None:
-        from hydraulic_arc.simulation import disturbance_series
+        from hydraulic_arc.core.simulation import disturbance_series
         true_dist = disturbance_series(setup.scenario, stamps / 1e9)
     name = pathlib.Path(path).name if path else 'bag'
-    from hydraulic_arc.plotting import LABELS
+    from hydraulic_arc.tools.plotting import LABELS
     text = label or (f'{LABELS.get(controller, controller)} ({name})' if controller else name)
     return RunData(str(path), text, controller, scenario, ns, stamps, angle_rad[i_angle],
                    velocity, pressure, internals, fault, state_log[i_state], metadata,
@@ -432,7 +432,7 @@ def run_metrics(run: RunData) -> Dict[str, Any]:
     ``T_estimate_rms_error_nm`` is null unless the bag came from a simulated plant whose
     scenario it records.
     """
-    from hydraulic_arc.metrics import tracking_metrics
+    from hydraulic_arc.core.metrics import tracking_metrics
 
     metrics = tracking_metrics(run.scenario, run.controller, run.t, run.error,
                                run.internals, run.command_limit_v, run.true_disturbance_nm)
@@ -447,8 +447,8 @@ def run_metrics(run: RunData) -> Dict[str, Any]:
 # 5. Plots
 
 def traces(runs: Sequence[RunData]) -> List[Any]:
-    """Return one :class:`hydraulic_arc.plotting.Trace` per run."""
-    from hydraulic_arc.plotting import Trace
+    """Return one :class:`hydraulic_arc.tools.plotting.Trace` per run."""
+    from hydraulic_arc.tools.plotting import Trace
 
     return [Trace(run.label, run.controller, run.t, run.error, run.internals,
                   run.load_pressure_pa) for run in runs]
@@ -461,7 +461,7 @@ def plot_runs(runs: Sequence[RunData], folder: 'str | pathlib.Path',
 
     :return: the files written.
     """
-    from hydraulic_arc import plotting
+    from hydraulic_arc.tools import plotting
 
     folder = pathlib.Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -503,7 +503,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``analyze``: metrics of each bag, optionally plots; exit status 0."""
     import warnings
 
-    from hydraulic_arc.cli import CliError
+    from hydraulic_arc.tools.cli import CliError
 
     labels = args.label or []
     if labels and len(labels) != len(args.bags):

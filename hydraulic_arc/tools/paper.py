@@ -12,11 +12,11 @@ import pathlib
 import time
 from typing import Any
 
-from hydraulic_arc import plotting
-from hydraulic_arc.metrics import result_metrics
-from hydraulic_arc.params import CONFIG_DIR
-from hydraulic_arc.setup_config import CONTROLLERS, SCENARIOS, load_setup
-from hydraulic_arc.simulation import SimResult, simulate
+from hydraulic_arc.tools import plotting
+from hydraulic_arc.core.metrics import result_metrics
+from hydraulic_arc.core.params import CONFIG_DIR
+from hydraulic_arc.core.setup_config import CONTROLLERS, SCENARIOS, load_setup
+from hydraulic_arc.core.simulation import SimResult, simulate
 
 DISTURBED = ('sine_dist', 'fast_sine_dist', 'p2p_dist')
 

@@ -3,14 +3,14 @@
 ``python -m hydraulic_arc bench [--json] [--quick]`` measures, in one process and one run:
 
 - ``offline_steps_per_s``, ``offline_realtime_factor``: one 10 s ``sine_dist`` run at 5 kHz
-  on the full-order plant (:func:`hydraulic_arc.simulation.simulate`), per controller; the
+  on the full-order plant (:func:`hydraulic_arc.core.simulation.simulate`), per controller; the
   top-level figure is the slowest controller's. Median of repeats after a warm-up run that
   compiles (or loads) the kernels.
-- ``paper_suite_s``: wall time of :func:`hydraulic_arc.paper.run_suite` for both gain sets
+- ``paper_suite_s``: wall time of :func:`hydraulic_arc.tools.paper.run_suite` for both gain sets
   (36 runs), figures excluded; ``paper_suite_with_figures_s`` adds the 22 figures
-  (:func:`hydraulic_arc.paper.run_paper`; full mode only).
+  (:func:`hydraulic_arc.tools.paper.run_paper`; full mode only).
 - ``step_us_p50``, ``step_us_p99``: one control step as ``controller_node`` runs it,
-  :meth:`hydraulic_arc.controllers.Controller.step` called from Python, timed call by call
+  :meth:`hydraulic_arc.core.controllers.Controller.step` called from Python, timed call by call
   over the measured signals of a ``sine_dist`` run.
 - ``ros_roundtrip_per_s``: the floor: a Float64 ping-pong between two processes over
   localhost DDS, spun by the executor the nodes use (``nodes.common.make_executor``); the
@@ -22,7 +22,7 @@
   ``ros_realtime_*``: the controller's latency and share of late samples in real-time mode.
 - ``recorder_msgs_per_s``: the highest JointState rate a ``recorder_node`` child records
   with no message lost (paced trials, rising); ``mcap_raw_msgs_per_s``:
-  :meth:`hydraulic_arc.rosbag_mcap.BagWriter.write_raw` in a tight loop (its ceiling).
+  :meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_raw` in a tight loop (its ceiling).
 
 A figure that cannot be measured here (no rclpy, or a node not yet in the package) is
 null, with the reason in ``notes``; nothing is ever estimated in its place. rclpy is
@@ -47,7 +47,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from hydraulic_arc.params import CONFIG_DIR
+from hydraulic_arc.core.params import CONFIG_DIR
 
 #: The reported keys, in table order: (key, unit, target text, test of the value or None).
 KEYS: tuple[tuple[str, str, str, Callable[[float], bool] | None], ...] = (
@@ -87,8 +87,8 @@ def _median_wall(func: Callable[[], Any], repeats: int) -> float:
 
 def measure_offline(repeats: int, config_dir: pathlib.Path = CONFIG_DIR) -> dict[str, Any]:
     """Time one 10 s sine_dist run per controller: median wall after a compiling warm-up."""
-    from hydraulic_arc.setup_config import CONTROLLERS, load_setup
-    from hydraulic_arc.simulation import simulate
+    from hydraulic_arc.core.setup_config import CONTROLLERS, load_setup
+    from hydraulic_arc.core.simulation import simulate
 
     per: dict[str, dict[str, float]] = {}
     for name in CONTROLLERS:
@@ -111,7 +111,7 @@ def measure_offline(repeats: int, config_dir: pathlib.Path = CONFIG_DIR) -> dict
 def measure_paper_suite(figures: bool, config_dir: pathlib.Path = CONFIG_DIR
                         ) -> dict[str, Any]:
     """Time paper.run_suite for both gain sets (kernels warm); optionally with figures."""
-    from hydraulic_arc import paper
+    from hydraulic_arc.tools import paper
 
     start = time.perf_counter()
     paper.run_suite('tuned', config_dir)
@@ -133,9 +133,9 @@ def measure_step(samples: int, config_dir: pathlib.Path = CONFIG_DIR) -> dict[st
     branches move as they do in service. Each call is timed with ``perf_counter_ns``
     (whose own cost, about 0.1 µs, is included).
     """
-    from hydraulic_arc.controllers import Controller
-    from hydraulic_arc.setup_config import CONTROLLERS, load_setup
-    from hydraulic_arc.simulation import simulate
+    from hydraulic_arc.core.controllers import Controller
+    from hydraulic_arc.core.setup_config import CONTROLLERS, load_setup
+    from hydraulic_arc.core.simulation import simulate
 
     per: dict[str, dict[str, float]] = {}
     for name in CONTROLLERS:
@@ -168,7 +168,7 @@ def measure_step(samples: int, config_dir: pathlib.Path = CONFIG_DIR) -> dict[st
 
 def measure_mcap_raw(messages: int) -> dict[str, Any]:
     """Time BagWriter.write_raw in a tight loop with JointState-sized CDR (zstd, default)."""
-    from hydraulic_arc import rosbag_mcap
+    from hydraulic_arc.bags import rosbag_mcap
 
     cdr = rosbag_mcap.encode('sensor_msgs/msg/JointState',
                              rosbag_mcap.joint_state(0, ['axis'], [0.1], [0.2], []))
@@ -262,7 +262,7 @@ def _roundtrip(duration_s: float, executor_kind: str, env: dict[str, str]) -> fl
     import rclpy
     from std_msgs.msg import Float64
 
-    child = subprocess.Popen([sys.executable, '-m', 'hydraulic_arc.bench', 'pong',
+    child = subprocess.Popen([sys.executable, '-m', 'hydraulic_arc.tools.bench', 'pong',
                               str(duration_s + 30.0), executor_kind], env=env,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     context = rclpy.Context()
@@ -344,7 +344,7 @@ def _recorder_run(rate_hz: float, duration_s: float, env: dict[str, str]) -> dic
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from hydraulic_arc import rosbag_mcap
+    from hydraulic_arc.bags import rosbag_mcap
 
     with tempfile.TemporaryDirectory(prefix='hydraulic_arc_bench_') as tmp:
         argv = [sys.executable, '-m', 'hydraulic_arc.nodes.recorder_node', '--ros-args',
@@ -514,7 +514,7 @@ def measure_demos(duration_s: float, realtime_s: float, timeout: float,
     """
     out: dict[str, Any] = {}
     import importlib.util
-    if importlib.util.find_spec('hydraulic_arc.demo') is None:
+    if importlib.util.find_spec('hydraulic_arc.tools.demo') is None:
         for key in _DEMO_KEYS:
             notes[key] = 'hydraulic_arc/demo.py is not in the package yet'
         return out
@@ -707,7 +707,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 if __name__ == '__main__':
-    # The child role of measure_roundtrip: ``python -m hydraulic_arc.bench pong SECONDS``.
+    # The child role of measure_roundtrip: ``python -m hydraulic_arc.tools.bench pong SECONDS``.
     if len(sys.argv) == 4 and sys.argv[1] == 'pong':
         raise SystemExit(pong(float(sys.argv[2]), sys.argv[3]))
     raise SystemExit('usage: python -m hydraulic_arc bench [--json] [--quick]')

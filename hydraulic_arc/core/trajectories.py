@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import ruckig
 
-from hydraulic_arc.params import ScenarioParams
+from hydraulic_arc.core.params import ScenarioParams
 
 
 class Trajectory:

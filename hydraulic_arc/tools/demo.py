@@ -33,12 +33,12 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from hydraulic_arc.controllers import I_E, INTERNALS
-from hydraulic_arc.metrics import result_metrics, tracking_metrics
-from hydraulic_arc.params import CONFIG_DIR, ConfigError
-from hydraulic_arc.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, RunSetup,
+from hydraulic_arc.core.controllers import I_E, INTERNALS
+from hydraulic_arc.core.metrics import result_metrics, tracking_metrics
+from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
+from hydraulic_arc.core.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, RunSetup,
                                         load_setup)
-from hydraulic_arc.simulation import DEFAULT_SUBSTEPS, disturbance_series, simulate
+from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, disturbance_series, simulate
 
 
 @dataclasses.dataclass
@@ -488,7 +488,7 @@ def _loop_stats(message: str) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the demo standalone: ``python -m hydraulic_arc.demo``."""
+    """Run the demo standalone: ``python -m hydraulic_arc.tools.demo``."""
     parser = argparse.ArgumentParser(prog='hydraulic_arc demo', description=__doc__)
     add_demo_arguments(parser)
     return run_demo(parser.parse_args(argv))

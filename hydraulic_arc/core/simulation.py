@@ -2,7 +2,7 @@
 
 One sample k: the sensors read x(t_k) (:func:`measure`), the controller computes u_k from
 the measurements and the reference, and the plant is integrated over [t_k, t_k + T_s]
-with u_k held (:func:`hydraulic_arc.plant.rk4_hold`). The loop is one compiled kernel;
+with u_k held (:func:`hydraulic_arc.core.plant.rk4_hold`). The loop is one compiled kernel;
 :func:`simulate` prepares its inputs and wraps its outputs in a :class:`SimResult`.
 """
 
@@ -13,12 +13,12 @@ import math
 
 import numpy as np
 
-from hydraulic_arc._jit import njit
-from hydraulic_arc.controllers import (INTERNALS, KINDS, controller_step,
+from hydraulic_arc.core._jit import njit
+from hydraulic_arc.core.controllers import (INTERNALS, KINDS, controller_step,
                                        initial_controller_state)
-from hydraulic_arc.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
-from hydraulic_arc.plant import initial_state, rk4_hold
-from hydraulic_arc.trajectories import sample_times, scenario_trajectory
+from hydraulic_arc.core.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
+from hydraulic_arc.core.plant import initial_state, rk4_hold
+from hydraulic_arc.core.trajectories import sample_times, scenario_trajectory
 
 #: RK4 substeps per 0.2 ms sample: 2 agree with solve_ivp (DOP853, rtol 1e-13) to 6e-10 rad
 #: and 0.07 Pa over 0.1 s of a sign-changing command (test_plant.py).

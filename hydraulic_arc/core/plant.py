@@ -3,8 +3,8 @@
 State ``x = (θ, θ̇, P_L, x_v)`` with the spool position expressed in volts of command
 (``x_v / (K_v·K_vi)``), so that (5) reads ``τ_v·ẋ_v = −x_v + u`` and the flow law (3)/(4)
 reads ``Q_L = k_to·x_v·√(P_s − sgn(x_v)·P_L)``. The plant parameters are the kernel tuple
-of :class:`hydraulic_arc.params.PlantParams`; the disturbance is the kernel tuple of
-:class:`hydraulic_arc.params.ScenarioParams`, evaluated at every integrator stage time.
+of :class:`hydraulic_arc.core.params.PlantParams`; the disturbance is the kernel tuple of
+:class:`hydraulic_arc.core.params.ScenarioParams`, evaluated at every integrator stage time.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from hydraulic_arc._jit import njit
+from hydraulic_arc.core._jit import njit
 
 
 @njit

@@ -13,8 +13,8 @@ import sys
 import time
 from typing import Callable, Sequence
 
-from hydraulic_arc.params import CONFIG_DIR, ConfigError
-from hydraulic_arc.setup_config import CONTROLLERS, GAIN_SETS, SCENARIOS
+from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
+from hydraulic_arc.core.setup_config import CONTROLLERS, GAIN_SETS, SCENARIOS
 
 
 class CliError(Exception):
@@ -43,9 +43,9 @@ def _positive(value: float | None, name: str) -> None:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Run one closed-loop simulation and print its metrics."""
-    from hydraulic_arc.metrics import result_metrics
-    from hydraulic_arc.setup_config import load_setup
-    from hydraulic_arc.simulation import simulate
+    from hydraulic_arc.core.metrics import result_metrics
+    from hydraulic_arc.core.setup_config import load_setup
+    from hydraulic_arc.core.simulation import simulate
 
     _positive(args.duration, '--duration')
     setup = load_setup(args.scenario, args.controller, args.gains, args.config_dir,
@@ -58,7 +58,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - start
     metrics = result_metrics(result, setup.controller.command_limit_v)
     if getattr(args, 'out', None) is not None:
-        from hydraulic_arc.recording import write_simulation_bag
+        from hydraulic_arc.bags.recording import write_simulation_bag
         write_simulation_bag(args.out, result, setup)
     if args.json:
         print(json.dumps(metrics))
@@ -71,7 +71,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_paper(args: argparse.Namespace) -> int:
     """Reproduce Section 4: 18 runs × 2 gain sets, figures and report.md."""
-    from hydraulic_arc.paper import run_paper
+    from hydraulic_arc.tools.paper import run_paper
 
     summary = run_paper(args.out, args.config_dir, figures=not args.no_figures)
     print(f"{summary['runs']} runs in {summary['wall_s']:.1f} s "
@@ -113,14 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
 #: function, help). The module is imported only to build the parser; rclpy is imported
 #: by the run function, never at import time.
 EXTRA_VERBS = (
-    ('demo', 'hydraulic_arc.demo', 'add_demo_arguments', 'run_demo',
+    ('demo', 'hydraulic_arc.tools.demo', 'add_demo_arguments', 'run_demo',
      'run the ROS nodes in closed loop on localhost DDS'),
-    ('analyze', 'hydraulic_arc.analysis', 'add_arguments', 'run',
+    ('analyze', 'hydraulic_arc.tools.analysis', 'add_arguments', 'run',
      'metrics and plots from recorded bags'),
-    ('replay', 'hydraulic_arc.replay', 'add_arguments', 'run',
+    ('replay', 'hydraulic_arc.tools.replay', 'add_arguments', 'run',
      'run a controller over the sensor streams of a bag'),
-    ('bench', 'hydraulic_arc.bench', 'add_arguments', 'run', 'measure speed against the targets'),
-    ('montecarlo', 'hydraulic_arc.montecarlo', 'add_arguments', 'run',
+    ('bench', 'hydraulic_arc.tools.bench', 'add_arguments', 'run', 'measure speed against the targets'),
+    ('montecarlo', 'hydraulic_arc.tools.montecarlo', 'add_arguments', 'run',
      'robustness over the uncertainty set'),
 )
 

@@ -2,7 +2,7 @@
 
 ``replay BAG --controller C [--gains tuned|paper] [--params FILE] [--out NEW.mcap]`` feeds
 the recorded angle, velocity and load pressure, sample by sample in stamp order, to a fresh
-:class:`hydraulic_arc.controllers.Controller` (the class ``controller_node`` runs) and
+:class:`hydraulic_arc.core.controllers.Controller` (the class ``controller_node`` runs) and
 compares what it commands with what was commanded. The reference y_d, ẏ_d, ÿ_d is taken
 from the recorded ``controller_state`` when the bag has it, else rebuilt from the scenario
 in the bag's ``hydraulic_arc`` metadata (as the controller node does, from the first
@@ -25,10 +25,11 @@ from typing import Any, Dict, List, Tuple
 
 import numpy as np
 
-from hydraulic_arc import analysis, recording
-from hydraulic_arc import rosbag_mcap as rb
-from hydraulic_arc.controllers import INTERNALS, Controller
-from hydraulic_arc.params import CONFIG_DIR, ConfigError, ControllerParams
+from hydraulic_arc.tools import analysis
+from hydraulic_arc.bags import recording
+from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.core.controllers import INTERNALS, Controller
+from hydraulic_arc.core.params import CONFIG_DIR, ConfigError, ControllerParams
 
 _I = {name: i for i, name in enumerate(INTERNALS)}
 
@@ -39,7 +40,7 @@ def reference_from_metadata(run: analysis.RunData, period_s: float) -> np.ndarra
 
     :raises ConfigError: when the bag records no scenario.
     """
-    from hydraulic_arc.simulation import scenario_reference
+    from hydraulic_arc.core.simulation import scenario_reference
 
     setup = recording.run_setup_from_metadata(run.metadata.get(recording.METADATA_NAME, {}))
     if setup is None:
@@ -57,7 +58,7 @@ def replay_run(run: analysis.RunData, params: ControllerParams) -> Dict[str, Any
     """
     Step a controller over a run's samples.
 
-    :param run: from :func:`hydraulic_arc.analysis.load_run`.
+    :param run: from :func:`hydraulic_arc.tools.analysis.load_run`.
     :param params: the controller and its gains.
     :return: ``{'command_v', 'internals', 'recorded_command_v', 'reference_source'}``.
     :raises ConfigError: if the sensor streams needed are absent.
@@ -174,8 +175,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``replay``: print the command comparison; exit status 0."""
-    from hydraulic_arc.cli import CliError
-    from hydraulic_arc.setup_config import load_controller
+    from hydraulic_arc.tools.cli import CliError
+    from hydraulic_arc.core.setup_config import load_controller
 
     params = load_controller(args.controller, args.gains, args.config_dir,
                              params_file=args.params)

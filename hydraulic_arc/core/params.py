@@ -29,7 +29,7 @@ def find_config_dir() -> pathlib.Path:
     if override:
         return pathlib.Path(override)
     here = pathlib.Path(__file__).resolve()
-    source = here.parent.parent / 'config'
+    source = here.parents[2] / 'config'
     if (source / 'scenarios.yaml').is_file():
         return source
     for parent in here.parents:

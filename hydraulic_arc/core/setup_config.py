@@ -12,7 +12,7 @@ import dataclasses
 import pathlib
 from typing import Any, Mapping
 
-from hydraulic_arc.params import (CONFIG_DIR, ConfigError, ControllerParams, PlantParams,
+from hydraulic_arc.core.params import (CONFIG_DIR, ConfigError, ControllerParams, PlantParams,
                                   ScenarioParams, SensorParams, node_params, subtree)
 
 SCENARIOS = ('sine', 'sine_dist', 'fast_sine', 'fast_sine_dist', 'p2p', 'p2p_dist')

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from hydraulic_arc._jit import njit
+from hydraulic_arc.core._jit import njit
 
 
 @njit
@@ -73,6 +73,6 @@ def pressure_time_constant_s(plant) -> float:
 
     (9) asks for it to be below a small σ such as 0.01 s; Section 4's values give 2.6 ms.
 
-    :param plant: a :class:`hydraulic_arc.params.PlantParams`.
+    :param plant: a :class:`hydraulic_arc.core.params.PlantParams`.
     """
     return 1.0 / (plant.hydraulic_stiffness_n_per_m5 * plant.leakage_m5_per_ns)

@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 
-from hydraulic_arc.controllers import INTERNALS  # noqa: E402
+from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
 
 COLOURS = {'arcv': 'tab:red', 'dcarc': 'tab:blue', 'pid': 'tab:green'}
 LABELS = {'arcv': 'ARC(v)', 'dcarc': 'DCARC', 'pid': 'PID'}

@@ -1,0 +1,65 @@
+"""The dependency tiers, proved by importing each module with the forbidden packages blocked.
+
+``hydraulic_arc.core`` may import neither rclpy nor matplotlib; ``hydraulic_arc.bags`` may
+import the core and the mcap libraries but not rclpy or matplotlib; ``hydraulic_arc.tools``
+may import matplotlib (lazily for the ROS parts); only ``hydraulic_arc.nodes`` and the ROS
+part of ``tools.demo`` import rclpy. Each check runs in a fresh interpreter with a meta-path
+finder that raises ImportError for the blocked names, so an indirect import fails too.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+PACKAGE = pathlib.Path(__file__).resolve().parents[1] / 'hydraulic_arc'
+
+BLOCKER = '''
+import importlib.abc, sys
+BLOCKED = {blocked!r}
+class Blocker(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in BLOCKED:
+            raise ImportError('blocked by the tier test: ' + name)
+        return None
+sys.meta_path.insert(0, Blocker())
+import importlib
+for module in {modules!r}:
+    importlib.import_module(module)
+print('ok')
+'''
+
+
+def _modules(tier: str) -> list[str]:
+    return sorted(f'hydraulic_arc.{tier}.{p.stem}' for p in (PACKAGE / tier).glob('*.py')
+                  if p.stem != '__init__')
+
+
+def _import_blocked(modules: list[str], blocked: set[str]) -> subprocess.CompletedProcess:
+    code = BLOCKER.format(blocked=sorted(blocked), modules=modules)
+    return subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          cwd=PACKAGE.parent, timeout=120)
+
+
+@pytest.mark.parametrize('tier', ['core', 'bags'])
+def test_tier_imports_without_rclpy_and_matplotlib(tier):
+    modules = _modules(tier)
+    assert len(modules) >= 2, modules
+    out = _import_blocked(modules, {'rclpy', 'matplotlib'})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == 'ok'
+
+
+def test_tools_import_without_rclpy():
+    out = _import_blocked(_modules('tools'), {'rclpy'})
+    assert out.returncode == 0, out.stderr[-2000:]
+
+
+def test_the_blocker_bites():
+    """The check above can fail: a node module does not import with rclpy blocked."""
+    out = _import_blocked(['hydraulic_arc.nodes.controller_node'], {'rclpy'})
+    assert out.returncode != 0
+    assert 'blocked by the tier test' in out.stderr
