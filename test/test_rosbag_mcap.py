@@ -94,7 +94,6 @@ def test_independent_decoder_and_rosbag2_layout(tmp_path):
         assert len(decoded) == 21
         meta = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
     info = yaml.safe_load(meta[0].metadata['serialized_metadata'])
-    info = info['rosbag2_bagfile_information']
     assert info['ros_distro'] == 'jazzy' and info['version'] == 9
     assert info['message_count'] == 21
     assert rb.bag_topics(path)['/axis1/angle'] == ('sensor_msgs/msg/JointState', 3)

@@ -14,8 +14,10 @@ What "as rosbag2 writes it" means here (rosbag2_storage_mcap, Jazzy):
 * channel topic is the fully-resolved name (``/angle``); channel metadata has
   ``offered_qos_profiles`` (the YAML of metadata version 9) and ``topic_type_hash``
   (``RIHS01_...``);
-* a Metadata record named ``rosbag2`` whose ``serialized_metadata`` is the bag's
-  ``metadata.yaml`` content, with ``ros_distro: jazzy``.
+* a Metadata record named ``rosbag2`` whose ``serialized_metadata`` is the ``BagMetadata``
+  YAML node itself (``version: 9`` first, no ``rosbag2_bagfile_information:`` wrapper, which
+  only ``metadata.yaml`` has), ``ros_distro: jazzy``, file paths relative (the file name), and
+  ``offered_qos_profiles`` a sequence of QoS maps (the channel metadata keeps the text form).
 
 The ``.msg`` texts are read from an installed ROS (ament index or the pip wheels'
 ``share/``) when there is one, and otherwise from copies vendored below, so the module
@@ -388,6 +390,28 @@ def qos_profiles_yaml(profiles: Optional[Sequence[Any]] = None) -> str:
     return '\n'.join(blocks)
 
 
+def qos_profiles_list(qos_yaml: str) -> List[Dict[str, Any]]:
+    """
+    Return channel-metadata QoS text as the sequence of maps that metadata version 9 holds.
+
+    rosbag2 Jazzy keeps ``offered_qos_profiles`` as YAML *text* in the MCAP channel metadata
+    (``serialize_rclcpp_qos_vector``) but as a YAML *sequence* in the bag metadata
+    (``convert<std::vector<rclcpp::QoS>>::encode``); its decoder rejects a string there.
+
+    :param qos_yaml: Text from :func:`qos_profiles_yaml` (``''`` reads as no profiles).
+    :return: One dict per profile.
+    :raises BagError: if the text is not a YAML sequence of maps.
+    """
+    try:
+        profiles = yaml.safe_load(qos_yaml) if qos_yaml else []
+    except yaml.YAMLError as err:
+        raise BagError(f'offered_qos_profiles is not YAML: {err}') from None
+    profiles = [] if profiles is None else profiles
+    if not isinstance(profiles, list) or not all(isinstance(p, dict) for p in profiles):
+        raise BagError(f'offered_qos_profiles is not a sequence of QoS maps: {qos_yaml!r}')
+    return profiles
+
+
 def resolve_topic(topic: str, namespace: str = '/') -> str:
     """
     Return the fully-resolved topic name that rosbag2 stores (leading ``/``).
@@ -721,12 +745,13 @@ class BagWriter:
                                                      text.encode('utf-8'))
             self._schemas[full_type] = schema_id
         qos = qos_profiles_yaml() if qos_yaml is None else qos_yaml
+        profiles = qos_profiles_list(qos)  # checked now, not when close() needs it
         type_hash_text = type_hash(full_type) if topic_type_hash is None else topic_type_hash
         channel_id = self._writer.register_channel(
             name, MESSAGE_ENCODING, schema_id,
             {'offered_qos_profiles': qos, 'topic_type_hash': type_hash_text})
         self._channels[name] = (channel_id, full_type)
-        self._topic_meta[name] = {'type': full_type, 'qos': qos, 'hash': type_hash_text}
+        self._topic_meta[name] = {'type': full_type, 'qos': profiles, 'hash': type_hash_text}
         self._counts[name] = 0
         return channel_id, name
 
@@ -844,9 +869,14 @@ class BagWriter:
 
     def metadata(self) -> Dict[str, Any]:
         """
-        Return the bag's rosbag2 metadata (``rosbag2_bagfile_information`` content).
+        Return the bag's rosbag2 metadata, as Jazzy's ``convert<BagMetadata>::encode`` builds it.
 
-        :return: The metadata dict, version 9, ``ros_distro: jazzy``.
+        ``offered_qos_profiles`` is a sequence of QoS maps here (version 9; the channel
+        metadata keeps the YAML text), and the file paths are relative to the bag folder:
+        the file's name, also for a lone ``.mcap`` file (rosbag2's ``get_relative_file_path``).
+
+        :return: The metadata dict, version 9, ``ros_distro: jazzy``; ``metadata.yaml`` holds
+            it under ``rosbag2_bagfile_information``, the MCAP record ``rosbag2`` holds it bare.
         """
         start = self._start_ns or 0
         duration = (self._end_ns - start) if self._end_ns is not None else 0
@@ -856,7 +886,7 @@ class BagWriter:
                                       'type_description_hash': meta['hash']},
                    'message_count': self._counts[name]}
                   for name, meta in self._topic_meta.items()]
-        relative = self.file_path.name if self._folder is not None else str(self.file_path)
+        relative = self.file_path.name
         return {
             'version': METADATA_VERSION,
             'storage_identifier': 'mcap',
@@ -880,14 +910,18 @@ class BagWriter:
         if self._closed:
             return
         self._closed = True
-        info = {'rosbag2_bagfile_information': self.metadata()}
-        text = yaml.safe_dump(info, sort_keys=False)
+        info = self.metadata()
         try:
-            self._writer.add_metadata('rosbag2', {'serialized_metadata': text})
+            # MCAPStorage::update_metadata: the record holds the BagMetadata node itself;
+            # Jazzy's reader decodes it directly, so a wrapper key would be rejected.
+            self._writer.add_metadata(
+                'rosbag2', {'serialized_metadata': yaml.safe_dump(info, sort_keys=False)})
             self._writer.finish()
         finally:
             self._file.close()
         if self._folder is not None:
+            # MetadataIo::write_metadata: metadata.yaml wraps it in rosbag2_bagfile_information.
+            text = yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False)
             try:
                 (self._folder / 'metadata.yaml').write_text(text, encoding='utf-8')
             except OSError as err:
