@@ -64,6 +64,6 @@ def tracking_metrics(scenario: str, controller: str, t: np.ndarray, error: np.nd
 
 
 def result_metrics(result, command_limit_v: float) -> dict[str, Any]:
-    """Return the metrics of a :class:`hydraulic_arc.core.simulation.SimResult`."""
+    """Return the metrics of a simulated :class:`hydraulic_arc.core.rundata.RunData`."""
     return tracking_metrics(result.scenario, result.controller, result.t, result.error,
                             result.internals, command_limit_v, result.disturbance_nm)

@@ -3,21 +3,21 @@
 One sample k: the sensors read x(t_k) (:func:`measure`), the controller computes u_k from
 the measurements and the reference, and the plant is integrated over [t_k, t_k + T_s]
 with u_k held (:func:`hydraulic_arc.core.plant.rk4_hold`). The loop is one compiled kernel;
-:func:`simulate` prepares its inputs and wraps its outputs in a :class:`SimResult`.
+:func:`simulate` prepares its inputs and wraps its outputs in a :class:`~hydraulic_arc.core.rundata.RunData`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 
 from hydraulic_arc.core._jit import njit
 from hydraulic_arc.core.controllers import (INTERNALS, KINDS, controller_step,
-                                       initial_controller_state)
+                                            initial_controller_state)
 from hydraulic_arc.core.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
 from hydraulic_arc.core.plant import initial_state, rk4_hold
+from hydraulic_arc.core.rundata import RunData
 from hydraulic_arc.core.trajectories import sample_times, scenario_trajectory
 
 #: RK4 substeps per 0.2 ms sample: 2 agree with solve_ivp (DOP853, rtol 1e-13) to 6e-10 rad
@@ -67,32 +67,8 @@ def closed_loop(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
         rk4_hold(plant, scenario, t, x, u, ts, substeps)
 
 
-@dataclasses.dataclass
-class SimResult:
-    """The logged signals of one closed-loop run, one row per sample."""
-
-    scenario: str
-    controller: str
-    t: np.ndarray                 #: sample instants (s)
-    state: np.ndarray             #: (n, 4) true θ (rad), θ̇ (rad/s), P_L (Pa), x_v (V)
-    measured: np.ndarray          #: (n, 3) measured θ, θ̇, P_L
-    internals: np.ndarray         #: (n, len(INTERNALS)) controller internals
-    disturbance_nm: np.ndarray    #: true T_ed(t_k) (N·m)
-    final_state: np.ndarray       #: state after the last sample
-
-    def signal(self, name: str) -> np.ndarray:
-        """Return one internal signal by its name in :data:`INTERNALS`."""
-        return self.internals[:, INTERNALS.index(name)]
-
-    @property
-    def error(self) -> np.ndarray:
-        """Return the true tracking error θ − y_d (rad)."""
-        return self.state[:, 0] - self.signal('yd')
-
-    @property
-    def command(self) -> np.ndarray:
-        """Return the valve command u (V)."""
-        return self.signal('u')
+#: The result of :func:`simulate`: the one run-data container (kept as a name for callers).
+SimResult = RunData
 
 
 def disturbance_series(scenario: ScenarioParams, t: np.ndarray) -> np.ndarray:
@@ -130,7 +106,7 @@ def sensor_noise(sensor: SensorParams, n: int,
 
 def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: PlantParams,
              sensor: SensorParams | None = None, scenario_name: str = '',
-             substeps: int = DEFAULT_SUBSTEPS) -> SimResult:
+             substeps: int = DEFAULT_SUBSTEPS) -> RunData:
     """Run one closed-loop simulation.
 
     :param scenario: reference, disturbance and duration.
@@ -154,8 +130,9 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
                 sensor.kernel(), x, cstate, reference, noise, substeps, log_x, log_meas,
                 log_int)
     dist = disturbance_series(scenario, t)
-    return SimResult(scenario_name, controller.controller, t, log_x, log_meas, log_int,
-                     dist, x.copy())
+    return RunData(scenario_name, controller.controller, t, log_meas, log_int, state=log_x,
+                   disturbance_nm=dist, final_state=x.copy(),
+                   command_limit_v=controller.command_limit_v)
 
 
 class ActuatorSim:

@@ -33,6 +33,7 @@ import numpy as np
 
 from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.core import rundata
 from hydraulic_arc.core.controllers import INTERNALS
 
 #: Topics (relative to the axis namespace) that analyze needs, and those it uses if present.
@@ -237,41 +238,8 @@ def decode_float64(datas: Sequence[bytes]) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # 3. Data model
 
-@dataclasses.dataclass
-class RunData:
-    """One recorded run, aligned on the samples that have both angle and controller_state."""
-
-    path: str
-    label: str
-    controller: str
-    scenario: str
-    namespace: str
-    stamps_ns: np.ndarray                #: (n,) sample stamps (ns)
-    angle_rad: np.ndarray                #: (n,) measured θ
-    velocity_rad_s: Optional[np.ndarray]  #: (n,) measured θ̇, None without the topic
-    load_pressure_pa: np.ndarray         #: (n,) measured P_L, NaN without the topic
-    internals: np.ndarray                #: (n, len(INTERNALS)), NaN where a name is absent
-    fault: Optional[np.ndarray]          #: (n,) fault code where controller_state has one
-    log_times_ns: np.ndarray             #: (n,) log time of each sample's controller_state
-    metadata: Dict[str, Dict[str, str]]  #: the bag's MCAP metadata records by name
-    counts: Dict[str, int]               #: messages per topic in the bag
-    samples_dropped: Dict[str, int]      #: per stream, stamp gaps (missing samples)
-    true_disturbance_nm: Optional[np.ndarray] = None
-    command_limit_v: float = 10.0
-
-    @property
-    def t(self) -> np.ndarray:
-        """Return the sample stamps in seconds."""
-        return self.stamps_ns / 1e9
-
-    @property
-    def error(self) -> np.ndarray:
-        """Return the tracking error θ − y_d (rad), from the measured angle."""
-        return self.angle_rad - self.internals[:, INTERNALS.index('yd')]
-
-    def signal(self, name: str) -> np.ndarray:
-        """Return one internal by its name in :data:`INTERNALS`."""
-        return self.internals[:, INTERNALS.index(name)]
+#: One recorded run: the package's one run-data container, built by :func:`process`.
+RunData = rundata.RunData
 
 
 def find_namespace(topics: Sequence[str], namespace: Optional[str] = None) -> str:
@@ -362,7 +330,7 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
                 internals[:, INTERNALS.index(name)] = state.position[i_state, j]
         if 'fault' in state.names:
             fault = state.position[i_state, state.names.index('fault')]
-    velocity = None
+    velocity = np.full(stamps.size, np.nan)
     if ns + 'velocity' in raw and raw[ns + 'velocity'].data:
         vel = decode_joint_states(raw[ns + 'velocity'].data)
         if vel.velocity.shape[1] >= 1:
@@ -389,9 +357,12 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     name = pathlib.Path(path).name if path else 'bag'
     from hydraulic_arc.tools.plotting import LABELS
     text = label or (f'{LABELS.get(controller, controller)} ({name})' if controller else name)
-    return RunData(str(path), text, controller, scenario, ns, stamps, angle_rad[i_angle],
-                   velocity, pressure, internals, fault, state_log[i_state], metadata,
-                   {t: len(r.data) for t, r in raw.items()}, dropped, true_dist, limit)
+    measured = np.column_stack([angle_rad[i_angle], velocity, pressure])
+    return RunData(scenario, controller, stamps / 1e9, measured, internals,
+                   disturbance_nm=true_dist, fault=fault, command_limit_v=limit, label=text,
+                   path=str(path), namespace=ns, stamps_ns=stamps,
+                   log_times_ns=state_log[i_state], metadata=metadata,
+                   counts={t: len(r.data) for t, r in raw.items()}, samples_dropped=dropped)
 
 
 def _lookup(stamps: np.ndarray, values: np.ndarray, wanted: np.ndarray) -> np.ndarray:
@@ -435,7 +406,7 @@ def run_metrics(run: RunData) -> Dict[str, Any]:
     from hydraulic_arc.core.metrics import tracking_metrics
 
     metrics = tracking_metrics(run.scenario, run.controller, run.t, run.error,
-                               run.internals, run.command_limit_v, run.true_disturbance_nm)
+                               run.internals, run.command_limit_v, run.disturbance_nm)
     metrics['bag'] = run.path
     metrics['samples_dropped'] = dict(run.samples_dropped)
     if run.fault is not None:
@@ -445,14 +416,6 @@ def run_metrics(run: RunData) -> Dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------------
 # 5. Plots
-
-def traces(runs: Sequence[RunData]) -> List[Any]:
-    """Return one :class:`hydraulic_arc.tools.plotting.Trace` per run."""
-    from hydraulic_arc.tools.plotting import Trace
-
-    return [Trace(run.label, run.controller, run.t, run.error, run.internals,
-                  run.load_pressure_pa) for run in runs]
-
 
 def plot_runs(runs: Sequence[RunData], folder: 'str | pathlib.Path',
               title: Optional[str] = None) -> List[pathlib.Path]:
@@ -466,10 +429,9 @@ def plot_runs(runs: Sequence[RunData], folder: 'str | pathlib.Path',
     folder = pathlib.Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     title = title or ' vs '.join(run.label for run in runs)
-    items = traces(runs)
     files = [folder / 'overview.png', folder / 'tracking_errors.png']
-    plotting.overview(items, title, files[0])
-    plotting.tracking_errors(items, title, files[1])
+    plotting.overview(runs, title, files[0])
+    plotting.tracking_errors(runs, title, files[1])
     return files
 
 

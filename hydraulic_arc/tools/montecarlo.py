@@ -40,7 +40,7 @@ from hydraulic_arc.core.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, 
 
 if TYPE_CHECKING:  # the kernels (numba) load when the study runs, not with the CLI
     from hydraulic_arc.core.batch import BatchResult
-    from hydraulic_arc.core.simulation import SimResult
+    from hydraulic_arc.core.rundata import RunData
 
 #: The uncertainty set: (low, high) of each uniformly sampled quantity, and its unit.
 #: J and B_m span the bounds Ω_ψ of (15) that the controllers are designed for; the
@@ -217,7 +217,7 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
                    gains: str = 'tuned', config_dir: pathlib.Path = CONFIG_DIR,
                    duration_s: float | None = None, target_rad: float = DEFAULT_TARGET_RAD,
                    jobs: int | None = None, progress: bool = True,
-                   chunk_runs: int = 50) -> tuple[dict[str, Any], dict[str, 'SimResult']]:
+                   chunk_runs: int = 50) -> tuple[dict[str, Any], dict[str, 'RunData']]:
     """Run the study; return the JSON object and the re-run worst case of each controller.
 
     :param scenario_name: a scenario of ``scenarios.yaml``.
@@ -243,7 +243,7 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
                                                              sensor, disturbed)
     bar = _Progress(runs * len(controllers), progress)
     entries: dict[str, Any] = {}
-    worst_results: dict[str, 'SimResult'] = {}
+    worst_results: dict[str, 'RunData'] = {}
     sim_times: dict[str, float] = {}
     try:
         for index, name in enumerate(controllers):
@@ -343,7 +343,7 @@ def breaking_parameter(entry: dict[str, Any]) -> str | None:
     return name
 
 
-def plot(report: dict[str, Any], worst: dict[str, 'SimResult'], path: pathlib.Path) -> None:
+def plot(report: dict[str, Any], worst: dict[str, 'RunData'], path: pathlib.Path) -> None:
     """Write the figure: distributions, error against the two leading parameters, worst cases.
 
     matplotlib comes through :mod:`hydraulic_arc.tools.plotting` (file-only Agg backend), imported

@@ -16,7 +16,8 @@ from hydraulic_arc.tools import plotting
 from hydraulic_arc.core.metrics import result_metrics
 from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import CONTROLLERS, SCENARIOS, load_setup
-from hydraulic_arc.core.simulation import SimResult, simulate
+from hydraulic_arc.core.rundata import RunData
+from hydraulic_arc.core.simulation import simulate
 
 DISTURBED = ('sine_dist', 'fast_sine_dist', 'p2p_dist')
 
@@ -35,7 +36,7 @@ ERROR_FIGURES = (
 
 
 def run_suite(gains: str, config_dir: pathlib.Path = CONFIG_DIR
-              ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], SimResult]]:
+              ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], RunData]]:
     """Run the 18 (scenario, controller) simulations of one gain set.
 
     :return: the metrics objects (with ``gains`` added) and the results by key.
@@ -53,18 +54,13 @@ def run_suite(gains: str, config_dir: pathlib.Path = CONFIG_DIR
     return metrics, results
 
 
-def _trace(result: SimResult, controller: str) -> plotting.Trace:
-    return plotting.Trace(plotting.LABELS[controller], controller, result.t, result.error,
-                          result.internals, result.state[:, 2])
-
-
 def write_figures(results: dict, out_dir: pathlib.Path, gains: str,
                   config_dir: pathlib.Path = CONFIG_DIR) -> list[str]:
     """Write the PNGs that mirror the paper's Figures 2-12; return their file names."""
     names = []
     for number, scenario, controllers, title in ERROR_FIGURES:
         name = f'fig{number:02d}_{scenario}_errors.png'
-        plotting.tracking_errors([_trace(results[scenario, c], c) for c in controllers],
+        plotting.tracking_errors([results[scenario, c] for c in controllers],
                                  f'{title} ({gains} gains)', out_dir / name)
         names.append(name)
     setup = load_setup('sine_dist', 'arcv', gains, config_dir)
@@ -74,7 +70,7 @@ def write_figures(results: dict, out_dir: pathlib.Path, gains: str,
               'T': (cp.disturbance_min_nm, cp.disturbance_max_nm)}
     truth = {'J': setup.plant.inertia_kgm2, 'B': setup.plant.viscous_damping_nms_per_rad}
     arcv = results['sine_dist', 'arcv']
-    plotting.estimates([_trace(arcv, 'arcv'), _trace(results['sine_dist', 'dcarc'], 'dcarc')],
+    plotting.estimates([arcv, results['sine_dist', 'dcarc']],
                        bounds, f'Figure 4: parameter estimates, sine_dist ({gains} gains)',
                        out_dir / 'fig04_sine_dist_estimates.png', truth, arcv.disturbance_nm)
     names.append('fig04_sine_dist_estimates.png')

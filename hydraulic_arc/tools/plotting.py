@@ -10,37 +10,19 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 
-from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
+from hydraulic_arc.core.rundata import RunData  # noqa: E402
 
 COLOURS = {'arcv': 'tab:red', 'dcarc': 'tab:blue', 'pid': 'tab:green'}
 LABELS = {'arcv': 'ARC(v)', 'dcarc': 'DCARC', 'pid': 'PID'}
 
 
-class Trace:
-    """The signals a plot needs from one run, from a simulation or a bag.
-
-    :param label: legend label.
-    :param controller: 'arcv', 'dcarc', 'pid' or '' (colour choice).
-    :param t: time (s); ``error`` (rad), ``internals`` (n, len(INTERNALS)),
-        ``load_pressure_pa`` at the same instants.
-    """
-
-    def __init__(self, label, controller, t, error, internals, load_pressure_pa):
-        self.label, self.controller = label, controller
-        self.t, self.error, self.internals = t, error, internals
-        self.load_pressure_pa = load_pressure_pa
-
-    def signal(self, name: str):
-        """Return one internal by name."""
-        return self.internals[:, INTERNALS.index(name)]
-
-    def style(self, index: int) -> dict:
-        """Return line colour and label for this trace."""
-        colour = COLOURS.get(self.controller, f'C{index}')
-        return {'color': colour, 'label': self.label}
+def _style(run: RunData, index: int) -> dict:
+    """Return line colour and label of a run: its controller's colour, its label or name."""
+    return {'color': COLOURS.get(run.controller, f'C{index}'),
+            'label': run.label or LABELS.get(run.controller, run.controller)}
 
 
-def tracking_errors(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
+def tracking_errors(traces: Sequence[RunData], title: str, path: pathlib.Path) -> None:
     """Plot tracking error against time for several runs, like Figures 2-12.
 
     When PID is among the runs, a second panel shows the ARC controllers alone, whose
@@ -52,7 +34,7 @@ def tracking_errors(traces: Sequence[Trace], title: str, path: pathlib.Path) -> 
                              constrained_layout=True, squeeze=False)
     for ax, group in zip(axes[:, 0], panels):
         for i, tr in enumerate(group):
-            ax.plot(tr.t, tr.error * 1e3, lw=0.8, **tr.style(i))
+            ax.plot(tr.t, tr.error * 1e3, lw=0.8, **_style(tr, i))
         ax.set_ylabel('tracking error e (mrad)')
         ax.grid(True, alpha=0.3)
         ax.legend(loc='upper right')
@@ -64,7 +46,7 @@ def tracking_errors(traces: Sequence[Trace], title: str, path: pathlib.Path) -> 
     plt.close(fig)
 
 
-def estimates(traces: Sequence[Trace], bounds: dict, title: str, path: pathlib.Path,
+def estimates(traces: Sequence[RunData], bounds: dict, title: str, path: pathlib.Path,
               true_values: dict | None = None, true_disturbance=None) -> None:
     """Plot Ĵ, B̂ and T̂ with the fixed bounds and ARC(v)'s varying band, like Figure 4."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, constrained_layout=True)
@@ -72,7 +54,7 @@ def estimates(traces: Sequence[Trace], bounds: dict, title: str, path: pathlib.P
             ('t_hat', 'T_ed (N·m)', 'T'))
     for ax, (name, ylabel, key) in zip(axes, rows):
         for i, tr in enumerate(traces):
-            ax.plot(tr.t, tr.signal(name), lw=0.8, **tr.style(i))
+            ax.plot(tr.t, tr.signal(name), lw=0.8, **_style(tr, i))
         low, high = bounds[key]
         ax.axhline(low, color='k', ls='--', lw=0.7, label='fixed bounds (15)')
         ax.axhline(high, color='k', ls='--', lw=0.7)
@@ -111,11 +93,11 @@ def profile(t, y, v, a, title: str, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def overview(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
+def overview(traces: Sequence[RunData], title: str, path: pathlib.Path) -> None:
     """Plot error, valve command, load pressure and T̂ with its band, runs overlaid."""
     fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
     for i, tr in enumerate(traces):
-        st = tr.style(i)
+        st = _style(tr, i)
         axes[0].plot(tr.t, tr.error * 1e3, lw=0.8, **st)
         axes[1].plot(tr.t, tr.signal('u'), lw=0.8, **st)
         axes[2].plot(tr.t, tr.load_pressure_pa * 1e-6, lw=0.8, **st)

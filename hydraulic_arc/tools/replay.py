@@ -46,7 +46,7 @@ def reference_from_metadata(run: analysis.RunData, period_s: float) -> np.ndarra
     if setup is None:
         raise ConfigError(f'{run.path}: no controller_state reference and no scenario '
                           'metadata to rebuild it from')
-    if run.velocity_rad_s is None:
+    if np.all(np.isnan(run.velocity_rad_s)):
         raise ConfigError(f'{run.path}: needs {run.namespace}velocity to start the reference')
     period_ns = int(round(period_s * 1e9))
     k = np.round((run.stamps_ns - run.stamps_ns[0]) / period_ns)
@@ -64,7 +64,7 @@ def replay_run(run: analysis.RunData, params: ControllerParams) -> Dict[str, Any
     :raises ConfigError: if the sensor streams needed are absent.
     """
     n = run.stamps_ns.size
-    if run.velocity_rad_s is None:
+    if np.all(np.isnan(run.velocity_rad_s)):
         raise ConfigError(f'{run.path}: missing topic {run.namespace}velocity')
     pressure = run.load_pressure_pa
     if params.controller != 'pid' and np.all(np.isnan(pressure)):
