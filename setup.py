@@ -13,7 +13,7 @@ setup(
     license='Apache-2.0',
     python_requires='>=3.10',
     packages=find_packages(exclude=['test']),
-    package_data={PACKAGE: ['py.typed']},
+    package_data={PACKAGE: ['py.typed', 'bags/msg/*/msg/*.msg']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
@@ -23,7 +23,9 @@ setup(
     # rclpy and the ROS messages are deliberately absent: on a rig they come from the Jazzy
     # install (a pip copy would shadow it); without ROS, requirements-ros.txt brings wheels.
     install_requires=['numpy>=1.26', 'scipy>=1.11', 'matplotlib>=3.6', 'PyYAML>=6.0',
-                      'numba>=0.59', 'ruckig>=0.12', 'mcap>=1.2', 'mcap-ros2-support>=0.5'],
+                      'numba>=0.59', 'ruckig>=0.12', 'mcap>=1.2',
+                      # wire.py uses mcap_ros2._dynamic (no public encoder): cap the minor.
+                      'mcap-ros2-support>=0.5,<0.7'],
     extras_require={'test': ['pytest>=7', 'hypothesis>=6']},
     zip_safe=True,
     entry_points={

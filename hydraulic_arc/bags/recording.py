@@ -7,12 +7,13 @@ what the lock-step nodes publish: ``/clock``, ``angle``, ``velocity``, ``load_pr
 Metadata record ``hydraulic_arc`` with the scenario, the controller, the gain set and one
 params-file YAML holding every parameter of the run (readable by ``--params``).
 
-Speed: the fixed-layout messages are CDR-encoded in bulk with numpy (a structured array
-per topic, one ``tobytes``), not one message at a time through the generic encoder, and
-written with :meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_interleaved`.
-:class:`CdrTemplate` checks at construction that its bytes equal ``mcap_ros2``'s encoder
-for the same message (which in turn equals what DDS carries; see the tests), so the fast
-path cannot silently write different bytes. The module never imports rclpy.
+Speed: the fixed-layout messages are CDR-encoded in bulk with numpy by
+:class:`hydraulic_arc.bags.wire.CdrTemplate` (a structured array per topic, one
+``tobytes``), not one message at a time through the generic encoder, and written with
+:meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_interleaved`. Each template checks at
+construction that its bytes equal the generic encoder's for the same message (which in
+turn equals what DDS carries; see the tests), so the fast path cannot silently write
+different bytes. The module never imports rclpy.
 """
 
 from __future__ import annotations
@@ -29,6 +30,10 @@ import yaml
 
 from hydraulic_arc import __version__
 from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.bags.wire import (CLOCK, DIAGNOSTIC_ARRAY, FLOAT64, FLUID_PRESSURE,  # noqa: F401
+                                     JOINT_STATE, CdrTemplate, clock_template,
+                                     float64_template, fluid_pressure_template,
+                                     joint_state_template)
 from hydraulic_arc.core.controllers import INTERNALS
 
 #: Name of the MCAP Metadata record with the run's set-up.
@@ -43,12 +48,6 @@ DIAGNOSTICS_PERIOD_S = 0.25
 #: what ``controller_node`` publishes (``controller_node.STATE_NAMES``; a test checks).
 CONTROLLER_STATE_NAMES: Tuple[str, ...] = tuple(INTERNALS) + ('fault',)
 
-JOINT_STATE = 'sensor_msgs/msg/JointState'
-FLUID_PRESSURE = 'sensor_msgs/msg/FluidPressure'
-FLOAT64 = 'std_msgs/msg/Float64'
-CLOCK = 'rosgraph_msgs/msg/Clock'
-DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
-
 #: Topics of one lock-step sample, in publication order, with their types.
 SAMPLE_TOPICS: Tuple[Tuple[str, str], ...] = (
     ('/clock', CLOCK),
@@ -58,168 +57,6 @@ SAMPLE_TOPICS: Tuple[Tuple[str, str], ...] = (
     ('valve_command', FLOAT64),
     ('controller_state', JOINT_STATE),
 )
-
-
-# ---------------------------------------------------------------------------------------------
-# Bulk CDR encoding
-
-class _CdrLayout:
-    """Lay out one CDR (XCDR1, little endian) message, recording where its numbers go."""
-
-    def __init__(self) -> None:
-        self.buf = bytearray(b'\x00\x01\x00\x00')  # encapsulation: CDR_LE, no options
-        self.fields: List[Tuple[str, str, int, int]] = []  # (name, numpy type, offset, count)
-
-    def align(self, size: int) -> None:
-        # Alignment counts from the end of the 4-byte encapsulation header.
-        self.buf += b'\x00' * ((-(len(self.buf) - 4)) % size)
-
-    def u32(self, value: int) -> None:
-        self.align(4)
-        self.buf += int(value).to_bytes(4, 'little')
-
-    def stamp(self) -> None:
-        self.align(4)
-        self.fields.append(('sec', '<i4', len(self.buf), 1))
-        self.fields.append(('nanosec', '<u4', len(self.buf) + 4, 1))
-        self.buf += b'\x00' * 8
-
-    def string(self, text: str) -> None:
-        data = text.encode('utf-8') + b'\x00'
-        self.u32(len(data))
-        self.buf += data
-
-    def doubles(self, name: str, count: int, sequence: bool) -> None:
-        if sequence:
-            self.u32(count)
-        if count:
-            self.align(8)
-            self.fields.append((name, '<f8', len(self.buf), count))
-            self.buf += b'\x00' * (8 * count)
-
-
-class CdrTemplate:
-    """
-    Encode many messages of one fixed layout at once.
-
-    A layout is fixed when only numbers change from message to message: the header stamp
-    and float64 fields or float64 arrays of a fixed length. Construction checks the
-    template against the generic encoder (:func:`hydraulic_arc.bags.rosbag_mcap.encode`) with
-    distinct test values in every field and raises ``AssertionError`` if a byte differs.
-
-    :param msg_type: the message type.
-    :param layout: the laid-out message.
-    :param example: ``fill(values) -> dict`` building the same message for the generic
-        encoder from ``{field: value}``, used for the self-check.
-    """
-
-    def __init__(self, msg_type: str, layout: _CdrLayout, example: Any) -> None:
-        self.msg_type = msg_type
-        self.template = bytes(layout.buf)
-        self.size = len(self.template)
-        names, formats, offsets = [], [], []
-        for name, fmt, offset, count in layout.fields:
-            names.append(name)
-            formats.append(fmt if name in ('sec', 'nanosec') else (fmt, (count,)))
-            offsets.append(offset)
-        self.dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
-                               'itemsize': self.size})
-        self._fields = {name: count for name, _, _, count in layout.fields}
-        self._check(example)
-
-    def _check(self, example: Any) -> None:
-        values: Dict[str, Any] = {'sec': 7, 'nanosec': 123456789}
-        for i, (name, count) in enumerate(self._fields.items()):
-            if name not in ('sec', 'nanosec'):
-                values[name] = [0.5 + i + 0.25 * j for j in range(count)]
-        columns = {k: np.asarray([v]) for k, v in values.items() if k not in ('sec', 'nanosec')}
-        ours = self.pack(np.array([7 * 1_000_000_000 + 123456789]), **columns)[0]
-        theirs = rb.encode(self.msg_type, example(values), use_installed=False)
-        assert ours == theirs, f'fast CDR encoder disagrees with mcap_ros2 for {self.msg_type}'
-
-    def pack(self, stamps_ns: Optional[np.ndarray] = None, **columns: np.ndarray) -> List[bytes]:
-        """
-        Return one CDR message (bytes) per row.
-
-        :param stamps_ns: integer nanosecond stamps (for layouts with a stamp).
-        :param columns: per field, an array of shape (n,) or (n, count).
-        :return: the messages, each exactly :attr:`size` bytes.
-        """
-        n = len(stamps_ns) if stamps_ns is not None else len(next(iter(columns.values())))
-        rows = np.empty(n, dtype=self.dtype)
-        raw = rows.view(np.uint8).reshape(n, self.size)
-        raw[:] = np.frombuffer(self.template, dtype=np.uint8)
-        if 'sec' in self._fields:
-            stamps = np.asarray(stamps_ns, dtype=np.int64)
-            rows['sec'] = stamps // 1_000_000_000
-            rows['nanosec'] = stamps % 1_000_000_000
-        for name, values in columns.items():
-            count = self._fields[name]
-            values = np.asarray(values, dtype=np.float64)
-            rows[name] = values.reshape(n, count)
-        blob = rows.tobytes()
-        size = self.size
-        return [blob[i:i + size] for i in range(0, n * size, size)]
-
-
-def _header_layout(layout: _CdrLayout, frame_id: str) -> None:
-    layout.stamp()
-    layout.string(frame_id)
-
-
-def _time_dict(values: Mapping[str, Any]) -> Dict[str, int]:
-    return {'sec': int(values['sec']), 'nanosec': int(values['nanosec'])}
-
-
-def float64_template() -> CdrTemplate:
-    """Return the template of ``std_msgs/msg/Float64`` (column ``data``)."""
-    layout = _CdrLayout()
-    layout.doubles('data', 1, sequence=False)
-    return CdrTemplate(FLOAT64, layout, lambda v: {'data': v['data'][0]})
-
-
-def clock_template() -> CdrTemplate:
-    """Return the template of ``rosgraph_msgs/msg/Clock`` (stamp only)."""
-    layout = _CdrLayout()
-    layout.stamp()
-    return CdrTemplate(CLOCK, layout, lambda v: {'clock': _time_dict(v)})
-
-
-def fluid_pressure_template(frame_id: str = '') -> CdrTemplate:
-    """Return the ``sensor_msgs/msg/FluidPressure`` template (``fluid_pressure``, ``variance``)."""
-    layout = _CdrLayout()
-    _header_layout(layout, frame_id)
-    layout.doubles('fluid_pressure', 1, sequence=False)
-    layout.doubles('variance', 1, sequence=False)
-    return CdrTemplate(FLUID_PRESSURE, layout, lambda v: {
-        'header': {'stamp': _time_dict(v), 'frame_id': frame_id},
-        'fluid_pressure': v['fluid_pressure'][0], 'variance': v['variance'][0]})
-
-
-def joint_state_template(names: Sequence[str], n_position: int = 0, n_velocity: int = 0,
-                         n_effort: int = 0, frame_id: str = '') -> CdrTemplate:
-    """
-    Return the template of a ``sensor_msgs/msg/JointState`` with fixed names and array sizes.
-
-    :param names: ``name[]``.
-    :param n_position: length of ``position[]`` (column ``position``); likewise the others.
-    :param frame_id: ``header.frame_id``.
-    """
-    layout = _CdrLayout()
-    _header_layout(layout, frame_id)
-    layout.u32(len(names))
-    for name in names:
-        layout.string(name)
-    sizes = {'position': n_position, 'velocity': n_velocity, 'effort': n_effort}
-    for field, count in sizes.items():
-        layout.doubles(field, count, sequence=True)
-
-    def example(v: Mapping[str, Any]) -> Dict[str, Any]:
-        return {'header': {'stamp': _time_dict(v), 'frame_id': frame_id},
-                'name': list(names),
-                **{field: list(v.get(field, [])) for field in sizes}}
-
-    return CdrTemplate(JOINT_STATE, layout, example)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -21,8 +21,9 @@ What "as rosbag2 writes it" means here (rosbag2_storage_mcap, Jazzy):
 
 The ``.msg`` texts are read from an installed ROS (ament index or the pip wheels'
 ``share/``) when there is one, and otherwise from copies vendored below, so the module
-needs neither rclpy nor a ROS install. CDR encoding uses ``mcap_ros2``'s dynamic serializer,
-whose bytes equal ``rclpy.serialization.serialize_message`` (tested).
+needs neither rclpy nor a ROS install. CDR itself (encoding, parsing, checks) is
+:mod:`hydraulic_arc.bags.wire`'s; its bytes equal ``rclpy.serialization.serialize_message``
+(tested).
 """
 
 from __future__ import annotations
@@ -42,9 +43,10 @@ from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 from mcap_ros2 import __version__ as _MCAP_ROS2_VERSION
-from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 import yaml
+
+from hydraulic_arc.core.errors import BagError
 
 PROFILE = 'ros2'
 SCHEMA_ENCODING = 'ros2msg'
@@ -68,133 +70,26 @@ TOPIC_TYPES: Dict[str, str] = {
 }
 
 
-class BagError(RuntimeError):
-    """A bag cannot be opened, written or read; the message is one line naming the path."""
-
-
 class TruncatedBagWarning(UserWarning):
     """A bag had no readable summary (e.g. its writer was killed); read up to the damage."""
 
 
-# The .msg files of ROS 2 Jazzy (common_interfaces 5.3, rcl_interfaces 2.0), verbatim:
-# rosbag2 stores the file text as-is, so trailing spaces and comments matter.
-_VENDORED_MSG: Dict[str, str] = {
-    'sensor_msgs/msg/JointState': (
-        '# This is a message that holds data to describe the state of a set of'
-        ' torque controlled joints.\n'
-        '#\n'
-        '# The state of each joint (revolute or prismatic) is defined by:\n'
-        '#  * the position of the joint (rad or m),\n'
-        '#  * the velocity of the joint (rad/s or m/s) and\n'
-        '#  * the effort that is applied in the joint (Nm or N).\n'
-        '#\n'
-        '# Each joint is uniquely identified by its name\n'
-        '# The header specifies the time at which the joint states were'
-        ' recorded. All the joint states\n'
-        '# in one message have to be recorded at the same time.\n'
-        '#\n'
-        '# This message consists of a multiple arrays, one for each part of the joint state.\n'
-        '# The goal is to make each of the fields optional. When e.g. your joints have no\n'
-        '# effort associated with them, you can leave the effort array empty.\n'
-        '#\n'
-        '# All arrays in this message should have the same size, or be empty.\n'
-        '# This is the only way to uniquely associate the joint name with the correct\n'
-        '# states.\n'
-        '\n'
-        'std_msgs/Header header\n'
-        '\n'
-        'string[] name\n'
-        'float64[] position\n'
-        'float64[] velocity\n'
-        'float64[] effort\n'
-    ),
-    'sensor_msgs/msg/FluidPressure': (
-        '# Single pressure reading.  This message is appropriate for measuring the\n'
-        '# pressure inside of a fluid (air, water, etc).  This also includes\n'
-        '# atmospheric or barometric pressure.\n'
-        '#\n'
-        '# This message is not appropriate for force/pressure contact sensors.\n'
-        '\n'
-        'std_msgs/Header header # timestamp of the measurement\n'
-        '                             # frame_id is the location of the pressure sensor\n'
-        '\n'
-        'float64 fluid_pressure       # Absolute pressure reading in Pascals.\n'
-        '\n'
-        'float64 variance             # 0 is interpreted as variance unknown\n'
-    ),
-    'std_msgs/msg/Float64': (
-        '# This was originally provided as an example message.\n'
-        '# It is deprecated as of Foxy\n'
-        '# It is recommended to create your own semantically meaningful message.\n'
-        '# However if you would like to continue using this please use the'
-        ' equivalent in example_msgs.\n'
-        '\n'
-        'float64 data\n'
-    ),
-    'std_msgs/msg/Header': (
-        '# Standard metadata for higher-level stamped data types.\n'
-        '# This is generally used to communicate timestamped data\n'
-        '# in a particular coordinate frame.\n'
-        '\n'
-        '# Two-integer timestamp that is expressed as seconds and nanoseconds.\n'
-        'builtin_interfaces/Time stamp\n'
-        '\n'
-        '# Transform frame with which this data is associated.\n'
-        'string frame_id\n'
-    ),
-    'builtin_interfaces/msg/Time': (
-        '# This message communicates ROS Time defined here:\n'
-        '# https://design.ros2.org/articles/clock_and_time.html\n'
-        '\n'
-        '# The seconds component, valid over all int32 values.\n'
-        'int32 sec\n'
-        '\n'
-        '# The nanoseconds component, valid in the range [0, 1e9), to be added'
-        ' to the seconds component. \n'
-        '# e.g.\n'
-        '# The time -1.7 seconds is represented as {sec: -2, nanosec: 3e8}\n'
-        '# The time 1.7 seconds is represented as {sec: 1, nanosec: 7e8}\n'
-        'uint32 nanosec\n'
-    ),
-    'rosgraph_msgs/msg/Clock': (
-        '# This message communicates the current time.\n'
-        '#\n'
-        '# For more information, see https://design.ros2.org/articles/clock_and_time.html.\n'
-        'builtin_interfaces/Time clock\n'
-    ),
-    'diagnostic_msgs/msg/DiagnosticArray': (
-        '# This message is used to send diagnostic information about the state of the robot.\n'
-        'std_msgs/Header header # for timestamp\n'
-        'DiagnosticStatus[] status # an array of components being reported on\n'
-    ),
-    'diagnostic_msgs/msg/DiagnosticStatus': (
-        '# This message holds the status of an individual component of the robot.\n'
-        '\n'
-        '# Possible levels of operations.\n'
-        'byte OK=0\n'
-        'byte WARN=1\n'
-        'byte ERROR=2\n'
-        'byte STALE=3\n'
-        '\n'
-        '# Level of operation enumerated above.\n'
-        'byte level\n'
-        '# A description of the test/component reporting.\n'
-        'string name\n'
-        '# A description of the status.\n'
-        'string message\n'
-        '# A hardware unique string.\n'
-        'string hardware_id\n'
-        '# An array of values associated with the status.\n'
-        'KeyValue[] values\n'
-        '\n'
-    ),
-    'diagnostic_msgs/msg/KeyValue': (
-        '# What to label this value when viewing.\n'
-        'string key\n'
-        '# A value to track over time.\n'
-        'string value\n'
-    ),
-}
+#: Where the vendored ``.msg`` files of ROS 2 Jazzy (common_interfaces 5.3, rcl_interfaces
+#: 2.0) are, verbatim (package data, ``msg/<pkg>/msg/<Type>.msg``): rosbag2 stores the file
+#: text as-is, so trailing spaces and comments matter.
+VENDORED_MSG_DIR = pathlib.Path(__file__).resolve().parent / 'msg'
+
+
+def _vendored_texts() -> Dict[str, str]:
+    """Return ``{pkg/msg/Type: text}`` of the vendored files, bytes as stored (no newline
+    translation)."""
+    texts = {}
+    for path in sorted(VENDORED_MSG_DIR.glob('*/msg/*.msg')):
+        texts[f'{path.parent.parent.name}/msg/{path.stem}'] = path.read_bytes().decode('utf-8')
+    return texts
+
+
+_VENDORED_MSG: Dict[str, str] = _vendored_texts()
 _VENDORED_TYPE_HASH: Dict[str, str] = {
     'sensor_msgs/msg/JointState':
         'RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e',
@@ -581,15 +476,11 @@ def to_plain(obj: Any) -> Any:
     return obj
 
 
-@functools.lru_cache(maxsize=None)
-def _encoder(full_type: str, schema_text: str) -> Callable[[Any], bytes]:
-    """Return mcap_ros2's CDR encoder for a type and its schema text."""
-    return serialize_dynamic(full_type, schema_text)[full_type]
-
-
 def encode(msg_type: str, msg: Any, use_installed: bool = True) -> bytes:
     """
     Encode a message to CDR (the bytes rclpy's ``serialize_message`` gives).
+
+    :func:`hydraulic_arc.bags.wire.encode` does it; this name stays for the bag writers.
 
     :param msg_type: ``pkg/msg/Type``.
     :param msg: A dict (see the helpers above) or an rclpy message object.
@@ -597,12 +488,9 @@ def encode(msg_type: str, msg: Any, use_installed: bool = True) -> bytes:
     :return: The CDR bytes, with the 4-byte encapsulation header.
     :raises BagError: if the message does not fit the type.
     """
-    full_type = normalize_type(msg_type)
-    encoder = _encoder(full_type, message_definition(full_type, use_installed))
-    try:
-        return encoder(to_plain(msg))
-    except (ValueError, TypeError, KeyError, AttributeError, OverflowError) as err:
-        raise BagError(f'cannot encode {full_type}: {err}') from None
+    from hydraulic_arc.bags import wire  # wire reads this module's schemas: import late
+
+    return wire.encode(msg_type, msg, use_installed)
 
 
 # ---------------------------------------------------------------------------------------------

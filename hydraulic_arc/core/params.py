@@ -17,6 +17,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from hydraulic_arc.core.errors import ConfigError  # noqa: F401 - the name callers import
+
 
 def find_config_dir() -> pathlib.Path:
     """Return the shipped ``config/`` folder: source tree, colcon or pip install.
@@ -40,10 +42,6 @@ def find_config_dir() -> pathlib.Path:
 
 
 CONFIG_DIR = find_config_dir()
-
-
-class ConfigError(ValueError):
-    """A configuration value or file is invalid; the message is one line naming the key."""
 
 
 def spec(default: Any, unit: str, description: str, low: float | None = None,

@@ -4,10 +4,10 @@ Nothing here holds control logic; it converts between the pure core (float secon
 frozen dataclasses) and ROS (nanosecond stamps, parameter descriptors, messages).
 
 The hot topics (sensors, valve command, controller state, /clock) go over the wire as
-pre-serialised CDR: :class:`CdrMessage` fills the bytes of
-:mod:`hydraulic_arc.bags.recording`'s templates (checked byte for byte against the generic
-encoder when built), and the ``parse_*`` functions read the few numbers a node needs out of
-a raw subscription's bytes. A normal subscriber sees exactly the message a normal
+pre-serialised CDR: :class:`CdrMessage` fills the bytes of :mod:`hydraulic_arc.bags.wire`'s
+templates (checked byte for byte against the generic encoder when built), and the
+``parse_*`` functions (also wire's) read the few numbers a node needs out of a raw
+subscription's bytes, checking every length and header field (None for malformed bytes). A normal subscriber sees exactly the message a normal
 publisher would have sent; what it saves is rclpy's conversion of a Python message to C
 and back, about half of a publish and most of a take.
 """
@@ -19,7 +19,6 @@ import math
 import os
 import pathlib
 import signal
-import struct
 import threading
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -33,12 +32,10 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
-from sensor_msgs.msg import FluidPressure, JointState
-from std_msgs.msg import Float64
 
+from hydraulic_arc.bags import wire
 from hydraulic_arc.core.params import CONFIG_DIR, ConfigError, ScenarioParams
 from hydraulic_arc.core.setup_config import load_scenarios
 
@@ -79,119 +76,13 @@ def period_ns(period_s: float) -> int:
 
 
 # -- wire: pre-serialised CDR out, a few numbers in -----------------------------------------
-_STAMP = struct.Struct('<iI')
-_U32 = struct.Struct('<I')
-_F64 = struct.Struct('<d')
-_CDR_LE = 1       # second byte of the encapsulation header: CDR, little endian
+# hydraulic_arc.bags.wire owns the format: these names are the nodes' view of it.
+CdrMessage = wire.CdrMessage
+parse_joint_state = wire.parse_joint_state
+parse_fluid_pressure = wire.parse_fluid_pressure
+parse_float64 = wire.parse_float64
 _NO_PUB_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 _NO_SUB_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
-
-
-class CdrMessage:
-    """One pre-serialised message of a fixed layout: constant bytes once, numbers per call.
-
-    Built from a :class:`hydraulic_arc.bags.recording.CdrTemplate` (whose bytes are checked
-    against the generic encoder at construction). ``pack`` writes the stamp and the values
-    of one float64 field into the template and returns the CDR bytes for
-    ``Publisher.publish`` (rclpy sends ``bytes`` with ``publish_raw``, unchanged).
-
-    :param template: the message layout, e.g. ``recording.joint_state_template(['axis'], 1)``.
-    :param field: the float64 field (or fixed-length array) that ``pack`` fills; None for a
-        message of a stamp only (rosgraph_msgs/Clock).
-    """
-
-    def __init__(self, template: Any, field: str | None = None) -> None:
-        fields = template.dtype.fields
-        self._buf = bytearray(template.template)
-        self._stamp_at = fields['sec'][1] if 'sec' in fields else -1
-        dtype, self._at = fields[field][:2] if field else (None, 0)
-        self.count = (dtype.shape[0] if dtype.shape else 1) if field else 0
-        self._values = struct.Struct(f'<{self.count}d')
-
-    def pack(self, stamp_ns: int, *values: float) -> bytes:
-        """Return the message with this stamp (ignored without a header) and values."""
-        if self._stamp_at >= 0:
-            _STAMP.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, 1_000_000_000))
-        self._values.pack_into(self._buf, self._at, *values)
-        return bytes(self._buf)
-
-    def pack_doubles(self, stamp_ns: int, doubles: bytes) -> bytes:
-        """Return the message with this stamp and the field's values as raw float64 bytes.
-
-        :raises ValueError: when ``doubles`` does not hold exactly the field's count.
-        """
-        if len(doubles) != 8 * self.count:
-            raise ValueError(f'{len(doubles)} bytes for {self.count} float64 values')
-        if self._stamp_at >= 0:
-            _STAMP.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, 1_000_000_000))
-        self._buf[self._at:self._at + 8 * self.count] = doubles
-        return bytes(self._buf)
-
-
-def _align(offset: int, size: int) -> int:
-    # CDR aligns relative to the end of the 4-byte encapsulation header.
-    return offset + (4 - offset) % size
-
-
-def _stamp_of(data: bytes) -> int:
-    sec, nanosec = _STAMP.unpack_from(data, 4)
-    return sec * 1_000_000_000 + nanosec
-
-
-def parse_joint_state(data: bytes, array: int) -> tuple[int, float] | None:
-    """Return (stamp ns, first element) of a raw JointState's position (0) or velocity (1).
-
-    The element is NaN when that array is empty (the controller's plausibility check then
-    rejects the sample). Any name list and frame_id are read through; a big-endian message
-    is deserialised the ordinary way.
-
-    :return: None for bytes that are no JointState.
-    """
-    try:
-        if data[1] != _CDR_LE:
-            msg = deserialize_message(data, JointState)
-            values = (msg.position, msg.velocity)[array]
-            return (stamp_to_ns(msg.header.stamp), values[0] if len(values) else math.nan)
-        offset = 16 + _U32.unpack_from(data, 12)[0]          # past header.frame_id
-        offset = _align(offset, 4)
-        names = _U32.unpack_from(data, offset)[0]
-        offset += 4
-        for _ in range(names):
-            offset = _align(offset, 4)
-            offset += 4 + _U32.unpack_from(data, offset)[0]
-        for index in range(array + 1):
-            offset = _align(offset, 4)
-            count = _U32.unpack_from(data, offset)[0]
-            offset = _align(offset + 4, 8) if count else offset + 4
-            if index == array:
-                value = _F64.unpack_from(data, offset)[0] if count else math.nan
-                return _stamp_of(data), value
-            offset += 8 * count
-    except (struct.error, IndexError, TypeError, ValueError, RuntimeError):
-        return None
-    return None
-
-
-def parse_fluid_pressure(data: bytes) -> tuple[int, float] | None:
-    """Return (stamp ns, fluid_pressure) of a raw FluidPressure; None for bad bytes."""
-    try:
-        if data[1] != _CDR_LE:
-            msg = deserialize_message(data, FluidPressure)
-            return stamp_to_ns(msg.header.stamp), msg.fluid_pressure
-        offset = _align(16 + _U32.unpack_from(data, 12)[0], 8)
-        return _stamp_of(data), _F64.unpack_from(data, offset)[0]
-    except (struct.error, IndexError, TypeError, ValueError, RuntimeError):
-        return None
-
-
-def parse_float64(data: bytes) -> float | None:
-    """Return the ``data`` of a raw std_msgs/Float64; None for bad bytes."""
-    try:
-        if data[1] != _CDR_LE:
-            return deserialize_message(data, Float64).data
-        return _F64.unpack_from(data, 4)[0]
-    except (struct.error, IndexError, TypeError, ValueError, RuntimeError):
-        return None
 
 
 def raw_publisher(node: Node, msg_type: type, topic: str, qos: QoSProfile):

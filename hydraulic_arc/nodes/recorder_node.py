@@ -22,7 +22,6 @@ import datetime
 import importlib
 import pathlib
 import shutil
-import struct
 import time
 from typing import Any, Dict, Iterator, List, Optional, Tuple
 
@@ -36,12 +35,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.bags.wire import header_stamp_ns
 
 DEFAULT_TOPICS = ['angle', 'velocity', 'load_pressure', 'valve_command', 'controller_state',
                   '/diagnostics']
 #: Topics whose header stamp is checked for gaps.
 STAMPED = ('angle', 'velocity', 'load_pressure', 'controller_state')
-_STAMP = struct.Struct('<iI')
 
 
 class RecorderError(RuntimeError):
@@ -219,9 +218,8 @@ class RecorderNode(Node):
                 self.failure = str(err)
                 self.get_logger().error(f'{err}; stopping, what was written is kept')
                 raise RecorderError(self.failure) from None
-            if stamped and len(data) >= 12 and data[1] == 1:
-                sec, nsec = _STAMP.unpack_from(data, 4)
-                stamp = sec * 1_000_000_000 + nsec
+            stamp = header_stamp_ns(data) if stamped else None
+            if stamp is not None:
                 last = self._last_stamp.get(topic)
                 if last is not None and period > 0 and stamp - last > period * 3 // 2:
                     self.dropped[topic] += int(round((stamp - last) / period)) - 1

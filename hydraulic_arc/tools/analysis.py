@@ -25,7 +25,6 @@ import dataclasses
 import json
 import math
 import pathlib
-import struct
 import sys
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -33,6 +32,7 @@ import numpy as np
 
 from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.bags import wire
 from hydraulic_arc.core import rundata
 from hydraulic_arc.core.controllers import INTERNALS
 
@@ -88,151 +88,11 @@ def load_raw(path: 'str | pathlib.Path',
 # ---------------------------------------------------------------------------------------------
 # 2. Process: CDR → arrays
 
-class _Cdr:
-    """Read little- or big-endian CDR (XCDR1) field by field (the general, slow path)."""
-
-    def __init__(self, data: bytes) -> None:
-        self.data = data
-        self.end = '<' if data[1] & 1 else '>'
-        self.pos = 4
-
-    def _align(self, size: int) -> None:
-        self.pos += (-(self.pos - 4)) % size
-
-    def _scalar(self, code: str, size: int) -> Any:
-        self._align(size)
-        (value,) = struct.unpack_from(self.end + code, self.data, self.pos)
-        self.pos += size
-        return value
-
-    def u32(self) -> int:
-        return self._scalar('I', 4)
-
-    def i32(self) -> int:
-        return self._scalar('i', 4)
-
-    def f64(self) -> float:
-        return self._scalar('d', 8)
-
-    def string(self) -> str:
-        size = self.u32()
-        text = self.data[self.pos:self.pos + size - 1].decode('utf-8')
-        self.pos += size
-        return text
-
-    def f64_seq(self) -> List[float]:
-        count = self.u32()
-        if count == 0:
-            return []
-        self._align(8)
-        values = list(struct.unpack_from(f'{self.end}{count}d', self.data, self.pos))
-        self.pos += 8 * count
-        return values
-
-    def stamp_ns(self) -> int:
-        sec = self.i32()
-        return sec * 1_000_000_000 + self.u32()
-
-
-def _parse_joint_state(data: bytes) -> Tuple[int, str, List[str], List[List[float]]]:
-    reader = _Cdr(data)
-    stamp = reader.stamp_ns()
-    frame_id = reader.string()
-    names = [reader.string() for _ in range(reader.u32())]
-    arrays = [reader.f64_seq() for _ in range(3)]
-    return stamp, frame_id, names, arrays
-
-
-def _parse_fluid_pressure(data: bytes) -> Tuple[int, str, float]:
-    reader = _Cdr(data)
-    stamp = reader.stamp_ns()
-    frame_id = reader.string()
-    return stamp, frame_id, reader.f64()
-
-
-def _fast_rows(datas: Sequence[bytes], template: recording.CdrTemplate) -> Optional[np.ndarray]:
-    """Return the messages as a structured array if all share the template's layout."""
-    if any(len(d) != template.size for d in datas):
-        return None
-    blob = b''.join(datas)
-    raw = np.frombuffer(blob, dtype=np.uint8).reshape(len(datas), template.size)
-    fixed = np.ones(template.size, dtype=bool)
-    for name in template.dtype.names:
-        offset = template.dtype.fields[name][1]
-        fixed[offset:offset + template.dtype.fields[name][0].itemsize] = False
-    reference = np.frombuffer(template.template, dtype=np.uint8)
-    if not np.array_equal(raw[:, fixed], np.broadcast_to(reference[fixed],
-                                                         (len(datas), int(fixed.sum())))):
-        return None
-    return np.frombuffer(blob, dtype=template.dtype)
-
-
-def _stamps(rows: np.ndarray) -> np.ndarray:
-    return rows['sec'].astype(np.int64) * 1_000_000_000 + rows['nanosec'].astype(np.int64)
-
-
-@dataclasses.dataclass
-class JointStates:
-    """Decoded JointState messages: stamps and, per field, an (n, m) array (NaN-padded)."""
-
-    stamps_ns: np.ndarray
-    names: List[str]
-    position: np.ndarray
-    velocity: np.ndarray
-    effort: np.ndarray
-
-
-def decode_joint_states(datas: Sequence[bytes]) -> JointStates:
-    """
-    Decode JointState CDR messages; vectorised when names and array sizes never change.
-
-    :param datas: the messages.
-    :return: the arrays; with changing layouts, names are those of the first message and
-        the arrays are padded with NaN to the longest.
-    """
-    if not datas:
-        empty = np.empty((0, 0))
-        return JointStates(np.empty(0, dtype=np.int64), [], empty, empty, empty)
-    _, frame_id, names, arrays = _parse_joint_state(datas[0])
-    if datas[0][1] & 1:
-        template = recording.joint_state_template(names, *(len(a) for a in arrays),
-                                                  frame_id=frame_id)
-        rows = _fast_rows(datas, template)
-        if rows is not None:
-            out = []
-            for field, array in zip(('position', 'velocity', 'effort'), arrays):
-                out.append(rows[field].reshape(len(datas), len(array)).astype(np.float64)
-                           if array else np.empty((len(datas), 0)))
-            return JointStates(_stamps(rows), names, *out)
-    parsed = [_parse_joint_state(d) for d in datas]
-    stamps = np.array([p[0] for p in parsed], dtype=np.int64)
-    out = []
-    for i in range(3):
-        width = max(len(p[3][i]) for p in parsed)
-        array = np.full((len(parsed), width), np.nan)
-        for row, p in enumerate(parsed):
-            array[row, :len(p[3][i])] = p[3][i]
-        out.append(array)
-    return JointStates(stamps, names, *out)
-
-
-def decode_fluid_pressure(datas: Sequence[bytes]) -> Tuple[np.ndarray, np.ndarray]:
-    """Return (stamps_ns, fluid_pressure) of FluidPressure CDR messages."""
-    if not datas:
-        return np.empty(0, dtype=np.int64), np.empty(0)
-    _, frame_id, _ = _parse_fluid_pressure(datas[0])
-    if datas[0][1] & 1:
-        rows = _fast_rows(datas, recording.fluid_pressure_template(frame_id))
-        if rows is not None:
-            return _stamps(rows), rows['fluid_pressure'][:, 0].astype(np.float64)
-    parsed = [_parse_fluid_pressure(d) for d in datas]
-    return (np.array([p[0] for p in parsed], dtype=np.int64),
-            np.array([p[2] for p in parsed], dtype=np.float64))
-
-
-def decode_float64(datas: Sequence[bytes]) -> np.ndarray:
-    """Return the values of Float64 CDR messages."""
-    return np.array([_Cdr(d).f64() for d in datas], dtype=np.float64)
+# The decoders are the wire module's (one owner of CDR); named here as this step's API.
+JointStates = wire.JointStates
+decode_joint_states = wire.decode_joint_states
+decode_fluid_pressure = wire.decode_fluid_pressure
+decode_float64 = wire.decode_float64
 
 
 # ---------------------------------------------------------------------------------------------
@@ -390,7 +250,10 @@ def load_run(path: 'str | pathlib.Path', namespace: Optional[str] = None,
         metadata = recording.bag_metadata(path)
     except rb.BagError as err:
         raise AnalysisError(str(err)) from None
-    return process(raw, str(path), namespace, metadata, require, label)
+    try:
+        return process(raw, str(path), namespace, metadata, require, label)
+    except wire.WireError as err:
+        raise AnalysisError(f'{path}: {err}') from None
 
 
 # ---------------------------------------------------------------------------------------------

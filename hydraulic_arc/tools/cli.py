@@ -13,12 +13,9 @@ import sys
 import time
 from typing import Callable, Sequence
 
-from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
+from hydraulic_arc.core.errors import CliError, ConfigError, HydraulicArcError  # noqa: F401
+from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import CONTROLLERS, GAIN_SETS, SCENARIOS
-
-
-class CliError(Exception):
-    """Bad input on the command line: printed as one line, exit status 2."""
 
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
