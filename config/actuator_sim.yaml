@@ -1,6 +1,6 @@
 # True plant (Section 4 of the paper) and sensor chain, for actuator_sim_node and the
 # offline tools (simulate, paper, montecarlo). ROS 2 params-file format.
-actuator_sim_node:
+/**:
   ros__parameters:
     plant:
       inertia_kgm2: 30.0  # kg·m², Load inertia J_m.

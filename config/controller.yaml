@@ -2,7 +2,7 @@
 # Gamma = diag{1e3, 1e3, 1e5}; everything else as in the paper (Section 4).
 # controller_node and the offline tools read this file. ROS 2 params-file format.
 # control.controller is overridden by --controller on the command line.
-controller_node:
+/**:
   ros__parameters:
     control:
       controller: arcv  # Control law.

@@ -1,7 +1,7 @@
 # Controller parameters, the paper's gains (Section 4): k1 = 30, ks1 = 400, Gamma = diag{1e5, 1e5, 1e8}.
 # controller_node and the offline tools read this file. ROS 2 params-file format.
 # control.controller is overridden by --controller on the command line.
-controller_node:
+/**:
   ros__parameters:
     control:
       controller: arcv  # Control law.

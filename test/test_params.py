@@ -8,7 +8,8 @@ import sys
 import pytest
 import yaml
 
-from hydraulic_arc.core.params import ConfigError, ControllerParams, PlantParams, read_params_file
+from hydraulic_arc.core.params import (ConfigError, ControllerParams, DeprecatedConfigWarning,
+                                       PlantParams, read_params_file)
 from hydraulic_arc.core.setup_config import (CONTROLLERS, SCENARIOS, load_controller, load_plant,
                                         load_scenario, load_setup)
 
@@ -50,14 +51,14 @@ def _edit(path, node, section, change):
 
 def test_missing_key_is_named(tmp_path):
     cfg = _copy_config(tmp_path)
-    _edit(cfg / 'controller.yaml', 'controller_node', 'control', lambda d: d.pop('k1'))
+    _edit(cfg / 'controller.yaml', '/**', 'control', lambda d: d.pop('k1'))
     with pytest.raises(ConfigError, match="missing key 'k1'"):
         load_controller('arcv', 'tuned', cfg)
 
 
 def test_negative_inertia_is_named(tmp_path):
     cfg = _copy_config(tmp_path)
-    _edit(cfg / 'actuator_sim.yaml', 'actuator_sim_node', 'plant',
+    _edit(cfg / 'actuator_sim.yaml', '/**', 'plant',
           lambda d: d.update(inertia_kgm2=-3.0))
     with pytest.raises(ConfigError, match="'inertia_kgm2'.*>= 1e-06"):
         load_plant(cfg)
@@ -93,9 +94,31 @@ def test_initial_estimate_outside_bounds_and_alpha_checks():
 
 def test_user_params_file_overlays_the_gain_set(tmp_path):
     extra = tmp_path / 'mine.yaml'
-    extra.write_text('controller_node:\n  ros__parameters:\n    control:\n      ks1: 1234.0\n')
+    extra.write_text('/**:\n  ros__parameters:\n    control:\n      ks1: 1234.0\n')
     params = load_controller('dcarc', 'tuned', params_file=extra)
     assert params.ks1 == 1234.0 and params.k1 == 30.0
+
+
+def test_old_node_keyed_file_is_still_read_with_a_deprecation_warning(tmp_path):
+    old = tmp_path / 'old.yaml'
+    old.write_text('controller_node:\n  ros__parameters:\n    control:\n      ks1: 777.0\n')
+    with pytest.warns(DeprecatedConfigWarning, match="key the file '/\\*\\*:'"):
+        params = load_controller('arcv', 'tuned', params_file=old)
+    assert params.ks1 == 777.0
+
+
+def test_shipped_files_are_keyed_for_any_namespace():
+    # ROS 2 applies 'controller_node:' only to a node without namespace (issue 8, item 1).
+    for path in CONFIG.glob('*.yaml'):
+        assert list(read_params_file(path)) == ['/**'], path
+
+
+def test_node_own_key_wins_over_the_wildcard(tmp_path):
+    both = tmp_path / 'both.yaml'
+    both.write_text('/axis/controller_node:\n  ros__parameters:\n    control:\n      ks1: 2.0\n'
+                    '/**:\n  ros__parameters:\n    control:\n      ks1: 1.0\n      k1: 3.0\n')
+    params = load_controller('arcv', 'tuned', params_file=both)
+    assert (params.ks1, params.k1) == (2.0, 3.0)
 
 
 @pytest.mark.parametrize('argv, message', [

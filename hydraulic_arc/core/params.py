@@ -2,8 +2,8 @@
 
 Every physical parameter carries its unit in its name and in its field metadata, so one
 table serves the ROS nodes (parameter descriptors), the command line and the README.
-Values come from ROS 2 params-file YAML (``node_name: ros__parameters: ...``) in
-``config/``; the offline tools read the same files as the nodes.
+Values come from ROS 2 params-file YAML (``/**: ros__parameters: ...``, so that a file applies
+under any namespace) in ``config/``; the offline tools read the same files as the nodes.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import dataclasses
 import math
 import os
 import pathlib
+import warnings
 from typing import Any, Mapping
 
 import yaml
@@ -392,16 +393,43 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return flat
 
 
+class DeprecatedConfigWarning(FutureWarning):
+    """A params file uses a form that is still read but will not be (shown by default)."""
+
+
+def applies_to(key: str, node: str) -> bool:
+    """Return True when a params-file top-level key addresses ``node`` in some namespace.
+
+    ``/**`` addresses every node; ``node``, ``/node``, ``/**/node`` and ``/ns/node`` (any
+    namespace: the offline tools have none) address the node by name.
+    """
+    if key == '/**':
+        return True
+    return key.rsplit('/', 1)[-1] == node
+
+
 def node_params(path: str | pathlib.Path, node: str) -> dict[str, Any]:
     """Return one node's parameters from a params file, '/**' entries merged first.
 
-    :raises ConfigError: when neither the node nor '/**' is in the file.
+    The shipped files are keyed ``/**:`` so that they apply under any namespace, as ROS 2
+    params files do. The old form ``node_name:`` is still read, with a
+    :class:`DeprecatedConfigWarning`: under a namespace (``/axis/controller_node``) ROS 2
+    silently ignores it.
+
+    :raises ConfigError: when no key of the file addresses the node.
     """
     nodes = read_params_file(path)
-    if node not in nodes and '/**' not in nodes:
-        raise ConfigError(f"{path}: no parameters for node '{node}'")
-    merged = dict(nodes.get('/**', {}))
-    merged.update(nodes.get(node, {}))
+    keys = [key for key in nodes if applies_to(key, node)]
+    if not keys:
+        raise ConfigError(f"{path}: no parameters for node '{node}' (key them '/**:')")
+    merged: dict[str, Any] = {}
+    # Wildcard entries first, the node's own name last (the more specific one wins).
+    for key in sorted(keys, key=lambda k: '*' not in k):
+        merged.update(nodes[key])
+    if node in nodes and '*' not in node:
+        warnings.warn(f"{path}: top-level key '{node}:' is deprecated: it does not apply "
+                      f"under a namespace in ROS 2; key the file '/**:'",
+                      DeprecatedConfigWarning, stacklevel=2)
     return merged
 
 

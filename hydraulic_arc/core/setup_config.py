@@ -1,9 +1,11 @@
 """Load a complete run set-up (plant, sensors, controller, scenario) from ``config/``.
 
-The files are ROS 2 params files, the same the nodes load:
-``actuator_sim.yaml`` (node ``actuator_sim_node``: ``plant.*``, ``sensor.*``),
-``controller.yaml`` / ``controller_paper_gains.yaml`` (node ``controller_node``:
-``control.*``) and ``scenarios.yaml`` (``/**``: ``scenarios.<name>.*``).
+The files are ROS 2 params files, the same the nodes load, each keyed ``/**:`` so that it
+applies under any namespace: ``actuator_sim.yaml`` (``plant.*``, ``sensor.*``),
+``controller.yaml`` / ``controller_paper_gains.yaml`` (``control.*``, ``safety.*``) and
+``scenarios.yaml`` (``scenarios.<name>.*``). Files keyed by node name (``controller_node:``,
+the old form) are still read, with a deprecation warning (:func:`~hydraulic_arc.core.params.
+node_params`).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Any, Mapping
 
 from hydraulic_arc.core.params import (CONFIG_DIR, ConfigError, ControllerParams, PlantParams,
                                   ScenarioParams, SensorParams, node_params, subtree)
+from hydraulic_arc.core.safety import SafetyParams
 
 SCENARIOS = ('sine', 'sine_dist', 'fast_sine', 'fast_sine_dist', 'p2p', 'p2p_dist')
 CONTROLLERS = ('arcv', 'dcarc', 'pid')
@@ -68,8 +71,9 @@ def load_controller(controller: str, gains: str = 'tuned',
     :param controller: 'arcv', 'dcarc' or 'pid'.
     :param gains: 'tuned' or 'paper', the shipped files.
     :param overrides: single values to change.
-    :param params_file: a user params file whose ``controller_node.control.*`` entries
-        overlay the gain set (a partial file is fine).
+    :param params_file: a user params file whose ``control.*`` entries (keyed ``/**:``, or
+        the old ``controller_node:``) overlay the gain set (a partial file is fine, e.g.
+        ``config/controller_1ms.yaml``).
     """
     if controller not in CONTROLLERS:
         raise ConfigError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLERS)})")
@@ -84,7 +88,22 @@ def load_controller(controller: str, gains: str = 'tuned',
         source = f'{path} + {params_file}'
     values.update(overrides or {})
     values['controller'] = controller
-    return ControllerParams.from_mapping(values, f'{source}: controller_node.control')
+    return ControllerParams.from_mapping(values, f'{source}: control')
+
+
+def load_safety(gains: str = 'tuned', config_dir: pathlib.Path = CONFIG_DIR,
+                params_file: str | pathlib.Path | None = None) -> SafetyParams:
+    """Return the ``safety.*`` values of a gain set's file (a params file overlaying them).
+
+    :return: the values, defaults for keys the files lack.
+    """
+    if gains not in GAIN_SETS:
+        raise ConfigError(f"unknown gain set '{gains}' (known: {', '.join(GAIN_SETS)})")
+    path = _config_path(config_dir, GAIN_SETS[gains])
+    values = subtree(node_params(path, 'controller_node'), 'safety')
+    if params_file is not None:
+        values.update(subtree(node_params(params_file, 'controller_node'), 'safety'))
+    return SafetyParams.from_mapping(values, f'{path}: safety', require_all=False)
 
 
 def load_plant(config_dir: pathlib.Path = CONFIG_DIR) -> tuple[PlantParams, SensorParams]:

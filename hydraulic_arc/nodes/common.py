@@ -268,6 +268,31 @@ def dataclass_from_node(node: Node, cls: type, prefix: str = '',
                             f'{node.get_name()}: {prefix.rstrip(".") or "parameters"}')
 
 
+def undeclared_overrides(node: Node) -> list[str]:
+    """Return the parameter overrides (params files, ``-p``) that match no declared parameter.
+
+    rclpy keeps every override of the node's name (``/**`` or its own key in a params file)
+    in ``Node._parameter_overrides`` and applies one only when a parameter of that name is
+    declared; the others are ignored without a word. Nodes here are built with
+    ``allow_undeclared_parameters=False`` and without
+    ``automatically_declare_parameters_from_overrides``, so after the declarations every
+    override that is not a parameter is a typo or an entry meant for another node.
+    """
+    overrides = getattr(node, '_parameter_overrides', None) or {}
+    return sorted(name for name in overrides if not node.has_parameter(name))
+
+
+def warn_undeclared(node: Node) -> list[str]:
+    """Log one warning naming the overrides that match no declared parameter; return them."""
+    names = undeclared_overrides(node)
+    if names:
+        node.get_logger().warning(
+            f'{len(names)} params-file entr{"y" if len(names) == 1 else "ies"} match no '
+            f'parameter of {node.get_fully_qualified_name()} and are ignored: '
+            + ', '.join(names))
+    return names
+
+
 def changes_of(parameters: Iterable[Parameter], prefix: str) -> dict[str, Any]:
     """Return name to value of the parameters under ``prefix`` in a set-parameters call."""
     return {p.name: p.value for p in parameters if p.name.startswith(prefix)}
@@ -395,6 +420,7 @@ def run_nodes(factories: Sequence[tuple[Callable[[], Node], Callable[[Node], Non
         executor = make_executor()
         for factory, on_exit in factories:
             node = factory()
+            warn_undeclared(node)
             nodes.append((node, on_exit))
             executor.add_node(node)
         spin(executor, stop)

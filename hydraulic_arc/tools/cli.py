@@ -11,6 +11,7 @@ import json
 import pathlib
 import sys
 import time
+import warnings
 from typing import Callable, Sequence
 
 from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
@@ -28,8 +29,8 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help='shipped gain set (config/controller.yaml or '
                         'config/controller_paper_gains.yaml)')
     p.add_argument('--params', type=pathlib.Path, default=None,
-                   help='params file whose controller_node.control.* entries overlay the '
-                        'gain set')
+                   help="params file whose control.* entries (keyed '/**:') overlay the "
+                        'gain set, e.g. config/controller_1ms.yaml')
     p.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR,
                    help='folder with actuator_sim.yaml, controller*.yaml, scenarios.yaml')
     p.add_argument('--duration', type=float, default=None,
@@ -135,8 +136,14 @@ def _add_optional_verb(verbs, name: str, module: str, add: str, run: str,
     p.set_defaults(func=getattr(mod, run))
 
 
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    # A configuration warning is for the user: one line, no source location.
+    print(f'hydraulic_arc: warning: {message}', file=sys.stderr if file is None else file)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status."""
+    warnings.showwarning = _warning_line
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
