@@ -36,3 +36,11 @@
     resend_period_s: 0.5  # s, lockstep: re-send an unanswered sample after this long.
     max_catch_up_steps: 250  # realtime: most samples integrated per timer tick.
     diagnostics_period_s: 0.25  # s, Period of the /diagnostics status.
+    # Standing in for a rig driver (the README, "Rig bring-up"); these defaults are the sim's own.
+    joint_states: false  # true: one JointState joint_states (position, velocity), not angle/velocity.
+    joint_name: axis  # Joint name in the JointState name[] (a rig's, e.g. vane).
+    pressures: load  # load: load_pressure; chambers: pressure_a, pressure_b = (P_s ± P_L)/2; both.
+    stamps: sample  # sample: start + k·T_s; wall: the system clock at publication.
+    pressure_stamp_skew_s: 0.0  # s, Offset added to the pressure stamps.
+    sensor_qos: reliable  # reliable or best_effort (a driver's SensorDataQoS).
+    publish_period_s: 0.0  # s, Publish every this long (a multiple of sample_period_s); 0: every step.

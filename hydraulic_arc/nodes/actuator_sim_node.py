@@ -19,6 +19,24 @@ The sensors and /clock are published as pre-serialised CDR (:class:`~hydraulic_a
 common.CdrMessage`: the bytes a normal publisher would send) and the command is read from
 the raw bytes: the conversions of Python messages were most of the node's time per step.
 
+Standing in for a rig driver (issue 8, item 9), every option off by default:
+
+- ``joint_states``: one ``sensor_msgs/JointState`` on ``joint_states`` with position and
+  velocity (joint ``joint_name``, e.g. ``vane``) instead of ``angle`` and ``velocity``;
+- ``pressures``: ``load`` (``load_pressure``, P_L), ``chambers`` (``pressure_a``,
+  ``pressure_b``) or ``both``. The plant model (3)-(4) has one state, P_L = P_A − P_B; the
+  chamber pressures follow from the flow balance of a critically centred, matched
+  four-way valve on a symmetric actuator with return at 0 Pa, where the two chambers
+  move symmetrically about P_s/2: P_A = (P_s + P_L)/2, P_B = (P_s − P_L)/2 (so
+  P_A − P_B = P_L and P_A + P_B = P_s; both lie in [0, P_s] since |P_L| < P_s);
+- ``stamps``: ``sample`` (start + k·T_s, exact) or ``wall`` (the system clock when the
+  sample is published, with its jitter, as a driver stamps); ``pressure_stamp_skew_s`` adds
+  an offset to the pressure stamps (a driver whose pressure card has its own clock);
+- ``sensor_qos``: ``reliable`` or ``best_effort`` (SensorDataQoS-like, as most drivers);
+- ``publish_period_s``: publish (and, in lock-step, take one command) every this long,
+  while the plant is integrated at ``sample_period_s`` with the command held: e.g. a 1 kHz
+  driver over a plant stepped at 0.2 ms. 0: every plant step (today's behaviour).
+
 Stepping starts on the ``~/start`` service (std_srvs/Trigger), or by itself with
 ``autostart``; either only once a ``valve_command`` publisher and a subscriber of each
 sensor topic are matched (the service answers success=false until then).
@@ -28,6 +46,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -39,11 +58,11 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from hydraulic_arc.bags import recording
-from hydraulic_arc.nodes.common import (CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, CdrMessage,
+from hydraulic_arc.nodes.common import (BEST_EFFORT_QOS, CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, CdrMessage,
                                         dataclass_from_node, declare_dataclass, diagnostics,
                                         load_named_scenario, parse_float64, period_ns,
                                         raw_publisher, raw_subscription, run)
-from hydraulic_arc.core.params import Params, PlantParams, SensorParams, spec
+from hydraulic_arc.core.params import ConfigError, Params, PlantParams, SensorParams, spec
 from hydraulic_arc.core.safety import OK, WARN
 from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, ActuatorSim
 
@@ -80,6 +99,66 @@ class ActuatorSimOptions(Params):
                                    1, 100000)
     diagnostics_period_s: float = spec(0.25, 's', 'Period of the /diagnostics status.',
                                        0.01, 10.0, read_only=True)
+    joint_states: bool = spec(False, '', 'Publish one JointState joint_states with position '
+                              'and velocity instead of angle and velocity.', read_only=True)
+    joint_name: str = spec(recording.JOINT_NAME, '', 'Joint name in the JointState name[].',
+                           read_only=True)
+    pressures: str = spec('load', '', 'load: load_pressure (P_L); chambers: pressure_a and '
+                          'pressure_b, P_A,B = (P_s ± P_L)/2; both.',
+                          choices=('load', 'chambers', 'both'), read_only=True)
+    stamps: str = spec('sample', '', 'sample: start + k·T_s; wall: the system clock at '
+                       'publication (with its jitter).', choices=('sample', 'wall'),
+                       read_only=True)
+    pressure_stamp_skew_s: float = spec(0.0, 's', 'Offset added to the pressure stamps.',
+                                        -1.0, 1.0, read_only=True)
+    sensor_qos: str = spec('reliable', '', 'Sensor publishers: reliable or best_effort.',
+                           choices=('reliable', 'best_effort'), read_only=True)
+    publish_period_s: float = spec(0.0, 's', 'Publish a sample every this long (a whole '
+                                   'multiple of sample_period_s); 0: every plant step.',
+                                   0.0, 1.0, read_only=True)
+
+    def validate(self) -> None:
+        if self.publish_period_s > 0.0:
+            ratio = self.publish_period_s / self.sample_period_s
+            if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+                raise ConfigError(f"key 'publish_period_s' ({self.publish_period_s:g}) must "
+                                  f"be a whole multiple of 'sample_period_s' "
+                                  f'({self.sample_period_s:g})')
+
+    @property
+    def steps_per_sample(self) -> int:
+        """Return the plant steps between two published samples."""
+        if self.publish_period_s <= 0.0:
+            return 1
+        return int(round(self.publish_period_s / self.sample_period_s))
+
+
+def chamber_pressures(load_pressure_pa: float, supply_pressure_pa: float) -> tuple[float, float]:
+    """Return (P_A, P_B) of a symmetric axis with this load pressure P_L = P_A − P_B.
+
+    Matched, critically centred valve, return at 0 Pa: P_A + P_B = P_s (module docstring).
+    """
+    return (0.5 * (supply_pressure_pa + load_pressure_pa),
+            0.5 * (supply_pressure_pa - load_pressure_pa))
+
+
+class _JointStateWire:
+    """A pre-serialised JointState with one position and one velocity (a driver's message)."""
+
+    def __init__(self, joint: str) -> None:
+        template = recording.joint_state_template([joint], n_position=1, n_velocity=1)
+        fields = template.dtype.fields
+        self._buf = bytearray(template.template)
+        self._stamp_at = fields['sec'][1]
+        self._position_at = fields['position'][1]
+        self._velocity_at = fields['velocity'][1]
+
+    def pack(self, stamp_ns: int, position: float, velocity: float) -> bytes:
+        """Return the message with this stamp, position[0] and velocity[0]."""
+        struct.pack_into('<iI', self._buf, self._stamp_at, *divmod(stamp_ns, 1_000_000_000))
+        struct.pack_into('<d', self._buf, self._position_at, position)
+        struct.pack_into('<d', self._buf, self._velocity_at, velocity)
+        return bytes(self._buf)
 
 
 class ActuatorSimNode(Node):
@@ -102,6 +181,8 @@ class ActuatorSimNode(Node):
         warm_up.advance(0.0)    # compile (or load) the kernels before the first sample
         self.steps_total = int(round(scenario.duration_s / opts.sample_period_s))
         self.lockstep = opts.mode == 'lockstep'
+        self._steps = opts.steps_per_sample
+        self._skew_ns = period_ns(opts.pressure_stamp_skew_s)
         self.state = 'waiting'
         self._period_ns = period_ns(opts.sample_period_s)
         self._start_ns = 0
@@ -114,16 +195,30 @@ class ActuatorSimNode(Node):
         self._stale = False
         self._behind = False
         self._resends = 0
-        joint = recording.JOINT_NAME
+        joint = opts.joint_name
+        qos = CONTROL_QOS if opts.sensor_qos == 'reliable' else BEST_EFFORT_QOS
         self._angle = CdrMessage(recording.joint_state_template([joint], n_position=1),
                                  'position')
         self._velocity = CdrMessage(recording.joint_state_template([joint], n_velocity=1),
                                     'velocity')
+        self._joint = _JointStateWire(joint)
         self._pressure = CdrMessage(recording.fluid_pressure_template(), 'fluid_pressure')
         self._clock_msg = CdrMessage(recording.clock_template())
-        self._angle_pub = raw_publisher(self, JointState, 'angle', CONTROL_QOS)
-        self._velocity_pub = raw_publisher(self, JointState, 'velocity', CONTROL_QOS)
-        self._pressure_pub = raw_publisher(self, FluidPressure, 'load_pressure', CONTROL_QOS)
+        self._angle_pub = self._velocity_pub = self._joint_pub = None
+        self._pressure_pub = self._pressure_a_pub = self._pressure_b_pub = None
+        if opts.joint_states:
+            self._joint_pub = raw_publisher(self, JointState, 'joint_states', qos)
+        else:
+            self._angle_pub = raw_publisher(self, JointState, 'angle', qos)
+            self._velocity_pub = raw_publisher(self, JointState, 'velocity', qos)
+        if opts.pressures in ('load', 'both'):
+            self._pressure_pub = raw_publisher(self, FluidPressure, 'load_pressure', qos)
+        if opts.pressures in ('chambers', 'both'):
+            self._pressure_a_pub = raw_publisher(self, FluidPressure, 'pressure_a', qos)
+            self._pressure_b_pub = raw_publisher(self, FluidPressure, 'pressure_b', qos)
+        self._sensor_pubs = [p for p in (self._joint_pub, self._angle_pub, self._velocity_pub,
+                                         self._pressure_pub, self._pressure_a_pub,
+                                         self._pressure_b_pub) if p is not None]
         self._clock_pub = (raw_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
                            if self.lockstep else None)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
@@ -135,8 +230,8 @@ class ActuatorSimNode(Node):
         self.create_timer(0.05, self._on_watchdog, clock=steady)
         self.create_timer(opts.diagnostics_period_s, self._publish_diagnostics, clock=steady)
         self._tick = (None if self.lockstep else
-                      self.create_timer(opts.sample_period_s, self._on_tick, clock=steady,
-                                        autostart=False))
+                      self.create_timer(opts.sample_period_s * self._steps, self._on_tick,
+                                        clock=steady, autostart=False))
         if self.lockstep:
             self._publish_clock(0)
 
@@ -148,8 +243,7 @@ class ActuatorSimNode(Node):
         whether a sample or its command went missing.
         """
         return (self._valve_sub.get_publisher_count() > 0
-                and all(p.get_subscription_count() > 0 for p in
-                        (self._angle_pub, self._velocity_pub, self._pressure_pub)))
+                and all(p.get_subscription_count() > 0 for p in self._sensor_pubs))
 
     def start(self) -> tuple[bool, str]:
         """Start stepping; return (started, why not)."""
@@ -204,18 +298,20 @@ class ActuatorSimNode(Node):
         if self.state != 'running' or not self._awaiting:
             return
         self._awaiting = False
-        self.sim.advance(command)
-        if self.options.stop_at_end and self.sim.k >= self.steps_total:
-            self._finish()
-            return
+        for _ in range(self._steps):     # the command held over the plant steps of a sample
+            self.sim.advance(command)
+            if self.options.stop_at_end and self.sim.k >= self.steps_total:
+                self._finish()
+                return
         self._publish_sample()
 
     def _on_tick(self) -> None:
         if self.state != 'running':
             return
         now = time.monotonic()
-        due = int((now - self._wall_start) / self.options.sample_period_s)
-        n = due - self.sim.k
+        # Whole published samples only: a driver samples the axis at its own rate.
+        due = int((now - self._wall_start) / (self.options.sample_period_s * self._steps))
+        n = due * self._steps - self.sim.k
         if n <= 0:
             return
         self._behind = n > self.options.max_catch_up_steps
@@ -238,11 +334,22 @@ class ActuatorSimNode(Node):
         theta, omega, p_l = self.sim.measure()
         if self.lockstep:
             self._publish_clock(ns)
+        if self.options.stamps == 'wall':
+            ns = time.time_ns()
         self._awaiting = True
         self._sent_at = time.monotonic()
-        self._angle_pub.publish(self._angle.pack(ns, theta))
-        self._velocity_pub.publish(self._velocity.pack(ns, omega))
-        self._pressure_pub.publish(self._pressure.pack(ns, p_l))
+        if self._joint_pub is not None:
+            self._joint_pub.publish(self._joint.pack(ns, theta, omega))
+        else:
+            self._angle_pub.publish(self._angle.pack(ns, theta))
+            self._velocity_pub.publish(self._velocity.pack(ns, omega))
+        p_ns = ns + self._skew_ns
+        if self._pressure_pub is not None:
+            self._pressure_pub.publish(self._pressure.pack(p_ns, p_l))
+        if self._pressure_a_pub is not None:
+            p_a, p_b = chamber_pressures(p_l, self.sim.plant.supply_pressure_pa)
+            self._pressure_a_pub.publish(self._pressure.pack(p_ns, p_a))
+            self._pressure_b_pub.publish(self._pressure.pack(p_ns, p_b))
 
     # -- supervision -------------------------------------------------------------------
     def _on_start(self, request: Trigger.Request, response: Trigger.Response):

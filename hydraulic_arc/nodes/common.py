@@ -46,6 +46,10 @@ from hydraulic_arc.core.setup_config import load_scenarios
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+#: Sensors of a driver that publishes best effort (rclpy's SensorDataQoS, deeper).
+BEST_EFFORT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                             reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
 #: controller_state: deep enough that a logger can fall a little behind without a loss.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                        reliability=ReliabilityPolicy.RELIABLE,

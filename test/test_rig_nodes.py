@@ -1,0 +1,167 @@
+"""Real ROS 2 tests of the rig path: params files under a namespace, the simulator as a driver.
+
+Issue 8, item 2: files keyed ``controller_node:`` were silently ignored under ``/axis``.
+The nodes run as processes on localhost DDS (a domain of this module); the values are read
+back through each node's GetParameters service, as ``ros2 param get`` does.
+"""
+
+import os
+import pathlib
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rcl_interfaces.srv import GetParameters  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+from ros_helpers import Processes, ros_domain  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+CONFIG = ROOT / 'config'
+DOMAIN = 100 + os.getpid() % 60
+
+
+def _get(node, executor, service: str, names: list, timeout_s: float = 30.0) -> list:
+    client = node.create_client(GetParameters, service)
+    deadline = time.monotonic() + timeout_s
+    while not client.service_is_ready():
+        assert time.monotonic() < deadline, f'{service} never came up'
+        executor.spin_once(timeout_sec=0.05)
+    future = client.call_async(GetParameters.Request(names=names))
+    while not future.done():
+        assert time.monotonic() < deadline, f'{service} did not answer'
+        executor.spin_once(timeout_sec=0.05)
+    return future.result().values
+
+
+def test_params_files_apply_in_a_namespace_and_unknown_entries_are_named(tmp_path):
+    extra = tmp_path / 'site.yaml'
+    # A site file as a user writes one: a changed soft limit, a typo'd gain name, and a plant
+    # value for the simulator (the same /** key reaches both nodes).
+    extra.write_text('/**:\n  ros__parameters:\n    safety:\n      soft_angle_max_rad: 1.25\n'
+                     '    control:\n      ks_1: 5000.0\n')
+    sim_extra = tmp_path / 'plant.yaml'
+    sim_extra.write_text('/**:\n  ros__parameters:\n    plant:\n      inertia_kgm2: 31.5\n')
+    procs = Processes(tmp_path, DOMAIN)
+    try:
+        ctrl = procs.start('ctrl', ['-m', 'hydraulic_arc.nodes.controller_node', '--ros-args',
+                                    '-r', '__ns:=/axis',
+                                    '--params-file', str(CONFIG / 'controller.yaml'),
+                                    '--params-file', str(extra)])
+        procs.start('sim', ['-m', 'hydraulic_arc.nodes.actuator_sim_node', '--ros-args',
+                            '-r', '__ns:=/axis', '-p', 'autostart:=false',
+                            '--params-file', str(CONFIG / 'actuator_sim.yaml'),
+                            '--params-file', str(sim_extra)])
+        with ros_domain(DOMAIN):
+            rclpy.init()
+            try:
+                node = rclpy.create_node('test_rig_nodes')
+                executor = SingleThreadedExecutor()
+                executor.add_node(node)
+                ks1, soft, limit = _get(node, executor, '/axis/controller_node/get_parameters',
+                                        ['control.ks1', 'safety.soft_angle_max_rad',
+                                         'safety.soft_angle_min_rad'])
+                inertia, = _get(node, executor, '/axis/actuator_sim_node/get_parameters',
+                                ['plant.inertia_kgm2'])
+                node.destroy_node()
+            finally:
+                rclpy.try_shutdown()
+        # 6000 is controller.yaml's tuned gain; the paper's default (400) means ignored.
+        assert ks1.double_value == 6000.0
+        assert soft.double_value == 1.25 and limit.double_value == -3.0
+        assert inertia.double_value == 31.5
+        deadline = time.monotonic() + 10.0
+        while 'control.ks_1' not in procs.output(ctrl) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        log = procs.output(ctrl)
+        warning = [line for line in log.splitlines() if 'match no parameter' in line]
+        # The one entry that matches no declared parameter is named, nothing else is.
+        assert len(warning) == 1 and 'control.ks_1' in warning[0], log
+        assert '/axis/controller_node' in warning[0]
+    finally:
+        procs.close()
+
+
+def test_simulator_stands_in_for_a_1khz_driver(tmp_path):
+    """One JointState (joint vane), chamber pressures, skewed stamps, best effort, 1 kHz.
+
+    Lock-step, so the run is exact: each published sample is answered with +1 V, which the
+    simulator holds over the 5 plant steps (0.2 ms) of one 1 ms sample.
+    """
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import FluidPressure, JointState
+    from std_msgs.msg import Float64
+
+    from hydraulic_arc.core.setup_config import load_plant, load_scenario
+    from hydraulic_arc.core.simulation import ActuatorSim
+    from hydraulic_arc.nodes.actuator_sim_node import chamber_pressures
+
+    procs = Processes(tmp_path, DOMAIN + 1)
+    got = {'joint': [], 'load': {}, 'a': {}, 'b': {}}
+    try:
+        procs.start('sim', ['-m', 'hydraulic_arc.nodes.actuator_sim_node', '--ros-args',
+                            '-r', '__ns:=/drv',
+                            '--params-file', str(CONFIG / 'actuator_sim.yaml'),
+                            '-p', 'scenario:=p2p', '-p', 'joint_states:=true',
+                            '-p', 'joint_name:=vane', '-p', 'pressures:=both',
+                            '-p', 'sensor_qos:=best_effort', '-p', 'publish_period_s:=0.001',
+                            '-p', 'pressure_stamp_skew_s:=0.0003'])
+        with ros_domain(DOMAIN + 1):
+            rclpy.init()
+            try:
+                node = rclpy.create_node('driver_check', namespace='/drv')
+                executor = SingleThreadedExecutor()
+                executor.add_node(node)
+                command = node.create_publisher(Float64, 'valve_command', 10)
+
+                def on_joint(msg):
+                    got['joint'].append(msg)
+                    command.publish(Float64(data=1.0))
+
+                def keep(key):
+                    def store(msg):
+                        stamp = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+                        got[key][stamp] = msg.fluid_pressure
+                    return store
+
+                qos = qos_profile_sensor_data
+                node.create_subscription(JointState, 'joint_states', on_joint, qos)
+                for key, topic in (('load', 'load_pressure'), ('a', 'pressure_a'),
+                                   ('b', 'pressure_b')):
+                    node.create_subscription(FluidPressure, topic, keep(key), qos)
+                deadline = time.monotonic() + 60.0
+                while len(got['joint']) < 40:
+                    assert time.monotonic() < deadline, f"{len(got['joint'])} samples"
+                    executor.spin_once(timeout_sec=0.05)
+                for _ in range(20):
+                    executor.spin_once(timeout_sec=0.01)
+                node.destroy_node()
+            finally:
+                rclpy.try_shutdown()
+    finally:
+        procs.close()
+    joints = got['joint'][:40]
+    stamps = [m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in joints]
+    assert all(m.name == ['vane'] and len(m.position) == 1 and len(m.velocity) == 1
+               for m in joints)
+    # Sample stamps: exactly 1 ms apart (a resend repeats a stamp, so compare distinct ones).
+    distinct = sorted(set(stamps))
+    assert all(b - a == 1_000_000 for a, b in zip(distinct, distinct[1:]))
+    plant, sensor = load_plant(CONFIG)
+    sim = ActuatorSim(plant, load_scenario('p2p', CONFIG), sensor, 0.0002, 2)
+    for k, stamp in enumerate(distinct[:30]):
+        msg = next(m for m, s in zip(joints, stamps) if s == stamp)
+        theta, omega, p_l = sim.measure()
+        # Exactly the offline plant under the held command (same kernel, same steps).
+        assert abs(msg.position[0] - theta) < 1e-12 and abs(msg.velocity[0] - omega) < 1e-9
+        skewed = stamp + 300_000
+        assert got['load'][skewed] == p_l
+        p_a, p_b = chamber_pressures(p_l, plant.supply_pressure_pa)
+        assert got['a'][skewed] == p_a and got['b'][skewed] == p_b
+        # P_A − P_B reproduces P_L to rounding (1e-6 Pa of 21 MPa), both in [0, P_s].
+        assert abs((got['a'][skewed] - got['b'][skewed]) - p_l) < 1e-6
+        assert 0.0 <= p_b <= plant.supply_pressure_pa and 0.0 <= p_a <= plant.supply_pressure_pa
+        for _ in range(5):
+            sim.advance(1.0)
