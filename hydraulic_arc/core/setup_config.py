@@ -21,6 +21,18 @@ from hydraulic_arc.core.safety import SafetyParams
 SCENARIOS = ('sine', 'sine_dist', 'fast_sine', 'fast_sine_dist', 'p2p', 'p2p_dist')
 CONTROLLERS = ('arcv', 'dcarc', 'pid')
 GAIN_SETS = {'tuned': 'controller.yaml', 'paper': 'controller_paper_gains.yaml'}
+#: Shipped overlays of the tuned gains for other sample periods (s): only the values that
+#: differ from ``controller.yaml`` (tuned at 0.2 ms), read on top of it (the README,
+#: "Tuned gains", "Gains for other sample periods").
+PERIOD_GAINS = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
+
+
+def period_gains_file(sample_period_s: float) -> str | None:
+    """Return the shipped overlay of tuned gains for a sample period, None for 0.2 ms/other."""
+    for period, name in PERIOD_GAINS.items():
+        if abs(sample_period_s - period) <= 1e-9:
+            return name
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,7 +77,8 @@ def load_scenario(name: str, config_dir: pathlib.Path = CONFIG_DIR) -> ScenarioP
 def load_controller(controller: str, gains: str = 'tuned',
                     config_dir: pathlib.Path = CONFIG_DIR,
                     overrides: Mapping[str, Any] | None = None,
-                    params_file: str | pathlib.Path | None = None) -> ControllerParams:
+                    params_file: str | pathlib.Path | None = None,
+                    sample_period_s: float | None = None) -> ControllerParams:
     """Return the controller parameters of a gain set, for one control law.
 
     :param controller: 'arcv', 'dcarc' or 'pid'.
@@ -74,6 +87,8 @@ def load_controller(controller: str, gains: str = 'tuned',
     :param params_file: a user params file whose ``control.*`` entries (keyed ``/**:``, or
         the old ``controller_node:``) overlay the gain set (a partial file is fine, e.g.
         ``config/controller_1ms.yaml``).
+    :param sample_period_s: run at this period; with ``gains='tuned'`` the shipped overlay
+        for it (:data:`PERIOD_GAINS`) is read first, so the gains fit the period.
     """
     if controller not in CONTROLLERS:
         raise ConfigError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLERS)})")
@@ -82,6 +97,13 @@ def load_controller(controller: str, gains: str = 'tuned',
     path = _config_path(config_dir, GAIN_SETS[gains])
     values = subtree(node_params(path, 'controller_node'), 'control')
     source = str(path)
+    overlay = period_gains_file(sample_period_s) if sample_period_s is not None else None
+    if overlay is not None and gains == 'tuned':
+        values.update(subtree(node_params(_config_path(config_dir, overlay),
+                                          'controller_node'), 'control'))
+        source = f'{path} + {overlay}'
+    if sample_period_s is not None:
+        values['sample_period_s'] = float(sample_period_s)
     if params_file is not None:
         extra = subtree(node_params(params_file, 'controller_node'), 'control')
         values.update(extra)
@@ -117,9 +139,14 @@ def load_plant(config_dir: pathlib.Path = CONFIG_DIR) -> tuple[PlantParams, Sens
 
 def load_setup(scenario: str, controller: str, gains: str = 'tuned',
                config_dir: pathlib.Path = CONFIG_DIR,
-               params_file: str | pathlib.Path | None = None) -> RunSetup:
-    """Return the set-up of one (scenario, controller) run from the config files."""
+               params_file: str | pathlib.Path | None = None,
+               sample_period_s: float | None = None) -> RunSetup:
+    """Return the set-up of one (scenario, controller) run from the config files.
+
+    :param sample_period_s: see :func:`load_controller`; None: the files' period.
+    """
     plant, sensor = load_plant(config_dir)
     return RunSetup(scenario, load_scenario(scenario, config_dir),
-                    load_controller(controller, gains, config_dir, params_file=params_file),
+                    load_controller(controller, gains, config_dir, params_file=params_file,
+                                    sample_period_s=sample_period_s),
                     plant, sensor)

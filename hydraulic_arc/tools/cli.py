@@ -35,6 +35,10 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help='folder with actuator_sim.yaml, controller*.yaml, scenarios.yaml')
     p.add_argument('--duration', type=float, default=None,
                    help="override the scenario's duration (s)")
+    p.add_argument('--sample-period', type=float, default=None, metavar='S',
+                   help='control sample period T_s (s); with --gains tuned the shipped gains '
+                        'for it (config/controller_1ms.yaml, _2ms.yaml) overlay '
+                        'controller.yaml')
 
 
 def _positive(value: float | None, name: str) -> None:
@@ -49,8 +53,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from hydraulic_arc.core.simulation import simulate
 
     _positive(args.duration, '--duration')
+    _positive(args.sample_period, '--sample-period')
     setup = load_setup(args.scenario, args.controller, args.gains, args.config_dir,
-                       args.params)
+                       args.params, args.sample_period)
     scenario = setup.scenario
     if args.duration is not None:
         scenario = scenario.replace(duration_s=args.duration)

@@ -1,0 +1,12 @@
+# Tuned gains for a 2 ms sample period (a 500 Hz rig driver): read ON TOP of controller.yaml,
+# which holds every other value (ros2 launch ... sample_period_s:=0.002 adds it; offline:
+# simulate --sample-period 0.002, or --params config/controller_2ms.yaml).
+# Measured with simulate (README, "Gains for other sample periods"): at 2 ms the valve
+# command chatters from ks1 ≈ 7000, so ks1 is lowered to keep a margin of about 1.5; the
+# acceleration estimator of (39) must stay below the 250 Hz Nyquist frequency.
+/**:
+  ros__parameters:
+    control:
+      sample_period_s: 0.002  # s, Control sample period.
+      ks1: 4500.0  # N·m·s/rad, Linear robust gain k_s1 of (25).
+      accel_filter_hz: 100.0  # Hz, Cut-off of the acceleration estimator used by (39).
