@@ -330,7 +330,9 @@ class ControllerParams(Params):
 class ScenarioParams(Params):
     """One scenario of Section 4: reference trajectory, disturbance and duration."""
 
-    reference: str = spec('sine', '', 'Reference kind.', choices=('sine', 'p2p'))
+    reference: str = spec('sine', '', 'Reference kind (multisine, valve_prbs: the excitations '
+                          'of the README, "Commissioning").',
+                          choices=('sine', 'p2p', 'multisine', 'valve_prbs'))
     duration_s: float = spec(10.0, 's', 'Simulated time.', 1e-3, 1e5)
     amplitude_rad: float = spec(0.5, 'rad', 'Sine amplitude.', 0.0, 100.0)
     frequency_rad_s: float = spec(1.0, 'rad/s', 'Sine angular frequency.', 0.0, 1e4)
@@ -349,6 +351,11 @@ class ScenarioParams(Params):
                                               0.0, 1e5)
     disturbance_phase_rad: float = spec(0.0, 'rad', 'Phase of T_ed(t).', -10.0, 10.0)
     disturbance_bias_nm: float = spec(0.0, 'N·m', 'Constant part of T_ed(t).', -1e7, 1e7)
+    max_frequency_rad_s: float = spec(
+        62.83185307179586, 'rad/s', 'Highest excited frequency: the multisine band top, and '
+        'π/(PRBS bit time) of valve_prbs.', 1e-3, 1e5)
+    valve_amplitude_v: float = spec(
+        0.0, 'V', 'valve_prbs: PRBS command amplitude around the operating point.', 0.0, 10.0)
 
 
 for _cls in (PlantParams, SensorParams, ControllerParams, ScenarioParams):

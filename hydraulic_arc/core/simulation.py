@@ -134,13 +134,20 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
     """Run one closed-loop simulation.
 
     :param scenario: reference, disturbance and duration.
-    :param controller: the controller and its gains (``controller.controller`` picks it).
+    :param controller: the controller and its gains (``controller.controller`` picks it);
+        a ``valve_prbs`` scenario runs open loop instead
+        (:func:`hydraulic_arc.core.excitation.simulate_valve_excitation`).
     :param plant: the true plant.
     :param sensor: the measurement chain (ideal when None).
     :param scenario_name: label carried into the result and its metrics.
     :param substeps: RK4 substeps per sample.
     """
     sensor = sensor or SensorParams()
+    if scenario.reference == 'valve_prbs':  # open loop: no controller acts (README, excite)
+        from hydraulic_arc.core.excitation import simulate_valve_excitation
+        return simulate_valve_excitation(scenario, plant, sensor, controller.sample_period_s,
+                                         controller.command_limit_v, None, scenario_name,
+                                         substeps)
     t = sample_times(scenario.duration_s, controller.sample_period_s)
     x = initial_state(plant)
     reference = scenario_reference(scenario, t, x[0], x[1])

@@ -1,4 +1,4 @@
-"""Reference trajectories y_d(t) with ẏ_d and ÿ_d: sinusoids and point-to-point moves.
+"""Reference trajectories y_d(t) with ẏ_d and ÿ_d: sinusoids, point-to-point moves, excitations.
 
 A trajectory samples ``(y, ẏ, ÿ)`` at a time (:meth:`sample`) or at many
 (:meth:`sample_many`). The sinusoids of Section 4 start away from the plant's initial state
@@ -120,6 +120,74 @@ class PointToPoint(Trajectory):
         return out[0], out[1], out[2]
 
 
+class Multisine(Trajectory):
+    """An identification excitation: a Schroeder-phased multisine faded in from rest.
+
+    y = y_0 + w(t)·Σ_k a_k·sin(k·ω_0·t + φ_k), k = 1 … K with K·ω_0 ≤ ω_max, a_k ∝ 1/k
+    (a flat velocity spectrum) and Schroeder's phases φ_k = −π·k·(k−1)/K (a low crest
+    factor). w is the quintic smoothstep 10s³ − 15s⁴ + 6s⁵, s = t/t_fade, so y, ẏ and ÿ all
+    start at rest at the operating point y_0. One common scale makes the peaks of |y − y_0|,
+    |ẏ| and |ÿ| (over the whole run, fade included) at most the limits given: those are the
+    excursion a rig tolerates around its operating point.
+
+    :param base_frequency_rad_s: ω_0, the lowest line (its period should divide the run).
+    :param max_frequency_rad_s: ω_max, the highest line.
+    :param amplitude_rad: peak |y − y_0|; ``max_velocity_rad_s``, ``max_acceleration_rad_s2``
+        the other two peaks.
+    :param duration_s: the run length the peaks are checked over.
+    :param fade_s: t_fade, the fade-in time.
+    """
+
+    def __init__(self, base_frequency_rad_s: float, max_frequency_rad_s: float,
+                 amplitude_rad: float, max_velocity_rad_s: float,
+                 max_acceleration_rad_s2: float, duration_s: float, fade_s: float,
+                 operating_point_rad: float = 0.0, t0: float = 0.0):
+        count = max(int(max_frequency_rad_s / base_frequency_rad_s + 1e-9), 1)
+        k = np.arange(1, count + 1, dtype=float)
+        self.frequencies_rad_s = k * base_frequency_rad_s
+        self.phases_rad = -np.pi * k * (k - 1) / count
+        self.fade_s = max(float(fade_s), 1e-6)
+        self.operating_point_rad = operating_point_rad
+        self.t0 = t0
+        self.amplitudes_rad = 1.0 / k
+        # The peaks of the unit-scale signal on a grid 20x finer than the top line.
+        step = min(2.0 * np.pi / self.frequencies_rad_s[-1] / 20.0, 1e-3)
+        grid = t0 + np.arange(0.0, duration_s + step, step)
+        y, v, a = self.sample_many(grid)
+        peaks = (np.max(np.abs(y - operating_point_rad)), np.max(np.abs(v)), np.max(np.abs(a)))
+        limits = (amplitude_rad, max_velocity_rad_s, max_acceleration_rad_s2)
+        scale = min(lim / peak for lim, peak in zip(limits, peaks) if peak > 0.0)
+        self.amplitudes_rad = self.amplitudes_rad * scale
+
+    def sample_many(self, t):
+        tau = np.asarray(t, dtype=float) - self.t0
+        arg = np.outer(tau, self.frequencies_rad_s) + self.phases_rad
+        s, c = np.sin(arg), np.cos(arg)
+        w_k, a_k = self.frequencies_rad_s, self.amplitudes_rad
+        m = s @ a_k
+        m1 = c @ (a_k * w_k)
+        m2 = -(s @ (a_k * w_k * w_k))
+        x = np.clip(tau / self.fade_s, 0.0, 1.0)
+        inside = (tau > 0.0) & (tau < self.fade_s)
+        f = self.fade_s
+        w = x ** 3 * (10.0 - 15.0 * x + 6.0 * x * x)
+        w1 = np.where(inside, 30.0 * x * x * (1.0 - x) ** 2 / f, 0.0)
+        w2 = np.where(inside, 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (f * f), 0.0)
+        y = self.operating_point_rad + w * m
+        return y, w1 * m + w * m1, w2 * m + 2.0 * w1 * m1 + w * m2
+
+
+class Hold(Trajectory):
+    """y = the operating point, at rest: the reference of the open-loop valve excitation."""
+
+    def __init__(self, angle_rad: float):
+        self.angle_rad = angle_rad
+
+    def sample_many(self, t):
+        t = np.asarray(t, dtype=float)
+        return np.full(t.shape, self.angle_rad), np.zeros(t.shape), np.zeros(t.shape)
+
+
 def scenario_trajectory(scenario: ScenarioParams, angle_rad: float = 0.0,
                         velocity_rad_s: float = 0.0, t0: float = 0.0) -> Trajectory:
     """Return the reference of a scenario, initialised at the plant's state (23).
@@ -139,6 +207,18 @@ def scenario_trajectory(scenario: ScenarioParams, angle_rad: float = 0.0,
         if velocity_rad_s == 0.0:
             return move
         return Initialised(move, t0, angle_rad, velocity_rad_s, scenario.init_rate_rad_s)
+    if scenario.reference == 'multisine':
+        # Around the angle where the axis stands (the operating point), from rest; the fade
+        # time is move_start_s.
+        excite = Multisine(scenario.frequency_rad_s, scenario.max_frequency_rad_s,
+                           scenario.amplitude_rad, scenario.max_velocity_rad_s,
+                           scenario.max_acceleration_rad_s2, scenario.duration_s,
+                           scenario.move_start_s, angle_rad, t0)
+        if velocity_rad_s == 0.0:
+            return excite
+        return Initialised(excite, t0, angle_rad, velocity_rad_s, scenario.init_rate_rad_s)
+    if scenario.reference == 'valve_prbs':
+        return Hold(angle_rad)
     raise ValueError(f'unknown reference {scenario.reference!r}')
 
 
@@ -148,5 +228,6 @@ def sample_times(duration_s: float, period_s: float) -> np.ndarray:
     return np.arange(n) * period_s
 
 
-__all__ = ['Trajectory', 'Sine', 'Initialised', 'PointToPoint', 'scenario_trajectory',
+__all__ = ['Trajectory', 'Sine', 'Initialised', 'PointToPoint', 'Multisine', 'Hold',
+           'scenario_trajectory',
            'sample_times']

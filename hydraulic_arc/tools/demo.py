@@ -36,8 +36,8 @@ import numpy as np
 from hydraulic_arc.core.controllers import I_E, INTERNALS
 from hydraulic_arc.core.metrics import result_metrics, tracking_metrics
 from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
-from hydraulic_arc.core.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, RunSetup,
-                                        load_setup)
+from hydraulic_arc.core.setup_config import (CONTROLLERS, EXCITE_SCENARIOS, GAIN_SETS, SCENARIOS,
+                                             RunSetup, load_setup)
 from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, disturbance_series, simulate
 
 
@@ -67,7 +67,7 @@ COMPARE_RTOL = 1e-9
 
 def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the demo verb's options to ``parser``."""
-    parser.add_argument('--scenario', default='sine_dist', choices=SCENARIOS,
+    parser.add_argument('--scenario', default='sine_dist', choices=SCENARIOS + EXCITE_SCENARIOS,
                         help='scenario of config/scenarios.yaml (default: %(default)s)')
     parser.add_argument('--controller', default='arcv', choices=CONTROLLERS,
                         help='control law (default: %(default)s)')

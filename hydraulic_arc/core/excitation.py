@@ -1,0 +1,127 @@
+"""The open-loop valve excitation: a PRBS in volts around an operating point, guarded.
+
+The closed-loop excitation (scenario ``excite``) is a reference, :class:`Multisine` in
+:mod:`hydraulic_arc.core.trajectories`, tracked by any controller. This module holds the
+other one, scenario ``excite_valve``: no controller, the valve driven by a pseudo-random
+binary sequence (PRBS) of ±``valve_amplitude_v`` with a bit time of π/``max_frequency_rad_s``
+(its power is flat to about 0.44/bit time Hz), after ``move_start_s`` of 0 V at rest.
+
+What keeps the axis where it should be, in this order:
+
+1. an excursion window of ±``amplitude_rad`` around the angle θ_0 where the run started: a
+   bit that would drive further out of the window is sent inverted (back in), so the axis
+   bounces inside it instead of drifting (a valve PRBS on an integrating axis is a random
+   walk);
+2. the soft angle limits of :class:`hydraulic_arc.core.safety.SafetySupervisor`
+   (``safety.soft_angle_min_rad`` / ``max``): past one, a command that drives further out is
+   0 V, as for every controller;
+3. the command limit, and 0 V for a non-finite measurement.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hydraulic_arc.core.controllers import INTERNALS
+from hydraulic_arc.core.params import PlantParams, ScenarioParams, SensorParams
+from hydraulic_arc.core.safety import SafetyParams, SafetySupervisor
+
+#: Taps of the maximal-length 11-bit Fibonacci LFSR x¹¹ + x⁹ + 1 (period 2047 bits).
+_LFSR_BITS, _LFSR_TAP = 11, 9
+
+
+def prbs(bits: int) -> np.ndarray:
+    """Return ``bits`` values ±1 of the maximal-length 11-bit PRBS (period 2047).
+
+    Deterministic (seed 1 in every register), so a rig run and its simulation see the same
+    sequence; over a whole period its mean is 1/2047, so the drift it asks for is small.
+    """
+    register = [1] * _LFSR_BITS
+    out = np.empty(bits)
+    for i in range(bits):
+        bit = register[_LFSR_BITS - 1] ^ register[_LFSR_TAP - 1]
+        out[i] = 1.0 if register[_LFSR_BITS - 1] else -1.0
+        register = [bit] + register[:-1]
+    return out
+
+
+class ValveExcitation:
+    """The guarded open-loop valve command of scenario ``excite_valve``, sample by sample.
+
+    :param scenario: a ``valve_prbs`` scenario.
+    :param sample_period_s: the sample period T_s.
+    :param safety: the limits of the supervisor (the soft angle limits act).
+    :param supply_pressure_pa: P_s, for the supervisor's plausibility check.
+    :param command_limit_v: the valve command limit.
+    """
+
+    def __init__(self, scenario: ScenarioParams, sample_period_s: float,
+                 safety: SafetyParams | None = None, supply_pressure_pa: float = 21e6,
+                 command_limit_v: float = 10.0) -> None:
+        if scenario.reference != 'valve_prbs':
+            raise ValueError(f"scenario reference is {scenario.reference!r}, not 'valve_prbs'")
+        self.scenario = scenario
+        self.sample_period_s = sample_period_s
+        self.bit_s = math.pi / scenario.max_frequency_rad_s
+        bits = int(math.ceil(scenario.duration_s / self.bit_s)) + 1
+        self.sequence = prbs(bits) * scenario.valve_amplitude_v
+        self.supervisor = SafetySupervisor(safety or SafetyParams(), supply_pressure_pa,
+                                           command_limit_v)
+        self.operating_point_rad: float | None = None
+
+    def command(self, t_s: float, theta: float) -> float:
+        """Return the valve command (V) at run time ``t_s`` for the measured angle θ."""
+        if not math.isfinite(theta):
+            return 0.0
+        if self.operating_point_rad is None:
+            self.operating_point_rad = theta
+        tau = t_s - self.scenario.move_start_s
+        if tau < 0.0:
+            return 0.0
+        u = float(self.sequence[min(int(tau / self.bit_s), self.sequence.size - 1)])
+        excursion = theta - self.operating_point_rad
+        window = self.scenario.amplitude_rad
+        if (excursion >= window and u > 0.0) or (excursion <= -window and u < 0.0):
+            u = -u  # back into the window
+        return self.supervisor.limit_command(u, theta)
+
+
+def simulate_valve_excitation(scenario: ScenarioParams, plant: PlantParams,
+                              sensor: SensorParams, sample_period_s: float,
+                              command_limit_v: float, safety: SafetyParams | None = None,
+                              scenario_name: str = '', substeps: int = 2):
+    """Run the open-loop valve excitation on the simulated plant; return a SimResult.
+
+    The internals carry y_d = θ_0 (the operating point), ẏ_d = ÿ_d = 0 and u; the
+    controller's own internals are NaN (there is none), ``controller`` is ``open_loop``.
+    """
+    from hydraulic_arc.core.simulation import ActuatorSim, SimResult, disturbance_series
+    from hydraulic_arc.core.trajectories import sample_times
+
+    t = sample_times(scenario.duration_s, sample_period_s)
+    sim = ActuatorSim(plant, scenario, sensor, sample_period_s, substeps)
+    excitation = ValveExcitation(scenario, sample_period_s, safety, plant.supply_pressure_pa,
+                                 command_limit_v)
+    log_x = np.empty((t.size, 4))
+    log_meas = np.empty((t.size, 3))
+    log_int = np.full((t.size, len(INTERNALS)), np.nan)
+    i_yd, i_e, i_p = INTERNALS.index('yd'), INTERNALS.index('e'), INTERNALS.index('p')
+    for k in range(t.size):
+        log_x[k] = sim.x
+        theta, omega, p_l = sim.measure()
+        log_meas[k] = theta, omega, p_l
+        u = excitation.command(float(t[k]), theta)
+        op = excitation.operating_point_rad
+        log_int[k, i_yd:i_yd + 3] = (op, 0.0, 0.0)
+        log_int[k, i_e] = theta - op
+        log_int[k, i_p] = omega + (theta - op)
+        log_int[k, INTERNALS.index('u_unsaturated')] = u
+        log_int[k, INTERNALS.index('u')] = u
+        sim.advance(u)
+    return SimResult(scenario_name, 'open_loop', t, log_x, log_meas, log_int,
+                     disturbance_series(scenario, t), sim.x.copy())
+
+
+__all__ = ['prbs', 'ValveExcitation', 'simulate_valve_excitation']
