@@ -1,0 +1,342 @@
+"""Grey-box identification of the plant (1)-(6) from recorded θ̇, P_L and u.
+
+Two stages, as a commissioning engineer would run them:
+
+1. **Equation error** (:func:`equation_error`): least squares on the mechanical equation
+   (1), ``D_m·P_L = J·θ̈ + B_m·θ̇ − T_0``, and on the pressure equation (2) with the valve
+   (3)-(5), ``Ṗ_L = K·(−D_m·θ̇ − C_tm·P_L + k_to·x_v·√g)`` with K = 4β_e/V_m and x_v the
+   command through the first-order lag τ_v. Derivatives come from a zero-phase Butterworth
+   low-pass (``scipy.signal.filtfilt``) applied to both sides, which keeps each equation
+   exact for its linear terms; τ_v, the only parameter the pressure equation is nonlinear
+   in, is found by a bounded scalar search around the linear solve.
+2. **Output error** (:func:`output_error`): ``scipy.optimize.least_squares`` on the
+   simulated full model (the package's own RK4 plant, :func:`hydraulic_arc.core.plant.rk4_hold`)
+   driven by the recorded command, matching the measured θ̇ and P_L. Parameters are fitted
+   as logarithms of their ratio to the start (so all are of order one); standard errors come
+   from the Jacobian at the optimum, cov = s²·(JᵀJ)⁻¹ with each channel weighted by the
+   inverse of its own residual rms.
+
+D_m and P_s are not identifiable from these signals with the others (only J/D_m, B_m/D_m,
+K·D_m, K·C_tm and K·k_to are): they come from the data sheet (the nominal plant file). The
+constant torque T_0 (gravity, a spring preload) is fitted as a nuisance and reported as the
+scenario's ``disturbance_bias_nm``. θ is not fitted: nothing in (1)-(6) depends on it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+
+from hydraulic_arc.core._jit import njit
+from hydraulic_arc.core.params import ConfigError, PlantParams, ScenarioParams
+from hydraulic_arc.core.plant import rk4_hold
+
+#: The identified plant parameters (names of ``PlantParams`` / actuator_sim.yaml), in the
+#: order of the parameter vector, then the nuisance torque offset.
+IDENTIFIED = ('inertia_kgm2', 'viscous_damping_nms_per_rad', 'hydraulic_stiffness_n_per_m5',
+              'leakage_m5_per_ns', 'valve_flow_gain', 'valve_time_constant_s')
+TORQUE_OFFSET = 'torque_offset_nm'
+
+#: Zero-phase low-pass of the equation-error stage (Hz, order): above the valve and pressure
+#: corners (32 Hz and 61 Hz for Section 4's plant), below where the sensor noise dominates.
+EE_FILTER_HZ, EE_FILTER_ORDER = 80.0, 4
+
+#: Samples dropped at each end of the filtered signals (filter edge effects), and at the
+#: start of each output-error segment (the initial state is itself a noisy measurement).
+EDGE_S = 0.1
+
+
+class IdentificationError(ConfigError):
+    """The data cannot determine the parameters: a one-line message that says which, and why."""
+
+
+@dataclasses.dataclass
+class Record:
+    """One recorded run: sampled measurements and the command that was sent."""
+
+    t: np.ndarray              #: (n,) sample times (s), uniform
+    theta: np.ndarray          #: (n,) measured θ (rad)
+    omega: np.ndarray          #: (n,) measured θ̇ (rad/s)
+    p_l: np.ndarray            #: (n,) measured P_L (Pa)
+    u: np.ndarray              #: (n,) valve command held over [t_k, t_k+1) (V)
+    label: str = ''
+
+    @property
+    def period_s(self) -> float:
+        """Return the sample period (s)."""
+        return float(np.median(np.diff(self.t)))
+
+    def split(self, fraction: float) -> tuple['Record', 'Record']:
+        """Return the first ``fraction`` of the record and the rest."""
+        k = int(round(fraction * self.t.size))
+        a = Record(self.t[:k], self.theta[:k], self.omega[:k], self.p_l[:k], self.u[:k],
+                   self.label)
+        b = Record(self.t[k:], self.theta[k:], self.omega[k:], self.p_l[k:], self.u[k:],
+                   self.label)
+        return a, b
+
+
+@dataclasses.dataclass
+class Estimate:
+    """Identified parameters with their standard errors."""
+
+    values: dict[str, float]          #: by name of :data:`IDENTIFIED`, plus the offset
+    standard_errors: dict[str, float]
+    method: str
+    cost: float = math.nan
+    nfev: int = 0
+    condition_number: float = math.nan
+
+    def plant(self, nominal: PlantParams) -> PlantParams:
+        """Return ``nominal`` with the identified parameters replaced."""
+        return nominal.replace(**{k: float(self.values[k]) for k in IDENTIFIED})
+
+    def relative_errors(self) -> dict[str, float]:
+        """Return standard error / |value| of each identified parameter."""
+        return {k: self.standard_errors[k] / abs(self.values[k]) for k in IDENTIFIED}
+
+
+def _lowpass(period_s: float):
+    from scipy import signal
+
+    nyquist = 0.5 / period_s
+    cut = min(EE_FILTER_HZ / nyquist, 0.9)
+    return signal.butter(EE_FILTER_ORDER, cut)
+
+
+def _flow_regressor(x_v: np.ndarray, p_l: np.ndarray, supply_pa: float) -> np.ndarray:
+    """Return x_v·sgn(g)·√|g|, g = P_s − sgn(x_v)·P_L: the flow law (3)/(4) over k_to."""
+    g = supply_pa - np.sign(x_v) * p_l
+    return x_v * np.sign(g) * np.sqrt(np.abs(g))
+
+
+def valve_lag(u: np.ndarray, tau_s: float, period_s: float) -> np.ndarray:
+    """Return the spool x_v (V) of (5) at the sample instants, u held per sample (exact)."""
+    from scipy import signal
+
+    if tau_s <= 0.0:
+        return u.copy()
+    a = math.exp(-period_s / tau_s)
+    x, _ = signal.lfilter([0.0, 1.0 - a], [1.0, -a], u, zi=[a * u[0]])
+    return x
+
+
+def equation_error(records: Sequence[Record], nominal: PlantParams) -> Estimate:
+    """Return the equation-error estimate (the start of :func:`output_error`).
+
+    :param records: the training data.
+    :param nominal: gives D_m and P_s (known) and the search range of τ_v (1/10 to 10 times).
+    :raises IdentificationError: when a regression is rank-deficient (no excitation).
+    """
+    from scipy import optimize, signal
+
+    d_m, p_s = nominal.displacement_m3_per_rad, nominal.supply_pressure_pa
+    mech_x, mech_y, filt = [], [], []
+    for rec in records:
+        ts = rec.period_s
+        b, a = _lowpass(ts)
+        edge = int(EDGE_S / ts)
+        if rec.t.size < 2 * edge + 50:
+            raise IdentificationError(f'{rec.label or "record"}: {rec.t.size} samples are too '
+                                      'few to identify from')
+        keep = slice(edge, rec.t.size - edge)
+        w_f = signal.filtfilt(b, a, rec.omega)
+        p_f = signal.filtfilt(b, a, rec.p_l)
+        dw_f = np.gradient(w_f, ts)
+        dp_f = np.gradient(p_f, ts)
+        mech_x.append(np.column_stack([dw_f, w_f, -np.ones_like(w_f)])[keep])
+        mech_y.append(d_m * p_f[keep])
+        filt.append((rec, b, a, keep, w_f, p_f, dp_f, ts))
+    xm = np.vstack(mech_x)
+    ym = np.concatenate(mech_y)
+    _require_excitation(xm[:, :2], ('inertia_kgm2', 'viscous_damping_nms_per_rad'),
+                        'the mechanical equation (1)')
+    (j, b_m, t0), *_ = np.linalg.lstsq(xm, ym, rcond=None)
+
+    def pressure_fit(tau: float):
+        xs, ys = [], []
+        for rec, b, a, keep, w_f, p_f, dp_f, ts in filt:
+            x_v = valve_lag(rec.u, tau, ts)
+            q_f = signal.filtfilt(b, a, _flow_regressor(x_v, rec.p_l, p_s))
+            xs.append(np.column_stack([-d_m * w_f, -p_f, q_f])[keep])
+            ys.append(dp_f[keep])
+        x, y = np.vstack(xs), np.concatenate(ys)
+        coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+        return coef, float(np.sum((y - x @ coef) ** 2)), x
+
+    tau0 = max(nominal.valve_time_constant_s, 1e-3)
+    _, _, xp = pressure_fit(tau0)
+    _require_excitation(xp, ('hydraulic_stiffness_n_per_m5', 'leakage_m5_per_ns',
+                             'valve_flow_gain'), 'the pressure equation (2)')
+    found = optimize.minimize_scalar(lambda lt: pressure_fit(math.exp(lt))[1],
+                                     bounds=(math.log(tau0 / 10), math.log(tau0 * 10)),
+                                     method='bounded', options={'xatol': 1e-3})
+    tau = math.exp(found.x)
+    (k_h, k_c, k_q), _, _ = pressure_fit(tau)
+    values = {'inertia_kgm2': j, 'viscous_damping_nms_per_rad': b_m,
+              'hydraulic_stiffness_n_per_m5': k_h, 'leakage_m5_per_ns': k_c / k_h,
+              'valve_flow_gain': k_q / k_h, 'valve_time_constant_s': tau,
+              TORQUE_OFFSET: -t0}
+    bad = [k for k in IDENTIFIED if not (math.isfinite(values[k]) and values[k] > 0)]
+    if bad:
+        raise IdentificationError(
+            f"equation error gives non-physical {', '.join(bad)} "
+            f"({', '.join(f'{values[k]:.3g}' for k in bad)}): the data do not excite them")
+    values = {k: float(v) for k, v in values.items()}
+    return Estimate(values, {k: math.nan for k in values}, 'equation_error')
+
+
+def _require_excitation(columns: np.ndarray, names: Sequence[str], where: str) -> None:
+    """Raise IdentificationError when the regressors of ``names`` are (nearly) collinear.
+
+    Each column is scaled to unit rms; a singular value below 1e-6 of the largest (a
+    condition number above 1e6) means the data cannot separate them.
+    """
+    rms = np.sqrt(np.mean(columns ** 2, axis=0))
+    dead = [n for n, r in zip(names, rms) if not r > 0.0]
+    if dead:
+        raise IdentificationError(f"cannot determine {', '.join(dead)}: its regressor in "
+                                  f'{where} is zero (no excitation)')
+    sv = np.linalg.svd(columns / rms, compute_uv=False)
+    cond = sv[0] / sv[-1] if sv[-1] > 0 else math.inf
+    if cond > 1e6:
+        raise IdentificationError(f"cannot determine {', '.join(names)}: the regressors of "
+                                  f'{where} are collinear (condition number {cond:.3g})')
+
+
+@njit
+def _simulate_open_loop(plant, scenario, x0: np.ndarray, u: np.ndarray, period_s: float,
+                        substeps: int, out: np.ndarray) -> None:
+    """Integrate the plant (1)-(6) driven by the recorded command; log θ̇, P_L per sample."""
+    x = x0.copy()
+    for k in range(u.shape[0]):
+        out[k, 0] = x[1]
+        out[k, 1] = x[2]
+        rk4_hold(plant[0], scenario[0], k * period_s, x, u[k], period_s, substeps)
+
+
+def simulate_record(plant: PlantParams, torque_offset_nm: float, record: Record,
+                    substeps: int = 1) -> np.ndarray:
+    """Return the (n, 2) simulated θ̇, P_L of ``plant`` driven by ``record.u``.
+
+    The state starts at the record's first measurements, the spool at the first command.
+    """
+    from hydraulic_arc.core.batch import kernel_records
+
+    scenario = ScenarioParams(disturbance_amplitude_nm=0.0, disturbance_bias_nm=0.0).replace(
+        disturbance_bias_nm=float(torque_offset_nm))
+    x0 = np.array([record.theta[0], record.omega[0], record.p_l[0], record.u[0]])
+    out = np.empty((record.u.size, 2))
+    _simulate_open_loop(kernel_records([plant]), kernel_records([scenario]), x0,
+                        np.ascontiguousarray(record.u, dtype=np.float64), record.period_s,
+                        substeps, out)
+    return out
+
+
+def _offset_scale(records: Sequence[Record], nominal: PlantParams) -> float:
+    """Return a torque scale (N·m) for the offset parameter: D_m times the rms of P_L."""
+    p = np.concatenate([r.p_l for r in records])
+    return max(nominal.displacement_m3_per_rad * float(np.sqrt(np.mean(p ** 2))), 1.0)
+
+
+def output_error(records: Sequence[Record], nominal: PlantParams, start: Estimate,
+                 substeps: int = 1) -> Estimate:
+    """Refine ``start`` by output error on the full model; return it with standard errors.
+
+    :param records: the training data.
+    :param nominal: gives the parameters not identified (D_m, P_s, friction …).
+    :param start: the equation-error estimate.
+    :param substeps: RK4 substeps per sample of the fitting simulation (1 is within the
+        noise at 0.2 ms; the check against 2 is in the tests).
+    """
+    from scipy import optimize
+
+    p0 = np.array([start.values[k] for k in IDENTIFIED])
+    t_scale = _offset_scale(records, nominal)
+    edge = [int(EDGE_S / r.period_s) for r in records]
+    meas = [np.column_stack([r.omega, r.p_l])[e:] for r, e in zip(records, edge)]
+    weights = np.array([1.0 / max(np.std(np.concatenate([m[:, 0] for m in meas])), 1e-12),
+                        1.0 / max(np.std(np.concatenate([m[:, 1] for m in meas])), 1e-12)])
+
+    def model(x: np.ndarray) -> tuple[PlantParams, float]:
+        values = p0 * np.exp(x[:-1])
+        plant = nominal.replace(**{k: float(v) for k, v in zip(IDENTIFIED, values)})
+        return plant, float(x[-1] * t_scale)
+
+    def residuals(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        try:
+            plant, offset = model(x)
+        except ConfigError:  # a trial step outside the parameters' ranges
+            return np.full(sum(m.size for m in meas), 1e3)
+        parts = []
+        for rec, e, m in zip(records, edge, meas):
+            sim = simulate_record(plant, offset, rec, substeps)[e:]
+            r = (sim - m) * w
+            parts.append(np.where(np.isfinite(r), r, 1e3).ravel())
+        return np.concatenate(parts)
+
+    x0 = np.zeros(len(IDENTIFIED) + 1)
+    x0[-1] = start.values[TORQUE_OFFSET] / t_scale
+    fit = optimize.least_squares(residuals, x0, args=(weights,), method='trf',
+                                 x_scale=1.0, diff_step=1e-6, xtol=1e-10, ftol=1e-10)
+    # Re-weight each channel by its own residual rms, so that s² = 1 per channel, then the
+    # covariance from the Jacobian at the optimum.
+    r = fit.fun.reshape(-1, 2)
+    rms = np.sqrt(np.mean(r ** 2, axis=0))
+    jac = (fit.jac.reshape(-1, 2, fit.x.size) / rms[None, :, None]).reshape(-1, fit.x.size)
+    jtj = jac.T @ jac
+    sv = np.linalg.svd(jac / np.maximum(np.linalg.norm(jac, axis=0), 1e-300),
+                       compute_uv=False)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    try:
+        cov = np.linalg.inv(jtj)
+        se_x = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except np.linalg.LinAlgError:
+        se_x = np.full(fit.x.size, math.inf)
+    plant, offset = model(fit.x)
+    values = {k: float(getattr(plant, k)) for k in IDENTIFIED}
+    values[TORQUE_OFFSET] = offset
+    errors = {k: float(values[k] * se) for k, se in zip(IDENTIFIED, se_x[:-1])}
+    errors[TORQUE_OFFSET] = float(se_x[-1] * t_scale)
+    return Estimate(values, errors, 'output_error', float(fit.cost), int(fit.nfev), cond)
+
+
+def nrmse(measured: np.ndarray, predicted: np.ndarray) -> float:
+    """Return rms(measured − predicted) / std(measured): 0 is a perfect fit, 1 the mean."""
+    spread = float(np.std(measured))
+    if spread == 0.0:
+        return math.inf
+    return float(np.sqrt(np.mean((measured - predicted) ** 2)) / spread)
+
+
+def check_determined(estimate: Estimate, max_relative_se: float) -> None:
+    """Raise IdentificationError naming every parameter whose relative standard error is
+    above ``max_relative_se`` (or not finite): the data do not determine it."""
+    rel = estimate.relative_errors()
+    bad = [k for k in IDENTIFIED if not rel[k] <= max_relative_se]
+    if bad:
+        detail = ', '.join(f'{k} (relative standard error {rel[k]:.3g})' for k in bad)
+        raise IdentificationError(
+            f'too little excitation: cannot determine {detail} above the limit '
+            f'{max_relative_se:g}; condition number {estimate.condition_number:.3g}')
+
+
+#: Margin of the controller bounds Ω_ψ around an estimate p̂ with standard error σ:
+#: [p̂ − m, p̂ + m], m = CI_SIGMAS·σ + DRIFT_FRACTION·p̂. The 3σ part covers the statistical
+#: error; the 20 % part what the record cannot see: temperature and wear (leakage, damping),
+#: a payload change, and the model error of the simplification (7)-(11).
+CI_SIGMAS, DRIFT_FRACTION = 3.0, 0.2
+
+
+def bounds(value: float, standard_error: float) -> tuple[float, float]:
+    """Return (low, high) of Ω_ψ for one parameter (see :data:`CI_SIGMAS`)."""
+    m = CI_SIGMAS * standard_error + DRIFT_FRACTION * abs(value)
+    return value - m, value + m
+
+
+__all__ = ['IDENTIFIED', 'TORQUE_OFFSET', 'IdentificationError', 'Record', 'Estimate',
+           'equation_error', 'output_error', 'simulate_record', 'valve_lag', 'nrmse',
+           'check_determined', 'bounds', 'CI_SIGMAS', 'DRIFT_FRACTION']
