@@ -91,7 +91,12 @@ def load_controller(controller: str, gains: str = 'tuned',
 
 def load_plant(config_dir: pathlib.Path = CONFIG_DIR) -> tuple[PlantParams, SensorParams]:
     """Return the true plant and sensor parameters of ``actuator_sim.yaml``."""
-    path = _config_path(config_dir, 'actuator_sim.yaml')
+    return load_plant_file(_config_path(config_dir, 'actuator_sim.yaml'))
+
+
+def load_plant_file(path: str | pathlib.Path) -> tuple[PlantParams, SensorParams]:
+    """Return the plant and sensor parameters of a file in ``actuator_sim.yaml``'s format."""
+    path = pathlib.Path(path)
     flat = node_params(path, 'actuator_sim_node')
     plant = PlantParams.from_mapping(subtree(flat, 'plant'), f'{path}: plant')
     sensor = SensorParams.from_mapping(subtree(flat, 'sensor'), f'{path}: sensor')

@@ -34,6 +34,9 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help='folder with actuator_sim.yaml, controller*.yaml, scenarios.yaml')
     p.add_argument('--duration', type=float, default=None,
                    help="override the scenario's duration (s)")
+    p.add_argument('--plant', type=pathlib.Path, default=None,
+                   help='plant file in actuator_sim.yaml format (e.g. identify\'s '
+                        'identified_plant.yaml) instead of the one in --config-dir')
 
 
 def _positive(value: float | None, name: str) -> None:
@@ -50,6 +53,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     _positive(args.duration, '--duration')
     setup = load_setup(args.scenario, args.controller, args.gains, args.config_dir,
                        args.params)
+    if getattr(args, 'plant', None) is not None:
+        import dataclasses
+
+        from hydraulic_arc.core.setup_config import load_plant_file
+        plant, sensor = load_plant_file(args.plant)
+        setup = dataclasses.replace(setup, plant=plant, sensor=sensor)
     scenario = setup.scenario
     if args.duration is not None:
         scenario = scenario.replace(duration_s=args.duration)
@@ -122,6 +131,8 @@ EXTRA_VERBS = (
     ('bench', 'hydraulic_arc.tools.bench', 'add_arguments', 'run', 'measure speed against the targets'),
     ('montecarlo', 'hydraulic_arc.tools.montecarlo', 'add_arguments', 'run',
      'robustness over the uncertainty set'),
+    ('identify', 'hydraulic_arc.tools.identify', 'add_arguments', 'run',
+     'identify the plant from excitation bags; write plant and controller files'),
 )
 
 

@@ -1,0 +1,275 @@
+"""Identify the plant (1)-(6) from excitation bags; write a plant and a controller file.
+
+``python -m hydraulic_arc identify BAG... [--out DIR] [--json] [--plot DIR]`` reads θ̇, P_L
+(``load_pressure``, or ``pressure_a`` − ``pressure_b``) and the sent command u
+(``controller_state``'s ``u``) of each bag, fits the physical parameters with
+:mod:`hydraulic_arc.core.identification` on the first ``--train`` share of every bag and scores
+the fit on the rest (NRMSE of a free-run simulation). It writes, into ``--out``:
+
+- ``identified_plant.yaml``: ``actuator_sim.yaml``'s format, the nominal file with the
+  identified ``plant.*`` values (``simulate --plant`` runs it as the identified rig);
+- ``identified_controller.yaml``: a ``controller_node`` params file whose design model
+  (``control.leakage_m5_per_ns``, ``control.valve_flow_gain``) is the estimate and whose
+  bounds Ω_ψ of J and B_m are the confidence intervals widened by the documented margin
+  (:data:`hydraulic_arc.core.identification.CI_SIGMAS`, ``DRIFT_FRACTION``), the initial
+  estimates at the identified values; ``simulate --params`` and the node load it;
+- ``identification.json``: what ``--json`` prints.
+
+Too little excitation is a one-line error naming the parameters and why, never a guess.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+from typing import Any, Sequence
+
+import numpy as np
+import yaml
+
+from hydraulic_arc.core import identification as idf
+from hydraulic_arc.core.params import CONFIG_DIR, PlantParams
+from hydraulic_arc.core.setup_config import load_plant_file
+
+#: Default limit on the relative standard error of every identified parameter.
+DEFAULT_MAX_RELATIVE_SE = 0.05
+
+
+def _pressure_from_chambers(path: pathlib.Path, stamps: np.ndarray, ns: str) -> np.ndarray:
+    """Return P_A − P_B at ``stamps`` from a bag's ``pressure_a``/``pressure_b`` topics."""
+    from hydraulic_arc.tools import analysis
+
+    raw = analysis.load_raw(path, lambda t: t in (ns + 'pressure_a', ns + 'pressure_b'))
+    if ns + 'pressure_a' not in raw or ns + 'pressure_b' not in raw:
+        raise idf.IdentificationError(f'{path}: no load_pressure, nor pressure_a and '
+                                      'pressure_b: P_L is needed')
+    sa, pa = analysis.decode_fluid_pressure(raw[ns + 'pressure_a'].data)
+    sb, pb = analysis.decode_fluid_pressure(raw[ns + 'pressure_b'].data)
+    return analysis._lookup(sa, pa, stamps) - analysis._lookup(sb, pb, stamps)
+
+
+def load_record(path: 'str | pathlib.Path', namespace: str | None = None) -> idf.Record:
+    """Read one bag into an identification :class:`~hydraulic_arc.core.identification.Record`.
+
+    :raises hydraulic_arc.core.identification.IdentificationError: when a signal is missing
+        or the samples are not uniform.
+    """
+    from hydraulic_arc.tools import analysis
+
+    path = pathlib.Path(path)
+    try:
+        run = analysis.load_run(path, namespace)
+    except analysis.AnalysisError as err:
+        raise idf.IdentificationError(str(err)) from None
+    if run.velocity_rad_s is None:
+        raise idf.IdentificationError(f'{path}: no velocity topic: θ̇ is needed')
+    pressure = run.load_pressure_pa
+    if not np.isfinite(pressure).any():
+        pressure = _pressure_from_chambers(path, run.stamps_ns, run.namespace)
+    u = run.signal('u')
+    good = np.isfinite(run.velocity_rad_s) & np.isfinite(pressure) & np.isfinite(u)
+    if not good.all():
+        raise idf.IdentificationError(
+            f'{path}: {int((~good).sum())} of {good.size} samples lack θ̇, P_L or u '
+            '(dropped messages): record again, or cut the bag to a gap-free part')
+    t = (run.stamps_ns - run.stamps_ns[0]) / 1e9
+    if t.size < 100:
+        raise idf.IdentificationError(f'{path}: {t.size} samples are too few')
+    steps = np.diff(run.stamps_ns)
+    if np.any(np.abs(steps - np.median(steps)) > 0.01 * np.median(steps)):
+        raise idf.IdentificationError(f'{path}: the sample stamps are not uniform '
+                                      '(missing samples): identification needs a gap-free run')
+    return idf.Record(t, run.angle_rad, run.velocity_rad_s, pressure, u, str(path))
+
+
+def identify(records: Sequence[idf.Record], nominal: PlantParams, train: float = 0.7,
+             max_relative_se: float = DEFAULT_MAX_RELATIVE_SE) -> dict[str, Any]:
+    """Run both stages on ``records``; return the result object (``--json``'s).
+
+    :param nominal: the data-sheet plant: D_m and P_s are taken from it.
+    :param train: share of each record fitted; the rest scores the fit.
+    :raises hydraulic_arc.core.identification.IdentificationError: too little excitation.
+    """
+    if not 0.2 <= train <= 1.0:
+        raise idf.IdentificationError(f'--train must lie in [0.2, 1], got {train}')
+    parts = [r.split(train) for r in records]
+    fit_on = [p[0] for p in parts]
+    start = idf.equation_error(fit_on, nominal)
+    estimate = idf.output_error(fit_on, nominal, start)
+    idf.check_determined(estimate, max_relative_se)
+    plant = estimate.plant(nominal)
+    offset = estimate.values[idf.TORQUE_OFFSET]
+    quality = []
+    for rec, (head, tail) in zip(records, parts):
+        sim = idf.simulate_record(plant, offset, rec)
+        k = head.t.size
+        entry = {'bag': rec.label, 'samples': int(rec.t.size), 'train_samples': int(k)}
+        for name, j, meas in (('velocity', 0, rec.omega), ('load_pressure', 1, rec.p_l)):
+            entry[f'nrmse_train_{name}'] = idf.nrmse(meas[:k], sim[:k, j])
+            entry[f'nrmse_heldout_{name}'] = (idf.nrmse(meas[k:], sim[k:, j])
+                                              if k < rec.t.size else None)
+        quality.append(entry)
+    return {
+        'parameters': {k: estimate.values[k] for k in idf.IDENTIFIED},
+        'standard_errors': {k: estimate.standard_errors[k] for k in idf.IDENTIFIED},
+        'relative_standard_errors': estimate.relative_errors(),
+        'equation_error_start': {k: start.values[k] for k in idf.IDENTIFIED},
+        'nuisance': {idf.TORQUE_OFFSET: offset,
+                     f'{idf.TORQUE_OFFSET}_standard_error':
+                         estimate.standard_errors[idf.TORQUE_OFFSET]},
+        'known': {'displacement_m3_per_rad': nominal.displacement_m3_per_rad,
+                  'supply_pressure_pa': nominal.supply_pressure_pa},
+        'fit': {'method': 'output_error', 'cost': estimate.cost, 'nfev': estimate.nfev,
+                'condition_number': estimate.condition_number, 'train_fraction': train},
+        'quality': quality,
+        'bounds_margin': {'sigmas': idf.CI_SIGMAS, 'drift_fraction': idf.DRIFT_FRACTION},
+    }
+
+
+def plant_file_text(nominal_file: pathlib.Path, parameters: dict[str, float]) -> str:
+    """Return ``nominal_file`` (actuator_sim.yaml format) with the plant values replaced."""
+    doc = yaml.safe_load(nominal_file.read_text())
+    plant = doc['actuator_sim_node']['ros__parameters']['plant']
+    for key, value in parameters.items():
+        plant[key] = float(value)
+    head = ('# Identified plant (python -m hydraulic_arc identify): actuator_sim.yaml with the\n'
+            '# identified plant.* values; the rest is the nominal file '
+            f'{nominal_file.name}.\n')
+    return head + yaml.safe_dump(doc, sort_keys=False)
+
+
+def controller_file_text(result: dict[str, Any]) -> str:
+    """Return a ``controller_node`` params file: design model and Ω_ψ from the estimates."""
+    p, se = result['parameters'], result['standard_errors']
+    j_lo, j_hi = idf.bounds(p['inertia_kgm2'], se['inertia_kgm2'])
+    b_lo, b_hi = idf.bounds(p['viscous_damping_nms_per_rad'],
+                            se['viscous_damping_nms_per_rad'])
+    control = {
+        'leakage_m5_per_ns': p['leakage_m5_per_ns'],
+        'valve_flow_gain': p['valve_flow_gain'],
+        'displacement_m3_per_rad': result['known']['displacement_m3_per_rad'],
+        'supply_pressure_pa': result['known']['supply_pressure_pa'],
+        'inertia_min_kgm2': max(j_lo, 1e-6), 'inertia_max_kgm2': j_hi,
+        'damping_min_nms_per_rad': max(b_lo, 0.0), 'damping_max_nms_per_rad': b_hi,
+        'inertia_init_kgm2': p['inertia_kgm2'],
+        'damping_init_nms_per_rad': p['viscous_damping_nms_per_rad'],
+    }
+    head = ('# Controller design model from identification (python -m hydraulic_arc identify).\n'
+            f'# Bounds: estimate -/+ ({idf.CI_SIGMAS:g} standard errors + '
+            f'{100 * idf.DRIFT_FRACTION:g} % of the estimate).\n'
+            '# A partial controller_node file: it overlays a gain set (simulate --params).\n')
+    doc = {'controller_node': {'ros__parameters': {'control': {k: float(v) for k, v in
+                                                                control.items()}}}}
+    return head + yaml.safe_dump(doc, sort_keys=False)
+
+
+def plot_identification(records: Sequence[idf.Record], result: dict[str, Any],
+                        nominal: PlantParams, folder: pathlib.Path) -> list[pathlib.Path]:
+    """Write ``identify_fit.png`` (predicted against measured) and ``identify_residuals.png``."""
+    from hydraulic_arc.tools.plotting import plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    plant = nominal.replace(**result['parameters'])
+    offset = result['nuisance'][idf.TORQUE_OFFSET]
+    fit_fig, fit_ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    res_fig, res_ax = plt.subplots(2, 2, figsize=(10, 6))
+    for i, rec in enumerate(records):
+        sim = idf.simulate_record(plant, offset, rec)
+        k = int(round(result['fit']['train_fraction'] * rec.t.size))
+        for row, (meas, unit, scale, name) in enumerate(
+                ((rec.omega, 'rad/s', 1.0, 'θ̇'), (rec.p_l, 'MPa', 1e-6, 'P_L'))):
+            ax = fit_ax[row]
+            ax.plot(rec.t, meas * scale, color='0.6', lw=0.6,
+                    label=f'measured {name}' if i == 0 else None)
+            ax.plot(rec.t, sim[:, row] * scale, color='tab:red', lw=0.8,
+                    label=f'simulated {name} (identified)' if i == 0 else None)
+            if k < rec.t.size:
+                ax.axvline(rec.t[k], color='k', ls='--', lw=0.8)
+            ax.set_ylabel(f'{name} ({unit})')
+            ax.legend(loc='upper right', fontsize=8)
+            resid = (meas - sim[:, row]) * scale
+            res_ax[row, 0].plot(rec.t, resid, lw=0.5)
+            res_ax[row, 0].set_ylabel(f'{name} residual ({unit})')
+            res_ax[row, 1].hist(resid[k:] if k < rec.t.size else resid, bins=80,
+                                histtype='step')
+            res_ax[row, 1].set_xlabel(f'held-out {name} residual ({unit})')
+    fit_ax[0].set_title('Output-error fit: training left of the dashed line, held out right')
+    fit_ax[1].set_xlabel('t (s)')
+    res_ax[1, 0].set_xlabel('t (s)')
+    paths = [folder / 'identify_fit.png', folder / 'identify_residuals.png']
+    for fig, path in zip((fit_fig, res_fig), paths):
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return paths
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``identify`` arguments."""
+    parser.add_argument('bags', nargs='+', type=pathlib.Path, metavar='BAG',
+                        help='.mcap files or rosbag2 folders of excitation runs')
+    parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out/identify'),
+                        help='folder for identified_plant.yaml, identified_controller.yaml '
+                             'and identification.json (default %(default)s)')
+    parser.add_argument('--json', action='store_true', help='print the result as one JSON '
+                                                            'object')
+    parser.add_argument('--plot', type=pathlib.Path, default=None, metavar='DIR',
+                        help='write identify_fit.png and identify_residuals.png')
+    parser.add_argument('--plant', type=pathlib.Path, default=CONFIG_DIR / 'actuator_sim.yaml',
+                        help='nominal (data-sheet) plant file: D_m and P_s come from it, and '
+                             'the written plant file starts from it (default: the shipped one)')
+    parser.add_argument('--namespace', default=None, help='axis namespace of the topics')
+    parser.add_argument('--train', type=float, default=0.7,
+                        help='share of each bag fitted; the rest is held out (default 0.7)')
+    parser.add_argument('--max-relative-se', type=float, default=DEFAULT_MAX_RELATIVE_SE,
+                        help='refuse when a relative standard error exceeds this '
+                             '(default %(default)s)')
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``identify``; exit status 0, or 2 with a one-line error."""
+    from hydraulic_arc.tools.cli import CliError
+
+    try:
+        nominal = load_plant_file(args.plant)[0]
+        records = [load_record(b, args.namespace) for b in args.bags]
+        result = identify(records, nominal, args.train, args.max_relative_se)
+    except idf.IdentificationError as err:
+        raise CliError(str(err)) from None
+    result = _json_safe(result)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / 'identified_plant.yaml').write_text(
+        plant_file_text(args.plant, result['parameters']))
+    (args.out / 'identified_controller.yaml').write_text(controller_file_text(result))
+    (args.out / 'identification.json').write_text(json.dumps(result, indent=1))
+    paths = plot_identification(records, result, nominal, args.plot) if args.plot else []
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"{'parameter':32s} {'estimate':>12s} {'std error':>10s} {'rel':>8s}")
+    for k in idf.IDENTIFIED:
+        print(f"{k:32s} {result['parameters'][k]:12.5g} {result['standard_errors'][k]:10.3g} "
+              f"{100 * result['relative_standard_errors'][k]:7.3f}%")
+    for q in result['quality']:
+        print(f"{q['bag']}: held-out NRMSE θ̇ {q['nrmse_heldout_velocity']}, "
+              f"P_L {q['nrmse_heldout_load_pressure']}")
+    for path in [args.out / 'identified_plant.yaml', args.out / 'identified_controller.yaml',
+                 *paths]:
+        print(f'wrote {path}')
+    return 0
+
+
+__all__ = ['load_record', 'identify', 'plant_file_text', 'controller_file_text',
+           'plot_identification', 'add_arguments', 'run']
