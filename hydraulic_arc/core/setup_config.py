@@ -19,6 +19,8 @@ from hydraulic_arc.core.params import (CONFIG_DIR, ConfigError, ControllerParams
 from hydraulic_arc.core.safety import SafetyParams
 
 SCENARIOS = ('sine', 'sine_dist', 'fast_sine', 'fast_sine_dist', 'p2p', 'p2p_dist')
+#: The identification excitations beside the paper's six (README, "Commissioning").
+EXCITE_SCENARIOS = ('excite', 'excite_valve')
 CONTROLLERS = ('arcv', 'dcarc', 'pid')
 GAIN_SETS = {'tuned': 'controller.yaml', 'paper': 'controller_paper_gains.yaml'}
 #: Shipped overlays of the tuned gains for other sample periods (s): only the values that
@@ -130,7 +132,12 @@ def load_safety(gains: str = 'tuned', config_dir: pathlib.Path = CONFIG_DIR,
 
 def load_plant(config_dir: pathlib.Path = CONFIG_DIR) -> tuple[PlantParams, SensorParams]:
     """Return the true plant and sensor parameters of ``actuator_sim.yaml``."""
-    path = _config_path(config_dir, 'actuator_sim.yaml')
+    return load_plant_file(_config_path(config_dir, 'actuator_sim.yaml'))
+
+
+def load_plant_file(path: str | pathlib.Path) -> tuple[PlantParams, SensorParams]:
+    """Return the plant and sensor parameters of a file in ``actuator_sim.yaml``'s format."""
+    path = pathlib.Path(path)
     flat = node_params(path, 'actuator_sim_node')
     plant = PlantParams.from_mapping(subtree(flat, 'plant'), f'{path}: plant')
     sensor = SensorParams.from_mapping(subtree(flat, 'sensor'), f'{path}: sensor')
