@@ -36,6 +36,8 @@ controller_node:
       valve_flow_gain: 3.765e-08  # m⁴/(s·V·√N), Design-model k_to of (11).
       supply_pressure_pa: 21000000.0  # Pa, Design-model supply pressure P_s.
       min_pressure_margin: 0.02  # Guard of (11): g(P_L, u) ≥ margin·P_s before the square root.
+      valve_lag_compensation_s: 0.0  # s, Extension: design-model valve lag τ_v that a lead on u cancels; 0: off (the paper).
+      valve_lead_filter_s: 0.0005  # s, Extension: time constant of the lead on u (its high-frequency gain is τ_v/this).
     # Node options (the README, "ROS 2 nodes"): the reference and how samples are assembled.
     scenario: sine  # Scenario of scenarios.yaml whose reference is tracked.
     scenarios_file: ''  # The scenarios.yaml to read; empty: the package one.

@@ -82,10 +82,13 @@ def test_sample_by_sample_stepping_reproduces_simulate():
     result = simulate(scenario, s.controller, s.plant, sensor)
     sim, ctrl = ActuatorSim(s.plant, scenario, sensor), Controller(s.controller)
     t = sample_times(0.3, s.controller.sample_period_s)
-    ref = scenario_reference(scenario, t, 0.0, 0.0)
     commands = []
     for k in range(t.size):
-        u = ctrl.step(*sim.measure(), *ref[:, k])
+        measured = sim.measure()
+        if k == 0:  # (23) from the first measured sample, as the controller node does
+            ref = scenario_reference(scenario, t, measured[0], measured[1])
+            assert measured[1] != 0.0 and abs(ref[1, 0] - measured[1]) < 1e-12  # noise in (23)
+        u = ctrl.step(*measured, *ref[:, k])
         commands.append(u)
         sim.advance(u)
     np.testing.assert_array_equal(np.array(commands), result.command)

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
@@ -43,7 +44,7 @@ from hydraulic_arc.core.simulation import simulate  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config'
-DOMAIN = 10 + os.getpid() % 80          # this module's ids: DOMAIN .. DOMAIN + 4 (<= 93)
+DOMAIN = 10 + os.getpid() % 80          # this module's ids: DOMAIN .. DOMAIN + 6 (<= 95)
 FAULT = len(INTERNALS)                  # index of the fault bits in controller_state
 I_E = INTERNALS.index('e')
 PERIOD_NS = 200_000
@@ -287,11 +288,14 @@ def test_pre_serialised_messages_decode_as_the_normal_ones():
 
 
 # -- closed loop ------------------------------------------------------------------------
-def _demo(tmp_path, *args: str, domain: int) -> dict:
+def _demo(tmp_path, *args: str, domain: int, config_dir: pathlib.Path | None = None) -> dict:
     """Run the demo without its recorder (test_recorder_node covers the recorded demo)."""
+    env = _env(domain)
+    if config_dir is not None:
+        env['HYDRAULIC_ARC_CONFIG_DIR'] = str(config_dir)
     out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.demo', '--json', '--no-record',
                           '--domain-id', str(domain), *args], capture_output=True,
-                         text=True, timeout=120, cwd=ROOT, env=_env(domain))
+                         text=True, timeout=120, cwd=ROOT, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -315,6 +319,40 @@ def test_lockstep_equals_simulate(tmp_path):
     # It tracks: sub-milliradian error under the 800 N·m disturbance (simulate: 0.97 mrad).
     assert metrics['max_abs_error_rad'] < 2e-3
     assert metrics['loop']['steps_per_s'] > 50
+
+
+def test_lockstep_equals_simulate_with_noise_and_quantisation(tmp_path):
+    """With sensor noise and an encoder quantum the node starts (23) from the measured
+    first sample; simulate does the same, so the two still agree (to 1e-9)."""
+    import shutil
+
+    import yaml
+
+    config = tmp_path / 'config'
+    shutil.copytree(ROOT / 'config', config)
+    path = config / 'actuator_sim.yaml'
+    data = yaml.safe_load(path.read_text())
+    sensor = data['actuator_sim_node']['ros__parameters']['sensor']
+    sensor.update(encoder_resolution_rad=1e-5, angle_noise_std_rad=2e-5,
+                  velocity_noise_std_rad_s=1e-3, pressure_noise_std_pa=2e4, noise_seed=11)
+    path.write_text(yaml.safe_dump(data))
+    saved = tmp_path / 'state.npz'
+    metrics = _demo(tmp_path, '--scenario', 'sine_dist', '--controller', 'arcv',
+                    '--duration', '0.3', '--save', str(saved), domain=DOMAIN + 6,
+                    config_dir=config)
+    setup = load_setup('sine_dist', 'arcv', config_dir=config)
+    assert setup.sensor.angle_noise_std_rad == 2e-5          # the edited file was read
+    result = simulate(setup.scenario.replace(duration_s=0.3), setup.controller, setup.plant,
+                      setup.sensor, 'sine_dist')
+    # The noisy, quantised first sample moved the reference's start off the true θ(0) = 0.
+    assert result.signal('yd')[0] == result.measured[0, 0] != 0.0
+    # The demo sees only the measured angle, so its error figures are not simulate's (true
+    # error); what it must reproduce is every internal of every sample: reference, error
+    # seen by the law, estimates, band and command.
+    data = np.load(saved)
+    assert metrics['steps'] == 1500 and data['internals'].shape == result.internals.shape
+    np.testing.assert_array_equal(data['k'], np.arange(1500))
+    np.testing.assert_allclose(data['internals'], result.internals, rtol=1e-9, atol=1e-300)
 
 
 def test_composed_lockstep_equals_simulate(tmp_path):

@@ -25,7 +25,8 @@ import numpy as np
 
 from hydraulic_arc.core import _jit
 from hydraulic_arc.core._jit import njit, prange
-from hydraulic_arc.core.controllers import (I_B, I_J, I_T, I_THIGH, I_TLOW, I_U, INTERNALS,
+from hydraulic_arc.core.controllers import (I_B, I_J, I_T, I_THIGH, I_TLOW, I_TPHIGH,
+                                            I_TPLOW, I_U, INTERNALS,
                                        KINDS, controller_step, initial_controller_state)
 from hydraulic_arc.core.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
 from hydraulic_arc.core.plant import disturbance_torque, initial_state, rk4_hold
@@ -37,9 +38,18 @@ from hydraulic_arc.core.trajectories import sample_times
 SUMMARY_FIELDS = (
     'max_abs_error_rad', 'rms_error_rad', 'max_abs_error_after_1s_rad',
     'time_of_max_abs_error_after_1s_s', 'max_abs_command_v', 'command_saturated_fraction',
-    'estimate_in_bounds_fraction', 'T_estimate_rms_error_nm', 'J_final', 'B_final', 'T_final')
-(M_MAX_E, M_RMS_E, M_MAX_E_AFTER, M_T_MAX_E, M_MAX_U, M_SAT, M_IN_BAND, M_T_RMS, M_J, M_B,
- M_T) = range(len(SUMMARY_FIELDS))
+    'estimate_in_bounds_fraction', 'T_estimate_rms_error_nm', 'estimate_clipped_fraction',
+    'disturbance_in_band_fraction', 'oscillation_rms_last_2s_rad', 'J_final', 'B_final',
+    'T_final')
+(M_MAX_E, M_RMS_E, M_MAX_E_AFTER, M_T_MAX_E, M_MAX_U, M_SAT, M_IN_BAND, M_T_RMS, M_CLIPPED,
+ M_DIST_IN_BAND, M_OSC, M_J, M_B, M_T) = range(len(SUMMARY_FIELDS))
+
+#: Corner of the high-pass (second order, two first-order sections) that
+#: ``oscillation_rms_last_2s_rad`` applies to the error: above the disturbances of the
+#: Monte Carlo set (≤ 9.6 Hz), below the ~25–30 Hz limit cycle of README "A robust ARC(v)".
+OSCILLATION_HIGHPASS_HZ = 15.0
+#: Length of the tail over which the oscillation is measured (s).
+OSCILLATION_TAIL_S = 2.0
 
 _N_INTERNALS = len(INTERNALS)
 
@@ -61,6 +71,15 @@ def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
     """
     ts = ctrl.sample_period_s
     n = reference.shape[1]
+    first_tail = max(0, n - int(round(OSCILLATION_TAIL_S / ts)))
+    # Two first-order high-pass sections y_k = c·(y_{k−1} + x_k − x_{k−1}).
+    c_hp = math.exp(-2.0 * math.pi * OSCILLATION_HIGHPASS_HZ * ts)
+    hp1 = 0.0
+    hp2 = 0.0
+    prev_e = 0.0
+    sum_osc2 = 0.0
+    clipped = 0
+    dist_in_band = 0
     internals = np.zeros(_N_INTERNALS)
     max_e = 0.0
     sum_e2 = 0.0
@@ -89,10 +108,22 @@ def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
             max_u = au
         if au >= saturation_v:
             saturated += 1
+        if k > 0:
+            hp1_new = c_hp * (hp1 + e_true - prev_e)
+            hp2 = c_hp * (hp2 + hp1_new - hp1)
+            hp1 = hp1_new
+        prev_e = e_true
+        if k >= first_tail:
+            sum_osc2 += hp2 * hp2
         t_hat = internals[I_T]
         if t_hat >= internals[I_TLOW] and t_hat <= internals[I_THIGH]:
             in_band += 1
-        dt = t_hat - disturbance_torque(scenario, t)
+        if t_hat <= internals[I_TPLOW] or t_hat >= internals[I_TPHIGH]:
+            clipped += 1
+        t_ed = disturbance_torque(scenario, t)
+        if t_ed >= internals[I_TPLOW] and t_ed <= internals[I_TPHIGH]:
+            dist_in_band += 1
+        dt = t_hat - t_ed
         sum_t2 += dt * dt
         rk4_hold(plant, scenario, t, x, u, ts, substeps)
     out[M_MAX_E] = max_e
@@ -104,6 +135,9 @@ def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
     estimates = not math.isnan(internals[I_T])
     out[M_IN_BAND] = in_band / n if estimates else math.nan
     out[M_T_RMS] = math.sqrt(sum_t2 / n) if estimates else math.nan
+    out[M_CLIPPED] = clipped / n if estimates else math.nan
+    out[M_DIST_IN_BAND] = dist_in_band / n if estimates else math.nan
+    out[M_OSC] = math.sqrt(sum_osc2 / (n - first_tail))
     out[M_J] = internals[I_J]
     out[M_B] = internals[I_B]
     out[M_T] = internals[I_T]
@@ -176,7 +210,7 @@ class BatchResult:
             return None if math.isnan(v) else float(v)
         out: dict[str, Any] = {'controller': self.controller, 'duration_s': self.duration_s,
                                'steps': self.steps}
-        for name in SUMMARY_FIELDS[:8]:
+        for name in SUMMARY_FIELDS[:11]:
             out[name] = num(row[SUMMARY_FIELDS.index(name)])
         out['estimates_final'] = (None if math.isnan(row[M_T]) else
                                   {'J': float(row[M_J]), 'B': float(row[M_B]),
@@ -195,9 +229,9 @@ def set_threads(jobs: int | None) -> int:
     return _jit.numba.get_num_threads()
 
 
-def _reference_key(scenario: ScenarioParams, plant: PlantParams) -> tuple:
+def _reference_key(scenario: ScenarioParams, theta0: float, omega0: float) -> tuple:
     base = scenario.replace(**{name: 0.0 for name in _DISTURBANCE_FIELDS})
-    return base, plant.initial_angle_rad, plant.initial_velocity_rad_s
+    return base, theta0, omega0
 
 
 def simulate_batch(scenarios: Sequence[ScenarioParams], controller: ControllerParams,
@@ -242,17 +276,21 @@ def simulate_batch(scenarios: Sequence[ScenarioParams], controller: ControllerPa
     cstate0 = initial_controller_state(controller)
     saturation_v = controller.command_limit_v * (1 - 1e-12)  # as metrics.tracking_metrics
     x0_all = np.array([initial_state(p) for p in plants])
-    # One reference table per distinct (reference, initial state): usually just one.
+    sensor_k = [s.kernel() for s in sensors]
+    # One reference table per distinct (reference, measured initial state), started from
+    # the first measured sample as (23) and the ROS node do: one table when the sensors
+    # are ideal, one per noisy run otherwise (built chunk by chunk, like the noise).
     ref_keys: dict[tuple, int] = {}
-    ref_index_all = np.empty(runs, dtype=np.int64)
-    tables = []
-    for i, (scen, plant) in enumerate(zip(scenarios, plants)):
-        key = _reference_key(scen, plant)
+    tables: list[np.ndarray] = []
+
+    def reference_index(i: int, noise_i: np.ndarray) -> int:
+        theta0, omega0, _ = measure(sensor_k[i], x0_all[i], noise_i, 0)
+        key = _reference_key(scenarios[i], theta0, omega0)
         if key not in ref_keys:
             ref_keys[key] = len(tables)
-            tables.append(scenario_reference(scen, t, x0_all[i, 0], x0_all[i, 1]))
-        ref_index_all[i] = ref_keys[key]
-    references = np.ascontiguousarray(np.stack(tables))
+            tables.append(scenario_reference(scenarios[i], t, theta0, omega0))
+        return ref_keys[key]
+
     plant_rec = kernel_records(plants)
     scen_rec = kernel_records(scenarios)
     sensor_rec = kernel_records(sensors)
@@ -263,9 +301,15 @@ def simulate_batch(scenarios: Sequence[ScenarioParams], controller: ControllerPa
         blocks = [sensor_noise(s, n) for s in sensors[start:stop]]
         noise = np.ascontiguousarray(np.stack(blocks))
         noise_index = np.arange(stop - start, dtype=np.int64)
+        if len(tables) > 1:  # per-run tables live for one chunk; a shared one stays
+            ref_keys.clear()
+            tables.clear()
+        ref_index = np.array([reference_index(start + j, noise[j]) for j in range(stop - start)],
+                             dtype=np.int64)
+        references = np.ascontiguousarray(np.stack(tables))
         batch_closed_loop(kind, ctrl, plant_rec[start:stop], scen_rec[start:stop],
                           sensor_rec[start:stop], x0_all[start:stop], cstate0, references,
-                          ref_index_all[start:stop], noise, noise_index, substeps,
+                          ref_index, noise, noise_index, substeps,
                           first_after, saturation_v, summary[start:stop],
                           final_state[start:stop])
         if progress is not None:

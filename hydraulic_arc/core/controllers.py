@@ -26,15 +26,16 @@ INTERNALS = (
     'yd', 'yd_dot', 'yd_ddot', 'e', 'p',
     'j_hat', 'b_hat', 't_hat',            # estimates, physical units (B is B_m)
     't_meas', 't_low', 't_high',          # varying boundary (39)
+    't_proj_low', 't_proj_high',          # the bounds T̂ was projected into (39 or 17)
     'accel_est',
     'u_adaptive', 'u_robust', 'u_torque',  # (24)-(25), N·m
     'flow_gain', 'u_unsaturated', 'u')
-I_YD, I_YD1, I_YD2, I_E, I_P, I_J, I_B, I_T, I_TMEAS, I_TLOW, I_THIGH, I_ACC, \
-    I_UA, I_US, I_UT, I_KU, I_URAW, I_U = range(len(INTERNALS))
+I_YD, I_YD1, I_YD2, I_E, I_P, I_J, I_B, I_T, I_TMEAS, I_TLOW, I_THIGH, I_TPLOW, \
+    I_TPHIGH, I_ACC, I_UA, I_US, I_UT, I_KU, I_URAW, I_U = range(len(INTERNALS))
 
 #: Layout of the controller state array.
-S_J, S_B, S_T, S_PREV_OMEGA, S_ACCEL, S_STARTED, S_INTEGRAL = range(7)
-STATE_SIZE = 7
+S_J, S_B, S_T, S_PREV_OMEGA, S_ACCEL, S_STARTED, S_INTEGRAL, S_LEAD = range(8)
+STATE_SIZE = 8
 
 
 def initial_controller_state(params: ControllerParams) -> np.ndarray:
@@ -80,6 +81,25 @@ def _acceleration(ctrl, state: np.ndarray, omega: float) -> float:
 
 
 @njit
+def _valve_lead(ctrl, state: np.ndarray, u: float) -> float:
+    """Return u through the lead (1 + τ_v·s)/(1 + τ_f·s) that cancels the valve lag (5).
+
+    An extension of the paper, whose design model assumes the ideal valve (7): with the
+    first-order valve (5) in the loop, its lag and the pressure lag cost ARC(v) its margin
+    where the true leakage is below C_sl (README, "A robust ARC(v)"). Written as
+    τ_v/τ_f·u + (1 − τ_v/τ_f)·LP(u), LP a first-order low-pass at τ_f (exact discretisation),
+    whose state starts at the first command so that the lead does not kick.
+    """
+    if state[S_STARTED] == 0.0:
+        state[S_LEAD] = u
+    else:
+        beta = 1.0 - math.exp(-ctrl.sample_period_s / ctrl.valve_lead_filter_s)
+        state[S_LEAD] += beta * (u - state[S_LEAD])
+    ratio = ctrl.valve_lag_compensation_s / ctrl.valve_lead_filter_s
+    return ratio * u + (1.0 - ratio) * state[S_LEAD]
+
+
+@njit
 def _arc_step(kind: int, ctrl, state: np.ndarray, omega: float, p_l: float, yd1: float,
               yd2: float, e: float, p: float, out: np.ndarray) -> float:
     """Run DCARC (21)-(30) with the fixed (DCARC) or varying (ARC(v)) projection."""
@@ -112,12 +132,16 @@ def _arc_step(kind: int, ctrl, state: np.ndarray, omega: float, p_l: float, yd1:
     u_s = -gain * p
     u_t = u_a + u_s
     u_raw, k_u = valve_voltage(ctrl, u_t, p_l)
+    if ctrl.valve_lag_compensation_s > 0.0:
+        u_raw = _valve_lead(ctrl, state, u_raw)
     out[I_J] = state[S_J]
     out[I_B] = state[S_B] - leak_damping
     out[I_T] = state[S_T]
     out[I_TMEAS] = t_meas
     out[I_TLOW] = t_low
     out[I_THIGH] = t_high
+    out[I_TPLOW] = lo_t
+    out[I_TPHIGH] = hi_t
     out[I_ACC] = accel
     out[I_UA] = u_a
     out[I_US] = u_s
@@ -142,7 +166,7 @@ def _pid_step(ctrl, state: np.ndarray, e: float, e_dot: float, out: np.ndarray) 
         u_raw = u_new
     else:
         u_raw = u_old
-    for i in (I_J, I_B, I_T, I_TMEAS, I_TLOW, I_THIGH, I_ACC, I_UA, I_US, I_UT, I_KU):
+    for i in (I_J, I_B, I_T, I_TMEAS, I_TLOW, I_THIGH, I_TPLOW, I_TPHIGH, I_ACC, I_UA, I_US, I_UT, I_KU):
         out[i] = math.nan
     return u_raw
 
@@ -178,7 +202,7 @@ def controller_step(kind: int, ctrl, state: np.ndarray, theta: float, omega: flo
     out[I_P] = p
     # The previous state, kept in registers rather than a copied array (this is the
     # per-sample path), to fall back on if absurd inputs overflow it below.
-    saved = (state[0], state[1], state[2], state[3], state[4], state[5], state[6])
+    saved = (state[0], state[1], state[2], state[3], state[4], state[5], state[6], state[7])
     if kind == PID:
         u_raw = _pid_step(ctrl, state, e, e_dot, out)
     else:

@@ -45,6 +45,8 @@ def tracking_metrics(scenario: str, controller: str, t: np.ndarray, error: np.nd
         'command_saturated_fraction': float(np.mean(np.abs(u) >= command_limit_v * (1 - 1e-12))),
         'estimates_final': None,
         'estimate_in_bounds_fraction': None,
+        'estimate_clipped_fraction': None,
+        'disturbance_in_band_fraction': None,
         'T_estimate_rms_error_nm': None,
         'samples_without_error': int(t.size - valid.sum()),
     }
@@ -56,10 +58,21 @@ def tracking_metrics(scenario: str, controller: str, t: np.ndarray, error: np.nd
                                       'T': float(last[_I['t_hat']])}
         inside = ((t_hat[has] >= internals[has, _I['t_low']])
                   & (t_hat[has] <= internals[has, _I['t_high']]))
+        # By construction 1 for arcv (T̂ is projected into this very band); see DESIGN.md.
         metrics['estimate_in_bounds_fraction'] = float(np.mean(inside))
-        if true_disturbance_nm is not None:
+        truth = true_disturbance_nm[has] if true_disturbance_nm is not None else None
+        if truth is not None:
             metrics['T_estimate_rms_error_nm'] = float(
-                np.sqrt(np.mean((t_hat[has] - true_disturbance_nm[has]) ** 2)))
+                np.sqrt(np.mean((t_hat[has] - truth) ** 2)))
+        low, high = internals[has, _I['t_proj_low']], internals[has, _I['t_proj_high']]
+        if not np.all(np.isnan(low)):  # absent from recordings made before they existed
+            # A bound, not the adaptation law (18), set T̂: it sits on the bound it was
+            # projected into (the clip moved it there, or (16) held it there).
+            metrics['estimate_clipped_fraction'] = float(
+                np.mean((t_hat[has] <= low) | (t_hat[has] >= high)))
+            if truth is not None:
+                metrics['disturbance_in_band_fraction'] = float(
+                    np.mean((truth >= low) & (truth <= high)))
     return metrics
 
 

@@ -292,9 +292,20 @@ class ControllerParams(Params):
     min_pressure_margin: float = spec(
         0.02, '', 'Guard of (11): g(P_L, u) ≥ margin·P_s before the square root.',
         1e-6, 1.0)
+    valve_lag_compensation_s: float = spec(
+        0.0, 's', 'Extension: design-model valve lag τ_v that a lead on u cancels; 0: off '
+        '(the paper).', 0.0, 1.0)
+    valve_lead_filter_s: float = spec(
+        0.0005, 's', 'Extension: time constant of the lead on u (its high-frequency gain is '
+        'τ_v/this).', 1e-6, 1.0)
 
     def validate(self) -> None:
         name = type(self).__name__
+        if (self.valve_lag_compensation_s > 0.0
+                and self.valve_lead_filter_s >= self.valve_lag_compensation_s):
+            raise ConfigError(f"key 'valve_lead_filter_s' of {name} "
+                              f'({self.valve_lead_filter_s:g}) must be below '
+                              f"'valve_lag_compensation_s' ({self.valve_lag_compensation_s:g})")
         _require_less(name, 'inertia_min_kgm2', self.inertia_min_kgm2,
                       'inertia_max_kgm2', self.inertia_max_kgm2)
         _require_less(name, 'damping_min_nms_per_rad', self.damping_min_nms_per_rad,

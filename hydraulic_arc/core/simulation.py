@@ -113,6 +113,20 @@ def scenario_reference(scenario: ScenarioParams, t: np.ndarray, angle_rad: float
     return np.ascontiguousarray(np.vstack(trajectory.sample_many(t)))
 
 
+def measured_start_reference(scenario: ScenarioParams, t: np.ndarray, sensor_kernel,
+                             x0: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """Return the reference table started, as (23) asks, from the *measured* initial state.
+
+    The controller cannot see the true θ(0), θ̇(0): it initialises the trajectory from the
+    first sample's measurements (encoder quantum and noise included), as the ROS controller
+    node does, so :func:`simulate` and a lock-step run through ROS see the same reference.
+
+    :param sensor_kernel: ``SensorParams.kernel()``; ``noise`` its (3, n) pre-drawn noise.
+    """
+    theta0, omega0, _ = measure(sensor_kernel, x0, noise, 0)
+    return scenario_reference(scenario, t, theta0, omega0)
+
+
 def sensor_noise(sensor: SensorParams, n: int,
                  rng: np.random.Generator | None = None) -> np.ndarray:
     """Return the (3, n) scaled noise of angle, velocity and pressure.
@@ -143,8 +157,8 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
     sensor = sensor or SensorParams()
     t = sample_times(scenario.duration_s, controller.sample_period_s)
     x = initial_state(plant)
-    reference = scenario_reference(scenario, t, x[0], x[1])
     noise = sensor_noise(sensor, t.size)
+    reference = measured_start_reference(scenario, t, sensor.kernel(), x, noise)
     log_x = np.empty((t.size, 4))
     log_meas = np.empty((t.size, 3))
     log_int = np.empty((t.size, len(INTERNALS)))
