@@ -56,21 +56,41 @@ def test_timeout_armed_only_after_the_first_sample():
     assert s.reset(now_s=100.41) == (True, 'cleared sensor_timeout')
 
 
-def test_following_error_needs_the_delay_and_latches():
-    s = supervisor(following_error_limit_rad=0.1, following_error_delay_s=0.05)
+def test_following_error_counts_time_above_the_limit_within_the_window():
+    s = supervisor(following_error_limit_rad=0.1, following_error_delay_s=0.05,
+                   following_error_window_s=0.2)
     s.check_following_error(0.2, t_s=1.0)
     s.check_following_error(0.2, t_s=1.04)
     assert not s.faulted                            # above the limit for 40 ms < 50 ms
-    s.check_following_error(0.05, t_s=1.045)        # back inside: the delay restarts
-    s.check_following_error(0.2, t_s=1.05)
-    s.check_following_error(-0.2, t_s=1.09)
+    s.check_following_error(0.05, t_s=1.045)        # a dip below does not restart the count
+    s.check_following_error(0.2, t_s=1.05)          # 45 ms above within the window
     assert not s.faulted
-    s.check_following_error(-0.2, t_s=1.1)
+    s.check_following_error(-0.2, t_s=1.056)        # 51 ms
     assert s.latched == Fault.FOLLOWING_ERROR
+    assert 'of the last 0.2 s' in s.reason
     s.check_following_error(0.0, t_s=1.2)           # error gone: still latched
     assert s.limit_command(3.0, 0.0) == 0.0
     s.check_sample(0.0, 0.0, 0.0, now_s=5.0)
     assert s.reset(now_s=5.0)[0] and not s.faulted
+
+
+def test_following_error_counts_drop_out_of_the_window():
+    s = supervisor(following_error_limit_rad=0.1, following_error_delay_s=0.05,
+                   following_error_window_s=0.2)
+    t = 0.0
+    for _ in range(20):                 # 40 ms above, then 300 ms inside, repeatedly
+        for _ in range(40):
+            t += 0.001
+            s.check_following_error(0.2, t_s=t)
+        for _ in range(300):
+            t += 0.001
+            s.check_following_error(0.0, t_s=t)
+    assert not s.faulted                # never 50 ms above within any 200 ms
+
+
+def test_window_shorter_than_the_delay_is_rejected():
+    with pytest.raises(ConfigError, match='following_error_window_s'):
+        SafetyParams().replace(following_error_delay_s=1.0, following_error_window_s=0.5)
 
 
 def test_nan_following_error_counts_as_exceeded():

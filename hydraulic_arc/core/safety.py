@@ -9,8 +9,17 @@ a sample may be used, whether the axis is in a fault, and what command may leave
   used: 0 V and the latched fault ``SENSOR_IMPLAUSIBLE``;
 - no complete sample for ``sensor_timeout_s`` (once the first sample has come) gives 0 V and
   the latched fault ``SENSOR_TIMEOUT``;
-- |e| > ``following_error_limit_rad`` for longer than ``following_error_delay_s`` (sample
-  time) gives 0 V and the latched fault ``FOLLOWING_ERROR``;
+- |e| > ``following_error_limit_rad`` for a total of ``following_error_delay_s`` within the
+  last ``following_error_window_s`` gives 0 V and the latched fault ``FOLLOWING_ERROR``: a
+  time-above-limit count over a sliding window, as industrial drives monitor a following
+  error, so that an axis oscillating around its reference trips too (a timer that restarted
+  on every dip below the limit never would). Time is the axis time of
+  :class:`hydraulic_arc.core.axis.Axis`, max(stamp time, steady time) since the stream was
+  synchronised, which neither a stalled stamp clock nor a stalled steady clock can stop;
+- measured chamber pressures outside [0, P_s + ``pressure_margin_pa``] are implausible;
+- the supervisor can latch faults the axis core detects (stamps, the sample period, a second
+  commander, a missing joint): :meth:`SafetySupervisor.latch` with the cause, and
+  :meth:`SafetySupervisor.hold_cause` to refuse a reset while such a cause lasts;
 - past a soft angle limit, a command that would drive further out is cut to 0 V (not
   latched: the axis may always be driven back; ``SOFT_LIMIT`` is set while it acts).
 
@@ -22,6 +31,7 @@ its own: the node restarts the reference from the measured state on a reset.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import enum
 import math
@@ -37,9 +47,15 @@ class Fault(enum.IntFlag):
     SENSOR_IMPLAUSIBLE = 2   #: latched: a non-finite or out-of-range measurement
     FOLLOWING_ERROR = 4      #: latched: |e| above its limit for longer than the delay
     SOFT_LIMIT = 8           #: not latched: a command towards a soft limit was cut
+    STAMP_IMPLAUSIBLE = 16   #: latched: a stamp far from the expected next sample, or invalid
+    SAMPLE_PERIOD_MISMATCH = 32  #: latched: the stamps' spacing is not the sample period
+    FOREIGN_COMMANDER = 64   #: latched: another publisher on the valve command topic
+    JOINT_MISSING = 128      #: latched: the configured joint is not in the JointState
 
 
-LATCHING = Fault.SENSOR_TIMEOUT | Fault.SENSOR_IMPLAUSIBLE | Fault.FOLLOWING_ERROR
+LATCHING = (Fault.SENSOR_TIMEOUT | Fault.SENSOR_IMPLAUSIBLE | Fault.FOLLOWING_ERROR
+            | Fault.STAMP_IMPLAUSIBLE | Fault.SAMPLE_PERIOD_MISMATCH | Fault.FOREIGN_COMMANDER
+            | Fault.JOINT_MISSING)
 
 #: diagnostic_msgs/DiagnosticStatus levels (the numbers of the message definition).
 OK, WARN, ERROR = 0, 1, 2
@@ -58,8 +74,25 @@ class SafetyParams(Params):
     following_error_limit_rad: float = spec(
         0.1, 'rad', 'Largest tolerated tracking error |e| = |θ − y_d|.', 1e-6, 1e3)
     following_error_delay_s: float = spec(
-        0.05, 's', '|e| may exceed its limit this long (sample time) before the fault.',
-        0.0, 60.0)
+        0.05, 's', '|e| may exceed its limit this long in total within the window (axis '
+        'time) before the fault.', 0.0, 60.0)
+    following_error_window_s: float = spec(
+        0.2, 's', 'Sliding window of the time-above-limit count of the following error; '
+        '>= the delay.', 1e-4, 600.0)
+    stamp_window_s: float = spec(
+        0.1, 's', 'A sample stamp more than this beyond the expected next stamp (last stamp '
+        '+ max(steady time elapsed, sample period)), or this far back, latches a stamp '
+        'fault.', 1e-4, 3600.0)
+    sample_period_tolerance: float = spec(
+        0.2, '', 'Relative tolerance of the measured sample spacing (median of 64 stamp '
+        'differences) against control.sample_period_s; beyond it a fault latches.',
+        0.01, 10.0)
+    command_ramp_s: float = spec(
+        0.5, 's', 'After activation and after a fault reset the command limit ramps from '
+        '0 to control.command_limit_v over this time (axis time); 0: no ramp.', 0.0, 60.0)
+    pressure_margin_pa: float = spec(
+        1e6, 'Pa', 'A chamber pressure outside [0, P_s + margin] is implausible.',
+        0.0, 1e9)
     soft_angle_min_rad: float = spec(
         -3.0, 'rad', 'Soft limit: below it, no command that drives further down.', -1e3, 1e3)
     soft_angle_max_rad: float = spec(
@@ -69,6 +102,10 @@ class SafetyParams(Params):
 
     def validate(self) -> None:
         name = type(self).__name__
+        if self.following_error_window_s < self.following_error_delay_s:
+            raise ConfigError(f"key 'following_error_window_s' of {name} "
+                              f'({self.following_error_window_s:g}) must not be less than '
+                              f"'following_error_delay_s' ({self.following_error_delay_s:g})")
         for low, high in (('angle_min_rad', 'soft_angle_min_rad'),
                           ('soft_angle_min_rad', 'soft_angle_max_rad'),
                           ('soft_angle_max_rad', 'angle_max_rad')):
@@ -87,8 +124,8 @@ class SafetySupervisor:
     """Check samples, latch faults and limit the command of one axis.
 
     Times: ``now_s`` is a steady (monotonic) clock for the sensor timeout, ``t_s`` is the
-    sample time (header stamp) for the following-error delay, so that a lock-step run
-    behaves the same however fast it runs.
+    axis time for the following error (:class:`hydraulic_arc.core.axis.Axis` passes
+    max(stamp time, steady time) since synchronisation, so neither clock can stall it).
 
     :param params: the limits.
     :param supply_pressure_pa: P_s; a measured |P_L| above it is implausible.
@@ -105,7 +142,13 @@ class SafetySupervisor:
         self.reason = ''
         self._last_sample_s: float | None = None
         self._last_sample_plausible = True
-        self._error_since_s: float | None = None
+        self._error_reset()
+        self._causes: dict[Fault, str] = {}
+
+    def _error_reset(self) -> None:
+        self._above = collections.deque()     # (axis time, seconds above the limit)
+        self._above_s = 0.0
+        self._error_t_s: float | None = None
 
     # -- configuration ---------------------------------------------------------------
     def set_limits(self, params: SafetyParams | None = None,
@@ -134,6 +177,18 @@ class SafetySupervisor:
             self.reason = reason
         self.latched |= fault
 
+    def latch(self, fault: Fault, reason: str) -> None:
+        """Latch a fault the caller detected (the first fault's reason is kept)."""
+        self._latch(fault, reason)
+
+    def hold_cause(self, fault: Fault, cause: str) -> None:
+        """Latch ``fault`` and refuse resets while ``cause`` is not empty; '' releases it."""
+        if cause:
+            self._causes[fault] = cause
+            self._latch(fault, cause)
+        else:
+            self._causes.pop(fault, None)
+
     # -- checks ----------------------------------------------------------------------
     def implausibility(self, theta: float, omega: float, load_pressure_pa: float) -> str:
         """Return why a sample cannot be used, or '' when it is plausible."""
@@ -152,15 +207,33 @@ class SafetySupervisor:
                     f'pressure {self.supply_pressure_pa:g}')
         return ''
 
+    def chamber_implausibility(self, pressure_a_pa: float, pressure_b_pa: float) -> str:
+        """Return why measured chamber pressures cannot be used, or ''."""
+        top = self.supply_pressure_pa + self.params.pressure_margin_pa
+        for name, value in (('pressure_a', pressure_a_pa), ('pressure_b', pressure_b_pa)):
+            if not 0.0 <= value <= top:   # also False for NaN
+                return f'{name} {value:.4g} Pa outside [0, {top:g}]'
+        return ''
+
     def check_sample(self, theta: float, omega: float, load_pressure_pa: float,
-                     now_s: float) -> bool:
+                     now_s: float, chambers: tuple[float, float] | None = None,
+                     missing: str = '') -> bool:
         """Record a complete sample's arrival; return True when it may be used.
 
-        An implausible sample latches ``SENSOR_IMPLAUSIBLE``. A sample may be used only
-        while no fault is latched.
+        An implausible sample latches ``SENSOR_IMPLAUSIBLE``; ``missing`` (why the configured
+        joint is absent) latches ``JOINT_MISSING``. A sample may be used only while no
+        fault is latched.
+
+        :param chambers: (P_A, P_B) where the load pressure was formed from them.
         """
         self._last_sample_s = now_s
+        if missing:
+            self._last_sample_plausible = False
+            self._latch(Fault.JOINT_MISSING, missing)
+            return False
         why = self.implausibility(theta, omega, load_pressure_pa)
+        if not why and chambers is not None:
+            why = self.chamber_implausibility(*chambers)
         self._last_sample_plausible = not why
         if why:
             self._latch(Fault.SENSOR_IMPLAUSIBLE, f'sensor implausible: {why}')
@@ -182,24 +255,40 @@ class SafetySupervisor:
         return False
 
     def check_following_error(self, error_rad: float, t_s: float) -> None:
-        """Latch ``FOLLOWING_ERROR`` when |e| has exceeded its limit for too long."""
-        p = self.params
-        if math.isfinite(error_rad) and abs(error_rad) <= p.following_error_limit_rad:
-            self._error_since_s = None
-            return
-        if self._error_since_s is None:
-            self._error_since_s = t_s
-        if t_s - self._error_since_s >= p.following_error_delay_s:
-            self._latch(Fault.FOLLOWING_ERROR,
-                        f'following error: |e| = {abs(error_rad):.4g} rad above '
-                        f'{p.following_error_limit_rad:g} rad for '
-                        f'{t_s - self._error_since_s:.3g} s')
+        """Latch ``FOLLOWING_ERROR`` when |e| exceeded its limit too long within the window.
 
-    def limit_command(self, command_v: float, theta: float) -> float:
+        The time from the previous call to this one counts as "above" when this sample's
+        |e| (or a NaN) is above the limit; the counts older than
+        ``following_error_window_s`` drop out. The fault latches once the time above
+        within the window reaches ``following_error_delay_s`` (at once for a delay of 0).
+
+        :param t_s: axis time of the sample (non-decreasing).
+        """
+        p = self.params
+        dt = 0.0 if self._error_t_s is None else min(max(t_s - self._error_t_s, 0.0),
+                                                      p.following_error_window_s)
+        self._error_t_s = t_s
+        above = self._above
+        while above and above[0][0] < t_s - p.following_error_window_s:
+            self._above_s -= above.popleft()[1]
+        if math.isfinite(error_rad) and abs(error_rad) <= p.following_error_limit_rad:
+            return
+        above.append((t_s, dt))
+        self._above_s += dt
+        if self._above_s >= p.following_error_delay_s - 1e-12:
+            self._latch(Fault.FOLLOWING_ERROR,
+                        f'following error: |e| = {abs(error_rad):.4g} rad, above '
+                        f'{p.following_error_limit_rad:g} rad for {self._above_s:.3g} s of '
+                        f'the last {p.following_error_window_s:g} s')
+
+    def limit_command(self, command_v: float, theta: float,
+                      limit_v: float | None = None) -> float:
         """Return the command that may go to the valve: finite, limited, 0 V on a fault.
 
         Past a soft limit, a command that drives further out becomes 0 V (positive volts
         drive θ up). Sets or clears the ``SOFT_LIMIT`` bit.
+
+        :param limit_v: a lower limit than ``command_limit_v`` (the ramp after activation).
         """
         self.active = Fault.NONE
         if self.latched or not math.isfinite(command_v):
@@ -209,7 +298,8 @@ class SafetySupervisor:
                                      or (theta <= p.soft_angle_min_rad and command_v < 0.0)):
             self.active = Fault.SOFT_LIMIT
             return 0.0
-        limit = self.command_limit_v
+        limit = self.command_limit_v if limit_v is None else min(limit_v,
+                                                                     self.command_limit_v)
         return min(max(command_v, -limit), limit)
 
     # -- lifecycle -------------------------------------------------------------------
@@ -220,7 +310,9 @@ class SafetySupervisor:
         self.reason = ''
         self._last_sample_s = None
         self._last_sample_plausible = True
-        self._error_since_s = None
+        self._error_reset()
+        for fault, cause in self._causes.items():    # a lasting cause outlives the re-arm
+            self._latch(fault, cause)
 
     def reset(self, now_s: float) -> tuple[bool, str]:
         """Clear the latched faults if their cause is gone.
@@ -235,10 +327,12 @@ class SafetySupervisor:
             return False, 'cause persists: no fresh complete sensor sample'
         if not self._last_sample_plausible:
             return False, 'cause persists: the latest sensor sample is implausible'
+        for cause in self._causes.values():
+            return False, f'cause persists: {cause}'
         cleared = fault_names(self.latched)
         self.latched = Fault.NONE
         self.reason = ''
-        self._error_since_s = None
+        self._error_reset()
         return True, f'cleared {cleared}'
 
     def status(self) -> tuple[int, str]:

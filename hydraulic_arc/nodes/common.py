@@ -29,6 +29,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType)
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -237,11 +238,19 @@ def declare_dataclass(node: Node, cls: type, prefix: str = '') -> None:
     """Declare one parameter per field of a parameter dataclass, defaults from the class.
 
     A params file (``--ros-args --params-file``) overrides the defaults; rclpy then enforces
-    the ranges and read-only flags of the descriptors.
+    the ranges and read-only flags of the descriptors. A value given at start-up
+    (``-p control.k1:=-5.0``, ``:=.nan``, ``:=abc``) that rclpy rejects becomes a
+    :class:`ConfigError`, the one-line error of :func:`run_nodes`, not a traceback.
     """
     for f in dataclasses.fields(cls):
         name = prefix + f.name
-        node.declare_parameter(name, f.default, descriptor(f, name))
+        try:
+            node.declare_parameter(name, f.default, descriptor(f, name))
+        except ParameterException as exc:
+            given = getattr(node, '_parameter_overrides', {}).get(name)
+            value = given.value if given is not None else '?'
+            raise ConfigError(f"{node.get_name()}: parameter '{name}' = {value!r} rejected: "
+                              f"{' '.join(str(exc).split())}") from None
 
 
 def dataclass_values(node: Node, cls: type, prefix: str = '',

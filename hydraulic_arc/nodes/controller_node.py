@@ -5,14 +5,23 @@ Lifecycle states (rclpy.lifecycle):
 - unconfigured: parameters declared and validated, no subscriptions, nothing published
   but /diagnostics;
 - inactive (after ``configure``): sensors subscribed, the control law built; every complete
-  sample is answered with 0 V;
-- active (after ``activate``): estimates and filters start from their initial values, the
-  first complete sample starts the scenario's reference (initialised at the measured state,
-  (23)); every complete sample is answered with one command;
+  sample is answered with 0 V (and its ``controller_state``);
+- active (after ``activate``): estimates and filters start from their initial values; the
+  first complete sample starts the reference: it holds the measured angle
+  (``reference_mode: hold``, the default) until a ``target_angle`` or ``~/start_scenario``,
+  or starts the scenario from the measured state (``reference_mode: scenario``, (23));
+  the command limit ramps up over ``safety.command_ramp_s``;
 - ``deactivate`` (and ``shutdown``, Ctrl-C, SIGTERM) publish 0 V.
 
-The node is wiring only: the control law is :class:`hydraulic_arc.core.controllers.Controller`,
-the safety logic :class:`hydraulic_arc.core.safety.SafetySupervisor`.
+A transition that is not valid in the current state (deactivate while inactive, configure
+while active) is answered ``success: false`` and the node keeps running, whatever rclpy
+does with it (rclpy 7.1 raises "Transition is not registered" and the node died).
+
+The node is wiring only: per sample it hands the sensor values to
+:class:`hydraulic_arc.core.axis.Axis` (input assembly, stamps, reference, control law,
+safety, valve adapter) and publishes the answer. It also watches the graph: another
+publisher on its command topic latches ``foreign_commander``, and a second node of the same
+name refuses to start.
 
 The sensors are read from raw CDR bytes and the command and ``controller_state`` go out
 pre-serialised (:mod:`hydraulic_arc.nodes.common`); ``~/loop_stats`` (std_srvs/Trigger)
@@ -21,402 +30,378 @@ answers with the loop's latency and late samples as JSON (:class:`LoopStats`).
 
 from __future__ import annotations
 
-import array
-import dataclasses
 import json
 import math
 import struct
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-import numpy as np
+from lifecycle_msgs.srv import ChangeState
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import FluidPressure, JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from hydraulic_arc.bags import recording
-from hydraulic_arc.core.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNALS, Controller
+from hydraulic_arc.core.axis import (ANGLE, CHANNEL_TOPICS, PRESSURE, PRESSURE_A, PRESSURE_B,
+                                     STATE_NAMES, VELOCITY, Axis, ControllerNodeOptions,
+                                     LoopStats)
+from hydraulic_arc.core.params import ConfigError, ControllerParams
+from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, CdrMessage,
                                         changes_of, dataclass_from_node, declare_dataclass,
                                         diagnostics, load_named_scenario, parse_fluid_pressure,
-                                        parse_joint_state, period_ns, raw_publisher,
-                                        raw_subscription, run)
-from hydraulic_arc.core.params import ConfigError, ControllerParams, Params, spec
-from hydraulic_arc.core.safety import OK, WARN, SafetyParams, SafetySupervisor, fault_names
-from hydraulic_arc.core.simulation import scenario_reference
-from hydraulic_arc.core.trajectories import PointToPoint, sample_times, scenario_trajectory
+                                        parse_joint_state, period_ns, raw_publisher, run)
 
-#: Names of controller_state: the internals, then the fault bits (hydraulic_arc.core.safety.Fault).
-STATE_NAMES = list(INTERNALS) + ['fault']
-_PENDING_MAX = 64
-_F64 = struct.Struct('<d')
+__all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main']
 
-
-class LoopStats:
-    """Latency of the answers and the share of late samples, for ``~/loop_stats``.
-
-    The latency of a sample runs from the receipt of the message that completes it (the
-    start of its callback) to the return of the command's publish, ``perf_counter_ns``;
-    ``compute`` is the part before the publish call (parsing, safety, control law). The
-    latest :attr:`WINDOW` samples are kept. A sample is late when its command goes
-    out more than one sample period after its stamp (system clock: meaningful where the
-    stamps are the system time, as the simulator's in real-time mode; off with
-    ``use_sim_time``), and skipped when no sample with its index k arrived at all.
-    """
-
-    WINDOW = 1 << 17          # 26 s at 5 kHz
-
-    def __init__(self) -> None:
-        self._latency_ns = array.array('q', bytes(8 * self.WINDOW))
-        self._compute_ns = array.array('q', bytes(8 * self.WINDOW))
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget every sample."""
-        self.answered = 0
-        self.late = 0
-        self.skipped = 0
-
-    def add(self, latency_ns: int, compute_ns: int, late: bool, skipped: int) -> None:
-        """Count one answered sample, and the samples skipped before it."""
-        self._latency_ns[self.answered % self.WINDOW] = latency_ns
-        self._compute_ns[self.answered % self.WINDOW] = compute_ns
-        self.answered += 1
-        self.late += late
-        self.skipped += skipped
-
-    def summary(self, wall_stamps: bool) -> dict:
-        """Return the figures (latency in µs), ``late_fraction`` null without wall stamps."""
-        n = min(self.answered, self.WINDOW)
-
-        def percentiles(values: array.array) -> list:
-            if not n:
-                return [None, None, None]
-            return np.percentile(np.frombuffer(values, dtype=np.int64)[:n] / 1e3,
-                                 [50, 99, 100]).tolist()
-
-        p50, p99, top = percentiles(self._latency_ns)
-        c50, c99, _ = percentiles(self._compute_ns)
-        due = self.answered + self.skipped
-        late = (self.late + self.skipped) / due if wall_stamps and due else None
-        return {'samples': self.answered, 'latency_us_p50': p50, 'latency_us_p99': p99,
-                'latency_us_max': top, 'compute_us_p50': c50, 'compute_us_p99': c99,
-                'latency_window': n,
-                'late_samples': self.late if wall_stamps else None,
-                'skipped_samples': self.skipped, 'late_fraction': late}
+#: How long start-up looks for another node of the same name (discovery needs a moment).
+DUPLICATE_CHECK_S = 0.5
+#: Period of the graph check for foreign publishers on the command topic (steady clock).
+GRAPH_CHECK_S = 0.5
+_STAMP_BE = struct.Struct('>iI')
+_STAMP_LE = struct.Struct('<iI')
+_NS = 1_000_000_000
 
 
-@dataclasses.dataclass(frozen=True)
-class ControllerNodeOptions(Params):
-    """Top-level parameters of controller_node (besides ``control.*`` and ``safety.*``)."""
-
-    scenario: str = spec('sine', '', 'Scenario of scenarios.yaml whose reference is tracked.',
-                         read_only=True)
-    scenarios_file: str = spec('', '', 'The scenarios.yaml to read; empty: the package one.',
-                               read_only=True)
-    duration_s: float = spec(
-        0.0, 's', 'Length of the precomputed reference table, 0: the scenario duration; '
-        'past it the trajectory is evaluated sample by sample.', 0.0, 1e5, read_only=True)
-    max_stamp_skew_s: float = spec(
-        0.0, 's', '0: a sample is the three sensor messages with one stamp; > 0: the newest '
-        'message of each topic once their stamps lie within this skew.', 0.0, 1.0)
-    autostart: bool = spec(False, '', 'Configure and activate at start-up (no lifecycle '
-                           'manager needed).', read_only=True)
-    diagnostics_period_s: float = spec(0.25, 's', 'Period of the /diagnostics status.',
-                                       0.01, 10.0, read_only=True)
+def stamp_of(data: bytes) -> int | None:
+    """Return a raw message's header stamp in ns; None when invalid (nanosec ≥ 1e9)."""
+    try:
+        sec, nanosec = (_STAMP_LE if data[1] == 1 else _STAMP_BE).unpack_from(data, 4)
+    except (struct.error, IndexError):
+        return None
+    return sec * _NS + nanosec if nanosec < _NS else None
 
 
 class ControllerNode(LifecycleNode):
-    """Subscribe to the sensors, run the control law, publish the valve command."""
+    """Subscribe to the sensors, run the axis core, publish the valve command."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('controller_node', **kwargs)
+        # Guard the change_state service: an invalid transition answers success: false.
+        self._service_change_state.callback = self._on_change_state
         declare_dataclass(self, ControllerParams, 'control.')
         declare_dataclass(self, SafetyParams, 'safety.')
         declare_dataclass(self, ControllerNodeOptions)
-        self.options = dataclass_from_node(self, ControllerNodeOptions)
-        self.control_params = dataclass_from_node(self, ControllerParams, 'control.')
-        self.supervisor = SafetySupervisor(
-            dataclass_from_node(self, SafetyParams, 'safety.'),
-            self.control_params.supply_pressure_pa, self.control_params.command_limit_v)
+        self._refuse_duplicate_name()
+        options = dataclass_from_node(self, ControllerNodeOptions)
+        self.axis = Axis(dataclass_from_node(self, ControllerParams, 'control.'),
+                         dataclass_from_node(self, SafetyParams, 'safety.'), options)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.controller: Controller | None = None
         self.lifecycle = 'unconfigured'
         self._subscriptions = []
         self._command = CdrMessage(recording.float64_template(), 'data')
         self._state = CdrMessage(recording.joint_state_template(
             STATE_NAMES, n_position=len(STATE_NAMES)), 'position')
-        self.stats = LoopStats()
         self._received_ns = 0
         self._wall_stamps = not self.get_parameter('use_sim_time').value
-        self._last_command_v = 0.0
-        self._samples = 0
-        self._steps = 0
+        self._corrupt = 0
+        self._enable_sent: bool | None = None
         self._rate_mark = (time.monotonic(), 0)
         self._rate_hz = 0.0
-        self._reset_run()
-        self._command_pub = raw_publisher(self, Float64, 'valve_command', CONTROL_QOS)
+        self._command_topic = self.resolve_topic_name('valve_command')
+        self._command_pub = self.create_publisher(
+            Float64MultiArray if options.valve_message == 'float64_multi_array' else Float64,
+            'valve_command', command_qos(options),
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+        self._multi = options.valve_message == 'float64_multi_array'
         self._state_pub = raw_publisher(self, JointState, 'controller_state', STATE_QOS)
+        self._enable_pub = self.create_publisher(Bool, 'valve_enable', QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.02, self._on_watchdog, clock=steady)
-        self.create_timer(self.options.diagnostics_period_s, self._publish_diagnostics,
+        self.create_timer(options.diagnostics_period_s, self._publish_diagnostics,
                           clock=steady)
+        self.create_timer(GRAPH_CHECK_S, self._check_graph, clock=steady)
         self.create_service(Trigger, '~/reset_fault', self._on_reset_fault)
+        self.create_service(Trigger, '~/start_scenario', self._on_start_scenario)
         self.create_service(Trigger, '~/loop_stats', self._on_loop_stats)
-        if self.options.autostart:
+        self._publish_enable()
+        if options.autostart:
             self.trigger_configure()
             self.trigger_activate()
 
+    @property
+    def options(self) -> ControllerNodeOptions:
+        """Return the node options in use."""
+        return self.axis.options
+
+    @property
+    def supervisor(self):
+        """Return the axis's safety supervisor."""
+        return self.axis.supervisor
+
+    def _refuse_duplicate_name(self) -> None:
+        """Raise ConfigError when another node of this full name is on the domain."""
+        me = (self.get_name(), self.get_namespace())
+        deadline = time.monotonic() + DUPLICATE_CHECK_S
+        while time.monotonic() < deadline:
+            if self.get_node_names_and_namespaces().count(me) > 1:
+                raise ConfigError(f'another node named {self.get_fully_qualified_name()} '
+                                  'is running on this domain; refusing to start a second '
+                                  'controller of that name')
+            time.sleep(0.05)
+
     # -- lifecycle ---------------------------------------------------------------------
-    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Build the control law, load the scenario and subscribe to the sensors."""
+    def _on_change_state(self, request: ChangeState.Request,
+                         response: ChangeState.Response) -> ChangeState.Response:
+        """Run a requested transition only when it is valid from the current state."""
+        available = self._state_machine.available_transitions
+        label = request.transition.label
+        ids = {t[0] for t in available if not label or t[1] == label}
+        wanted = request.transition.id
+        if not ids or (not label and wanted not in ids):
+            state = self._state_machine.current_state[1]
+            self.get_logger().warning(
+                f"change_state {label or wanted} refused: not a transition from '{state}'")
+            response.success = False
+            return response
         try:
-            self.scenario = load_named_scenario(self.options.scenario,
-                                                self.options.scenarios_file,
-                                                self.options.duration_s)
+            return self._LifecycleNode__on_change_state(request, response)
+        except Exception as exc:  # noqa: BLE001 - the node must keep running
+            self.get_logger().error(f'change_state {label or wanted} failed: {exc}')
+            self._publish_command_zero()
+            response.success = False
+            return response
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the scenario and subscribe to the sensors."""
+        try:
+            self.axis.scenario = load_named_scenario(self.options.scenario,
+                                                     self.options.scenarios_file,
+                                                     self.options.duration_s)
         except ConfigError as exc:
             self.get_logger().error(str(exc))
             return TransitionCallbackReturn.FAILURE
-        self.controller = Controller(self.control_params)
         # Compile (or load) the kernel now: a first step that takes 100 ms would trip the
         # sensor timeout.
-        Controller(self.control_params).step(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self._subscriptions = [
-            raw_subscription(self, JointState, 'angle', self._on_angle, CONTROL_QOS),
-            raw_subscription(self, JointState, 'velocity', self._on_velocity, CONTROL_QOS),
-            raw_subscription(self, FluidPressure, 'load_pressure', self._on_pressure,
-                             CONTROL_QOS),
-            self.create_subscription(Float64, 'target_angle', self._on_target, CONTROL_QOS)]
+        self.axis.controller.reset()
+        self.axis.controller.step(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._subscribe()
         self.lifecycle = 'inactive'
-        self._publish_command(0.0)
-        self.get_logger().info(f'configured: {self.control_params.controller}, scenario '
-                               f'{self.options.scenario}')
+        self._publish_command_zero()
+        self.get_logger().info(f'configured: {self.axis.control.controller}, reference '
+                               f'{self.options.reference_mode}, scenario '
+                               f'{self.options.scenario}; sensors '
+                               f"{', '.join(self.axis.topics_needed)}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Start a fresh run: initial estimates, faults cleared, reference on next sample."""
-        self.controller.reset()
-        self.supervisor.arm()
-        self._reset_run()
-        self.stats.reset()
+        self.axis.activate()
         self.lifecycle = 'active'
+        self._publish_enable()
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Hold the valve at 0 V."""
         self.lifecycle = 'inactive'
-        self._publish_command(0.0)
+        self.axis.deactivate()
+        self._publish_command_zero()
+        self._publish_enable()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Drop the subscriptions and the control law."""
+        """Drop the subscriptions."""
         for sub in self._subscriptions:
             self.destroy_subscription(sub)
         self._subscriptions = []
-        self.controller = None
         self.lifecycle = 'unconfigured'
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Publish 0 V before the node goes."""
         self.lifecycle = 'finalized'
-        self._publish_command(0.0)
+        self.axis.deactivate()
+        self._publish_command_zero()
+        self._publish_enable()
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Publish 0 V; the node returns to unconfigured."""
-        self._publish_command(0.0)
+        self.axis.deactivate()
+        self._publish_command_zero()
         self.lifecycle = 'unconfigured'
+        self._publish_enable()
         return TransitionCallbackReturn.SUCCESS
 
     # -- sensors -----------------------------------------------------------------------
-    def _reset_run(self) -> None:
-        self._start_ns: int | None = None
-        self._table: np.ndarray | None = None
-        self._trajectory = None
-        self._last_ns = -1
-        self._last_k = -1
-        self._counted_k = -1
-        self._pending: dict[int, list] = {}
-        self._latest = [None, None, None]
-        self._fresh = [False, False, False]
+    def _subscribe(self) -> None:
+        """Subscribe once per resolved topic; each subscription feeds its channels."""
+        opts = self.options
+        topics: dict[str, list[tuple[int, str]]] = {}
+        for channel in self.axis.channels:
+            topic = self.resolve_topic_name(CHANNEL_TOPICS[channel])
+            array = 'velocity' if channel == VELOCITY else 'position'
+            topics.setdefault(topic, []).append((channel, array))
+        if opts.velocity_source == 'angle_message':
+            topics[self.resolve_topic_name('angle')].append((VELOCITY, 'velocity'))
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS.depth,
+                         reliability=(ReliabilityPolicy.BEST_EFFORT
+                                      if opts.sensor_qos == 'best_effort'
+                                      else ReliabilityPolicy.RELIABLE),
+                         durability=DurabilityPolicy.VOLATILE)
+        for topic, feeds in topics.items():
+            is_pressure = feeds[0][0] in (PRESSURE, PRESSURE_A, PRESSURE_B)
+            callback = (self._pressure_callback(feeds[0][0]) if is_pressure
+                        else self._joint_callback(feeds))
+            events = SubscriptionEventCallbacks(
+                incompatible_qos=lambda event, topic=topic: self.get_logger().warning(
+                    f'{topic}: a publisher offers a QoS this subscription ({opts.sensor_qos}) '
+                    f'cannot match (policy {event.last_policy_kind}); set sensor_qos to '
+                    'match the driver'),
+                use_default_callbacks=False)
+            self._subscriptions.append(self.create_subscription(
+                FluidPressure if is_pressure else JointState, topic, callback, qos, raw=True,
+                event_callbacks=events))
+        self._subscriptions.append(self.create_subscription(
+            Float64, 'target_angle', self._on_target, CONTROL_QOS))
 
-    def _on_angle(self, data: bytes) -> None:
-        self._received_ns = time.perf_counter_ns()
-        stamped = parse_joint_state(data, 0)
-        if stamped is not None:
-            self._feed(0, *stamped)
+    def _joint_callback(self, feeds: list[tuple[int, str]]):
+        joint = self.options.joint_name
+        arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
 
-    def _on_velocity(self, data: bytes) -> None:
-        self._received_ns = time.perf_counter_ns()
-        stamped = parse_joint_state(data, 1)
-        if stamped is not None:
-            self._feed(1, *stamped)
-
-    def _on_pressure(self, data: bytes) -> None:
-        self._received_ns = time.perf_counter_ns()
-        stamped = parse_fluid_pressure(data)
-        if stamped is not None:
-            self._feed(2, *stamped)
-
-    def _feed(self, channel: int, ns: int, value: float) -> None:
-        """Assemble complete samples: same stamp, or newest of each within the skew."""
-        skew_ns = period_ns(self.options.max_stamp_skew_s)
-        if skew_ns > 0:
-            self._latest[channel] = (ns, value)
-            self._fresh[channel] = True
-            if not all(self._fresh):
+        def on_joint_state(data: bytes) -> None:
+            self._received_ns = time.perf_counter_ns()
+            now = time.monotonic()
+            stamp = stamp_of(data)
+            if joint:
+                values = self._named_joint(data, joint)
+                if values is None:
+                    self._corrupt += 1
+                    return
+                for channel, index in arrays:
+                    value, missing = values[index]
+                    self._feed(channel, stamp, value, now, missing)
                 return
-            stamps = [entry[0] for entry in self._latest]
-            if max(stamps) - min(stamps) > skew_ns:
-                return
-            self._fresh = [False, False, False]
-            newest = max(stamps)
-            if newest > self._last_ns:
-                self._process(newest, *(entry[1] for entry in self._latest))
-            return
-        if ns < self._last_ns:
-            return
-        entry = self._pending.setdefault(ns, [None, None, None])
-        entry[channel] = value
-        if None in entry:
-            if len(self._pending) > _PENDING_MAX:
-                del self._pending[min(self._pending)]
-            return
-        del self._pending[ns]
-        if ns == self._last_ns:
-            # A re-sent sample that was answered already: answering twice would make a
-            # lock-step simulator take the second answer for the next sample.
-            return
-        for old in [k for k in self._pending if k < ns]:
-            del self._pending[old]
-        self._process(ns, *entry)
+            for channel, index in arrays:
+                parsed = parse_joint_state(data, index)
+                if parsed is None:
+                    self._corrupt += 1
+                    return
+                self._feed(channel, stamp, parsed[1], now)
+        return on_joint_state
 
-    def _process(self, ns: int, theta: float, omega: float, p_l: float) -> None:
-        """Run one control step on a complete sample and publish command and internals."""
-        self._samples += 1
-        self._last_ns = ns
-        usable = self.supervisor.check_sample(theta, omega, p_l, time.monotonic())
-        if self.lifecycle != 'active' or self.controller is None:
-            self._publish_command(0.0)
-            return
-        if self._start_ns is None:
-            if not usable:
-                self._publish_command(0.0)
+    @staticmethod
+    def _named_joint(data: bytes, joint: str):
+        """Return ((θ, missing), (θ̇, missing)) of the named joint; None for bad bytes."""
+        try:
+            msg = deserialize_message(data, JointState)
+        except Exception:  # noqa: BLE001 - corrupt bytes are dropped and counted
+            return None
+        names = list(msg.name)
+        if joint not in names:
+            why = f"joint '{joint}' not in the JointState names {names}"
+            return (None, why), (None, why)
+        i = names.index(joint)
+        out = []
+        for values, what in ((msg.position, 'position'), (msg.velocity, 'velocity')):
+            out.append((values[i], '') if i < len(values)
+                       else (math.nan, ''))
+        return tuple(out)
+
+    def _pressure_callback(self, channel: int):
+        def on_pressure(data: bytes) -> None:
+            self._received_ns = time.perf_counter_ns()
+            parsed = parse_fluid_pressure(data)
+            if parsed is None:
+                self._corrupt += 1
                 return
-            self._start_reference(ns, theta, omega)
-        params = self.control_params
-        k = int(round((ns - self._start_ns) / period_ns(params.sample_period_s)))
-        self._last_k = k
-        t = k * params.sample_period_s
-        yd, yd1, yd2 = self._reference(k)
-        internals = self.controller.internals
-        if usable:
-            u_law = self.controller.step(theta, omega, p_l, yd, yd1, yd2)
-            self.supervisor.check_following_error(internals[I_E], t)
-            u = self.supervisor.limit_command(u_law, theta)
-            self._steps += 1
-        else:
-            internals[:] = math.nan
-            internals[I_YD], internals[I_YD1], internals[I_YD2] = yd, yd1, yd2
-            u = 0.0
-        internals[I_U] = u
+            self._feed(channel, stamp_of(data), parsed[1], time.monotonic())
+        return on_pressure
+
+    def _feed(self, channel: int, stamp: int | None, value, now: float,
+              missing: str = '') -> None:
+        axis = self.axis
+        if not axis.feed(channel, stamp, value, now, missing):
+            return
         computed_ns = time.perf_counter_ns()
-        self._publish_command(u)
-        self._count_answer(ns, k, computed_ns)
-        self._state_pub.publish(self._state.pack_doubles(
-            ns, internals.tobytes() + _F64.pack(self.supervisor.fault_code)))
-
-    def _count_answer(self, ns: int, k: int, computed_ns: int) -> None:
-        latency_ns = time.perf_counter_ns() - self._received_ns
-        late = (self._wall_stamps
-                and time.time_ns() - ns > period_ns(self.control_params.sample_period_s))
-        skipped = k - self._counted_k - 1 if self._counted_k >= 0 else 0
-        self._counted_k = k
-        self.stats.add(latency_ns, computed_ns - self._received_ns, late, max(skipped, 0))
-
-    def _start_reference(self, ns: int, theta: float, omega: float) -> None:
-        """Start the scenario's reference at this sample from the measured state (23)."""
-        self._start_ns = ns
-        t = sample_times(self.scenario.duration_s, self.control_params.sample_period_s)
-        self._table = scenario_reference(self.scenario, t, theta, omega)
-        self._trajectory = scenario_trajectory(self.scenario, theta, omega, 0.0)
-
-    def _reference(self, k: int) -> tuple[float, float, float]:
-        """Return (y_d, ẏ_d, ÿ_d) at sample k: the table, else the trajectory itself."""
-        if self._table is not None and 0 <= k < self._table.shape[1]:
-            column = self._table[:, k]
-            return float(column[0]), float(column[1]), float(column[2])
-        return self._trajectory.sample(k * self.control_params.sample_period_s)
+        self._send(axis.valve_value)
+        self._state_pub.publish(self._state.pack_doubles(axis.stamp_ns, axis.state.tobytes()))
+        if axis.active:
+            late = (self._wall_stamps and time.time_ns() - axis.stamp_ns
+                    > period_ns(axis.control.sample_period_s))
+            axis.count_answer(time.perf_counter_ns() - self._received_ns,
+                              computed_ns - self._received_ns, late)
+        if axis.enabled != self._enable_sent:
+            self._publish_enable()
 
     def _on_target(self, msg: Float64) -> None:
         """Plan a point-to-point move from the current reference state to a new angle."""
-        target = msg.data
-        limits = self.supervisor.params
-        if self.lifecycle != 'active' or self._start_ns is None:
-            self.get_logger().warning('target_angle ignored: not active with a sample yet')
-            return
-        if not (math.isfinite(target)
-                and limits.soft_angle_min_rad < target < limits.soft_angle_max_rad):
-            self.get_logger().warning(f'target_angle {target} rad ignored: outside the soft '
-                                      'angle limits')
-            return
-        k = self._last_k + 1
-        t = k * self.control_params.sample_period_s
-        s = self.scenario
-        try:
-            move = PointToPoint(self._reference(k), target, t, s.max_velocity_rad_s,
-                                s.max_acceleration_rad_s2, s.max_jerk_rad_s3)
-        except ValueError as exc:
-            self.get_logger().error(f'target_angle {target} rad: {exc}')
-            return
-        self._table = None
-        self._trajectory = move
-        self.get_logger().info(f'moving to {target:.4g} rad in {move.duration_s:.3g} s')
+        ok, message = self.axis.set_target(msg.data)
+        (self.get_logger().info if ok else self.get_logger().warning)(message)
 
     # -- outputs -----------------------------------------------------------------------
-    def _publish_command(self, command_v: float) -> None:
-        if not math.isfinite(command_v):   # never reached: the supervisor limits first
-            command_v = 0.0
-        self._last_command_v = command_v
-        self._command_pub.publish(self._command.pack(0, command_v))
+    def _send(self, value: float) -> None:
+        if not math.isfinite(value):   # never reached: the axis limits first
+            value = self.axis.stop()
+        if self._multi:
+            self._command_pub.publish(Float64MultiArray(data=[value]))
+        else:
+            self._command_pub.publish(self._command.pack(0, value))
+
+    def _publish_command_zero(self) -> None:
+        self._send(self.axis.stop())
+
+    def _publish_enable(self) -> None:
+        self._enable_sent = self.axis.enabled
+        self._enable_pub.publish(Bool(data=self._enable_sent))
 
     def publish_zero(self) -> None:
         """Publish 0 V and wait briefly until the subscribers have it (shutdown path)."""
-        self._publish_command(0.0)
+        self.axis.deactivate()
+        self._publish_command_zero()
+        self._publish_enable()
         try:
             self._command_pub.wait_for_all_acked(Duration(seconds=0.5))
         except Exception:  # noqa: BLE001 - best effort on the way out
             pass
 
     def _on_watchdog(self) -> None:
-        if self.lifecycle == 'active' and self.supervisor.check_timeout(time.monotonic()):
-            self._publish_command(0.0)
+        if self.axis.tick(time.monotonic()):
+            self._send(self.axis.valve_value)
+        if self.axis.enabled != self._enable_sent:
+            self._publish_enable()
+
+    def _check_graph(self) -> None:
+        """Latch foreign_commander while another publisher is on the command topic."""
+        me = (self.get_name(), self.get_namespace().rstrip('/'))
+        others, mine = [], 0
+        for info in self.get_publishers_info_by_topic(self._command_topic):
+            who = (info.node_name, info.node_namespace.rstrip('/'))
+            if who == me and not mine:
+                mine = 1          # this node's own publisher
+                continue
+            others.append(f"{info.node_namespace.rstrip('/')}/{info.node_name}")
+        had = self.axis.supervisor.faulted
+        self.axis.foreign_commanders(others)
+        if self.axis.supervisor.faulted and not had:
+            self._publish_command_zero()
+            self.get_logger().error(self.axis.supervisor.reason)
+        if self.axis.enabled != self._enable_sent:
+            self._publish_enable()
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
         mark_t, mark_n = self._rate_mark
+        samples = self.axis.samples
         if now > mark_t:
-            self._rate_hz = (self._samples - mark_n) / (now - mark_t)
-        self._rate_mark = (now, self._samples)
-        level, message = self.supervisor.status()
-        if self.lifecycle != 'active':
-            level, message = (OK, f'{self.lifecycle}: valve held at 0 V') if level == OK \
-                else (level, message)
-        elif self._start_ns is None and level == OK:
-            level, message = WARN, 'active, waiting for the first complete sensor sample'
-        values = {'lifecycle': self.lifecycle, 'controller': self.control_params.controller,
-                  'scenario': self.options.scenario,
-                  'fault': fault_names(self.supervisor.fault_code),
-                  'fault_code': self.supervisor.fault_code,
-                  'command_v': self._last_command_v, 'samples': self._samples,
-                  'steps': self._steps, 'sample_rate_hz': self._rate_hz}
+            self._rate_hz = (samples - mark_n) / (now - mark_t)
+        self._rate_mark = (now, samples)
+        level, message = self.axis.status(self.lifecycle)
+        values = {'lifecycle': self.lifecycle, 'scenario': self.options.scenario,
+                  'reference_mode': self.options.reference_mode, **self.axis.values(),
+                  'corrupt_messages': self._corrupt, 'sample_rate_hz': self._rate_hz}
         self._diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
                                            f'{self.get_name()}: axis controller', level,
                                            message, values))
@@ -424,24 +409,25 @@ class ControllerNode(LifecycleNode):
     # -- services and parameters -------------------------------------------------------
     def _on_reset_fault(self, request: Trigger.Request,
                         response: Trigger.Response) -> Trigger.Response:
-        """Clear latched faults once their cause is gone; restart the reference."""
-        had_fault = self.supervisor.faulted
-        response.success, response.message = self.supervisor.reset(time.monotonic())
-        if response.success and had_fault:
-            self._start_ns = None      # the reference restarts from the measured state
-            if self.supervisor.params.reset_estimates_on_fault_reset and self.controller:
-                self.controller.reset()
-                response.message += '; estimates reset'
-            else:
-                response.message += '; estimates kept'
+        """Clear latched faults once their cause is gone; the reference holds the angle."""
+        response.success, response.message = self.axis.reset_fault(time.monotonic())
         self.get_logger().info(f'reset_fault: {response.message}')
+        if self.axis.enabled != self._enable_sent:
+            self._publish_enable()
+        return response
+
+    def _on_start_scenario(self, request: Trigger.Request,
+                           response: Trigger.Response) -> Trigger.Response:
+        """Start the configured scenario from the measured state at the next sample."""
+        response.success, response.message = self.axis.start_scenario()
+        self.get_logger().info(f'start_scenario {self.options.scenario}: {response.message}')
         return response
 
     def _on_loop_stats(self, request: Trigger.Request,
                        response: Trigger.Response) -> Trigger.Response:
         """Answer with :meth:`LoopStats.summary` as JSON (since the last activation)."""
         response.success = True
-        response.message = json.dumps(self.stats.summary(self._wall_stamps))
+        response.message = json.dumps(self.axis.stats.summary(self._wall_stamps))
         return response
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
@@ -449,22 +435,36 @@ class ControllerNode(LifecycleNode):
         control = changes_of(parameters, 'control.')
         safety = changes_of(parameters, 'safety.')
         options = {p.name: p.value for p in parameters if '.' not in p.name}
+        axis = self.axis
         try:
             new_control = (dataclass_from_node(self, ControllerParams, 'control.', control)
-                           if control else self.control_params)
+                           if control else axis.control)
             new_safety = (dataclass_from_node(self, SafetyParams, 'safety.', safety)
-                          if safety else self.supervisor.params)
+                          if safety else axis.supervisor.params)
             new_options = (dataclass_from_node(self, ControllerNodeOptions, '', options)
-                           if options else self.options)
-            if self.controller is not None and new_control is not self.control_params:
-                self.controller.set_params(new_control)
+                           if options else axis.options)
+            axis.set_params(new_control, new_safety, new_options)
         except (ConfigError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        self.control_params = new_control
-        self.options = new_options
-        self.supervisor.set_limits(new_safety, new_control.supply_pressure_pa,
-                                   new_control.command_limit_v)
         return SetParametersResult(successful=True)
+
+
+def command_qos(options: ControllerNodeOptions) -> QoSProfile:
+    """Return the command publisher's QoS: reliable, with the offered deadline and liveliness.
+
+    A driver that requests a deadline (or a liveliness lease) no shorter than these gets a
+    "requested deadline missed" (or "liveliness changed") event when the controller stops
+    commanding or dies, and should then close its valve (README, "For driver writers").
+    """
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS.depth,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    if options.command_deadline_s > 0.0:
+        qos.deadline = Duration(seconds=options.command_deadline_s)
+    if options.command_liveliness_s > 0.0:
+        qos.liveliness = LivelinessPolicy.AUTOMATIC
+        qos.liveliness_lease_duration = Duration(seconds=options.command_liveliness_s)
+    return qos
 
 
 def publish_zero_on_exit(node: ControllerNode) -> None:

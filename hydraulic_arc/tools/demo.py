@@ -170,7 +170,10 @@ def node_commands(args: argparse.Namespace, setup: RunSetup,
                  '-p', f'scenario:={args.scenario}', '-p', f'duration_s:={duration}',
                  '-p', f"use_sim_time:={'true' if args.mode == 'lockstep' else 'false'}"]
     ctrl += ['-p', f'control.sample_period_s:={period}',
-             '-p', f'control.accel_filter_hz:={float(setup.controller.accel_filter_hz)!r}']
+             '-p', f'control.accel_filter_hz:={float(setup.controller.accel_filter_hz)!r}',
+             # demo runs the scenario on activation with the full limit at once, as
+             # simulate does (the rig default holds the angle and ramps the limit).
+             '-p', 'reference_mode:=scenario', '-p', 'safety.command_ramp_s:=0.0']
     if args.mode == 'lockstep':
         # The loop runs at whatever pace the CPUs allow: a stall of a shared machine is no
         # sensor failure, so the wall-clock sensor timeout is relaxed.

@@ -1,0 +1,693 @@
+"""The axis core: what controller_node does per sample, without ROS.
+
+One :class:`Axis` is one hydraulic rotary axis under control. The node (and ``replay``, and
+the tests) feed it sensor values with their stamps and a steady-clock time; per complete
+sample it answers with one command and one ``controller_state`` row:
+
+1. **input assembly** (:meth:`Axis.feed`): the channels the configuration needs (angle;
+   velocity unless it comes with the angle or is estimated; the load pressure, or the two
+   chamber pressures P_A, P_B with P_L = P_A − P_B) are joined into a sample: by equal
+   stamps (``max_stamp_skew_s`` = 0), or the newest of each once their stamps lie within
+   the skew;
+2. **stamp plausibility**: a sample's stamp must advance, and by no more than
+   max(steady time elapsed, T_s) + ``safety.stamp_window_s`` beyond the last stamp;
+   a stamp further ahead or more than the window back (a driver clock step, a bad stamp,
+   ``nanosec`` ≥ 1e9) latches ``STAMP_IMPLAUSIBLE`` and is not taken as the last stamp, so
+   one bad stamp cannot block the stream; a reset re-synchronises to the stream. A stamp
+   back by less than the window is an out-of-order message: dropped and counted. The
+   spacing of the stamps (median of 64 differences) is checked against T_s
+   (``SAMPLE_PERIOD_MISMATCH``, which also catches stamps that do not advance);
+3. **the reference schedule**: on activation and after a fault reset the reference holds the
+   measured angle (ẏ_d = ÿ_d = 0); it moves only on :meth:`Axis.set_target` (a jerk-limited
+   move with the node's limits) or :meth:`Axis.start_scenario`. With
+   ``reference_mode = scenario`` activation starts the scenario from the measured state, (23),
+   as the simulator runs do;
+4. **the control law** (:class:`hydraulic_arc.core.controllers.Controller`) and **the safety
+   supervisor** (:class:`hydraulic_arc.core.safety.SafetySupervisor`); the command limit
+   ramps from 0 over ``safety.command_ramp_s`` after activation and after a reset;
+5. **the valve adapter**: slew limit, sign, scale and offset of the value sent
+   (:class:`ValveAdapter`); the safety limits hold for it;
+6. **loop statistics** (:class:`LoopStats`) and the **status** for /diagnostics.
+
+Times: ``now_s`` is a steady (monotonic) clock in seconds; the *axis time* is
+max(stamp time, steady time) since the stream was synchronised, which the following-error
+window and the command ramp use: a stalled stamp clock cannot stop them (12.3), nor can a
+lock-step simulation running faster than real time.
+"""
+
+from __future__ import annotations
+
+import array
+import dataclasses
+import math
+
+import numpy as np
+
+from hydraulic_arc.core.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNALS, Controller
+from hydraulic_arc.core.params import ControllerParams, Params, ScenarioParams, spec
+from hydraulic_arc.core.safety import OK, WARN, Fault, SafetyParams, SafetySupervisor, fault_names
+from hydraulic_arc.core.simulation import scenario_reference
+from hydraulic_arc.core.trajectories import PointToPoint, Trajectory, sample_times, \
+    scenario_trajectory
+
+#: Names of controller_state: the internals, then the fault bits (hydraulic_arc.core.safety.Fault).
+STATE_NAMES = list(INTERNALS) + ['fault']
+I_FAULT = len(INTERNALS)
+
+#: Input channels of :meth:`Axis.feed`.
+ANGLE, VELOCITY, PRESSURE, PRESSURE_A, PRESSURE_B = range(5)
+CHANNEL_TOPICS = ('angle', 'velocity', 'load_pressure', 'pressure_a', 'pressure_b')
+
+_PENDING_MAX = 64
+_PERIOD_BLOCK = 64
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerNodeOptions(Params):
+    """Top-level parameters of controller_node (besides ``control.*`` and ``safety.*``)."""
+
+    scenario: str = spec('sine', '', 'Scenario of scenarios.yaml run by start_scenario (and '
+                         'on activation with reference_mode scenario).', read_only=True)
+    scenarios_file: str = spec('', '', 'The scenarios.yaml to read; empty: the package one.',
+                               read_only=True)
+    duration_s: float = spec(
+        0.0, 's', 'Length of the precomputed reference table, 0: the scenario duration; '
+        'past it the trajectory is evaluated sample by sample.', 0.0, 1e5, read_only=True)
+    reference_mode: str = spec(
+        'hold', '', 'hold: on activation the reference holds the measured angle until a '
+        'target_angle or start_scenario; scenario: activation starts the scenario.',
+        choices=('hold', 'scenario'))
+    target_max_velocity_rad_s: float = spec(0.5, 'rad/s', 'target_angle move: |ẏ_d| limit.',
+                                            1e-6, 100.0)
+    target_max_acceleration_rad_s2: float = spec(
+        5.0, 'rad/s²', 'target_angle move: |ÿ_d| limit.', 1e-6, 1e4)
+    target_max_jerk_rad_s3: float = spec(100.0, 'rad/s³', 'target_angle move: jerk limit.',
+                                         1e-6, 1e7)
+    max_stamp_skew_s: float = spec(
+        0.0, 's', '0: a sample is the sensor messages with one stamp; > 0: the newest '
+        'message of each topic once their stamps lie within this skew.', 0.0, 1.0)
+    joint_name: str = spec('', '', 'Joint read from the JointState messages; empty: the '
+                           'first entry. A message without it latches joint_missing.',
+                           read_only=True)
+    velocity_source: str = spec(
+        'topic', '', 'topic: velocity[0] of the velocity topic; angle_message: the velocity '
+        'of the angle JointState; estimate: filtered difference of the angle.',
+        choices=('topic', 'angle_message', 'estimate'), read_only=True)
+    velocity_filter_hz: float = spec(
+        100.0, 'Hz', 'Cut-off of the first-order low-pass of the velocity estimate.',
+        0.1, 1e5, read_only=True)
+    pressure_source: str = spec(
+        'load', '', 'load: load_pressure topic; chambers: pressure_a − pressure_b.',
+        choices=('load', 'chambers'), read_only=True)
+    sensor_qos: str = spec('reliable', '', 'Reliability of the sensor subscriptions.',
+                           choices=('reliable', 'best_effort'), read_only=True)
+    valve_offset: float = spec(0.0, '', 'Added to the value sent (null bias, in the output '
+                               'unit); sent on every stop.', -1e3, 1e3)
+    valve_scale: float = spec(1.0, '', 'Output units per volt of command (1: volts; e.g. '
+                              '1.0 mA/V for a ±10 mA valve).', 1e-6, 1e3)
+    valve_invert: bool = spec(False, '', 'Send −u: a valve wired the other way round.')
+    valve_slew_v_per_s: float = spec(0.0, 'V/s', 'Slew limit of the command; 0: none (a '
+                                     'stop is never slewed).', 0.0, 1e9)
+    valve_message: str = spec('float64', '', 'valve_command type: std_msgs Float64, or '
+                              'Float64MultiArray (forward_command_controller).',
+                              choices=('float64', 'float64_multi_array'), read_only=True)
+    command_deadline_s: float = spec(
+        0.05, 's', 'Deadline QoS the command publisher offers; 0: none.', 0.0, 10.0,
+        read_only=True)
+    command_liveliness_s: float = spec(
+        0.5, 's', 'Liveliness lease the command publisher offers; 0: none.', 0.0, 60.0,
+        read_only=True)
+    autostart: bool = spec(False, '', 'Configure and activate at start-up (no lifecycle '
+                           'manager needed).', read_only=True)
+    diagnostics_period_s: float = spec(0.25, 's', 'Period of the /diagnostics status.',
+                                       0.01, 10.0, read_only=True)
+
+
+class LoopStats:
+    """Latency of the answers and the share of late samples, for ``~/loop_stats``.
+
+    The latency of a sample runs from the receipt of the message that completes it (the
+    start of its callback) to the return of the command's publish, ``perf_counter_ns``;
+    ``compute`` is the part before the publish call (parsing, safety, control law). The
+    latest :attr:`WINDOW` samples are kept. A sample is late when its command goes
+    out more than one sample period after its stamp (system clock: meaningful where the
+    stamps are the system time, as the simulator's in real-time mode; off with
+    ``use_sim_time``), and skipped when no sample with its index k arrived at all.
+    """
+
+    WINDOW = 1 << 17          # 26 s at 5 kHz
+
+    def __init__(self) -> None:
+        self._latency_ns = array.array('q', bytes(8 * self.WINDOW))
+        self._compute_ns = array.array('q', bytes(8 * self.WINDOW))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self.answered = 0
+        self.late = 0
+        self.skipped = 0
+
+    def add(self, latency_ns: int, compute_ns: int, late: bool, skipped: int) -> None:
+        """Count one answered sample, and the samples skipped before it."""
+        self._latency_ns[self.answered % self.WINDOW] = latency_ns
+        self._compute_ns[self.answered % self.WINDOW] = compute_ns
+        self.answered += 1
+        self.late += late
+        self.skipped += skipped
+
+    def summary(self, wall_stamps: bool) -> dict:
+        """Return the figures (latency in µs), ``late_fraction`` null without wall stamps."""
+        n = min(self.answered, self.WINDOW)
+
+        def percentiles(values: array.array) -> list:
+            if not n:
+                return [None, None, None]
+            return np.percentile(np.frombuffer(values, dtype=np.int64)[:n] / 1e3,
+                                 [50, 99, 100]).tolist()
+
+        p50, p99, top = percentiles(self._latency_ns)
+        c50, c99, _ = percentiles(self._compute_ns)
+        due = self.answered + self.skipped
+        late = (self.late + self.skipped) / due if wall_stamps and due else None
+        return {'samples': self.answered, 'latency_us_p50': p50, 'latency_us_p99': p99,
+                'latency_us_max': top, 'compute_us_p50': c50, 'compute_us_p99': c99,
+                'latency_window': n,
+                'late_samples': self.late if wall_stamps else None,
+                'skipped_samples': self.skipped, 'late_fraction': late}
+
+
+class Hold(Trajectory):
+    """y_d = a constant angle, ẏ_d = ÿ_d = 0."""
+
+    def __init__(self, angle_rad: float) -> None:
+        self.angle_rad = float(angle_rad)
+
+    def sample(self, t: float) -> tuple[float, float, float]:
+        return self.angle_rad, 0.0, 0.0
+
+    def sample_many(self, t):
+        t = np.asarray(t, dtype=float)
+        return np.full(t.shape, self.angle_rad), np.zeros(t.shape), np.zeros(t.shape)
+
+
+class ValveAdapter:
+    """The value sent for a command in volts: slew limit, then sign, scale and offset.
+
+    value = offset + s·scale·u_slewed, s = −1 when inverted. The slew limit bounds
+    |Δu| ≤ slew·Δt between answered samples; a stop (:meth:`stop`) is never slewed, it sends
+    the offset at once. Because u is within ±command_limit_v before it is adapted,
+    |value − offset| ≤ scale·command_limit_v always holds.
+    """
+
+    def __init__(self, options: ControllerNodeOptions) -> None:
+        self.configure(options)
+        self.last_v = 0.0
+
+    def configure(self, options: ControllerNodeOptions) -> None:
+        """Use new adapter settings from the next command on."""
+        self.offset = options.valve_offset
+        self.gain = -options.valve_scale if options.valve_invert else options.valve_scale
+        self.slew_v_per_s = options.valve_slew_v_per_s
+
+    def value(self, command_v: float, dt_s: float) -> float:
+        """Return the value to send for ``command_v`` (limited), ``dt_s`` after the last."""
+        if self.slew_v_per_s > 0.0:
+            step = self.slew_v_per_s * max(dt_s, 0.0)
+            command_v = min(max(command_v, self.last_v - step), self.last_v + step)
+        self.last_v = command_v
+        return self.offset + self.gain * command_v
+
+    def stop(self) -> float:
+        """Return the value of 0 V (the offset) and forget the slew state."""
+        self.last_v = 0.0
+        return self.offset
+
+
+class Axis:
+    """One axis: assemble samples, check stamps, schedule the reference, control, supervise.
+
+    :param control: gains and design model.
+    :param safety: limits of the supervisor.
+    :param options: the node options (reference mode, adapters, target limits).
+    :param scenario: the scenario of :meth:`start_scenario`; None: none available.
+
+    After :meth:`feed` or :meth:`step` returned True, the answer is :attr:`command_v`
+    (volts, limited), :attr:`valve_value` (what goes on the wire), :attr:`state` (the row of
+    :data:`STATE_NAMES`) and :attr:`stamp_ns`; :attr:`k` is the sample index since the
+    reference started (-1 before).
+    """
+
+    def __init__(self, control: ControllerParams, safety: SafetyParams,
+                 options: ControllerNodeOptions | None = None,
+                 scenario: ScenarioParams | None = None) -> None:
+        self.options = options or ControllerNodeOptions()
+        self.control = control
+        self.scenario = scenario
+        self.controller = Controller(control)
+        self.supervisor = SafetySupervisor(safety, control.supply_pressure_pa,
+                                           control.command_limit_v)
+        self.valve = ValveAdapter(self.options)
+        self.stats = LoopStats()
+        self.active = False
+        self.state = np.full(len(STATE_NAMES), math.nan)
+        self.command_v = 0.0
+        self.valve_value = self.valve.offset
+        self.stamp_ns = 0
+        self.samples = 0          # complete samples assembled
+        self.steps = 0            # control-law steps
+        self.dropped = 0          # duplicate or out-of-order samples, not answered
+        self.received = [0] * 5   # messages per channel
+        self.latest_stamps: list[int | None] = [None] * 5
+        self._configure_channels()
+        self._sync()
+        self._restart_reference()
+
+    # -- configuration -----------------------------------------------------------------
+    def _configure_channels(self) -> None:
+        opts = self.options
+        channels = [ANGLE]
+        if opts.velocity_source != 'estimate':
+            channels.append(VELOCITY)
+        channels += [PRESSURE] if opts.pressure_source == 'load' else [PRESSURE_A, PRESSURE_B]
+        self.channels = tuple(channels)
+
+    def set_params(self, control: ControllerParams | None = None,
+                   safety: SafetyParams | None = None,
+                   options: ControllerNodeOptions | None = None) -> None:
+        """Use new parameters from the next sample on (validated by the caller).
+
+        :raises ValueError: for a control law change (not possible at run time).
+        """
+        if control is not None and control is not self.control:
+            self.controller.set_params(control)
+            self.control = control
+        if options is not None:
+            self.options = options
+            self.valve.configure(options)
+        self.supervisor.set_limits(safety, self.control.supply_pressure_pa,
+                                   self.control.command_limit_v)
+
+    @property
+    def topics_needed(self) -> list[str]:
+        """Return the topic names (relative) of the channels a sample needs."""
+        return [CHANNEL_TOPICS[c] for c in self.channels]
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def activate(self) -> None:
+        """Start a fresh run: initial estimates, faults cleared, reference on next sample."""
+        self.controller.reset()
+        self.supervisor.arm()
+        self.stats.reset()
+        self._sync()
+        self._restart_reference()
+        self._hold = self.options.reference_mode == 'hold'
+        self.active = True
+
+    def deactivate(self) -> float:
+        """Stop controlling; return the value of 0 V to send."""
+        self.active = False
+        return self.stop()
+
+    def stop(self) -> float:
+        """Set the answer to 0 V and return the value to send."""
+        self.command_v = 0.0
+        self.valve_value = self.valve.stop()
+        return self.valve_value
+
+    @property
+    def enabled(self) -> bool:
+        """Return True while active and unfaulted (the ``valve_enable`` output)."""
+        return self.active and not self.supervisor.faulted
+
+    def _sync(self) -> None:
+        """Forget the stream: the next sample's stamp is taken as it comes."""
+        self._last_ns: int | None = None
+        self._last_now_s = 0.0
+        self._anchor: tuple[int, float] | None = None
+        self.axis_time_s = 0.0
+        self._pending: dict[int, list] = {}
+        self._latest: list = [None] * 5
+        self._fresh = [False] * 5
+        self._diffs = np.zeros(_PERIOD_BLOCK)
+        self._n_diffs = 0
+        self.measured_period_s: float | None = None
+        self._velocity_estimate: tuple[int, float, float] | None = None
+
+    def _restart_reference(self) -> None:
+        self._start_ns: int | None = None
+        self._ramp_from_s = 0.0
+        self._table: np.ndarray | None = None
+        self._trajectory: Trajectory | None = None
+        self._scenario_pending = False
+        self._hold = True
+        self.k = -1
+        self._counted_k = -1
+
+    # -- input assembly ----------------------------------------------------------------
+    def feed(self, channel: int, stamp_ns: int | None, value: float | None,
+             now_s: float, missing: str = '') -> bool:
+        """Take one channel's value; return True when it completed a sample that was answered.
+
+        :param channel: :data:`ANGLE`, :data:`VELOCITY`, :data:`PRESSURE`, ...
+        :param stamp_ns: the message's stamp; None for an invalid stamp (nanosec ≥ 1e9).
+        :param value: the value; ``missing`` says why there is none (joint absent).
+        :param now_s: steady clock.
+        """
+        self.received[channel] += 1
+        self.latest_stamps[channel] = stamp_ns
+        if channel not in self.channels:
+            return False
+        entry_value = (value, missing)
+        skew_ns = int(round(self.options.max_stamp_skew_s * 1e9))
+        if stamp_ns is None:
+            return self._complete(None, self._entry_values(channel, entry_value), now_s)
+        if skew_ns > 0:
+            self._latest[channel] = (stamp_ns, entry_value)
+            self._fresh[channel] = True
+            if not all(self._fresh[c] for c in self.channels):
+                return False
+            stamps = [self._latest[c][0] for c in self.channels]
+            if max(stamps) - min(stamps) > skew_ns:
+                return False
+            for c in self.channels:
+                self._fresh[c] = False
+            values = [self._latest[c][1] if c in self.channels else None for c in range(5)]
+            return self._complete(max(stamps), values, now_s)
+        entry = self._pending.get(stamp_ns)
+        if entry is None:
+            if self._last_ns is not None and stamp_ns == self._last_ns:
+                # A re-sent sample that was answered already: answering twice would make a
+                # lock-step simulator take the second answer for the next sample.
+                self.dropped += 1
+                return False
+            entry = self._pending[stamp_ns] = [None] * 5
+        entry[channel] = entry_value
+        if any(entry[c] is None for c in self.channels):
+            if len(self._pending) > _PENDING_MAX:
+                del self._pending[min(self._pending)]
+            return False
+        del self._pending[stamp_ns]
+        for old in [s for s in self._pending if s < stamp_ns]:
+            del self._pending[old]
+        return self._complete(stamp_ns, entry, now_s)
+
+    def _entry_values(self, channel: int, entry_value: tuple) -> list:
+        values = [None] * 5
+        for c in self.channels:
+            values[c] = (math.nan, '')
+        values[channel] = entry_value
+        return values
+
+    def _complete(self, stamp_ns: int | None, values: list, now_s: float) -> bool:
+        missing = next((v[1] for v in values if v is not None and v[1]), '')
+        theta = _number(values[ANGLE])
+        if self.options.pressure_source == 'load':
+            chambers = None
+            p_l = _number(values[PRESSURE])
+        else:
+            chambers = (_number(values[PRESSURE_A]), _number(values[PRESSURE_B]))
+            p_l = chambers[0] - chambers[1]
+        if self.options.velocity_source == 'estimate':
+            omega = self._estimate_velocity(stamp_ns, theta)
+        else:
+            omega = _number(values[VELOCITY])
+        return self.step(stamp_ns, theta, omega, p_l, now_s, chambers, missing)
+
+    def _estimate_velocity(self, stamp_ns: int | None, theta: float) -> float:
+        """θ̇ estimate: backward difference through a first-order low-pass (exact discretisation).
+
+        ω_k = ω_{k−1} + (1 − e^(−2π·f_c·Δt))·((θ_k − θ_{k−1})/Δt − ω_{k−1}); the first sample
+        gives 0. A non-finite θ gives NaN (the sample is implausible anyway) and restarts it.
+        """
+        last = self._velocity_estimate
+        if stamp_ns is None or not math.isfinite(theta):
+            self._velocity_estimate = None
+            return math.nan
+        if last is None or stamp_ns <= last[0]:
+            self._velocity_estimate = (stamp_ns, theta, 0.0)
+            return 0.0
+        dt = (stamp_ns - last[0]) * 1e-9
+        raw = (theta - last[1]) / dt
+        alpha = 1.0 - math.exp(-2.0 * math.pi * self.options.velocity_filter_hz * dt)
+        omega = last[2] + alpha * (raw - last[2])
+        self._velocity_estimate = (stamp_ns, theta, omega)
+        return omega
+
+    # -- one sample ----------------------------------------------------------------------
+    def step(self, stamp_ns: int | None, theta: float, omega: float, p_l: float,
+             now_s: float, chambers: tuple[float, float] | None = None,
+             missing: str = '') -> bool:
+        """Answer one complete sample; return False when it is dropped (not answered).
+
+        A duplicate stamp, or one back by less than ``safety.stamp_window_s`` (out of order),
+        is dropped. Every other sample is answered: a command (0 V unless active, unfaulted
+        and plausible) and a state row with the fault bits.
+
+        :param stamp_ns: the sample's stamp; None for an invalid one.
+        :param chambers: (P_A, P_B) where p_l was formed from them (checked too).
+        :param missing: why the configured joint is absent ('' when present).
+        """
+        sup = self.supervisor
+        period_s = self.control.sample_period_s
+        stamp_ok = self._check_stamp(stamp_ns, now_s)
+        if stamp_ok is None:
+            self.dropped += 1
+            return False
+        self.samples += 1
+        self.stamp_ns = stamp_ns if stamp_ns is not None and stamp_ns >= 0 else 0
+        usable = sup.check_sample(theta, omega, p_l, now_s, chambers, missing) and stamp_ok
+        if not self.active or not stamp_ok:
+            return self._answer_zero(math.nan, math.nan, math.nan)
+        if self._start_ns is None or self._scenario_pending:
+            if not usable:
+                return self._answer_zero(math.nan, math.nan, math.nan)
+            self._start_reference(stamp_ns, theta, omega)
+        k = int(round((stamp_ns - self._start_ns) / (period_s * 1e9)))
+        dt_s = (k - self.k) * period_s if self.k >= 0 else period_s
+        self.k = k
+        yd, yd1, yd2 = self._reference(k)
+        if not usable:
+            return self._answer_zero(yd, yd1, yd2)
+        controller = self.controller
+        u_law = controller.step(theta, omega, p_l, yd, yd1, yd2)
+        internals = controller.internals
+        sup.check_following_error(internals[I_E], self.axis_time_s)
+        ramp_s = sup.params.command_ramp_s
+        elapsed = self.axis_time_s - self._ramp_from_s
+        limit = None if ramp_s <= 0.0 or elapsed >= ramp_s else \
+            self.control.command_limit_v * max(elapsed, 0.0) / ramp_s
+        u = sup.limit_command(u_law, theta, limit)
+        self.steps += 1
+        state = self.state
+        state[:I_FAULT] = internals
+        state[I_U] = u
+        state[I_FAULT] = sup.fault_code
+        self.command_v = u
+        self.valve_value = self.valve.stop() if sup.faulted else self.valve.value(u, dt_s)
+        return True
+
+    def _answer_zero(self, yd: float, yd1: float, yd2: float) -> bool:
+        state = self.state
+        state[:] = math.nan
+        state[I_YD], state[I_YD1], state[I_YD2] = yd, yd1, yd2
+        state[I_U] = 0.0
+        state[I_FAULT] = self.supervisor.fault_code
+        self.stop()
+        return True
+
+    def _check_stamp(self, stamp_ns: int | None, now_s: float) -> bool | None:
+        """Return True for a plausible stamp, False for an implausible one, None to drop.
+
+        Updates the axis time and the sample-spacing measurement.
+        """
+        sup = self.supervisor
+        window_ns = int(sup.params.stamp_window_s * 1e9)
+        period_ns = int(round(self.control.sample_period_s * 1e9))
+        if stamp_ns is None or stamp_ns < 0:
+            sup.latch(Fault.STAMP_IMPLAUSIBLE,
+                      'stamp implausible: invalid header stamp (nanosec >= 1e9 or negative)')
+            return False
+        last = self._last_ns
+        if last is None:
+            self._last_ns, self._last_now_s = stamp_ns, now_s
+            self._anchor = (stamp_ns, now_s)
+            return True
+        diff = stamp_ns - last
+        if diff == 0:
+            return None
+        if diff < 0:
+            if -diff <= window_ns:
+                return None
+            sup.latch(Fault.STAMP_IMPLAUSIBLE,
+                      f'stamp implausible: {_ns_text(stamp_ns)} is {-diff * 1e-9:.6g} s before '
+                      f'the last sample {_ns_text(last)} (window {sup.params.stamp_window_s:g} s)')
+            return False
+        steady_ns = int((now_s - self._last_now_s) * 1e9)
+        if diff > max(steady_ns, period_ns) + window_ns:
+            sup.latch(Fault.STAMP_IMPLAUSIBLE,
+                      f'stamp implausible: {_ns_text(stamp_ns)} is {diff * 1e-9:.6g} s after the '
+                      f'last sample {_ns_text(last)}, {steady_ns * 1e-9:.3g} s of steady time '
+                      f'later (window {sup.params.stamp_window_s:g} s)')
+            return False
+        self._last_ns, self._last_now_s = stamp_ns, now_s
+        anchor_ns, anchor_s = self._anchor
+        self.axis_time_s = max((stamp_ns - anchor_ns) * 1e-9, now_s - anchor_s)
+        self._diffs[self._n_diffs] = diff
+        self._n_diffs += 1
+        if self._n_diffs == _PERIOD_BLOCK:
+            self._n_diffs = 0
+            measured = float(np.median(self._diffs)) * 1e-9
+            self.measured_period_s = measured
+            expected = self.control.sample_period_s
+            if abs(measured - expected) > sup.params.sample_period_tolerance * expected:
+                sup.latch(Fault.SAMPLE_PERIOD_MISMATCH,
+                          f'sample period mismatch: the stamps are {measured * 1e3:.6g} ms '
+                          f'apart (median of {_PERIOD_BLOCK}), control.sample_period_s is '
+                          f'{expected * 1e3:.6g} ms')
+        return True
+
+    # -- reference -----------------------------------------------------------------------
+    def _start_reference(self, stamp_ns: int, theta: float, omega: float) -> None:
+        """Start the reference at this sample from the measured state: hold, or scenario (23)."""
+        if self._start_ns is None:
+            self._ramp_from_s = self.axis_time_s
+        self._start_ns = stamp_ns
+        self.k = -1
+        self._counted_k = -1
+        if self._hold and not self._scenario_pending:
+            self._table = None
+            self._trajectory = Hold(theta)
+            return
+        self._scenario_pending = False
+        self._hold = False
+        t = sample_times(self.scenario.duration_s, self.control.sample_period_s)
+        self._table = scenario_reference(self.scenario, t, theta, omega)
+        self._trajectory = scenario_trajectory(self.scenario, theta, omega, 0.0)
+
+    def _reference(self, k: int) -> tuple[float, float, float]:
+        """Return (y_d, ẏ_d, ÿ_d) at sample k: the table, else the trajectory itself."""
+        if self._table is not None and 0 <= k < self._table.shape[1]:
+            column = self._table[:, k]
+            return float(column[0]), float(column[1]), float(column[2])
+        return self._trajectory.sample(k * self.control.sample_period_s)
+
+    def set_target(self, target_rad: float) -> tuple[bool, str]:
+        """Plan a jerk-limited move from the current reference state to ``target_rad``."""
+        limits = self.supervisor.params
+        if not self.active or self._start_ns is None or self.supervisor.faulted:
+            return False, 'target_angle ignored: not active and unfaulted with a sample yet'
+        if not (math.isfinite(target_rad)
+                and limits.soft_angle_min_rad < target_rad < limits.soft_angle_max_rad):
+            return False, (f'target_angle {target_rad} rad ignored: outside the soft angle '
+                           'limits')
+        k = self.k + 1
+        o = self.options
+        try:
+            move = PointToPoint(self._reference(k), target_rad,
+                                k * self.control.sample_period_s, o.target_max_velocity_rad_s,
+                                o.target_max_acceleration_rad_s2, o.target_max_jerk_rad_s3)
+        except ValueError as exc:
+            return False, f'target_angle {target_rad} rad: {exc}'
+        self._table = None
+        self._trajectory = move
+        return True, f'moving to {target_rad:.4g} rad in {move.duration_s:.3g} s'
+
+    def start_scenario(self) -> tuple[bool, str]:
+        """Start the scenario at the next usable sample from the measured state (23)."""
+        if self.scenario is None:
+            return False, 'no scenario configured'
+        if not self.active or self.supervisor.faulted:
+            return False, 'not active and unfaulted'
+        self._scenario_pending = True
+        return True, 'scenario starts at the next sample'
+
+    # -- watchdog, reset, graph ---------------------------------------------------------
+    def tick(self, now_s: float) -> bool:
+        """Check the sensor timeout; return True when the valve must be sent 0 V now."""
+        if self.active and self.supervisor.check_timeout(now_s):
+            self.stop()
+            return True
+        return False
+
+    def reset_fault(self, now_s: float) -> tuple[bool, str]:
+        """Clear latched faults once their cause is gone; hold, re-synchronise, ramp again."""
+        sup = self.supervisor
+        had_fault = sup.faulted
+        ok, message = sup.reset(now_s)
+        if ok and had_fault:
+            self._sync()
+            self._restart_reference()     # hold the measured angle at the next sample
+            if sup.params.reset_estimates_on_fault_reset:
+                self.controller.reset()
+                message += '; estimates reset'
+            else:
+                message += '; estimates kept'
+        return ok, message
+
+    def foreign_commanders(self, names: list[str]) -> None:
+        """Latch ``FOREIGN_COMMANDER`` while other publishers on the command topic exist."""
+        cause = (f"another publisher on the valve command topic: {', '.join(names)}"
+                 if names else '')
+        was = self.supervisor.faulted
+        self.supervisor.hold_cause(Fault.FOREIGN_COMMANDER, cause)
+        if cause and not was:
+            self.stop()
+
+    # -- status ----------------------------------------------------------------------------
+    def status(self, lifecycle: str) -> tuple[int, str]:
+        """Return the diagnostic level and message for this lifecycle state."""
+        level, message = self.supervisor.status()
+        if lifecycle != 'active':
+            return ((OK, f'{lifecycle}: valve held at 0 V') if level == OK else (level, message))
+        if self._start_ns is None and level == OK:
+            return WARN, f'active, waiting for a complete sensor sample: {self.waiting_for()}'
+        return level, message
+
+    def waiting_for(self) -> str:
+        """Say which needed topics have not delivered, and the stamp skew seen."""
+        silent = [CHANNEL_TOPICS[c] for c in self.channels if not self.received[c]]
+        stamps = [self.latest_stamps[c] for c in self.channels
+                  if self.latest_stamps[c] is not None]
+        parts = []
+        if silent:
+            parts.append('no message yet on ' + ', '.join(silent))
+        if len(stamps) > 1:
+            parts.append(f'stamp skew {(max(stamps) - min(stamps)) * 1e-9:.6g} s '
+                         f'(max_stamp_skew_s {self.options.max_stamp_skew_s:g})')
+        return '; '.join(parts) or 'nothing received'
+
+    def values(self) -> dict:
+        """Return the key values of /diagnostics."""
+        sup = self.supervisor
+        return {'controller': self.control.controller, 'fault': fault_names(sup.fault_code),
+                'fault_code': sup.fault_code, 'command_v': self.command_v,
+                'valve_value': self.valve_value, 'valve_enable': self.enabled,
+                'samples': self.samples, 'steps': self.steps, 'dropped_samples': self.dropped,
+                'reference': 'hold' if self._hold else 'moving',
+                'measured_sample_period_s': (math.nan if self.measured_period_s is None
+                                             else self.measured_period_s),
+                'last_stamp_ns': self._last_ns if self._last_ns is not None else -1}
+
+    def count_answer(self, latency_ns: int, compute_ns: int, late: bool) -> None:
+        """Count one answered sample in :attr:`stats` (skipped samples from k)."""
+        k = self.k
+        skipped = k - self._counted_k - 1 if self._counted_k >= 0 and k >= 0 else 0
+        if k >= 0:
+            self._counted_k = k
+        self.stats.add(latency_ns, compute_ns, late, max(skipped, 0))
+
+
+def _number(entry: tuple | None) -> float:
+    if entry is None or entry[0] is None:
+        return math.nan
+    return entry[0]
+
+
+def _ns_text(ns: int) -> str:
+    return f'{ns // 1_000_000_000}.{ns % 1_000_000_000:09d} s'
+
+
+__all__ = ['Axis', 'ControllerNodeOptions', 'LoopStats', 'Hold', 'ValveAdapter', 'STATE_NAMES',
+           'I_FAULT', 'ANGLE', 'VELOCITY', 'PRESSURE', 'PRESSURE_A', 'PRESSURE_B',
+           'CHANNEL_TOPICS']

@@ -1,0 +1,273 @@
+"""The axis core without ROS: input assembly, stamps, reference schedule, safety, adapters."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hydraulic_arc.core.axis import (ANGLE, I_FAULT, PRESSURE, PRESSURE_A, PRESSURE_B, VELOCITY,
+                                     Axis, ControllerNodeOptions, STATE_NAMES)
+from hydraulic_arc.core.controllers import INTERNALS
+from hydraulic_arc.core.params import ControllerParams
+from hydraulic_arc.core.safety import Fault, SafetyParams
+from hydraulic_arc.core.setup_config import load_setup
+
+T_NS = 200_000
+I_U = INTERNALS.index('u')
+I_YD = INTERNALS.index('yd')
+I_YD1 = INTERNALS.index('yd_dot')
+NOW = 1000.0                                   # steady clock of the tests (s)
+REAL = 1_765_000_000 * 10 ** 9                 # a wall-clock stamp (2025)
+
+
+def make(options=None, safety=None, scenario=None, **control) -> Axis:
+    axis = Axis(ControllerParams().replace(**control),
+                SafetyParams().replace(**(safety or {'command_ramp_s': 0.0})),
+                ControllerNodeOptions().replace(**(options or {})), scenario)
+    axis.activate()
+    return axis
+
+
+def sample(axis, stamp_ns, theta=0.0, omega=0.0, p_l=0.0, now=None):
+    """Feed the three channels of one sample; return whether it was answered."""
+    now = NOW + stamp_ns * 1e-9 if now is None else now
+    answered = [axis.feed(ANGLE, stamp_ns, theta, now), axis.feed(VELOCITY, stamp_ns, omega, now),
+                axis.feed(PRESSURE, stamp_ns, p_l, now)]
+    assert not any(answered[:2])                 # only the last channel completes it
+    return answered[2]
+
+
+def fault(axis) -> int:
+    return int(axis.state[I_FAULT])
+
+
+def test_equal_stamps_make_a_sample_and_every_answer_has_its_state():
+    axis = make()
+    assert sample(axis, REAL)
+    assert len(axis.state) == len(STATE_NAMES) and fault(axis) == 0
+    assert axis.state[I_YD] == 0.0 and axis.state[I_YD1] == 0.0      # holds the angle
+    assert sample(axis, REAL + T_NS, theta=-0.002)
+    assert axis.command_v > 0.0 and axis.state[I_U] == axis.command_v
+    assert not sample(axis, REAL + T_NS, theta=-0.002)             # a re-sent sample
+    assert axis.dropped >= 1
+
+
+def test_mismatched_stamps_wait_and_diagnostics_name_the_silent_topic():
+    axis = make()
+    assert not axis.feed(ANGLE, REAL, 0.0, NOW)
+    assert not axis.feed(PRESSURE, REAL + 5 * T_NS, 0.0, NOW)
+    level, message = axis.status('active')
+    assert level == 1 and 'no message yet on velocity' in message
+    assert 'stamp skew 0.001 s' in message                            # 5 periods apart
+
+
+def test_skew_mode_takes_the_newest_within_the_skew():
+    axis = make({'max_stamp_skew_s': 0.001})
+    assert not axis.feed(ANGLE, REAL, 0.0, NOW)
+    assert not axis.feed(VELOCITY, REAL, 0.0, NOW)
+    assert axis.feed(PRESSURE, REAL + 300_000, 0.0, NOW)
+    assert axis.stamp_ns == REAL + 300_000
+    axis.feed(ANGLE, REAL + T_NS, 0.0, NOW)
+    axis.feed(VELOCITY, REAL + T_NS, 0.0, NOW)
+    assert not axis.feed(PRESSURE, REAL + T_NS + 2_000_000, 0.0, NOW)   # 1.8 ms: too far
+
+
+def test_one_future_stamp_faults_without_blocking_and_reset_resynchronises():
+    axis = make()
+    for i in range(3):
+        assert sample(axis, REAL + i * T_NS)
+    assert sample(axis, REAL + 3600 * 10 ** 9, theta=0.01, now=NOW + 0.0007)   # 1 h ahead
+    assert axis.command_v == 0.0 and fault(axis) & Fault.STAMP_IMPLAUSIBLE
+    assert 'stamp implausible' in axis.status('active')[1]
+    assert sample(axis, REAL + 3 * T_NS, now=NOW + 0.0008)               # still answered
+    assert axis.command_v == 0.0
+    ok, message = axis.reset_fault(NOW + 0.001)
+    assert ok, message
+    assert sample(axis, REAL + 4 * T_NS, theta=0.01, now=NOW + 0.0011)
+    assert fault(axis) == 0 and axis.state[I_YD] == 0.01                  # holds θ
+    assert sample(axis, REAL + 5 * T_NS, theta=0.009, now=NOW + 0.0012)
+    assert axis.command_v > 0.0
+
+
+def test_a_1970_first_sample_then_real_time_does_not_make_the_reference_jump():
+    axis = make()
+    assert sample(axis, 10 ** 9, theta=0.1, now=NOW)
+    assert sample(axis, REAL, theta=0.1, now=NOW + 0.0002)
+    assert fault(axis) & Fault.STAMP_IMPLAUSIBLE and axis.command_v == 0.0
+    assert axis.reset_fault(NOW + 0.0003)[0]
+    assert sample(axis, REAL + T_NS, theta=0.1, now=NOW + 0.0004)
+    assert sample(axis, REAL + 2 * T_NS, theta=0.1, now=NOW + 0.0006)
+    assert axis.state[I_YD] == 0.1 and abs(axis.command_v) < 0.5      # no jump, no −10 V
+
+
+def test_invalid_stamp_and_far_backwards_stamp_fault():
+    axis = make()
+    sample(axis, REAL)
+    assert axis.feed(ANGLE, None, 0.0, NOW)                 # nanosec >= 1e9: answered, 0 V
+    assert fault(axis) & Fault.STAMP_IMPLAUSIBLE and axis.command_v == 0.0
+    axis = make()
+    sample(axis, REAL)
+    assert not sample(axis, REAL - T_NS)                    # slightly back: out of order
+    assert sample(axis, REAL - 10 ** 9)                     # 1 s back: a clock step
+    assert fault(axis) & Fault.STAMP_IMPLAUSIBLE
+
+
+@pytest.mark.parametrize('step_ns', [1, 200, 2 * T_NS])
+def test_stamps_not_advancing_at_the_sample_period_latch_a_mismatch(step_ns):
+    axis = make()
+    for i in range(70):
+        sample(axis, REAL + i * step_ns, now=NOW + i * 0.0002)
+    assert fault(axis) & Fault.SAMPLE_PERIOD_MISMATCH
+    message = axis.status('active')[1]
+    assert 'sample period mismatch' in message and '0.2 ms' in message
+
+
+def test_slow_stamps_cannot_stall_the_following_error():
+    """θ 0.3 rad off, stamps 1 ns apart: the steady clock still runs the axis time."""
+    axis = make(safety={'command_ramp_s': 0.0, 'sample_period_tolerance': 10.0})
+    sample(axis, REAL, theta=0.0, now=NOW)
+    for i in range(1, 60):           # 59 samples, 1 ms of steady time apart, stamps +1 ns
+        sample(axis, REAL + i, theta=0.3, now=NOW + i * 0.001)
+        if fault(axis):
+            break
+    assert fault(axis) & Fault.FOLLOWING_ERROR
+    assert i * 0.001 == pytest.approx(0.05, abs=0.0015)     # after the 50 ms delay
+
+
+def test_an_oscillating_axis_trips_the_windowed_following_error():
+    """|e| > limit 78 % of the time at 10 Hz: a restarting timer would never trip."""
+    axis = make()
+    t = np.arange(5000) * 2e-4
+    theta = 0.3 * np.sin(2 * np.pi * 10 * t)     # reference holds 0: e = θ
+    tripped = None
+    for i, (ti, th) in enumerate(zip(t, theta)):
+        sample(axis, REAL + i * T_NS, theta=float(th), now=NOW + ti)
+        if fault(axis) & Fault.FOLLOWING_ERROR:
+            tripped = ti
+            break
+    above = np.abs(theta) > 0.1
+    assert above.mean() == pytest.approx(0.78, abs=0.01)
+    assert tripped is not None and tripped < 0.15
+
+
+def test_command_limit_ramps_after_activation_and_after_a_reset():
+    axis = make(safety={'command_ramp_s': 0.5}, ks1=1e6)
+    sample(axis, REAL, theta=0.0, now=NOW)
+    sample(axis, REAL + 500 * T_NS, theta=-0.05, now=NOW + 0.1)    # 0.1 s: limit 2 V
+    assert axis.command_v == pytest.approx(2.0, rel=1e-9)
+    sample(axis, REAL + 3000 * T_NS, theta=-0.05, now=NOW + 0.6)
+    assert axis.command_v == pytest.approx(10.0)
+    sample(axis, REAL + 3001 * T_NS, theta=math.nan, now=NOW + 0.6002)
+    sample(axis, REAL + 3002 * T_NS, theta=0.0, now=NOW + 0.6004)
+    assert axis.reset_fault(NOW + 0.601)[0]
+    sample(axis, REAL + 3003 * T_NS, theta=0.0, now=NOW + 0.602)
+    sample(axis, REAL + 3503 * T_NS, theta=-0.05, now=NOW + 0.702)  # 0.1 s after the reset
+    assert axis.command_v == pytest.approx(2.0, rel=1e-9)
+
+
+def test_hold_by_default_and_motion_only_on_target_or_scenario():
+    setup = load_setup('sine', 'arcv', 'tuned')
+    axis = make(scenario=setup.scenario)
+    for i in range(100):
+        sample(axis, REAL + i * T_NS, theta=0.2)
+        assert axis.state[I_YD] == 0.2 and axis.state[I_YD1] == 0.0
+    ok, message = axis.set_target(0.3)
+    assert ok, message
+    for i in range(100, 600):
+        sample(axis, REAL + i * T_NS, theta=0.2)
+    assert 0.2 < axis.state[I_YD] < 0.3 and axis.state[I_YD1] > 0.0
+    assert axis.start_scenario()[0]
+    sample(axis, REAL + 2000 * T_NS, theta=0.25, omega=0.0)
+    sample(axis, REAL + 2001 * T_NS, theta=0.25, omega=0.0)
+    assert axis.state[I_YD] == pytest.approx(0.25, abs=1e-3)     # scenario from θ, (23)
+    assert axis.state[I_YD1] != 0.0
+
+
+def test_scenario_mode_starts_the_scenario_on_activation():
+    setup = load_setup('sine', 'arcv', 'tuned')
+    axis = make({'reference_mode': 'scenario'}, scenario=setup.scenario)
+    for i in range(2500):
+        sample(axis, REAL + i * T_NS)
+    assert axis.state[I_YD1] > 0.1          # 0.5 sin t, (23) from rest: ẏ_d rises to ~0.5
+
+
+def test_a_reset_holds_the_measured_angle():
+    setup = load_setup('sine', 'arcv', 'tuned')
+    axis = make({'reference_mode': 'scenario'}, scenario=setup.scenario)
+    sample(axis, REAL)
+    sample(axis, REAL + T_NS, theta=math.nan)
+    assert fault(axis) & Fault.SENSOR_IMPLAUSIBLE
+    sample(axis, REAL + 2 * T_NS, theta=0.3)
+    assert axis.reset_fault(NOW + 0.01)[0]
+    for i in range(3, 10):
+        sample(axis, REAL + i * T_NS, theta=0.3)
+        assert axis.state[I_YD] == 0.3 and axis.state[I_YD1] == 0.0
+
+
+def test_chamber_pressures_form_the_load_pressure_and_are_checked():
+    axis = make({'pressure_source': 'chambers'})
+    assert axis.topics_needed == ['angle', 'velocity', 'pressure_a', 'pressure_b']
+    for c, v in ((ANGLE, 0.0), (VELOCITY, 0.0), (PRESSURE_A, 12e6)):
+        assert not axis.feed(c, REAL, v, NOW)
+    assert axis.feed(PRESSURE_B, REAL, 9e6, NOW)
+    assert fault(axis) == 0
+    load = make()
+    sample(load, REAL, p_l=3e6)
+    i_t = INTERNALS.index('t_meas')
+    assert axis.state[i_t] == load.state[i_t] != 0.0          # as P_L = P_A − P_B = 3 MPa
+    for c, v in ((ANGLE, 0.0), (VELOCITY, 0.0), (PRESSURE_A, -1e5)):
+        axis.feed(c, REAL + T_NS, v, NOW)
+    assert axis.feed(PRESSURE_B, REAL + T_NS, 9e6, NOW)
+    assert fault(axis) & Fault.SENSOR_IMPLAUSIBLE
+    assert 'pressure_a' in axis.status('active')[1]
+
+
+def test_velocity_estimate_needs_no_velocity_topic():
+    axis = make({'velocity_source': 'estimate', 'velocity_filter_hz': 1e4})
+    assert axis.topics_needed == ['angle', 'load_pressure']
+    for i in range(200):
+        axis.feed(ANGLE, REAL + i * T_NS, 0.5 * i * 2e-4, NOW + i * 2e-4)
+        axis.feed(PRESSURE, REAL + i * T_NS, 0.0, NOW + i * 2e-4)
+    # A 0.5 rad/s ramp: the filtered difference settles on 0.5 rad/s.
+    assert axis._velocity_estimate[2] == pytest.approx(0.5, rel=1e-6)
+
+
+def test_a_missing_joint_latches_and_refuses_the_reset():
+    axis = make()
+    why = "joint 'vane' not in the JointState names ['axis']"
+    axis.feed(ANGLE, REAL, None, NOW, why)
+    axis.feed(VELOCITY, REAL, None, NOW, why)
+    assert axis.feed(PRESSURE, REAL, 0.0, NOW)
+    assert fault(axis) & Fault.JOINT_MISSING and axis.command_v == 0.0
+    ok, message = axis.reset_fault(NOW)
+    assert not ok
+
+
+def test_valve_adapter_offset_sign_scale_slew_and_stop():
+    axis = make({'valve_offset': 0.25, 'valve_scale': 2.0, 'valve_invert': True,
+                 'valve_slew_v_per_s': 1000.0}, ks1=1e6)
+    sample(axis, REAL)
+    sample(axis, REAL + T_NS, theta=-0.05)              # the law wants +10 V
+    assert axis.command_v == 10.0
+    assert axis.valve_value == pytest.approx(0.25 - 2.0 * 0.2)    # slewed: 1000 V/s · 0.2 ms
+    sample(axis, REAL + 2 * T_NS, theta=math.nan)        # fault: the offset at once
+    assert axis.valve_value == 0.25
+
+
+def test_foreign_commander_latches_until_it_is_gone():
+    axis = make()
+    sample(axis, REAL)
+    axis.foreign_commanders(['/other_node'])
+    assert axis.supervisor.faulted and '/other_node' in axis.status('active')[1]
+    sample(axis, REAL + T_NS)
+    assert axis.reset_fault(NOW)[0] is False
+    axis.foreign_commanders([])
+    assert axis.reset_fault(NOW + 0.0002)[0]
+
+
+def test_timeout_tick_gives_zero():
+    axis = make()
+    sample(axis, REAL, now=NOW)
+    assert not axis.tick(NOW + 0.1)
+    assert axis.tick(NOW + 0.3) and axis.command_v == 0.0
+    assert axis.supervisor.latched & Fault.SENSOR_TIMEOUT
