@@ -136,6 +136,8 @@ EXTRA_VERBS = (
      'robustness over the uncertainty set'),
     ('identify', 'hydraulic_arc.tools.identify', 'add_arguments', 'run',
      'identify the plant from excitation bags; write plant and controller files'),
+    ('soak', 'hydraulic_arc.tools.soak', 'add_arguments', 'run',
+     'the axis in real time for minutes under a seeded fault injector, with checks'),
 )
 
 
