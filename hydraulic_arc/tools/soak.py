@@ -85,6 +85,8 @@ WATCHDOG_S = 0.02
 #: Time the controller may take to see a new publisher in the graph: its graph check period
 #: (controller_node.GRAPH_CHECK_S) plus localhost discovery.
 FOREIGN_DETECT_S = 0.5 + 0.5
+#: How long the soak waits for an expected fault before it gives up on it (s).
+DETECT_WAIT_S = 2.0
 #: A fault is held this long (0 V checked) before the reset.
 HOLD_S = 0.3
 #: Tracking must be back within this long after a reset, for TRACKED_S without a break.
@@ -102,6 +104,11 @@ HISTORY = 20000
 FOREIGN_VALUE = -0.0
 #: Lifecycle transition ids (lifecycle_msgs/msg/Transition).
 CONFIGURE, CLEANUP, ACTIVATE, DEACTIVATE = 1, 2, 3, 4
+#: Injected samples are stamped this far ahead of the system clock (the simulator's stamps
+#: are the system time of the sample): publishing three messages can take milliseconds on a
+#: loaded machine, and a newer simulator sample answered first would make the injected one
+#: an out-of-order sample, dropped instead of answered. Well inside safety.stamp_window_s.
+LEAD_NS = 20_000_000
 #: Fault bits of controller_state (hydraulic_arc.core.safety.Fault).
 SOFT_LIMIT_BIT = 8
 #: Faults a starved machine causes without any injection: sensor timeout (a simulator tick
@@ -513,8 +520,10 @@ class Soak:
         """Check an event that must give 0 V: the fault bit (if any), 0 V in time, then
         restore (default: reset the fault) and check the recovery."""
         seen = self.fault_seen(t0, bit) if bit else (lambda: False)
-        wait_s = (event.limit_s or 0.0) + TRANSPORT_S
-        end = time.monotonic() + wait_s
+        # Wait for the fault well past its documented time: a late detection is measured
+        # (time to 0 V), and a reset sent before it came would clear nothing.
+        end = time.monotonic() + (DETECT_WAIT_S if bit else (event.limit_s or 0.0)
+                                  + TRANSPORT_S)
         while time.monotonic() < end and not seen():
             if while_waiting is not None:
                 while_waiting()
@@ -606,7 +615,12 @@ class Soak:
         self.spin(settle_s)
         bits = self.unexpected_fault(t0)
         if bits:
-            event.detected = False
+            # A fault of LOAD_FAULTS only is the machine's (counted in load_resets); any
+            # other bit means the event faulted the axis.
+            if bits & ~LOAD_FAULTS:
+                event.detected = False
+            else:
+                event.load_resets += 1
             event.detail += f' fault bits {bits} appeared;'
             self.reset_fault()
         self.check_recovery(event)
@@ -623,7 +637,7 @@ def inject_nan(soak: Soak, rng: np.random.Generator) -> Event:
     t0 = time.monotonic()
     stamps = []
     for _ in range(n):
-        stamps.append(time.time_ns())
+        stamps.append(time.time_ns() + LEAD_NS)
         soak.sample(stamps[-1], {'angle': soak.theta(), topic: value})
         soak.spin(PERIOD_S)
     soak.expect_zero(event, t0, 2, stamps=stamps)
