@@ -69,6 +69,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from hydraulic_arc.core.errors import CliError
+from hydraulic_arc.tools.cli import _one_line
 from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import PERIOD_GAINS, load_setup
 from hydraulic_arc.tools.demo import (RECORDER_STATUS, NodeCommand, _Children, _domain_id,
@@ -673,11 +674,26 @@ def inject_stamp(soak: Soak, rng: np.random.Generator) -> Event:
     event = Event('stamp', variant, soak.elapsed(), 'stamp_implausible', limit_s=0.0)
     t0 = time.monotonic()
     if variant == 'nanosec_invalid':
-        # nanosec = 0xffffffff (sec of now): an invalid stamp, answered with stamp 0.
+        # nanosec = 0xffffffff (sec of now): not a valid builtin_interfaces/Time. Either
+        # outcome is safe and documented: the axis latches a stamp fault (answered with
+        # stamp 0), or the wire parser rejects the message as malformed (dropped, counted
+        # in corrupt_messages, never used).
+        soak.spin(0.6, lambda: soak.corrupt_counted is not None)
+        before = soak.corrupt_counted or 0
         for topic, cdr in soak.cdr.items():
             data = bytearray(cdr.pack(stamp, soak.theta() if topic == 'angle' else 0.0))
             struct.pack_into('<I', data, 8, 0xffffffff)
             soak.pubs[topic].publish(bytes(data))
+        want = before + len(soak.cdr)
+        outcome = soak.spin(DETECT_WAIT_S, lambda: soak.fault_seen(t0, 16)()
+                            or (soak.corrupt_counted or 0) >= want)
+        if outcome and not soak.fault_seen(t0, 16)():
+            event.expect, event.limit_s = 'stamp fault, or dropped as corrupt', None
+            event.detected = soak.corrupt_counted == want
+            event.detail = (f'dropped as corrupt: corrupt_messages {before} -> '
+                            f'{soak.corrupt_counted};')
+            soak.expect_no_fault(event, t0, settle_s=0.0)
+            return event
         answered = [0]
     else:
         soak.sample(stamp, {'angle': soak.theta()})
@@ -729,7 +745,7 @@ def inject_corrupt(soak: Soak, rng: np.random.Generator) -> Event:
         soak.pubs[topic].publish(data)
         soak.spin(PERIOD_S)
     want = (before or 0) + len(messages)
-    counted = soak.spin(1.0, lambda: (soak.corrupt_counted or 0) >= want)
+    counted = soak.spin(DETECT_WAIT_S, lambda: (soak.corrupt_counted or 0) >= want)
     event.detected = before is not None and counted and soak.corrupt_counted == want
     event.detail = f'corrupt_messages {before} -> {soak.corrupt_counted} (sent {len(messages)});'
     soak.expect_no_fault(event, t0, settle_s=0.0)
@@ -967,7 +983,9 @@ def _start(soak: Soak, report: dict[str, Any], progress: Callable[[str], None]) 
     """Configure and activate the controller, start the simulator and the motion."""
     for transition, label in ((CONFIGURE, 'configure'), (ACTIVATE, 'activate')):
         if not soak.transition(transition):
-            raise RuntimeError(f'controller_node refused to {label}')
+            soak.spin(0.2)
+            log = soak.children.logdir / 'controller_node.log'
+            raise RuntimeError(f'controller_node refused to {label}: {soak.children.tail(log)}')
     # The recorder must be listening before the first sample is published.
     soak.spin(30.0, lambda: soak.node.count_subscribers('/controller_state') >= 2
               and soak.node.count_subscribers('/angle') >= 3)
@@ -1126,7 +1144,7 @@ def run(args: argparse.Namespace) -> int:
         report = run_soak(args.minutes, args.seed, domain, out,
                           lambda line: print(line, file=sys.stderr, flush=True))
     except RuntimeError as exc:
-        print(f'hydraulic_arc: error: soak stopped: {exc}', file=sys.stderr)
+        print(f'hydraulic_arc: error: soak stopped: {_one_line(exc)}', file=sys.stderr)
         return 1
     print(table(report))
     if args.json is not None:
