@@ -205,16 +205,16 @@ def rss_mib(pid: int) -> float | None:
     return None
 
 
-def soak_commands(run_s: float, bag: pathlib.Path) -> list[NodeCommand]:
+def soak_commands(bag: pathlib.Path) -> list[NodeCommand]:
     """Return the simulator, controller and recorder processes of the soak.
 
     The demo's real-time commands, with the controller at its rig defaults (reference
     ``hold`` until ``~/start_scenario``, the command ramp of controller.yaml) and the shipped
-    2 ms gains; the simulator runs on past the scenario for the whole soak.
+    2 ms gains; the simulator runs on past the scenario's 10 s for the whole soak, and the
+    controller evaluates the sine past its 10 s table sample by sample (a table of the whole
+    soak would be recomputed on every ``~/start_scenario``).
     """
     setup = load_setup(SCENARIO, CONTROLLER, 'tuned', sample_period_s=PERIOD_S)
-    setup = dataclasses.replace(setup, scenario=setup.scenario.replace(
-        duration_s=float(run_s + 120.0)))
     demo_args = argparse.Namespace(scenario=SCENARIO, controller=CONTROLLER, mode='realtime',
                                    gains='tuned', compose=False, record=str(bag),
                                    no_record=False)
@@ -844,7 +844,7 @@ INJECTORS: dict[str, Callable[[Soak, np.random.Generator], Event]] = {
     'foreign': inject_foreign}
 
 
-# -- the run ----------------------------------------------------------------------------------------
+# -- the run ---------------------------------------------------------------------------------
 def schedule(rng: np.random.Generator, kinds: Sequence[str]):
     """Yield (gap before, kind) forever: first every kind once in random order, then at random."""
     for kind in rng.permutation(list(kinds)):
@@ -919,7 +919,7 @@ def run_soak(minutes: float, seed: int, domain: int, out_dir: pathlib.Path,
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         soak = Soak(node, executor, children)
-        for command in soak_commands(run_s, bag):
+        for command in soak_commands(bag):
             children.start(command)
         _start(soak, report, progress)
         controller_pid = children.proc('controller_node').pid
