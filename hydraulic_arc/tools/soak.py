@@ -69,7 +69,6 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from hydraulic_arc.core.errors import CliError
-from hydraulic_arc.tools.cli import _one_line
 from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import PERIOD_GAINS, load_setup
 from hydraulic_arc.tools.demo import (RECORDER_STATUS, NodeCommand, _Children, _domain_id,
@@ -1144,7 +1143,8 @@ def run(args: argparse.Namespace) -> int:
         report = run_soak(args.minutes, args.seed, domain, out,
                           lambda line: print(line, file=sys.stderr, flush=True))
     except RuntimeError as exc:
-        print(f'hydraulic_arc: error: soak stopped: {_one_line(exc)}', file=sys.stderr)
+        print(f"hydraulic_arc: error: soak stopped: {' '.join(str(exc).split())}",
+              file=sys.stderr)
         return 1
     print(table(report))
     if args.json is not None:
