@@ -531,6 +531,26 @@ class _DirectFile:
             self._fd = -1
 
 
+def check_output(path: 'os.PathLike[str] | str') -> None:
+    """
+    Check now that :class:`BagWriter` can create ``path``, so a long run does not fail at its end.
+
+    :param path: ``*.mcap`` file or a bag folder to create.
+    :raises BagError: if the folder it goes in is missing or not writable, a bag folder
+        already exists, or an ``.mcap`` path is a folder.
+    """
+    path = pathlib.Path(path)
+    parent = path.parent
+    if not parent.is_dir():
+        raise BagError(f'cannot create bag {path}: folder {parent} does not exist')
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise BagError(f'cannot create bag {path}: folder {parent} is not writable')
+    if path.suffix == '.mcap' and path.is_dir():
+        raise BagError(f'cannot create bag {path}: it is a folder')
+    if path.suffix != '.mcap' and path.exists():
+        raise BagError(f'cannot create bag folder {path}: it already exists')
+
+
 class BagWriter:
     """
     Write an MCAP bag as rosbag2 (Jazzy) does; use as a context manager.

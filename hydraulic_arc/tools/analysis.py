@@ -26,6 +26,7 @@ import json
 import math
 import pathlib
 import sys
+import warnings
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -34,6 +35,7 @@ from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
 from hydraulic_arc.bags import wire
 from hydraulic_arc.core import rundata
+from hydraulic_arc.core.errors import CliError, HydraulicArcError
 from hydraulic_arc.core.controllers import INTERNALS
 
 #: Topics (relative to the axis namespace) that analyze needs, and those it uses if present.
@@ -41,7 +43,7 @@ REQUIRED = ('angle', 'controller_state')
 OPTIONAL = ('velocity', 'load_pressure', 'valve_command')
 
 
-class AnalysisError(ValueError):
+class AnalysisError(HydraulicArcError, ValueError):
     """A bag cannot be analysed; the message is one line naming the bag and what is missing."""
 
 
@@ -143,7 +145,8 @@ def _period_ns(stamps: np.ndarray) -> Optional[int]:
 
 def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] = None,
             metadata: Optional[Dict[str, Dict[str, str]]] = None,
-            require: Sequence[str] = REQUIRED, label: Optional[str] = None) -> RunData:
+            require: Sequence[str] = REQUIRED, label: Optional[str] = None,
+            bag_has: Optional[Sequence[str]] = None) -> RunData:
     """
     Turn a bag's messages into a :class:`RunData`.
 
@@ -153,13 +156,14 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     :param metadata: the bag's metadata records (:func:`hydraulic_arc.bags.recording.bag_metadata`).
     :param require: topics (relative) that must be present.
     :param label: legend label; default: controller and bag name.
+    :param bag_has: every topic of the bag (named when some are missing); default: ``raw``'s.
     :raises AnalysisError: naming the missing topics.
     """
     metadata = metadata or {}
     ns = find_namespace(list(raw), namespace)
     missing = [ns + name for name in require if ns + name not in raw or not raw[ns + name].data]
     if missing:
-        present = ', '.join(sorted(raw)) or 'none'
+        present = ', '.join(sorted(raw if bag_has is None else bag_has)) or 'none'
         raise AnalysisError(f"{path}: missing topic(s) {', '.join(missing)} "
                             f'(bag has: {present})')
     angle_js = decode_joint_states(raw[ns + 'angle'].data)
@@ -248,10 +252,15 @@ def load_run(path: 'str | pathlib.Path', namespace: Optional[str] = None,
     try:
         raw = load_raw(path, lambda topic: topic.rsplit('/', 1)[-1] in names)
         metadata = recording.bag_metadata(path)
+        # load_raw keeps only the topics analyze reads: name the others too when some lack
+        # (a damaged bag has already been reported once by load_raw).
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', rb.TruncatedBagWarning)
+            bag_has = list(rb.bag_topics(path))
     except rb.BagError as err:
         raise AnalysisError(str(err)) from None
     try:
-        return process(raw, str(path), namespace, metadata, require, label)
+        return process(raw, str(path), namespace, metadata, require, label, bag_has)
     except wire.WireError as err:
         raise AnalysisError(f'{path}: {err}') from None
 
@@ -326,9 +335,6 @@ def _json_safe(value: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``analyze``: metrics of each bag, optionally plots; exit status 0."""
-    import warnings
-
-    from hydraulic_arc.tools.cli import CliError
 
     labels = args.label or []
     if labels and len(labels) != len(args.bags):
@@ -337,10 +343,7 @@ def run(args: argparse.Namespace) -> int:
     for i, bag in enumerate(args.bags):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter('always', rb.TruncatedBagWarning)
-            try:
-                runs.append(load_run(bag, args.namespace, label=labels[i] if labels else None))
-            except AnalysisError as err:
-                raise CliError(str(err)) from None
+            runs.append(load_run(bag, args.namespace, label=labels[i] if labels else None))
         for warning in caught:
             print(f'hydraulic_arc: warning: {warning.message}', file=sys.stderr, flush=True)
     for item in runs:

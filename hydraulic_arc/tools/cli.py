@@ -13,7 +13,7 @@ import sys
 import time
 from typing import Callable, Sequence
 
-from hydraulic_arc.core.errors import CliError, ConfigError, HydraulicArcError  # noqa: F401
+from hydraulic_arc.core.errors import CliError, HydraulicArcError
 from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import CONTROLLERS, GAIN_SETS, SCENARIOS
 
@@ -45,6 +45,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from hydraulic_arc.core.simulation import simulate
 
     _positive(args.duration, '--duration')
+    if getattr(args, 'out', None) is not None:
+        from hydraulic_arc.bags.rosbag_mcap import check_output
+        check_output(args.out)  # fail now, not after the simulation
     setup = load_setup(args.scenario, args.controller, args.gains, args.config_dir,
                        args.params)
     scenario = setup.scenario
@@ -139,8 +142,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)
-    except (ConfigError, CliError, FileNotFoundError, IsADirectoryError,
-            PermissionError) as exc:
+    except (HydraulicArcError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        # One error path: every package error (ConfigError, BagError, WireError, CliError,
+        # AnalysisError) derives from HydraulicArcError and is one line.
         print(f'hydraulic_arc: error: {_one_line(exc)}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:

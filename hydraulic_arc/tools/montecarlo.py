@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
-from hydraulic_arc.tools.cli import CliError
+from hydraulic_arc.core.errors import CliError
 from hydraulic_arc.core.params import CONFIG_DIR, PlantParams, ScenarioParams, SensorParams
 from hydraulic_arc.core.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, load_controller,
                                         load_plant, load_scenario)

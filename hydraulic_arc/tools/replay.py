@@ -175,26 +175,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``replay``: print the command comparison; exit status 0."""
-    from hydraulic_arc.tools.cli import CliError
     from hydraulic_arc.core.setup_config import load_controller
 
     params = load_controller(args.controller, args.gains, args.config_dir,
                              params_file=args.params)
-    try:
-        data = analysis.load_run(args.bag, args.namespace, require=('angle',))
-    except analysis.AnalysisError as err:
-        raise CliError(str(err)) from None
+    if args.out is not None:
+        rb.check_output(args.out)  # before the work, not after it
+    data = analysis.load_run(args.bag, args.namespace, require=('angle',))
     result = replay_run(data, params)
     report = summary(data, result, params, args.gains)
     if args.out is not None:
         meta = {'controller': params.controller, 'gains': args.gains,
                 'params_file': str(args.params or ''), 'source_bag': str(args.bag),
                 'controller_params': _yaml(params.to_mapping())}
-        try:
-            report['messages_written'] = write_replay_bag(args.out, args.bag, data, result,
-                                                          meta)
-        except rb.BagError as err:
-            raise CliError(str(err)) from None
+        report['messages_written'] = write_replay_bag(args.out, args.bag, data, result, meta)
         report['out'] = str(args.out)
     if args.json:
         print(json.dumps(report))
