@@ -30,8 +30,9 @@ import yaml
 
 from hydraulic_arc import __version__
 from hydraulic_arc.bags import rosbag_mcap as rb
-from hydraulic_arc.bags.wire import (CLOCK, DIAGNOSTIC_ARRAY, FLOAT64, FLUID_PRESSURE,  # noqa: F401
-                                     JOINT_STATE, CdrTemplate, clock_template,
+# The templates are wire's; recording re-exports them (``recording.joint_state_template``).
+from hydraulic_arc.bags.wire import (CLOCK, DIAGNOSTIC_ARRAY, FLOAT64,  # noqa: F401
+                                     FLUID_PRESSURE, JOINT_STATE, CdrTemplate, clock_template,
                                      float64_template, fluid_pressure_template,
                                      joint_state_template)
 from hydraulic_arc.core.controllers import INTERNALS

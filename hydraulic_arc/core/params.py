@@ -23,9 +23,11 @@ from hydraulic_arc.core.errors import ConfigError  # noqa: F401 - the name calle
 def find_config_dir() -> pathlib.Path:
     """Return the shipped ``config/`` folder: source tree, colcon or pip install.
 
-    ``HYDRAULIC_ARC_CONFIG_DIR`` overrides; then the source checkout's ``config/``; then
-    ``<prefix>/share/hydraulic_arc/config`` above the installed package (colcon's and pip's
-    data_files layout).
+    The package's one config finder (the CLI, the nodes and the tools all use it, through
+    :data:`CONFIG_DIR`). ``HYDRAULIC_ARC_CONFIG_DIR`` overrides; then the source checkout's
+    ``config/``; then ``<prefix>/share/hydraulic_arc/config`` above the installed package
+    (colcon's and pip's data_files layout); then the ament index, where there is one (a
+    package installed in another prefix than its Python files).
     """
     override = os.environ.get('HYDRAULIC_ARC_CONFIG_DIR')
     if override:
@@ -38,6 +40,13 @@ def find_config_dir() -> pathlib.Path:
         installed = parent / 'share' / 'hydraulic_arc' / 'config'
         if (installed / 'scenarios.yaml').is_file():
             return installed
+    try:  # ament_index_python is ROS's but pure Python and rclpy-free
+        from ament_index_python.packages import get_package_share_directory
+        indexed = pathlib.Path(get_package_share_directory('hydraulic_arc')) / 'config'
+        if (indexed / 'scenarios.yaml').is_file():
+            return indexed
+    except Exception:  # noqa: BLE001 - no ament index or no package in it
+        pass
     return source
 
 

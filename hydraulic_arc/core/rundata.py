@@ -83,7 +83,7 @@ class RunData:
 
     @property
     def error(self) -> np.ndarray:
-        """Return the tracking error θ − y_d (rad): true θ where known, else the measured θ."""
+        """Return the tracking error θ − y_d (rad): the true θ where known, else measured."""
         angle = self.state[:, 0] if self.state is not None else self.measured[:, 0]
         return angle - self.signal('yd')
 

@@ -48,15 +48,29 @@ def load_scenarios(config_dir: pathlib.Path = CONFIG_DIR) -> dict[str, ScenarioP
             for name in names}
 
 
-def load_scenario(name: str, config_dir: pathlib.Path = CONFIG_DIR) -> ScenarioParams:
-    """Return one scenario by name.
+def load_scenario(name: str, config_dir: pathlib.Path = CONFIG_DIR, duration_s: float = 0.0,
+                  scenarios_file: str | pathlib.Path = '') -> ScenarioParams:
+    """Return one scenario by name: the package's one scenario lookup (CLI, nodes, tools).
 
-    :raises ConfigError: for an unknown name, listing the known ones.
+    :param config_dir: the folder holding ``scenarios.yaml``.
+    :param duration_s: overrides the scenario's duration when > 0.
+    :param scenarios_file: a ``scenarios.yaml`` elsewhere (a node's ``scenarios_file``
+        parameter); its folder replaces ``config_dir``.
+    :raises ConfigError: for an unknown name, listing the known ones, or a bad file.
     """
+    if scenarios_file:
+        scenarios_file = pathlib.Path(scenarios_file)
+        if scenarios_file.name != 'scenarios.yaml':
+            raise ConfigError(f'{scenarios_file}: the scenarios file must be named '
+                              'scenarios.yaml')
+        config_dir = scenarios_file.parent
     scenarios = load_scenarios(config_dir)
     if name not in scenarios:
         raise ConfigError(f"unknown scenario '{name}' (known: {', '.join(scenarios)})")
-    return scenarios[name]
+    scenario = scenarios[name]
+    if duration_s > 0.0:
+        scenario = scenario.replace(duration_s=float(duration_s))
+    return scenario
 
 
 def load_controller(controller: str, gains: str = 'tuned',

@@ -7,9 +7,10 @@ The hot topics (sensors, valve command, controller state, /clock) go over the wi
 pre-serialised CDR: :class:`CdrMessage` fills the bytes of :mod:`hydraulic_arc.bags.wire`'s
 templates (checked byte for byte against the generic encoder when built), and the
 ``parse_*`` functions (also wire's) read the few numbers a node needs out of a raw
-subscription's bytes, checking every length and header field (None for malformed bytes). A normal subscriber sees exactly the message a normal
-publisher would have sent; what it saves is rclpy's conversion of a Python message to C
-and back, about half of a publish and most of a take.
+subscription's bytes, checking every length and header field (None for malformed bytes).
+A normal subscriber sees exactly the message a normal publisher would have sent; what it
+saves is rclpy's conversion of a Python message to C and back, about half of a publish and
+most of a take.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import pathlib
 import signal
 import threading
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -37,7 +37,7 @@ from rclpy.task import Future
 
 from hydraulic_arc.bags import wire
 from hydraulic_arc.core.params import CONFIG_DIR, ConfigError, ScenarioParams
-from hydraulic_arc.core.setup_config import load_scenarios
+from hydraulic_arc.core.setup_config import load_scenario
 
 #: Sensors and valve command: reliable, so that a lock-step loop never loses a sample.
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
@@ -165,33 +165,13 @@ def changes_of(parameters: Iterable[Parameter], prefix: str) -> dict[str, Any]:
 
 
 # -- configuration files ------------------------------------------------------------------
-def config_dir() -> pathlib.Path:
-    """Return the package's config folder: the source tree's, else the installed share."""
-    if (CONFIG_DIR / 'scenarios.yaml').is_file():
-        return CONFIG_DIR
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return pathlib.Path(get_package_share_directory('hydraulic_arc')) / 'config'
-    except Exception:  # noqa: BLE001 - no ament index: fall back to the source layout
-        return CONFIG_DIR
-
-
 def load_named_scenario(name: str, scenarios_file: str = '',
                         duration_s: float = 0.0) -> ScenarioParams:
-    """Return a scenario by name, with its duration overridden when ``duration_s`` > 0.
+    """Return a scenario by name (:func:`hydraulic_arc.core.setup_config.load_scenario`).
 
     :raises ConfigError: for an unknown name or a bad file.
     """
-    folder = pathlib.Path(scenarios_file).parent if scenarios_file else config_dir()
-    if scenarios_file and pathlib.Path(scenarios_file).name != 'scenarios.yaml':
-        raise ConfigError(f'{scenarios_file}: the scenarios file must be named scenarios.yaml')
-    scenarios = load_scenarios(folder)
-    if name not in scenarios:
-        raise ConfigError(f"unknown scenario '{name}' (known: {', '.join(scenarios)})")
-    scenario = scenarios[name]
-    if duration_s > 0.0:
-        scenario = scenario.replace(duration_s=float(duration_s))
-    return scenario
+    return load_scenario(name, CONFIG_DIR, duration_s, scenarios_file)
 
 
 # -- diagnostics --------------------------------------------------------------------------
