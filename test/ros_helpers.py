@@ -16,28 +16,21 @@ import time
 from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from hydraulic_arc.tools.localhost_dds import localhost_dds, localhost_env  # noqa: E402
 
 
 def ros_env(domain: int) -> Dict[str, str]:
     """Return this process's environment with localhost discovery on ``domain``."""
-    return dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                ROS_DOMAIN_ID=str(domain), PYTHONPATH=str(ROOT), PYTHONUNBUFFERED='1')
+    return localhost_env(domain, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED='1')
 
 
 @contextlib.contextmanager
 def ros_domain(domain: int) -> Iterator[None]:
     """Set localhost discovery and ``domain`` in ``os.environ`` (for rclpy in this process)."""
-    keys = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
-    old = {key: os.environ.get(key) for key in keys}
-    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain))
-    try:
+    with localhost_dds(domain):
         yield
-    finally:
-        for key, value in old.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:

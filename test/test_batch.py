@@ -135,16 +135,3 @@ def test_bench_ros_roundtrip_floor():
 
     rate = measure_roundtrip(0.5, 'events')
     assert math.isfinite(rate) and rate > 10.0  # round trips did complete
-
-
-def test_bench_reads_the_demo_loop_figures_by_key_words():
-    from hydraulic_arc.tools.bench import _find, _microseconds
-
-    loop = {'mode': 'realtime', 'controller_latency_us': {'p50': 12.0, 'p99': 40.0},
-            'late_fraction': 0.01}
-    assert _find(loop, 'latency', 'p99') == ('controller_latency_us.p99', 40.0)
-    assert _find(loop, 'late') == ('late_fraction', 0.01)  # not 'latency'
-    assert _find({'steps': 3}, 'late') is None
-    assert _microseconds('latency_s_p50', 2e-5) == pytest.approx(20.0)
-    assert _microseconds('latency_ms_p50', 0.02) == pytest.approx(20.0)
-    assert _microseconds('latency_us_p50', 20.0) == 20.0

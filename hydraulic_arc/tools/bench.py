@@ -17,22 +17,22 @@
   rates with rclpy's SingleThreadedExecutor and EventsExecutor are both in ``details``;
   this module's ``pong`` role echoes.
 - ``ros_lockstep_steps_per_s`` and ``ros_lockstep_ratio``: the two-process lock-step demo
-  (``python -m hydraulic_arc demo --json``) and its rate over the round-trip floor;
-  ``ros_composed_steps_per_s``: the same with both nodes in one process (``demo --compose``);
-  ``ros_realtime_*``: the controller's latency and share of late samples in real-time mode.
+  (:func:`hydraulic_arc.tools.demo.run_closed_loop`, called here, without the recorder) and
+  its rate over the round-trip floor; ``ros_composed_steps_per_s``: the same with both nodes
+  in one process (``compose``); ``ros_realtime_*``: the controller's latency and share of
+  late samples in real-time mode, from its ``~/loop_stats``.
 - ``recorder_msgs_per_s``: the highest JointState rate a ``recorder_node`` child records
   with no message lost (paced trials, rising); ``mcap_raw_msgs_per_s``:
   :meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_raw` in a tight loop (its ceiling).
 
-A figure that cannot be measured here (no rclpy, or a node not yet in the package) is
-null, with the reason in ``notes``; nothing is ever estimated in its place. rclpy is
+A figure that cannot be measured here (no rclpy, or a run that failed) is null, with the
+reason in ``notes``; nothing is ever estimated in its place. rclpy is
 imported only inside the ROS measurements (and in the ``pong`` child process).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
@@ -43,11 +43,13 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 import numpy as np
 
+from hydraulic_arc.core.errors import HydraulicArcError
 from hydraulic_arc.core.params import CONFIG_DIR
+from hydraulic_arc.tools.localhost_dds import localhost_dds
 
 #: The reported keys, in table order: (key, unit, target text, test of the value or None).
 KEYS: tuple[tuple[str, str, str, Callable[[float], bool] | None], ...] = (
@@ -183,30 +185,6 @@ def measure_mcap_raw(messages: int) -> dict[str, Any]:
     return {'mcap_raw_msgs_per_s': messages / wall, 'mcap_raw_message_bytes': len(cdr)}
 
 
-def _ros_env(domain: int) -> dict[str, str]:
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(domain)
-    return env
-
-
-@contextlib.contextmanager
-def _ros_environment(domain: int) -> Iterator[dict[str, str]]:
-    """Set the localhost-only DDS variables in this process for a block, then restore them."""
-    env = _ros_env(domain)
-    keys = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
-    saved = {k: os.environ.get(k) for k in keys}
-    os.environ.update({k: env[k] for k in keys})
-    try:
-        yield env
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 def _domain(offset: int) -> int:
     return DOMAIN_BASE + (os.getpid() + offset) % 10
 
@@ -254,7 +232,7 @@ def measure_roundtrip(duration_s: float, executor_kind: str = 'events') -> float
 
     :raises RuntimeError: when the child does not answer.
     """
-    with _ros_environment(_domain(0 if executor_kind == 'events' else 1)) as env:
+    with localhost_dds(_domain(0 if executor_kind == 'events' else 1)) as env:
         return _roundtrip(duration_s, executor_kind, env)
 
 
@@ -310,10 +288,8 @@ def nodes_executor_kind() -> str:
     """Return ``events`` or ``single``: the executor the nodes spin (nodes.common)."""
     import rclpy
 
-    try:
-        from hydraulic_arc.nodes.common import make_executor
-    except ImportError:
-        return 'single'
+    from hydraulic_arc.nodes.common import make_executor
+
     own = not rclpy.ok()
     if own:  # make_executor() needs the default context initialised
         rclpy.init()
@@ -333,7 +309,7 @@ def _recorder_trial(rate_hz: float, duration_s: float, domain: int) -> dict[str,
     :return: ``published``, ``recorded``, the achieved ``publish_rate_hz``.
     :raises RuntimeError: when the recorder does not start or its bag cannot be read.
     """
-    with _ros_environment(domain) as env:
+    with localhost_dds(domain) as env:
         return _recorder_run(rate_hz, duration_s, env)
 
 
@@ -408,12 +384,6 @@ def measure_recorder(rates_hz: tuple[float, ...], duration_s: float, notes: dict
     One trial per rate, rising, each with a fresh ``recorder_node`` child recording the
     ``angle`` topic; the first trial that loses a message ends the search.
     """
-    import importlib.util
-
-    if importlib.util.find_spec('hydraulic_arc.nodes.recorder_node') is None:
-        notes['recorder_msgs_per_s'] = ('hydraulic_arc/nodes/recorder_node.py is not in '
-                                        'the package yet')
-        return {}
     trials = []
     best = None
     for i, rate in enumerate(rates_hz):
@@ -440,123 +410,63 @@ def measure_recorder(rates_hz: tuple[float, ...], duration_s: float, notes: dict
     return out
 
 
-def _demo_supports(option: str) -> bool:
-    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'demo', '--help'],
-                         capture_output=True, text=True, timeout=60)
-    return out.returncode == 0 and option in out.stdout
+def demo_loop(mode: str, duration_s: float, domain: int, timeout_s: float,
+              compose: bool = False) -> Any:
+    """Run ``demo``'s closed loop in this process (sine_dist, arcv, no recorder).
 
-
-def run_demo_json(mode: str, duration_s: float, domain: int, extra: list[str],
-                  timeout_s: float) -> dict[str, Any]:
-    """Run ``python -m hydraulic_arc demo --json`` as a child; return its JSON object.
-
-    :raises RuntimeError: when the demo fails or prints no JSON object.
+    :return: the :class:`hydraulic_arc.tools.demo.DemoResult`.
+    :raises hydraulic_arc.core.errors.HydraulicArcError: (DemoError, ConfigError) when
+        the loop does not run.
     """
-    argv = [sys.executable, '-m', 'hydraulic_arc', 'demo', '--json', '--scenario',
-            'sine_dist', '--controller', 'arcv', '--mode', mode, '--duration', str(duration_s),
-            '--domain-id', str(domain), '--timeout', str(timeout_s),
-            '--no-record'] + extra   # the loop alone: the recorder is measured on its own
-    try:
-        out = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s + 30,
-                             env=_ros_env(domain))
-    except subprocess.TimeoutExpired:
-        raise RuntimeError(f'demo --mode {mode} did not finish in {timeout_s + 30:.0f} s'
-                           ) from None
-    for line in reversed(out.stdout.splitlines()):
-        line = line.strip()
-        if line.startswith('{'):
-            try:
-                return json.loads(line)
-            except json.JSONDecodeError:
-                continue
-    tail = ' '.join((out.stderr or out.stdout).split()[-25:])
-    raise RuntimeError(f'demo --mode {mode} exited {out.returncode} without JSON: {tail}')
+    from hydraulic_arc.tools import demo
 
-
-def _find(mapping: Any, *words: str, prefix: str = '') -> tuple[str, float] | None:
-    """Return (path, number) of the first entry whose dotted key path has every word.
-
-    A word matches whole underscore- or dot-separated parts only, so ``late`` does not
-    match ``latency``.
-    """
-    if not isinstance(mapping, dict):
-        return None
-    for key, value in mapping.items():
-        path = f'{prefix}.{key}' if prefix else str(key)
-        parts = set(path.replace('.', '_').split('_'))
-        if all(w in parts for w in words) and isinstance(value, (int, float)) \
-                and not isinstance(value, bool):
-            return path, float(value)
-    for key, value in mapping.items():
-        found = _find(value, *words, prefix=f'{prefix}.{key}' if prefix else str(key))
-        if found is not None:
-            return found
-    return None
-
-
-def _microseconds(path: str, value: float) -> float:
-    """Return a latency in µs from a value whose key path names its unit (µs by default)."""
-    parts = set(path.replace('.', '_').split('_'))
-    if 'ms' in parts:
-        return value * 1e3
-    if 's' in parts and 'us' not in parts:
-        return value * 1e6
-    return value
+    args = demo.demo_options(scenario='sine_dist', controller='arcv', mode=mode,
+                             duration=duration_s, domain_id=domain, timeout=timeout_s,
+                             compose=compose, no_record=True)  # the recorder: on its own
+    with localhost_dds(domain):
+        return demo.run_closed_loop(args)
 
 
 def measure_demos(duration_s: float, realtime_s: float, timeout: float,
                   notes: dict[str, str]) -> dict[str, Any]:
-    """Measure the ROS closed loop through the demo verb: lock-step, composed, real time.
+    """Measure the ROS closed loop through the demo: lock-step, composed, real time.
 
     :param duration_s: simulated seconds of the lock-step runs.
     :param realtime_s: seconds of the real-time run.
     :param timeout: wall seconds each demo may take.
     """
     out: dict[str, Any] = {}
-    import importlib.util
-    if importlib.util.find_spec('hydraulic_arc.tools.demo') is None:
-        for key in _DEMO_KEYS:
-            notes[key] = 'hydraulic_arc/demo.py is not in the package yet'
-        return out
     try:
-        lock = run_demo_json('lockstep', duration_s, _domain(3), [], timeout)
-        out['ros_lockstep_steps_per_s'] = float(lock['loop']['steps_per_s'])
-        out['ros_lockstep_detail'] = lock['loop']
-    except (RuntimeError, KeyError, TypeError, ValueError) as exc:
+        lock = demo_loop('lockstep', duration_s, _domain(3), timeout)
+        out['ros_lockstep_steps_per_s'] = lock.steps_per_s
+        out['ros_lockstep_detail'] = lock.loop
+    except HydraulicArcError as exc:
         notes['ros_lockstep_steps_per_s'] = f'demo failed: {exc}'
         for key in _DEMO_KEYS[2:]:  # the same start-up would fail again: spare the time
             notes[key] = 'not tried: the lock-step demo failed (see ros_lockstep_steps_per_s)'
         return out
-    if _demo_supports('--compose'):
-        try:
-            comp = run_demo_json('lockstep', duration_s, _domain(5), ['--compose'], timeout)
-            out['ros_composed_steps_per_s'] = float(comp['loop']['steps_per_s'])
-            out['ros_composed_detail'] = comp['loop']
-        except (RuntimeError, KeyError, TypeError, ValueError) as exc:
-            notes['ros_composed_steps_per_s'] = f'demo --compose failed: {exc}'
-    else:
-        notes['ros_composed_steps_per_s'] = ('demo has no --compose option yet (sim and '
-                                             'controller in one process)')
     try:
-        real = run_demo_json('realtime', realtime_s, _domain(7), [], timeout)
-        loop = real.get('loop', {})
-        out['ros_realtime_detail'] = loop
-        for key, words in (('ros_realtime_latency_us_p50', ('latency', 'p50')),
-                           ('ros_realtime_latency_us_p99', ('latency', 'p99')),
-                           ('ros_realtime_late_fraction', ('late',))):
-            found = _find(loop, *words)
-            if found is None:
-                shown = {k: v for k, v in loop.items() if isinstance(v, (int, float))}
-                notes[key] = ('the real-time demo ran but reports no '
-                              f"{' '.join(words)} figure; its loop: "
-                              + ', '.join(f'{k} {v:.4g}' for k, v in shown.items()))
-            else:
-                path, value = found
-                out[key] = _microseconds(path, value) if 'latency' in key else value
-    except (RuntimeError, KeyError, TypeError, ValueError) as exc:
-        for key in ('ros_realtime_latency_us_p50', 'ros_realtime_latency_us_p99',
-                    'ros_realtime_late_fraction'):
+        comp = demo_loop('lockstep', duration_s, _domain(5), timeout, compose=True)
+        out['ros_composed_steps_per_s'] = comp.steps_per_s
+        out['ros_composed_detail'] = comp.loop
+    except HydraulicArcError as exc:
+        notes['ros_composed_steps_per_s'] = f'demo --compose failed: {exc}'
+    realtime_keys = (('ros_realtime_latency_us_p50', 'latency_us_p50'),
+                     ('ros_realtime_latency_us_p99', 'latency_us_p99'),
+                     ('ros_realtime_late_fraction', 'late_fraction'))
+    try:
+        real = demo_loop('realtime', realtime_s, _domain(7), timeout)
+    except HydraulicArcError as exc:
+        for key, _ in realtime_keys:
             notes[key] = f'demo --mode realtime failed: {exc}'
+        return out
+    out['ros_realtime_detail'] = real.loop
+    for key, loop_key in realtime_keys:
+        value = real.figure(loop_key)
+        if value is None:
+            notes[key] = f'the controller reported no {loop_key} (~/loop_stats failed?)'
+        else:
+            out[key] = value
     return out
 
 

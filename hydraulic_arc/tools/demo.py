@@ -35,10 +35,12 @@ import numpy as np
 
 from hydraulic_arc.core.controllers import I_E, INTERNALS
 from hydraulic_arc.core.metrics import result_metrics, tracking_metrics
-from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
+from hydraulic_arc.core.errors import ConfigError, HydraulicArcError
+from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, RunSetup,
-                                        load_setup)
+                                             load_setup)
 from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, disturbance_series, simulate
+from hydraulic_arc.tools.localhost_dds import apply_localhost
 
 
 @dataclasses.dataclass
@@ -142,6 +144,7 @@ EXTRA_NODES.append(recorder_command)
 
 
 def _domain_id(requested: int | None) -> int:
+    """Return the run's ROS_DOMAIN_ID: the one asked for, $ROS_DOMAIN_ID, else from the pid."""
     if requested is not None:
         if not 0 <= requested <= 232:
             raise ConfigError(f'--domain-id must lie in 0..232, got {requested}')
@@ -235,46 +238,100 @@ class _Children:
         return codes
 
 
-def run_demo(args: argparse.Namespace) -> int:
-    """Run the demo verb; return the exit status (0 on success)."""
-    try:
-        setup = load_setup(args.scenario, args.controller, args.gains)
-        if args.duration is not None and args.duration < 0:
-            raise ConfigError(f'--duration must be >= 0, got {args.duration:g}')
-        if args.duration:
-            setup = dataclasses.replace(
-                setup, scenario=setup.scenario.replace(duration_s=float(args.duration)))
-        period = args.period or (REALTIME_PERIOD_S if args.mode == 'realtime' else None)
-        if period is not None:
-            ctrl = setup.controller
-            # Keep the acceleration estimator below Nyquist at a slower sampling.
-            setup = dataclasses.replace(setup, controller=ctrl.replace(
-                sample_period_s=float(period),
-                accel_filter_hz=min(ctrl.accel_filter_hz, 0.2 / period)))
-        domain = _domain_id(args.domain_id)
-    except ConfigError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    os.environ['ROS_DOMAIN_ID'] = str(domain)
+class DemoError(HydraulicArcError):
+    """The closed loop did not run to its end; the message names why and where the logs are."""
+
+
+@dataclasses.dataclass
+class DemoResult:
+    """What one closed-loop run of the demo gives: its metrics and the loop figures."""
+
+    metrics: dict[str, Any]          #: the DESIGN.md metrics object, with ``loop`` in it
+    exit_status: dict[str, int]      #: each child process's exit status
+    logdir: str                      #: where the children's logs are
+
+    @property
+    def loop(self) -> dict[str, Any]:
+        """Return the ``loop`` block: speed and the controller's ``~/loop_stats``."""
+        return self.metrics['loop']
+
+    @property
+    def steps_per_s(self) -> float:
+        """Return the answered samples per wall second."""
+        return float(self.loop['steps_per_s'])
+
+    def figure(self, key: str) -> float | None:
+        """Return a number of the ``loop`` block (e.g. ``latency_us_p99``), None if absent."""
+        value = self.loop.get(key)
+        return None if value is None else float(value)
+
+    @property
+    def failed(self) -> dict[str, int]:
+        """Return the children that exited with a non-zero status."""
+        return {name: code for name, code in self.exit_status.items() if code != 0}
+
+
+def demo_options(**overrides: Any) -> argparse.Namespace:
+    """Return the demo's options: its command-line defaults with ``overrides`` applied.
+
+    :param overrides: option names as attributes (``mode='realtime'``, ``no_record=True``).
+    :raises ConfigError: for a name the demo has no option for.
+    """
+    parser = argparse.ArgumentParser()
+    add_demo_arguments(parser)
+    args = parser.parse_args([])
+    for key, value in overrides.items():
+        if not hasattr(args, key):
+            raise ConfigError(f'demo has no option {key!r}')
+        setattr(args, key, value)
+    return args
+
+
+def _setup(args: argparse.Namespace) -> RunSetup:
+    """Return the run's set-up from the options (duration and period applied)."""
+    setup = load_setup(args.scenario, args.controller, args.gains)
+    if args.duration is not None and args.duration < 0:
+        raise ConfigError(f'--duration must be >= 0, got {args.duration:g}')
+    if args.duration:
+        setup = dataclasses.replace(
+            setup, scenario=setup.scenario.replace(duration_s=float(args.duration)))
+    period = args.period or (REALTIME_PERIOD_S if args.mode == 'realtime' else None)
+    if period is not None:
+        ctrl = setup.controller
+        # Keep the acceleration estimator below Nyquist at a slower sampling.
+        setup = dataclasses.replace(setup, controller=ctrl.replace(
+            sample_period_s=float(period),
+            accel_filter_hz=min(ctrl.accel_filter_hz, 0.2 / period)))
+    return setup
+
+
+def run_closed_loop(args: argparse.Namespace) -> DemoResult:
+    """
+    Run the closed loop once (the demo without its printing): what ``bench`` measures.
+
+    Sets localhost discovery on the run's domain in this process (rclpy reads it at init).
+
+    :param args: from :func:`demo_options` or the command line.
+    :return: the metrics, the loop figures and the children's exit statuses.
+    :raises ConfigError: for bad options.
+    :raises DemoError: when rclpy is missing or the loop does not run to its end.
+    """
+    setup = _setup(args)
+    apply_localhost(_domain_id(args.domain_id))
     try:
         import rclpy  # noqa: F401 - only to fail early with a clear message
     except ImportError:
-        print('error: rclpy is not importable: pip install -r requirements-ros.txt, or '
-              'source a ROS 2 Jazzy install', file=sys.stderr)
-        return 2
+        raise DemoError('rclpy is not importable: pip install -r requirements-ros.txt, or '
+                        'source a ROS 2 Jazzy install') from None
     children = _Children(dict(os.environ))
     try:
         metrics = _run(args, setup, children)
     except (RuntimeError, TimeoutError) as exc:
         codes = children.stop()
-        print(f'error: {exc} (logs in {children.logdir}; exit statuses {codes})',
-              file=sys.stderr)
-        return 1
+        raise DemoError(f'{exc} (logs in {children.logdir}; exit statuses {codes})') from None
     except KeyboardInterrupt:
         children.stop()
-        print('error: interrupted', file=sys.stderr)
-        return 130
+        raise
     codes = children.stop()
     metrics['loop']['child_exit_status'] = codes
     if args.compare:
@@ -282,6 +339,23 @@ def run_demo(args: argparse.Namespace) -> int:
                                             setup.sensor, args.scenario),
                                    setup.controller.command_limit_v)
         metrics['equals_simulate'] = metrics_agree(metrics, reference, COMPARE_RTOL)
+    return DemoResult(metrics, codes, str(children.logdir))
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """Run the demo verb; return the exit status (0 on success, 1 when the run failed).
+
+    :raises ConfigError: for bad options (the command line prints it, exit status 2).
+    """
+    try:
+        result = run_closed_loop(args)
+    except DemoError as exc:
+        print(f'hydraulic_arc: error: {exc}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print('hydraulic_arc: interrupted', file=sys.stderr)
+        return 130
+    metrics = result.metrics
     if args.json:
         print(json.dumps(metrics))
     else:
@@ -290,13 +364,12 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"{loop['mode']}: {loop['steps']} steps in {loop['wall_s']:.2f} s wall, "
               f"{loop['steps_per_s']:.0f} steps/s, real-time factor "
               f"{loop['real_time_factor']:.3g}", file=sys.stderr)
-    failed = {name: code for name, code in codes.items() if code != 0}
-    if failed:
-        print(f'error: children exited with {failed} (logs in {children.logdir})',
-              file=sys.stderr)
+    if result.failed:
+        print(f'hydraulic_arc: error: children exited with {result.failed} '
+              f'(logs in {result.logdir})', file=sys.stderr)
         return 1
     if args.compare and not metrics['equals_simulate']:
-        print('error: lock-step metrics differ from simulate', file=sys.stderr)
+        print('hydraulic_arc: error: lock-step metrics differ from simulate', file=sys.stderr)
         return 1
     return 0
 
@@ -491,7 +564,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo standalone: ``python -m hydraulic_arc.tools.demo``."""
     parser = argparse.ArgumentParser(prog='hydraulic_arc demo', description=__doc__)
     add_demo_arguments(parser)
-    return run_demo(parser.parse_args(argv))
+    try:
+        return run_demo(parser.parse_args(argv))
+    except HydraulicArcError as exc:
+        print(f'hydraulic_arc: error: {exc}', file=sys.stderr)
+        return 2
 
 
 if __name__ == '__main__':
