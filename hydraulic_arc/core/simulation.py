@@ -161,6 +161,11 @@ class ActuatorSim:
         self.k = 0
         self.x = initial_state(plant)
 
+    def set_plant(self, plant: PlantParams) -> None:
+        """Use new true-plant parameters from the next sample on (the state carries over)."""
+        self.plant = plant
+        self._plant_k = plant.kernel()
+
     @property
     def t(self) -> float:
         """Return the time of the current sample, k·T_s (s)."""

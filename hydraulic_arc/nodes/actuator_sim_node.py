@@ -31,8 +31,10 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
@@ -40,10 +42,11 @@ from std_srvs.srv import Trigger
 
 from hydraulic_arc.bags import recording
 from hydraulic_arc.nodes.common import (CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, CdrMessage,
-                                        dataclass_from_node, declare_dataclass, diagnostics,
+                                        changes_of, dataclass_from_node, declare_dataclass,
+                                        diagnostics,
                                         load_named_scenario, parse_float64, period_ns,
                                         raw_publisher, raw_subscription, run)
-from hydraulic_arc.core.params import Params, PlantParams, SensorParams, spec
+from hydraulic_arc.core.params import ConfigError, Params, PlantParams, SensorParams, spec
 from hydraulic_arc.core.safety import OK, WARN
 from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, ActuatorSim
 
@@ -137,8 +140,34 @@ class ActuatorSimNode(Node):
         self._tick = (None if self.lockstep else
                       self.create_timer(opts.sample_period_s, self._on_tick, clock=steady,
                                         autostart=False))
+        # rclpy's parameter callbacks as designed: the on-set one validates (and can reject),
+        # the post-set one applies what was accepted.
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         if self.lockstep:
             self._publish_clock(0)
+
+    # -- parameters --------------------------------------------------------------------
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Accept a change only if the options and plant it leads to are valid together.
+
+        ``sensor.*`` is read when the node starts (it seeds the noise): a change is refused
+        with the reason rather than accepted and silently ignored.
+        """
+        try:
+            if changes_of(parameters, 'sensor.'):
+                raise ConfigError('sensor.* is read at start-up: restart the node to change it')
+            dataclass_from_node(self, ActuatorSimOptions, '', changes_of(parameters, ''))
+            dataclass_from_node(self, PlantParams, 'plant.', changes_of(parameters, 'plant.'))
+        except ConfigError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        """Apply accepted changes: the options at once, the plant from the next sample."""
+        self.options = dataclass_from_node(self, ActuatorSimOptions)
+        if changes_of(parameters, 'plant.'):
+            self.sim.set_plant(dataclass_from_node(self, PlantParams, 'plant.'))
 
     # -- stepping ----------------------------------------------------------------------
     def matched(self) -> bool:

@@ -36,7 +36,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from hydraulic_arc.bags import wire
-from hydraulic_arc.core.params import CONFIG_DIR, ConfigError, ScenarioParams
+from hydraulic_arc.core.errors import HydraulicArcError
+from hydraulic_arc.core.params import CONFIG_DIR, ScenarioParams
 from hydraulic_arc.core.setup_config import load_scenario
 
 #: Sensors and valve command: reliable, so that a lock-step loop never loses a sample.
@@ -250,12 +251,18 @@ def spin(executor: Any, stop: threading.Event) -> None:
 
 
 def run_nodes(factories: Sequence[tuple[Callable[[], Node], Callable[[Node], None] | None]],
-              args: list[str] | None) -> int:
+              args: list[str] | None,
+              executor_factory: Callable[[], Any] = make_executor) -> int:
     """Create nodes, spin them in one executor until Ctrl-C/SIGTERM, run their exit hooks.
+
+    The package's one spin/shutdown path: every node's ``main`` comes here.
 
     :param factories: (node factory, ``on_exit(node)`` or None) per node, created in order;
         the exit hooks (the controller's 0 V) run in the same order, while the context is
         still valid.
+    :param executor_factory: returns the executor to spin (called after ``rclpy.init``);
+        default :func:`make_executor`, e.g. ``SingleThreadedExecutor`` for a node that
+        needs ``spin_once`` semantics.
     :return: the process exit status, 0 on a clean stop, 1 on a configuration error.
     """
     stop = threading.Event()
@@ -263,7 +270,7 @@ def run_nodes(factories: Sequence[tuple[Callable[[], Node], Callable[[Node], Non
     nodes: list[tuple[Node, Callable[[Node], None] | None]] = []
     status = 0
     try:
-        executor = make_executor()
+        executor = executor_factory()
         for factory, on_exit in factories:
             node = factory()
             nodes.append((node, on_exit))
@@ -271,7 +278,7 @@ def run_nodes(factories: Sequence[tuple[Callable[[], Node], Callable[[Node], Non
         spin(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ConfigError as exc:
+    except HydraulicArcError as exc:
         print(f'error: {exc}', flush=True)
         status = 1
     finally:
@@ -285,9 +292,10 @@ def run_nodes(factories: Sequence[tuple[Callable[[], Node], Callable[[Node], Non
 
 
 def run(node_factory: Callable[[], Node], args: list[str] | None,
-        on_exit: Callable[[Node], None] | None = None) -> int:
+        on_exit: Callable[[Node], None] | None = None,
+        executor_factory: Callable[[], Any] = make_executor) -> int:
     """Create one node, spin it until Ctrl-C/SIGTERM, run ``on_exit`` (0 V) and clean up.
 
     :return: the process exit status, 0 on a clean stop, 1 on a configuration error.
     """
-    return run_nodes([(node_factory, on_exit)], args)
+    return run_nodes([(node_factory, on_exit)], args, executor_factory)
