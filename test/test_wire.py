@@ -145,10 +145,15 @@ def test_fuzz_mutated_messages(base, at, patch, cut):
 rclpy_serialization = pytest.importorskip('rclpy.serialization', reason='rclpy absent')
 
 
+# A ROS string is a C string: rclpy cuts it at an embedded NUL, so none is generated.
+ROS_TEXT = st.characters(blacklist_characters='\x00')
+
+
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.text(max_size=6), max_size=3),
+@given(st.lists(st.text(ROS_TEXT, max_size=6), max_size=3),
        *[st.lists(st.floats(allow_nan=False, width=64), max_size=3) for _ in range(3)],
-       st.text(max_size=8), st.integers(-2 ** 31, 2 ** 31 - 1), st.integers(0, NS - 1))
+       st.text(ROS_TEXT, max_size=8), st.integers(-2 ** 31, 2 ** 31 - 1),
+       st.integers(0, NS - 1))
 def test_round_trip_against_rclpy(names, position, velocity, effort, frame, sec, nanosec):
     from builtin_interfaces.msg import Time
     from rclpy.serialization import deserialize_message, serialize_message
