@@ -352,6 +352,7 @@ def test_realtime_tracks_and_both_nodes_report(ros, procs):
     procs.start('ctrl', ['hydraulic_arc.nodes.controller_node', '--ros-args',
                          '--params-file', str(CONFIG / 'controller.yaml'),
                          '-p', 'autostart:=true', '-p', 'scenario:=sine',
+                         '-p', 'reference_mode:=scenario',
                          '-p', 'control.sample_period_s:=0.002',
                          '-p', 'control.accel_filter_hz:=100.0', '-r', '__ns:=/rt'])
     states = []
@@ -508,9 +509,11 @@ def test_one_joint_state_for_angle_and_velocity_with_stamp_skew(ros, procs):
                                  STATE_QOS)
     joint = ros.node.create_publisher(JointState, '/remap/joint_states', CONTROL_QOS)
     pressure = ros.node.create_publisher(FluidPressure, '/remap/load_pressure', CONTROL_QOS)
-    ros.spin_until(lambda: joint.get_subscription_count() >= 2
+    ros.spin_until(lambda: joint.get_subscription_count() >= 1
                    and pressure.get_subscription_count() >= 1, 30.0, 'remapped subs')
     ros.spin_for(0.3)
+    # angle and velocity remapped to one topic: one subscription feeds both inputs.
+    assert joint.get_subscription_count() == 1
     for i, theta in enumerate((0.0, -0.002)):
         js = JointState(name=['axis'], position=[theta], velocity=[0.0])
         js.header.stamp = ns_to_stamp(10 ** 9 + i * PERIOD_NS)

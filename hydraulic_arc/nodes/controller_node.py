@@ -86,6 +86,7 @@ class ControllerNode(LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__('controller_node', **kwargs)
         # Guard the change_state service: an invalid transition answers success: false.
+        self._rclpy_change_state = self._service_change_state.callback
         self._service_change_state.callback = self._on_change_state
         declare_dataclass(self, ControllerParams, 'control.')
         declare_dataclass(self, SafetyParams, 'safety.')
@@ -96,7 +97,7 @@ class ControllerNode(LifecycleNode):
                          dataclass_from_node(self, SafetyParams, 'safety.'), options)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.lifecycle = 'unconfigured'
-        self._subscriptions = []
+        self._sensor_subs = []
         self._command = CdrMessage(recording.float64_template(), 'data')
         self._state = CdrMessage(recording.joint_state_template(
             STATE_NAMES, n_position=len(STATE_NAMES)), 'position')
@@ -167,7 +168,7 @@ class ControllerNode(LifecycleNode):
             response.success = False
             return response
         try:
-            return self._LifecycleNode__on_change_state(request, response)
+            return self._rclpy_change_state(request, response)
         except Exception as exc:  # noqa: BLE001 - the node must keep running
             self.get_logger().error(f'change_state {label or wanted} failed: {exc}')
             self._publish_command_zero()
@@ -213,9 +214,9 @@ class ControllerNode(LifecycleNode):
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Drop the subscriptions."""
-        for sub in self._subscriptions:
+        for sub in self._sensor_subs:
             self.destroy_subscription(sub)
-        self._subscriptions = []
+        self._sensor_subs = []
         self.lifecycle = 'unconfigured'
         return TransitionCallbackReturn.SUCCESS
 
@@ -261,10 +262,10 @@ class ControllerNode(LifecycleNode):
                     f'cannot match (policy {event.last_policy_kind}); set sensor_qos to '
                     'match the driver'),
                 use_default_callbacks=False)
-            self._subscriptions.append(self.create_subscription(
+            self._sensor_subs.append(self.create_subscription(
                 FluidPressure if is_pressure else JointState, topic, callback, qos, raw=True,
                 event_callbacks=events))
-        self._subscriptions.append(self.create_subscription(
+        self._sensor_subs.append(self.create_subscription(
             Float64, 'target_angle', self._on_target, CONTROL_QOS))
 
     def _joint_callback(self, feeds: list[tuple[int, str]]):
