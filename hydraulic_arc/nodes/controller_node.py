@@ -242,6 +242,8 @@ class ControllerNode(LifecycleNode):
         opts = self.options
         topics: dict[str, list[tuple[int, str]]] = {}
         for channel in self.axis.channels:
+            if channel == VELOCITY and opts.velocity_source == 'angle_message':
+                continue
             topic = self.resolve_topic_name(CHANNEL_TOPICS[channel])
             array = 'velocity' if channel == VELOCITY else 'position'
             topics.setdefault(topic, []).append((channel, array))

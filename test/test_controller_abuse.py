@@ -1,0 +1,279 @@
+"""controller_node under abuse, over real DDS: lifecycle requests, stamps, a second
+commander, a duplicate name, bad start-up parameters, and the rig adapters.
+
+Every test runs on ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` with this module's own
+domain id and stops every process it starts (:class:`ros_helpers.Processes`).
+"""
+
+import math
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from lifecycle_msgs.msg import Transition  # noqa: E402
+from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
+from std_msgs.msg import Bool, Float64, Float64MultiArray  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from hydraulic_arc.core.axis import I_FAULT, STATE_NAMES  # noqa: E402
+from hydraulic_arc.core.safety import Fault  # noqa: E402
+from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
+                                        STATE_QOS, ns_to_stamp)
+
+import ros_helpers  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+CONFIG = ROOT / 'config'
+DOMAIN = 94 + os.getpid() % 5          # 94 .. 98: apart from test_ros_nodes' 10 .. 93
+PERIOD_NS = 200_000
+I_U = STATE_NAMES.index('u')
+I_YD = STATE_NAMES.index('yd')
+BASE = ['-m', 'hydraulic_arc.nodes.controller_node', '--ros-args',
+        '--params-file', str(CONFIG / 'controller.yaml'),
+        '-p', 'safety.sensor_timeout_s:=2.0']
+
+
+class Axis:
+    """The test's view of one controller in namespace ``ns``: sensors in, answers out."""
+
+    def __init__(self, node, executor, ns: str, sensor_qos=CONTROL_QOS,
+                 chambers: bool = False, multi: bool = False) -> None:
+        self.node, self.executor, self.ns = node, executor, ns
+        self.states, self.commands, self.diags, self.enable = [], [], [], []
+        node.create_subscription(JointState, f'{ns}/controller_state', self.states.append,
+                                 STATE_QOS)
+        node.create_subscription(Float64MultiArray if multi else Float64,
+                                 f'{ns}/valve_command',
+                                 lambda m: self.commands.append(m.data), CONTROL_QOS)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append,
+                                 DIAGNOSTICS_QOS)
+        node.create_subscription(Bool, f'{ns}/valve_enable',
+                                 lambda m: self.enable.append(m.data),
+                                 QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.joint = node.create_publisher(JointState, f'{ns}/joint_states', sensor_qos)
+        names = ('pressure_a', 'pressure_b') if chambers else ('load_pressure',)
+        self.pressures = [node.create_publisher(FluidPressure, f'{ns}/{n}', sensor_qos)
+                          for n in names]
+        self.ns_stamp = 10 ** 9
+
+    def spin_until(self, predicate, timeout: float = 10.0, what: str = '') -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, srv_type, name: str, request, timeout: float = 20.0):
+        client = self.node.create_client(srv_type, f'{self.ns}/controller_node/{name}')
+        try:
+            self.spin_until(client.service_is_ready, timeout, name)
+            future = client.call_async(request)
+            self.spin_until(future.done, timeout, f'{name} response')
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def transition(self, transition_id: int) -> bool:
+        return self.call(ChangeState, 'change_state',
+                         ChangeState.Request(transition=Transition(id=transition_id))).success
+
+    def lifecycle_state(self) -> str:
+        return self.call(GetState, 'get_state', GetState.Request()).current_state.label
+
+    def wait_ready(self) -> None:
+        self.spin_until(lambda: self.joint.get_subscription_count() >= 1
+                        and all(p.get_subscription_count() for p in self.pressures),
+                        30.0, 'sensor subscriptions')
+        self.spin_for(0.3)
+
+    def sample(self, theta: float, omega: float = 0.0, pressures=(0.0,), names=('axis',),
+               stamp_ns: int | None = None, wait: bool = True):
+        """Publish one sample (next stamp unless given); return the state answering it."""
+        if stamp_ns is None:
+            self.ns_stamp += PERIOD_NS
+            stamp_ns = self.ns_stamp
+        stamp = ns_to_stamp(stamp_ns)
+        js = JointState(name=list(names), position=[theta] * len(names),
+                        velocity=[omega] * len(names))
+        js.header.stamp = stamp
+        n = len(self.states)
+        self.joint.publish(js)
+        for pub, value in zip(self.pressures, pressures):
+            msg = FluidPressure(fluid_pressure=value)
+            msg.header.stamp = stamp
+            pub.publish(msg)
+        if not wait:
+            return None
+        self.spin_until(lambda: len(self.states) > n, 5.0, 'controller_state')
+        return self.states[-1]
+
+    def diag(self):
+        for array in reversed(self.diags):
+            for status in array.status:
+                if status.name.startswith('controller_node'):
+                    return status
+        return None
+
+
+@pytest.fixture(scope='module')
+def ros():
+    with ros_helpers.ros_domain(DOMAIN):
+        rclpy.init()
+        node = rclpy.create_node('abuse_test')
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        yield node, executor
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = ros_helpers.Processes(tmp_path, DOMAIN)
+    yield p
+    p.close()
+
+
+def start(procs, ros, ns: str, *params: str, **axis_kw) -> Axis:
+    argv = BASE + ['-r', f'__ns:=/{ns}', '-r', 'angle:=joint_states',
+                   '-r', 'velocity:=joint_states']
+    for p in params:
+        argv += ['-p', p]
+    procs.start(ns, argv)
+    return Axis(*ros, f'/{ns}', **axis_kw)
+
+
+def fault(state) -> int:
+    return int(state.position[I_FAULT])
+
+
+def test_invalid_lifecycle_transitions_answer_false_and_the_node_keeps_running(ros, procs):
+    axis = start(procs, ros, 'life')
+    assert axis.lifecycle_state() == 'unconfigured'
+    assert axis.transition(Transition.TRANSITION_CONFIGURE)
+    for _ in range(2):                                   # deactivate while inactive, twice
+        assert not axis.transition(Transition.TRANSITION_DEACTIVATE)
+    assert axis.lifecycle_state() == 'inactive'
+    assert axis.transition(Transition.TRANSITION_ACTIVATE)
+    assert not axis.transition(Transition.TRANSITION_CONFIGURE)   # configure while active
+    assert not axis.transition(Transition.TRANSITION_ACTIVATE)    # activate while active
+    assert axis.lifecycle_state() == 'active'
+    axis.wait_ready()
+    axis.sample(0.0)
+    state = axis.sample(-0.002)                      # still controlling: behind, drive up
+    assert fault(state) == 0 and state.position[I_U] > 0.0
+    assert procs._started[0][0].poll() is None       # the process is alive
+
+
+@pytest.mark.parametrize('value', ['-5.0', '.nan', 'abc'])
+def test_bad_start_up_parameter_is_one_line_without_traceback(tmp_path, value):
+    out = subprocess.run([sys.executable] + BASE + ['-p', f'control.k1:={value}'],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT,
+                         env=ros_helpers.ros_env(DOMAIN))
+    text = out.stdout + out.stderr
+    assert out.returncode != 0
+    assert 'Traceback' not in text
+    errors = [line for line in text.splitlines() if line.startswith('error:')]
+    assert len(errors) == 1 and "'control.k1'" in errors[0], text
+
+
+def test_hold_on_activation_enable_and_target_move(ros, procs):
+    axis = start(procs, ros, 'hold', 'autostart:=true')
+    axis.wait_ready()
+    axis.spin_until(lambda: axis.enable and axis.enable[-1], 10.0, 'valve_enable true')
+    states = [axis.sample(0.2) for _ in range(50)]
+    assert all(s.position[I_YD] == 0.2 for s in states)         # holds the measured angle
+    assert all(abs(s.position[I_U]) < 0.1 for s in states)       # no motion commanded
+    pub = ros[0].create_publisher(Float64, '/hold/target_angle', CONTROL_QOS)
+    axis.spin_until(lambda: pub.get_subscription_count() >= 1, 10.0, 'target sub')
+    pub.publish(Float64(data=0.25))
+    axis.spin_for(0.3)
+    states = [axis.sample(0.2) for _ in range(200)]
+    assert 0.2 < states[-1].position[I_YD] < 0.25                 # moving, jerk-limited
+    axis.sample(math.nan)
+    axis.spin_until(lambda: axis.enable and not axis.enable[-1], 10.0, 'valve_enable false')
+
+
+def test_future_stamp_faults_without_blocking_and_reset_resynchronises(ros, procs):
+    axis = start(procs, ros, 'stamp', 'autostart:=true')
+    axis.wait_ready()
+    for _ in range(3):
+        assert fault(axis.sample(0.0)) == 0
+    state = axis.sample(0.0, stamp_ns=axis.ns_stamp + 3600 * 10 ** 9)    # 1 h ahead
+    assert fault(state) & Fault.STAMP_IMPLAUSIBLE and state.position[I_U] == 0.0
+    assert axis.commands[-1] == 0.0
+    state = axis.sample(0.0)                         # real samples still answered
+    assert fault(state) & Fault.STAMP_IMPLAUSIBLE
+    axis.spin_until(lambda: axis.diag() is not None and 'stamp implausible'
+                    in axis.diag().message, 5.0, 'stamp diagnostics')
+    axis.sample(0.0)
+    result = axis.call(Trigger, 'reset_fault', Trigger.Request())
+    assert result.success, result.message
+    assert fault(axis.sample(0.0)) == 0
+    state = axis.sample(-0.002)
+    assert fault(state) == 0 and state.position[I_U] > 0.0
+
+
+def test_second_commander_faults_and_names_the_node(ros, procs):
+    axis = start(procs, ros, 'foreign', 'autostart:=true')
+    axis.wait_ready()
+    axis.sample(0.0)
+    other = ros[0].create_publisher(Float64, '/foreign/valve_command', CONTROL_QOS)
+    axis.spin_until(lambda: axis.diag() is not None and 'another publisher'
+                    in axis.diag().message, 10.0, 'foreign commander diagnostics')
+    assert '/abuse_test' in axis.diag().message
+    state = axis.sample(-0.002)
+    assert fault(state) & Fault.FOREIGN_COMMANDER and state.position[I_U] == 0.0
+    assert not axis.call(Trigger, 'reset_fault', Trigger.Request()).success
+    ros[0].destroy_publisher(other)
+    axis.spin_for(1.5)                               # the graph check runs every 0.5 s
+    axis.sample(0.0)
+    result = axis.call(Trigger, 'reset_fault', Trigger.Request())
+    assert result.success, result.message
+
+
+def test_second_node_of_the_same_name_refuses_to_start(ros, procs):
+    first = start(procs, ros, 'dup')
+    first.lifecycle_state()                          # the first is up and discovered
+    second = procs.start('dup2', BASE + ['-r', '__ns:=/dup'])
+    code, text = procs.wait(second, 60.0)
+    assert code not in (0, None), text
+    assert 'Traceback' not in text
+    errors = [line for line in text.splitlines() if line.startswith('error:')]
+    assert len(errors) == 1 and 'another node named /dup/controller_node' in errors[0]
+    assert first.lifecycle_state() == 'unconfigured'         # the first runs on
+
+
+def test_rig_adapters_joint_name_chambers_best_effort_multiarray(ros, procs):
+    best = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+    axis = start(procs, ros, 'rig', 'autostart:=true', 'joint_name:=vane',
+                 'pressure_source:=chambers', 'sensor_qos:=best_effort',
+                 'velocity_source:=angle_message', 'valve_message:=float64_multi_array',
+                 'valve_offset:=0.5', 'valve_invert:=true',
+                 sensor_qos=best, chambers=True, multi=True)
+    axis.wait_ready()
+    names = ('other', 'vane')
+    axis.sample(0.0, pressures=(10e6, 10e6), names=names)
+    state = axis.sample(-0.002, pressures=(10e6, 10e6), names=names)
+    assert fault(state) == 0 and state.position[I_U] > 0.0
+    sent = 0.5 - state.position[I_U]                      # offset 0.5, inverted, scale 1
+    axis.spin_until(lambda: axis.commands and len(axis.commands[-1]) == 1
+                    and abs(axis.commands[-1][0] - sent) < 1e-12, 5.0, 'adapted command')
+    state = axis.sample(-0.002, pressures=(10e6, 10e6), names=('other',))
+    assert fault(state) & Fault.JOINT_MISSING and state.position[I_U] == 0.0
+    axis.spin_until(lambda: axis.diag() is not None and "'vane'" in axis.diag().message,
+                    5.0, 'joint diagnostics')
