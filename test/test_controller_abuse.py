@@ -13,6 +13,7 @@ import sys
 import time
 
 import pytest
+import yaml
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -47,7 +48,7 @@ class Axis:
     """The test's view of one controller in namespace ``ns``: sensors in, answers out."""
 
     def __init__(self, node, executor, ns: str, sensor_qos=CONTROL_QOS,
-                 chambers: bool = False, multi: bool = False) -> None:
+                 chambers: bool = False, multi: bool = False, separate: bool = False) -> None:
         self.node, self.executor, self.ns = node, executor, ns
         self.states, self.commands, self.diags, self.enable = [], [], [], []
         node.create_subscription(JointState, f'{ns}/controller_state', self.states.append,
@@ -60,7 +61,10 @@ class Axis:
         node.create_subscription(Bool, f'{ns}/valve_enable',
                                  lambda m: self.enable.append(m.data),
                                  QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self.joint = node.create_publisher(JointState, f'{ns}/joint_states', sensor_qos)
+        self.joint = node.create_publisher(JointState, f'{ns}/angle' if separate
+                                           else f'{ns}/joint_states', sensor_qos)
+        self.velocity = (node.create_publisher(JointState, f'{ns}/velocity', sensor_qos)
+                         if separate else None)
         names = ('pressure_a', 'pressure_b') if chambers else ('load_pressure',)
         self.pressures = [node.create_publisher(FluidPressure, f'{ns}/{n}', sensor_qos)
                           for n in names]
@@ -112,6 +116,8 @@ class Axis:
         js.header.stamp = stamp
         n = len(self.states)
         self.joint.publish(js)
+        if self.velocity is not None:
+            self.velocity.publish(js)
         for pub, value in zip(self.pressures, pressures):
             msg = FluidPressure(fluid_pressure=value)
             msg.header.stamp = stamp
@@ -148,9 +154,10 @@ def procs(tmp_path):
     p.close()
 
 
-def start(procs, ros, ns: str, *params: str, **axis_kw) -> Axis:
-    argv = BASE + ['-r', f'__ns:=/{ns}', '-r', 'angle:=joint_states',
-                   '-r', 'velocity:=joint_states']
+def start(procs, ros, ns: str, *params: str, extra=(), **axis_kw) -> Axis:
+    argv = BASE + list(extra) + ['-r', f'__ns:=/{ns}']
+    if not axis_kw.get('separate'):
+        argv += ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states']
     for p in params:
         argv += ['-p', p]
     procs.start(ns, argv)
@@ -277,3 +284,51 @@ def test_rig_adapters_joint_name_chambers_best_effort_multiarray(ros, procs):
     assert fault(state) & Fault.JOINT_MISSING and state.position[I_U] == 0.0
     axis.spin_until(lambda: axis.diag() is not None and "'vane'" in axis.diag().message,
                     5.0, 'joint diagnostics')
+
+
+def test_replay_reproduces_a_recorded_run_with_faults(ros, procs, tmp_path):
+    """controller_node recorded by recorder_node: implausible samples, a 1 h stamp, resets."""
+    from hydraulic_arc.tools import analysis, replay
+
+    params = tmp_path / 'limits.yaml'
+    # The tuned gains and these limits for any namespace ('/**'), for node and replay alike.
+    from hydraulic_arc.core.params import node_params
+    control = {k: v for k, v in node_params(CONFIG / 'controller.yaml', 'controller_node').items()
+               if k.startswith('control.')}
+    params.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
+        **control, 'safety.sensor_timeout_s': 2.0, 'safety.command_ramp_s': 0.0}}}))
+    axis = start(procs, ros, 'rec', 'autostart:=true', extra=['--params-file', str(params)],
+                 separate=True)
+    topics = "['angle','velocity','load_pressure','valve_command','controller_state']"
+    recorder = procs.start('recorder', ['-m', 'hydraulic_arc.nodes.recorder_node',
+                                        '--ros-args', '-r', '__ns:=/rec',
+                                        '-p', f'output_dir:={tmp_path}',
+                                        '-p', 'file_name:=faults.mcap',
+                                        '-p', f'topics:={topics}'])
+    axis.spin_until(lambda: axis.joint.get_subscription_count() >= 2
+                    and axis.pressures[0].get_subscription_count() >= 2, 30.0, 'recorder')
+    axis.spin_for(0.5)
+    reset = lambda: axis.call(Trigger, 'reset_fault', Trigger.Request())  # noqa: E731
+    theta = [1e-4 * math.sin(0.05 * i) for i in range(200)]
+    for i, th in enumerate(theta):
+        if i == 60:
+            axis.sample(math.nan)                                  # sensor implausible
+        if i == 100:
+            assert reset().success
+        if i == 140:
+            axis.sample(th, stamp_ns=axis.ns_stamp + 3600 * 10 ** 9)   # stamp 1 h ahead
+        if i == 170:
+            assert reset().success
+        axis.sample(th, omega=1e-3)
+    axis.spin_for(1.0)
+    code, text = procs.stop(recorder)
+    assert code == 0, text
+    run = analysis.load_run(tmp_path / 'faults.mcap', '/rec/')
+    assert run.stamps_ns.size == 202
+    control, limits, source, safety_source = replay.replay_params(run, 'arcv', None, params)
+    result = replay.replay_run(run, control, limits)
+    report = replay.summary(run, result, control, source, safety_source)
+    assert report['fault_samples_recorded'] > 50               # the faults are in the bag
+    assert report['fault_mismatch_samples'] == 0, report       # replayed at the same samples
+    assert report['resets_replayed'] == 2
+    assert report['command_max_abs_difference_v'] <= 1e-9, report

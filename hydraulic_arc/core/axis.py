@@ -437,7 +437,7 @@ class Axis:
     # -- one sample ----------------------------------------------------------------------
     def step(self, stamp_ns: int | None, theta: float, omega: float, p_l: float,
              now_s: float, chambers: tuple[float, float] | None = None,
-             missing: str = '') -> bool:
+             missing: str = '', reference: tuple[float, float, float] | None = None) -> bool:
         """Answer one complete sample; return False when it is dropped (not answered).
 
         A duplicate stamp, or one back by less than ``safety.stamp_window_s`` (out of order),
@@ -447,6 +447,8 @@ class Axis:
         :param stamp_ns: the sample's stamp; None for an invalid one.
         :param chambers: (P_A, P_B) where p_l was formed from them (checked too).
         :param missing: why the configured joint is absent ('' when present).
+        :param reference: (y_d, ẏ_d, ÿ_d) to use instead of the schedule's (``replay`` of a
+            recorded reference); the schedule still decides when control starts.
         """
         sup = self.supervisor
         period_s = self.control.sample_period_s
@@ -466,7 +468,7 @@ class Axis:
         k = int(round((stamp_ns - self._start_ns) / (period_s * 1e9)))
         dt_s = (k - self.k) * period_s if self.k >= 0 else period_s
         self.k = k
-        yd, yd1, yd2 = self._reference(k)
+        yd, yd1, yd2 = self._reference(k) if reference is None else reference
         if not usable:
             return self._answer_zero(yd, yd1, yd2)
         controller = self.controller
