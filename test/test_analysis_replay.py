@@ -151,3 +151,30 @@ def test_simulate_out_writes_bag(tmp_path, capsys):
         run = analysis.load_run(out)
     assert run.stamps_ns.size == metrics['steps'] == 1000
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_replay_uses_the_bags_own_parameters_by_default(bags, capsys):
+    """No --controller: the params of the bag's hydraulic_arc metadata, named in the summary."""
+    path, result, setup = bags['pid']
+    assert main(['replay', str(path), '--json']) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report['params_source'] == 'bag metadata'
+    assert report['controller'] == 'pid'
+    assert report['command_max_abs_difference_v'] == 0.0
+    assert report['fault_samples_recorded'] == report['fault_samples_replayed'] == 0
+    # A gain set asked for explicitly is used instead (and says so).
+    assert main(['replay', str(path), '--controller', 'arcv', '--json']) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report['params_source'] == 'shipped tuned gains'
+    assert report['command_max_abs_difference_v'] > 1e-3
+
+
+def test_params_from_metadata_reads_the_layouts():
+    flat = yaml.safe_dump({'control.k1': 31.0, 'safety.stamp_window_s': 0.2})
+    nested = yaml.safe_dump({'/**': {'ros__parameters': {'control': {'k1': 32.0},
+                                                         'safety': {'command_ramp_s': 0.0}}}})
+    assert replay.params_from_metadata({'params': flat}) == ({'k1': 31.0},
+                                                              {'stamp_window_s': 0.2})
+    assert replay.params_from_metadata({'params': nested}) == ({'k1': 32.0},
+                                                                {'command_ramp_s': 0.0})
+    assert replay.params_from_metadata({}) == (None, None)
