@@ -66,6 +66,9 @@ __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES'
 DUPLICATE_CHECK_S = 0.5
 #: Period of the graph check for foreign publishers on the command topic (steady clock).
 GRAPH_CHECK_S = 0.5
+#: Watchdog period, and the gap between two of its ticks that means this process stalled.
+WATCHDOG_PERIOD_S = 0.02
+WATCHDOG_STALL_S = 0.1
 _STAMP_BE = struct.Struct('>iI')
 _STAMP_LE = struct.Struct('<iI')
 _NS = 1_000_000_000
@@ -120,7 +123,9 @@ class ControllerNode(LifecycleNode):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.02, self._on_watchdog, clock=steady)
+        self._watchdog_at = time.monotonic()
+        self._stalls = 0
+        self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog, clock=steady)
         self.create_timer(options.diagnostics_period_s, self._publish_diagnostics,
                           clock=steady)
         self.create_timer(GRAPH_CHECK_S, self._check_graph, clock=steady)
@@ -371,7 +376,17 @@ class ControllerNode(LifecycleNode):
             pass
 
     def _on_watchdog(self) -> None:
-        if self.axis.tick(time.monotonic()):
+        now = time.monotonic()
+        late = now - self._watchdog_at > WATCHDOG_STALL_S
+        self._watchdog_at = now
+        if late and self.axis.active:
+            # This process did not run for a while (a loaded machine): the samples that
+            # came meanwhile may still wait in the executor's queue behind this timer.
+            # Judging the sensor timeout now would blame the sensors for our own stall
+            # (the cause of the flaky real-time test); decide on the next tick, 20 ms on.
+            self._stalls += 1
+            return
+        if self.axis.tick(now):
             self._send(self.axis.valve_value)
         if self.axis.enabled != self._enable_sent:
             self._publish_enable()
@@ -404,7 +419,8 @@ class ControllerNode(LifecycleNode):
         level, message = self.axis.status(self.lifecycle)
         values = {'lifecycle': self.lifecycle, 'scenario': self.options.scenario,
                   'reference_mode': self.options.reference_mode, **self.axis.values(),
-                  'corrupt_messages': self._corrupt, 'sample_rate_hz': self._rate_hz}
+                  'corrupt_messages': self._corrupt, 'watchdog_stalls': self._stalls,
+                  'sample_rate_hz': self._rate_hz}
         self._diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
                                            f'{self.get_name()}: axis controller', level,
                                            message, values))
