@@ -222,13 +222,15 @@ def test_chamber_pressures_form_the_load_pressure_and_are_checked():
     assert 'pressure_a' in axis.status('active')[1]
 
 
-def test_velocity_estimate_needs_no_velocity_topic():
-    axis = make({'velocity_source': 'estimate', 'velocity_filter_hz': 1e4})
+@pytest.mark.parametrize('kind', ['tracking', 'lowpass'])
+def test_velocity_estimate_needs_no_velocity_topic(kind):
+    axis = make({'velocity_source': 'estimate', 'velocity_filter': kind,
+                 'velocity_filter_hz': 100.0})
     assert axis.topics_needed == ['angle', 'load_pressure']
     for i in range(200):
         axis.feed(ANGLE, REAL + i * T_NS, 0.5 * i * 2e-4, NOW + i * 2e-4)
         axis.feed(PRESSURE, REAL + i * T_NS, 0.0, NOW + i * 2e-4)
-    # A 0.5 rad/s ramp: the filtered difference settles on 0.5 rad/s.
+    # A 0.5 rad/s ramp: both settle on 0.5 rad/s (the tracking loop is type 2: no lag left).
     assert axis._velocity_estimate[2] == pytest.approx(0.5, rel=1e-6)
 
 

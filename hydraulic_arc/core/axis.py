@@ -93,9 +93,13 @@ class ControllerNodeOptions(Params):
         'topic', '', 'topic: velocity[0] of the velocity topic; angle_message: the velocity '
         'of the angle JointState; estimate: filtered difference of the angle.',
         choices=('topic', 'angle_message', 'estimate'), read_only=True)
+    velocity_filter: str = spec(
+        'tracking', '', 'velocity_source estimate: tracking (a second-order tracking loop '
+        'on the angle, as drives use on encoders) or lowpass (backward difference through '
+        'a first-order low-pass).', choices=('tracking', 'lowpass'), read_only=True)
     velocity_filter_hz: float = spec(
-        100.0, 'Hz', 'Cut-off of the first-order low-pass of the velocity estimate.',
-        0.1, 1e5, read_only=True)
+        100.0, 'Hz', 'Bandwidth of the velocity estimate (tracking: natural frequency, '
+        'damping 1; lowpass: cut-off).', 0.1, 1e5, read_only=True)
     pressure_source: str = spec(
         'load', '', 'load: load_pressure topic; chambers: pressure_a − pressure_b.',
         choices=('load', 'chambers'), read_only=True)
@@ -415,10 +419,14 @@ class Axis:
         return self.step(stamp_ns, theta, omega, p_l, now_s, chambers, missing)
 
     def _estimate_velocity(self, stamp_ns: int | None, theta: float) -> float:
-        """θ̇ estimate: backward difference through a first-order low-pass (exact discretisation).
+        """θ̇ estimate from the angle (``velocity_source: estimate``).
 
-        ω_k = ω_{k−1} + (1 − e^(−2π·f_c·Δt))·((θ_k − θ_{k−1})/Δt − ω_{k−1}); the first sample
-        gives 0. A non-finite θ gives NaN (the sample is implausible anyway) and restarts it.
+        ``tracking``: a second-order tracking loop, ε = θ_k − θ̂, ω̂ += Δt·ω_n²·ε,
+        θ̂ += Δt·(ω̂ + 2ω_n·ε) (critically damped, ω_n = 2π·``velocity_filter_hz``): the
+        estimate is the loop's integrator, so an encoder count is smoothed instead of
+        differentiated. ``lowpass``: ω_k = ω_{k−1} + (1 − e^(−2π·f_c·Δt))·((θ_k − θ_{k−1})/Δt
+        − ω_{k−1}). The first sample gives 0; a non-finite θ gives NaN (the sample is
+        implausible anyway) and restarts the estimate.
         """
         last = self._velocity_estimate
         if stamp_ns is None or not math.isfinite(theta):
@@ -428,9 +436,15 @@ class Axis:
             self._velocity_estimate = (stamp_ns, theta, 0.0)
             return 0.0
         dt = (stamp_ns - last[0]) * 1e-9
+        w_n = 2.0 * math.pi * self.options.velocity_filter_hz
+        if self.options.velocity_filter == 'tracking':
+            error = theta - last[1]
+            omega = last[2] + dt * w_n * w_n * error
+            angle = last[1] + dt * (omega + 2.0 * w_n * error)
+            self._velocity_estimate = (stamp_ns, angle, omega)
+            return omega
         raw = (theta - last[1]) / dt
-        alpha = 1.0 - math.exp(-2.0 * math.pi * self.options.velocity_filter_hz * dt)
-        omega = last[2] + alpha * (raw - last[2])
+        omega = last[2] + (1.0 - math.exp(-w_n * dt)) * (raw - last[2])
         self._velocity_estimate = (stamp_ns, theta, omega)
         return omega
 
