@@ -66,6 +66,9 @@ __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES'
 DUPLICATE_CHECK_S = 0.5
 #: Period of the graph check for foreign publishers on the command topic (steady clock).
 GRAPH_CHECK_S = 0.5
+#: Watchdog period, and the gap between two of its ticks that means this process stalled.
+WATCHDOG_PERIOD_S = 0.02
+WATCHDOG_STALL_S = 0.1
 _STAMP_BE = struct.Struct('>iI')
 _STAMP_LE = struct.Struct('<iI')
 _NS = 1_000_000_000
@@ -86,6 +89,7 @@ class ControllerNode(LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__('controller_node', **kwargs)
         # Guard the change_state service: an invalid transition answers success: false.
+        self._rclpy_change_state = self._service_change_state.callback
         self._service_change_state.callback = self._on_change_state
         declare_dataclass(self, ControllerParams, 'control.')
         declare_dataclass(self, SafetyParams, 'safety.')
@@ -96,7 +100,7 @@ class ControllerNode(LifecycleNode):
                          dataclass_from_node(self, SafetyParams, 'safety.'), options)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.lifecycle = 'unconfigured'
-        self._subscriptions = []
+        self._sensor_subs = []
         self._command = CdrMessage(recording.float64_template(), 'data')
         self._state = CdrMessage(recording.joint_state_template(
             STATE_NAMES, n_position=len(STATE_NAMES)), 'position')
@@ -119,7 +123,9 @@ class ControllerNode(LifecycleNode):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.02, self._on_watchdog, clock=steady)
+        self._watchdog_at = time.monotonic()
+        self._stalls = 0
+        self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog, clock=steady)
         self.create_timer(options.diagnostics_period_s, self._publish_diagnostics,
                           clock=steady)
         self.create_timer(GRAPH_CHECK_S, self._check_graph, clock=steady)
@@ -167,7 +173,7 @@ class ControllerNode(LifecycleNode):
             response.success = False
             return response
         try:
-            return self._LifecycleNode__on_change_state(request, response)
+            return self._rclpy_change_state(request, response)
         except Exception as exc:  # noqa: BLE001 - the node must keep running
             self.get_logger().error(f'change_state {label or wanted} failed: {exc}')
             self._publish_command_zero()
@@ -213,9 +219,9 @@ class ControllerNode(LifecycleNode):
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Drop the subscriptions."""
-        for sub in self._subscriptions:
+        for sub in self._sensor_subs:
             self.destroy_subscription(sub)
-        self._subscriptions = []
+        self._sensor_subs = []
         self.lifecycle = 'unconfigured'
         return TransitionCallbackReturn.SUCCESS
 
@@ -241,6 +247,8 @@ class ControllerNode(LifecycleNode):
         opts = self.options
         topics: dict[str, list[tuple[int, str]]] = {}
         for channel in self.axis.channels:
+            if channel == VELOCITY and opts.velocity_source == 'angle_message':
+                continue
             topic = self.resolve_topic_name(CHANNEL_TOPICS[channel])
             array = 'velocity' if channel == VELOCITY else 'position'
             topics.setdefault(topic, []).append((channel, array))
@@ -261,10 +269,10 @@ class ControllerNode(LifecycleNode):
                     f'cannot match (policy {event.last_policy_kind}); set sensor_qos to '
                     'match the driver'),
                 use_default_callbacks=False)
-            self._subscriptions.append(self.create_subscription(
+            self._sensor_subs.append(self.create_subscription(
                 FluidPressure if is_pressure else JointState, topic, callback, qos, raw=True,
                 event_callbacks=events))
-        self._subscriptions.append(self.create_subscription(
+        self._sensor_subs.append(self.create_subscription(
             Float64, 'target_angle', self._on_target, CONTROL_QOS))
 
     def _joint_callback(self, feeds: list[tuple[int, str]]):
@@ -368,7 +376,17 @@ class ControllerNode(LifecycleNode):
             pass
 
     def _on_watchdog(self) -> None:
-        if self.axis.tick(time.monotonic()):
+        now = time.monotonic()
+        late = now - self._watchdog_at > WATCHDOG_STALL_S
+        self._watchdog_at = now
+        if late and self.axis.active:
+            # This process did not run for a while (a loaded machine): the samples that
+            # came meanwhile may still wait in the executor's queue behind this timer.
+            # Judging the sensor timeout now would blame the sensors for our own stall
+            # (the cause of the flaky real-time test); decide on the next tick, 20 ms on.
+            self._stalls += 1
+            return
+        if self.axis.tick(now):
             self._send(self.axis.valve_value)
         if self.axis.enabled != self._enable_sent:
             self._publish_enable()
@@ -401,7 +419,8 @@ class ControllerNode(LifecycleNode):
         level, message = self.axis.status(self.lifecycle)
         values = {'lifecycle': self.lifecycle, 'scenario': self.options.scenario,
                   'reference_mode': self.options.reference_mode, **self.axis.values(),
-                  'corrupt_messages': self._corrupt, 'sample_rate_hz': self._rate_hz}
+                  'corrupt_messages': self._corrupt, 'watchdog_stalls': self._stalls,
+                  'sample_rate_hz': self._rate_hz}
         self._diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
                                            f'{self.get_name()}: axis controller', level,
                                            message, values))
