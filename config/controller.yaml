@@ -1,5 +1,6 @@
-# Controller parameters, tuned gains (README, "Tuned gains"): k_s1 = 6000,
-# Gamma = diag{1e3, 1e3, 1e5}; everything else as in the paper (Section 4).
+# Controller parameters, tuned gains (README, "Tuned gains"): k_s1 = 8000,
+# Gamma = diag{1e3, 1e3, 1e5}, and the robust-ARC(v) extension on: a lead that cancels the
+# 5 ms valve lag (README, "A robust ARC(v)"); everything else as in the paper (Section 4).
 # controller_node and the offline tools read this file. ROS 2 params-file format.
 # control.controller is overridden by --controller on the command line.
 controller_node:
@@ -9,7 +10,7 @@ controller_node:
       sample_period_s: 0.0002  # s, Control sample period.
       command_limit_v: 10.0  # V, Valve command saturation |u| ≤ limit.
       k1: 30.0  # 1/s, Sliding-surface gain k_1 of (21), p = ė + k_1·e.
-      ks1: 6000.0  # N·m·s/rad, Linear robust gain k_s1 of (25).
+      ks1: 8000.0  # N·m·s/rad, Linear robust gain k_s1 of (25).
       ks2: 0.0  # N·m·s/rad, Extra linear robust gain ("k_s2", Section 4).
       robust_epsilon_w: 0.0  # N·m·rad/s, ε of the smooth robust term (29)-(30); 0 disables it.
       uncertainty_bound_nm: 2.0  # N·m, δ_d of (15): unmodelled-torque bound, in (29) and the (39) band.
@@ -36,7 +37,7 @@ controller_node:
       valve_flow_gain: 3.765e-08  # m⁴/(s·V·√N), Design-model k_to of (11).
       supply_pressure_pa: 21000000.0  # Pa, Design-model supply pressure P_s.
       min_pressure_margin: 0.02  # Guard of (11): g(P_L, u) ≥ margin·P_s before the square root.
-      valve_lag_compensation_s: 0.0  # s, Extension: design-model valve lag τ_v that a lead on u cancels; 0: off (the paper).
+      valve_lag_compensation_s: 0.005  # s, Extension: design-model valve lag τ_v that a lead on u cancels; 0: off (the paper).
       valve_lead_filter_s: 0.0005  # s, Extension: time constant of the lead on u (its high-frequency gain is τ_v/this).
     # Node options (the README, "ROS 2 nodes"): the reference and how samples are assembled.
     scenario: sine  # Scenario of scenarios.yaml whose reference is tracked.

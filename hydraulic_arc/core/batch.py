@@ -44,10 +44,10 @@ SUMMARY_FIELDS = (
 (M_MAX_E, M_RMS_E, M_MAX_E_AFTER, M_T_MAX_E, M_MAX_U, M_SAT, M_IN_BAND, M_T_RMS, M_CLIPPED,
  M_DIST_IN_BAND, M_OSC, M_J, M_B, M_T) = range(len(SUMMARY_FIELDS))
 
-#: Corner of the high-pass (second order, two first-order sections) that
-#: ``oscillation_rms_last_2s_rad`` applies to the error: above the disturbances of the
-#: Monte Carlo set (≤ 9.6 Hz), below the ~25–30 Hz limit cycle of README "A robust ARC(v)".
-OSCILLATION_HIGHPASS_HZ = 15.0
+#: Corner of the 4th-order Butterworth high-pass that ``oscillation_rms_last_2s_rad``
+#: applies to the true error: above the disturbances of the Monte Carlo set (≤ 9.6 Hz,
+#: passed at ≤ 5 %), below the 25–30 Hz limit cycle of README "A robust ARC(v)".
+OSCILLATION_HIGHPASS_HZ = 20.0
 #: Length of the tail over which the oscillation is measured (s).
 OSCILLATION_TAIL_S = 2.0
 
@@ -61,22 +61,21 @@ _DISTURBANCE_FIELDS = ('disturbance_amplitude_nm', 'disturbance_frequency_rad_s'
 @njit
 def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
                 cstate: np.ndarray, reference: np.ndarray, noise: np.ndarray, substeps: int,
-                first_after: int, saturation_v: float, out: np.ndarray) -> None:
+                first_after: int, saturation_v: float, osc_sos: np.ndarray,
+                out: np.ndarray) -> None:
     """Run one closed loop as :func:`~hydraulic_arc.core.simulation.closed_loop` does; summarise.
 
     :param first_after: index of the first sample at or after 1 s (``n`` when none).
     :param saturation_v: |u| at or above which a sample counts as saturated.
+    :param osc_sos: second-order sections (scipy's layout) of the oscillation high-pass.
     :param out: the (len(SUMMARY_FIELDS),) summary, written in place; fields that do not
         apply (no sample after 1 s, no T_ed estimate for PID) are NaN.
     """
     ts = ctrl.sample_period_s
     n = reference.shape[1]
     first_tail = max(0, n - int(round(OSCILLATION_TAIL_S / ts)))
-    # Two first-order high-pass sections y_k = c·(y_{k−1} + x_k − x_{k−1}).
-    c_hp = math.exp(-2.0 * math.pi * OSCILLATION_HIGHPASS_HZ * ts)
-    hp1 = 0.0
-    hp2 = 0.0
-    prev_e = 0.0
+    sections = osc_sos.shape[0]
+    zi = np.zeros((sections, 2))   # direct form II transposed, as scipy.signal.sosfilt
     sum_osc2 = 0.0
     clipped = 0
     dist_in_band = 0
@@ -108,13 +107,16 @@ def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
             max_u = au
         if au >= saturation_v:
             saturated += 1
-        if k > 0:
-            hp1_new = c_hp * (hp1 + e_true - prev_e)
-            hp2 = c_hp * (hp2 + hp1_new - hp1)
-            hp1 = hp1_new
-        prev_e = e_true
+        y = e_true
+        for j in range(sections):
+            b0, b1, b2 = osc_sos[j, 0], osc_sos[j, 1], osc_sos[j, 2]
+            a1, a2 = osc_sos[j, 4], osc_sos[j, 5]
+            x_in = y
+            y = b0 * x_in + zi[j, 0]
+            zi[j, 0] = b1 * x_in - a1 * y + zi[j, 1]
+            zi[j, 1] = b2 * x_in - a2 * y
         if k >= first_tail:
-            sum_osc2 += hp2 * hp2
+            sum_osc2 += y * y
         t_hat = internals[I_T]
         if t_hat >= internals[I_TLOW] and t_hat <= internals[I_THIGH]:
             in_band += 1
@@ -148,7 +150,7 @@ def batch_closed_loop(kind: int, ctrl, plants: np.ndarray, scenarios: np.ndarray
                       sensors: np.ndarray, x0: np.ndarray, cstate0: np.ndarray,
                       references: np.ndarray, ref_index: np.ndarray, noise: np.ndarray,
                       noise_index: np.ndarray, substeps: int, first_after: int,
-                      saturation_v: float, summary: np.ndarray,
+                      saturation_v: float, osc_sos: np.ndarray, summary: np.ndarray,
                       final_state: np.ndarray) -> None:
     """Run ``plants.shape[0]`` closed loops in parallel, one summary row each.
 
@@ -166,9 +168,17 @@ def batch_closed_loop(kind: int, ctrl, plants: np.ndarray, scenarios: np.ndarray
         cstate = cstate0.copy()
         run_summary(kind, ctrl[0], plants[i], scenarios[i], sensors[i], x, cstate,
                     references[ref_index[i]], noise[noise_index[i]], substeps, first_after,
-                    saturation_v, summary[i])
+                    saturation_v, osc_sos, summary[i])
         for j in range(4):
             final_state[i, j] = x[j]
+
+
+def oscillation_filter(period_s: float) -> np.ndarray:
+    """Return the second-order sections of the oscillation high-pass at ``period_s``."""
+    from scipy.signal import butter
+
+    return np.ascontiguousarray(butter(4, OSCILLATION_HIGHPASS_HZ, 'highpass',
+                                       fs=1.0 / period_s, output='sos'))
 
 
 def kernel_records(params: Sequence[Any]) -> np.ndarray:
@@ -275,6 +285,7 @@ def simulate_batch(scenarios: Sequence[ScenarioParams], controller: ControllerPa
     ctrl = kernel_records([controller])
     cstate0 = initial_controller_state(controller)
     saturation_v = controller.command_limit_v * (1 - 1e-12)  # as metrics.tracking_metrics
+    osc_sos = oscillation_filter(ts)
     x0_all = np.array([initial_state(p) for p in plants])
     sensor_k = [s.kernel() for s in sensors]
     # One reference table per distinct (reference, measured initial state), started from
@@ -310,7 +321,7 @@ def simulate_batch(scenarios: Sequence[ScenarioParams], controller: ControllerPa
         batch_closed_loop(kind, ctrl, plant_rec[start:stop], scen_rec[start:stop],
                           sensor_rec[start:stop], x0_all[start:stop], cstate0, references,
                           ref_index, noise, noise_index, substeps,
-                          first_after, saturation_v, summary[start:stop],
+                          first_after, saturation_v, osc_sos, summary[start:stop],
                           final_state[start:stop])
         if progress is not None:
             progress(stop)

@@ -64,6 +64,12 @@ RANGES: dict[str, tuple[float, float, str]] = {
 #: Default error target on max |e| after 1 s (rad): the sine_dist target of ARC(v).
 DEFAULT_TARGET_RAD = 2e-3
 
+#: A run oscillates when the rms of its high-passed error over the last 2 s
+#: (``oscillation_rms_last_2s_rad`` of the batch summary: a 20 Hz 4th-order Butterworth
+#: high-pass, which keeps the 25–30 Hz limit cycle and passes ≤ 5 % of the set's ≤ 9.6 Hz
+#: disturbances) exceeds this many times the nominal run's.
+OSCILLATION_FACTOR = 10.0
+
 #: Metrics whose percentiles the JSON reports.
 REPORTED = ('max_abs_error_after_1s_rad', 'rms_error_rad', 'max_abs_error_rad',
             'max_abs_command_v', 'command_saturated_fraction')
@@ -151,9 +157,26 @@ def _target_by_bins(x: np.ndarray, inside: np.ndarray, low: float, high: float,
     return rows
 
 
+def nominal_noisy_sensor(sensor: SensorParams) -> SensorParams:
+    """Return the nominal sensor chain with the set's largest noise of each channel.
+
+    The nominal run that the oscillation count compares with has the nominal plant and
+    scenario but sensor noise as large as any run's: the noise alone must not make a run
+    count as oscillating.
+    """
+    return sensor.replace(angle_noise_std_rad=RANGES['angle_noise_std_rad'][1],
+                          velocity_noise_std_rad_s=RANGES['velocity_noise_std_rad_s'][1],
+                          pressure_noise_std_pa=RANGES['pressure_noise_std_pa'][1])
+
+
 def summarise(result: 'BatchResult', samples: dict[str, np.ndarray],
-              target_rad: float) -> dict[str, Any]:
-    """Return one controller's JSON entry (without the worst case's full metrics)."""
+              target_rad: float, nominal_oscillation_rad: float | None = None
+              ) -> dict[str, Any]:
+    """Return one controller's JSON entry (without the worst case's full metrics).
+
+    :param nominal_oscillation_rad: the nominal run's ``oscillation_rms_last_2s_rad``; runs
+        above :data:`OSCILLATION_FACTOR` times it are counted as oscillating.
+    """
     err = result.field('max_abs_error_after_1s_rad')
     finite = np.isfinite(err)
     inside = finite & (err <= target_rad)
@@ -162,6 +185,13 @@ def summarise(result: 'BatchResult', samples: dict[str, np.ndarray],
     entry['within_target_runs'] = int(inside.sum())
     entry['within_target_fraction'] = float(inside.mean())
     entry['holds_target_everywhere'] = bool(inside.all())
+    osc = result.field('oscillation_rms_last_2s_rad')
+    entry['oscillation_rms_last_2s_rad'] = _percentiles(osc)
+    if nominal_oscillation_rad is not None:
+        limit = OSCILLATION_FACTOR * nominal_oscillation_rad
+        entry['nominal_oscillation_rms_rad'] = nominal_oscillation_rad
+        entry['oscillating_runs'] = int(np.sum(osc > limit))
+        entry['oscillating_run_indices'] = np.flatnonzero(osc > limit).tolist()[:20]
     entry['sensitivity_spearman'] = {name: spearman(samples[name][finite], err[finite])
                                      for name in RANGES}
     entry['within_target_by_parameter'] = {
@@ -252,8 +282,10 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
             offset = index * runs
             result = simulate_batch(scenarios, design, plants, sensors, chunk_runs=chunk_runs,
                                     progress=lambda done: bar.update(name, offset + done))
+            nominal = simulate_batch([scenario], design, [plant], [nominal_noisy_sensor(sensor)])
             sim_times[name] = time.perf_counter() - t0
-            entry = summarise(result, samples, target_rad)
+            entry = summarise(result, samples, target_rad,
+                              float(nominal.field('oscillation_rms_last_2s_rad')[0]))
             worst = entry['worst_case']['run']
             rerun = simulate(scenarios[worst], design, plants[worst], sensors[worst],
                              scenario_name)
@@ -266,7 +298,9 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
             entry['per_run'] = {'max_abs_error_after_1s_rad':
                                 result.field('max_abs_error_after_1s_rad').tolist(),
                                 'max_abs_command_v': result.field('max_abs_command_v').tolist(),
-                                'rms_error_rad': result.field('rms_error_rad').tolist()}
+                                'rms_error_rad': result.field('rms_error_rad').tolist(),
+                                'oscillation_rms_last_2s_rad':
+                                result.field('oscillation_rms_last_2s_rad').tolist()}
             entries[name] = entry
             worst_results[name] = rerun
     finally:
@@ -279,6 +313,7 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
         'disturbance_sampled': disturbed,
         'error_target_rad': target_rad,
         'error_metric': 'max_abs_error_after_1s_rad',
+        'oscillation_factor': OSCILLATION_FACTOR,
         'ranges': {name: {'low': low, 'high': high, 'unit': unit}
                    for name, (low, high, unit) in RANGES.items()},
         'nominal_plant': {'supply_pressure_pa': plant.supply_pressure_pa,
@@ -494,12 +529,13 @@ def run(args: argparse.Namespace, echo: Callable[[str], None] = print) -> int:
          f"{report['wall_s']:.1f} s in all, {report['threads']} threads; "
          f"target max |e| after 1 s ≤ {report['error_target_rad']:g} rad")
     echo(f"{'controller':10s} {'p50':>10s} {'p90':>10s} {'p99':>10s} {'max':>10s} "
-         f"{'in target':>10s}  worst case")
+         f"{'in target':>10s} {'oscillating':>11s}  worst case")
     for c, entry in report['controllers'].items():
         pct = entry['max_abs_error_after_1s_rad']
         p = entry['worst_case']['parameters']
         echo(f"{c:10s} {pct['p50']:10.3e} {pct['p90']:10.3e} {pct['p99']:10.3e} "
-             f"{pct['max']:10.3e} {100 * entry['within_target_fraction']:9.1f}%  "
+             f"{pct['max']:10.3e} {100 * entry['within_target_fraction']:9.1f}% "
+             f"{entry['oscillating_runs']:11d}  "
              f"run {entry['worst_case']['run']}: J={p['inertia_kgm2']:.1f} "
              f"B={p['viscous_damping_nms_per_rad']:.1f} "
              f"T={p['disturbance_amplitude_nm']:.0f}@{p['disturbance_frequency_rad_s']:.1f} "
