@@ -28,7 +28,8 @@ def test_simulate_json_has_the_design_keys(capsys, controller):
 
 
 def test_paper_writes_metrics_figures_and_report(tmp_path, capsys):
-    assert main(['paper', '--out', str(tmp_path)]) == 0
+    # A tiny robust-ARC(v) study keeps this test short; the report's table runs 200.
+    assert main(['paper', '--out', str(tmp_path), '--robust-runs', '4']) == 0
     for folder, gains in ((tmp_path, 'tuned'), (tmp_path / 'paper_gains', 'paper')):
         metrics = json.loads((folder / 'metrics.json').read_text())
         assert len(metrics) == 18
@@ -43,6 +44,9 @@ def test_paper_writes_metrics_figures_and_report(tmp_path, capsys):
             assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 20_000
     report = (tmp_path / 'report.md').read_text()
     assert report.count('| yes |') + report.count('| **no** |') >= 5
+    assert '| by construction |' in report  # (P1) of Fig. 4 is not offered as evidence
+    assert 'every variant tried (4 Monte Carlo runs' in report
+    assert (tmp_path / 'loop_margin.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert 'paper gains' in report and 'acceleration filter' in report
 
 

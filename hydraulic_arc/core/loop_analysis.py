@@ -124,16 +124,22 @@ def gain_margin(ctrl, plant, path: str = 'band', alpha: float = 1.0,
 
 def margin_sweep(ctrl, plant, ratios: Sequence[float], path: str = 'band',
                  alpha: float = 1.0) -> list[dict[str, Any]]:
-    """Return, per C_tm/C_sl ratio, the gain margin and the dominant pole at g = 1.
+    """Return, per C_tm/C_sl ratio, the gain margin and where the loop loses stability.
 
     :param ratios: true leakage C_tm as multiples of the design C_sl.
+    :return: rows with ``leakage_ratio``, ``gain_margin``, ``pole_modulus`` (the dominant
+        pole at g = 1) and ``critical_hz`` (frequency of the pole that leaves the unit
+        circle at g = margin: the frequency the limit cycle starts at).
     """
     rows = []
     for r in ratios:
         true = plant.replace(leakage_m5_per_ns=ctrl.leakage_m5_per_ns * float(r))
-        modulus, freq = dominant_pole(closed_loop_matrix(ctrl, true, path, alpha),
-                                      ctrl.sample_period_s)
-        rows.append({'leakage_ratio': float(r), 'gain_margin': gain_margin(ctrl, true, path,
-                                                                           alpha),
-                     'pole_modulus': modulus, 'pole_hz': freq})
+        modulus, _ = dominant_pole(closed_loop_matrix(ctrl, true, path, alpha),
+                                   ctrl.sample_period_s)
+        margin = gain_margin(ctrl, true, path, alpha)
+        _, critical = dominant_pole(closed_loop_matrix(ctrl, true, path, alpha,
+                                                       margin * 1.001),
+                                    ctrl.sample_period_s)
+        rows.append({'leakage_ratio': float(r), 'gain_margin': margin,
+                     'pole_modulus': modulus, 'critical_hz': critical})
     return rows

@@ -73,12 +73,16 @@ def cmd_paper(args: argparse.Namespace) -> int:
     """Reproduce Section 4: 18 runs × 2 gain sets, figures and report.md."""
     from hydraulic_arc.tools.paper import run_paper
 
-    summary = run_paper(args.out, args.config_dir, figures=not args.no_figures)
+    if args.robust_runs < 0:
+        raise CliError(f'--robust-runs must be non-negative, got {args.robust_runs}')
+    summary = run_paper(args.out, args.config_dir, figures=not args.no_figures,
+                        robust_runs=args.robust_runs)
     print(f"{summary['runs']} runs in {summary['wall_s']:.1f} s "
           f"(simulation {summary['simulation_s']:.1f} s); report: {args.out / 'report.md'}")
     for gains in ('tuned', 'paper'):
         for row in summary[f'claims_{gains}']:
-            print(f"[{gains:5s}] {'holds' if row['holds'] else 'FAILS'}: {row['claim']} "
+            verdict = row.get('basis') or ('holds' if row['holds'] else 'FAILS')
+            print(f"[{gains:5s}] {verdict}: {row['claim']} "
                   f"— {row['measured']}")
     return 0
 
@@ -102,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='output folder (default out/paper)')
     p.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR)
     p.add_argument('--no-figures', action='store_true', help='metrics and report only')
+    p.add_argument('--robust-runs', type=int, default=200, metavar='N',
+                   help='Monte Carlo runs per scenario and variant of the robust-ARC(v) '
+                   'study in report.md; 0 skips it (default: %(default)s)')
     p.set_defaults(func=cmd_paper)
 
     for name, module, add, run, help_text in EXTRA_VERBS:

@@ -12,6 +12,8 @@ import pathlib
 import time
 from typing import Any
 
+import numpy as np
+
 from hydraulic_arc.tools import plotting
 from hydraulic_arc.core.metrics import result_metrics
 from hydraulic_arc.core.params import CONFIG_DIR
@@ -127,8 +129,22 @@ def evaluate_claims(metrics: list[dict]) -> list[dict[str, Any]]:
     rows.append({'claim': "ARC(v)'s estimates stay inside the varying boundary all the time "
                           '(Fig. 4)',
                  'aim': '100 % of samples in every scenario',
-                 'measured': f'min {100 * min(inb.values()):.2f} %',
-                 'holds': min(inb.values()) == 1.0})
+                 'measured': f'min {100 * min(inb.values()):.2f} %: by construction (T̂ is '
+                             'projected into this very band, so this cannot fail)',
+                 'holds': min(inb.values()) == 1.0, 'basis': 'by construction'})
+    dib = {s: m[s, 'arcv']['disturbance_in_band_fraction'] for s in SCENARIOS}
+    rows.append({'claim': 'The true T_ed lies inside the varying boundary, as (P3) of (19) '
+                          'needs (Fig. 4; premise of (39))',
+                 'aim': '≥ 99 % of samples in every scenario',
+                 'measured': ', '.join(f'{s} {100 * v:.1f} %' for s, v in dib.items()),
+                 'holds': min(dib.values()) >= 0.99})
+    clipped = {s: m[s, 'arcv']['estimate_clipped_fraction'] for s in SCENARIOS}
+    rows.append({'claim': "ARC(v)'s T̂ is the adaptation law's (18), the band only bounds it "
+                          '(Fig. 4 shows T̂ inside the band)',
+                 'aim': 'a bound sets T̂ in ≤ 50 % of samples in every scenario',
+                 'measured': 'band set T̂ in ' + ', '.join(
+                     f'{s} {100 * v:.1f} %' for s, v in clipped.items()),
+                 'holds': max(clipped.values()) <= 0.5})
     t_final = m['sine_dist', 'dcarc']['estimates_final']['T']
     frac = m['sine_dist', 'dcarc']['estimate_in_bounds_fraction']
     pinned = abs(abs(t_final) - 1000.0) < 1e-6
@@ -229,6 +245,124 @@ def leakage_robustness(config_dir: pathlib.Path = CONFIG_DIR) -> list[dict[str, 
     return rows
 
 
+#: The robust-ARC(v) variants tried (README, "A robust ARC(v)"): (label, changes to the
+#: tuned controller, changes to the true plant). The tuned configuration is the chosen one.
+ROBUST_VARIANTS: tuple[tuple[str, dict[str, float], dict[str, float]], ...] = (
+    ('paper law, k_s1 = 6000 (the tuned gains before the extension)',
+     {'valve_lag_compensation_s': 0.0, 'ks1': 6000.0}, {}),
+    ('paper law, k_s1 = 3000 (loop-analysis margin ≥ 1 down to C_tm ×0.7)',
+     {'valve_lag_compensation_s': 0.0, 'ks1': 3000.0}, {}),
+    ('paper law, k_s1 = 6000, design C_sl ×0.75 (err low)',
+     {'valve_lag_compensation_s': 0.0, 'ks1': 6000.0, 'leakage_scale': 0.75}, {}),
+    ('valve-lag lead 5 ms / 0.5 ms, k_s1 = 6000', {'ks1': 6000.0}, {}),
+    ('valve-lag lead 5 ms / 0.5 ms, k_s1 = 8000 (chosen: config/controller.yaml)', {}, {}),
+    ('valve-lag lead 5 ms / 0.5 ms, k_s1 = 10000', {'ks1': 10000.0}, {}),
+    ('valve-lag lead 5 ms / 1 ms, k_s1 = 8000', {'valve_lead_filter_s': 0.001}, {}),
+    ('chosen, true valve τ_v = 3.5 ms (lead 30 % too slow)', {},
+     {'valve_time_constant_s': 0.0035}),
+    ('chosen, true valve τ_v = 7 ms (lead 29 % too fast)', {},
+     {'valve_time_constant_s': 0.007}),
+)
+
+
+def robust_variants(config_dir: pathlib.Path = CONFIG_DIR, runs: int = 200,
+                    seed: int = 0) -> list[dict[str, Any]]:
+    """Measure every robust-ARC(v) variant tried: nominal figures and Monte Carlo shares.
+
+    Each variant runs the nominal ``sine`` and ``sine_dist`` (ideal sensors) and ``runs``
+    plants of the montecarlo uncertainty set (same draws for every variant) in both.
+
+    :return: rows with ``variant``, and per scenario ``<scenario>/nominal`` (max |e| after
+        1 s, rad), ``<scenario>/within`` (share within 2 mrad) and ``<scenario>/oscillating``
+        (runs whose last 2 s oscillate with > 10× the nominal run's amplitude).
+    """
+    from hydraulic_arc.core.batch import simulate_batch
+    from hydraulic_arc.tools import montecarlo as mc
+
+    rows = []
+    for label, change, plant_change in ROBUST_VARIANTS:
+        row: dict[str, Any] = {'variant': label}
+        change = dict(change)
+        scale = change.pop('leakage_scale', 1.0)
+        for scenario in ('sine', 'sine_dist'):
+            setup = load_setup(scenario, 'arcv', 'tuned', config_dir)
+            ctrl = setup.controller.replace(
+                leakage_m5_per_ns=setup.controller.leakage_m5_per_ns * scale, **change)
+            plant = setup.plant.replace(**plant_change)
+            nominal = result_metrics(simulate(setup.scenario, ctrl, plant, setup.sensor,
+                                              scenario), ctrl.command_limit_v)
+            disturbed = setup.scenario.disturbance_amplitude_nm > 0.0
+            _, plants, scenarios, sensors = mc.sample_uncertainty(
+                runs, seed, plant, setup.scenario, setup.sensor, disturbed)
+            batch = simulate_batch(scenarios, ctrl, plants, sensors)
+            reference = simulate_batch([setup.scenario], ctrl, [plant],
+                                       [mc.nominal_noisy_sensor(setup.sensor)])
+            err = batch.field('max_abs_error_after_1s_rad')
+            osc = batch.field('oscillation_rms_last_2s_rad')
+            limit = mc.OSCILLATION_FACTOR * reference.field('oscillation_rms_last_2s_rad')[0]
+            row[f'{scenario}/nominal'] = nominal['max_abs_error_after_1s_rad']
+            row[f'{scenario}/within'] = float(np.mean(err <= mc.DEFAULT_TARGET_RAD))
+            row[f'{scenario}/oscillating'] = int(np.sum(osc > limit))
+        rows.append(row)
+    return rows
+
+
+#: True-leakage ratios C_tm/C_sl of the loop-analysis plot.
+MARGIN_RATIOS = tuple(np.round(np.linspace(0.5, 1.5, 41), 3))
+
+
+def loop_margins(config_dir: pathlib.Path = CONFIG_DIR) -> dict[str, list[dict[str, Any]]]:
+    """Return the loop analysis's gain margin against C_tm/C_sl for four loops.
+
+    The paper's law (tuned gains without the extension) and the chosen extension, each with
+    T̂ on the band (the band-as-observer path, α = 1) and with T̂ by the adaptation law
+    (DCARC's path); see :mod:`hydraulic_arc.core.loop_analysis`.
+    """
+    from hydraulic_arc.core.loop_analysis import margin_sweep
+
+    setup = load_setup('sine', 'arcv', 'tuned', config_dir)
+    paper_law = setup.controller.replace(valve_lag_compensation_s=0.0, ks1=6000.0)
+    out = {}
+    for name, ctrl in (('paper law, k_s1 = 6000', paper_law),
+                       ('lead 5 ms, k_s1 = 8000 (chosen)', setup.controller)):
+        for path, what in (('band', 'T̂ on the band (ARC(v))'),
+                           ('adaptation', 'T̂ by (18) (DCARC)')):
+            out[f'{name}, {what}'] = margin_sweep(ctrl, setup.plant, MARGIN_RATIOS, path)
+    return out
+
+
+def plot_loop_margins(margins: dict[str, list[dict[str, Any]]], path: pathlib.Path) -> None:
+    """Plot the gain margins of :func:`loop_margins` against C_tm/C_sl."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax_f) = plt.subplots(2, 1, figsize=(8, 7), sharex=True,
+                                   gridspec_kw={'height_ratios': [3, 1.3]})
+    styles = ('-', '--', '-', '--')
+    colours = ('tab:red', 'tab:red', 'tab:blue', 'tab:blue')
+    for (name, rows), ls, colour in zip(margins.items(), styles, colours):
+        r = [x['leakage_ratio'] for x in rows]
+        ax.plot(r, [x['gain_margin'] for x in rows], ls, color=colour, label=name)
+        if ls == '-':
+            ax_f.plot(r, [x['critical_hz'] for x in rows], ls, color=colour, label=name)
+    ax.axhline(1.0, color='k', lw=0.8)
+    ax.text(0.505, 1.03, 'unstable below 1', fontsize=8)
+    for a in (ax, ax_f):
+        a.axvspan(0.7, 1.3, color='0.9', zorder=0)
+        a.grid(True, alpha=0.3)
+    ax.set_ylim(0.0, 4.0)
+    ax.set_ylabel('gain margin at the valve input')
+    ax.set_title('Loop analysis: linearised sampled loop with valve lag (5) and pressure '
+                 'dynamics (2)\n(grey: the Monte Carlo leakage range)', fontsize=10)
+    ax.legend(fontsize=8, loc='lower right')
+    ax_f.set_ylabel('goes unstable at (Hz)')
+    ax_f.set_xlabel('true leakage / design leakage, C_tm / C_sl')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _fmt(v: Any) -> str:
     if v is None:
         return '–'
@@ -240,25 +374,39 @@ def _fmt(v: Any) -> str:
 def metrics_table(metrics: list[dict]) -> str:
     """Return a Markdown table of the main figures of each run."""
     head = ('| scenario | controller | max \\|e\\| (rad) | rms e (rad) | max \\|e\\| after 1 s '
-            '(rad) | max \\|u\\| (V) | T̂ in band | final Ĵ, B̂, T̂ |\n'
-            '|---|---|---|---|---|---|---|---|')
+            '(rad) | max \\|u\\| (V) | T̂ in band (39) (arcv: by construction) | '
+            'T̂ set by a bound | true T_ed inside the bounds used | final Ĵ, B̂, T̂ |\n'
+            '|---|---|---|---|---|---|---|---|---|---|')
+
+    def pct(v: float | None) -> str:
+        return '–' if v is None else f'{100 * v:.1f} %'
     lines = [head]
     for x in metrics:
         est = x['estimates_final']
         est_text = (f"{est['J']:.1f}, {est['B']:.1f}, {est['T']:.0f}" if est else '–')
-        inb = x['estimate_in_bounds_fraction']
         lines.append(f"| {x['scenario']} | {x['controller']} | {_fmt(x['max_abs_error_rad'])} | "
                      f"{_fmt(x['rms_error_rad'])} | {_fmt(x['max_abs_error_after_1s_rad'])} | "
                      f"{_fmt(x['max_abs_command_v'])} | "
-                     f"{'–' if inb is None else f'{100 * inb:.1f} %'} | {est_text} |")
+                     f"{pct(x['estimate_in_bounds_fraction'])} | "
+                     f"{pct(x['estimate_clipped_fraction'])} | "
+                     f"{pct(x['disturbance_in_band_fraction'])} | {est_text} |")
     return '\n'.join(lines)
+
+
+def _holds(row: dict[str, Any]) -> str:
+    if row.get('basis') == 'by construction':
+        return 'by construction' if row['holds'] else '**no** (a bug)'
+    return 'yes' if row['holds'] else '**no**'
 
 
 def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
                  wall_s: float, figures: list[str],
                  ablation_rows: list[dict] | None = None,
                  leakage_rows: list[dict] | None = None,
-                 gain_rows: list[dict] | None = None) -> str:
+                 gain_rows: list[dict] | None = None,
+                 robust_rows: list[dict] | None = None,
+                 margins: dict[str, list[dict]] | None = None,
+                 robust_runs: int = 0) -> str:
     """Write ``report.md``: the claims for both gain sets side by side, then the tables."""
     claims_t, claims_p = evaluate_claims(tuned), evaluate_claims(paper)
     lines = ['# Section 4 of Yu & Qi (2014), reproduced', '',
@@ -268,8 +416,8 @@ def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
              '| claim | aim | tuned gains | holds | paper gains | holds |',
              '|---|---|---|---|---|---|']
     for ct, cp in zip(claims_t, claims_p):
-        cells = [ct['claim'], ct['aim'], ct['measured'], 'yes' if ct['holds'] else '**no**',
-                 cp['measured'], 'yes' if cp['holds'] else '**no**']
+        cells = [ct['claim'], ct['aim'], ct['measured'], _holds(ct), cp['measured'],
+                 _holds(cp)]
         lines.append('| ' + ' | '.join(c.replace('|', '\\|') for c in cells) + ' |')
     m = _by_key(tuned)
     lines += ['', '## Targets (tuned gains)', '',
@@ -305,6 +453,38 @@ def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
             lines.append(f"| {r['controller']} | ×{r['design_leakage_scale']:g} | "
                          + ' | '.join(f'{v:.2g}' for v in values) + ' |')
         lines.append('')
+    if margins:
+        picks = (0.7, 0.85, 1.0, 1.3)
+        lines += ['## Loop analysis: gain margin against the true leakage', '',
+                  'The sampled loop linearised about rest with the valve lag (5), the pressure '
+                  'dynamics (2) and the T_ed path (core/loop_analysis.py); margin = largest '
+                  'factor on the controller output that keeps it stable; in brackets the '
+                  'frequency at which it then goes unstable.', '',
+                  '| loop | ' + ' | '.join(f'C_tm ×{r:g}' for r in picks)
+                  + ' | stable down to C_tm/C_sl |',
+                  '|---|' + '---|' * (len(picks) + 1)]
+        for name, rows in margins.items():
+            by = {x['leakage_ratio']: x for x in rows}
+            stable = [x['leakage_ratio'] for x in rows if x['gain_margin'] > 1.0]
+            lines.append(f'| {name} | ' + ' | '.join(
+                f"{by[r]['gain_margin']:.2f} ({by[r]['critical_hz']:.0f} Hz)" for r in picks)
+                + f" | {min(stable) if stable else '–'} |")
+        lines += ['', '![loop margin](loop_margin.png)', '']
+    if robust_rows:
+        lines += [f'## Robust ARC(v): every variant tried ({robust_runs} Monte Carlo runs per '
+                  'scenario, seed 0)', '',
+                  'Nominal: max |e| after 1 s on the nominal plant, ideal sensors. Within: '
+                  'share of the montecarlo uncertainty set within 2 mrad after 1 s. '
+                  'Oscillating: runs whose last 2 s oscillate (20 Hz high-passed error rms) '
+                  'with > 10× the nominal run\'s amplitude.', '',
+                  '| variant | sine nominal (rad) | sine within | sine oscillating | '
+                  'sine_dist nominal (rad) | sine_dist within | sine_dist oscillating |',
+                  '|---|---|---|---|---|---|---|']
+        for r in robust_rows:
+            lines.append(f"| {r['variant']} | " + ' | '.join(
+                f"{r[f'{sc}/nominal']:.2e} | {100 * r[f'{sc}/within']:.1f} % | "
+                f"{r[f'{sc}/oscillating']}" for sc in ('sine', 'sine_dist')) + ' |')
+        lines.append('')
     lines += ['## Figures', '']
     for name in figures:
         lines.append(f'![{name}]({name})')
@@ -315,8 +495,12 @@ def write_report(out_dir: pathlib.Path, tuned: list[dict], paper: list[dict],
 
 
 def run_paper(out_dir: pathlib.Path, config_dir: pathlib.Path = CONFIG_DIR,
-              figures: bool = True) -> dict[str, Any]:
-    """Run both gain sets, write metrics, figures and the report; return a summary."""
+              figures: bool = True, robust_runs: int = 200) -> dict[str, Any]:
+    """Run both gain sets, write metrics, figures and the report; return a summary.
+
+    :param robust_runs: Monte Carlo runs per scenario and variant of the robust-ARC(v)
+        study (:func:`robust_variants`); 0 skips it.
+    """
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     paper_dir = out_dir / 'paper_gains'
@@ -333,8 +517,14 @@ def run_paper(out_dir: pathlib.Path, config_dir: pathlib.Path = CONFIG_DIR,
     ablation_rows = ablations(config_dir)
     leakage_rows = leakage_robustness(config_dir)
     gain_rows = gain_study(config_dir)
+    margins = loop_margins(config_dir)
+    if figures:
+        plot_loop_margins(margins, out_dir / 'loop_margin.png')
+    robust_rows = robust_variants(config_dir, robust_runs) if robust_runs > 0 else []
     wall_s = time.perf_counter() - start
-    write_report(out_dir, tuned, paper, wall_s, names, ablation_rows, leakage_rows, gain_rows)
+    write_report(out_dir, tuned, paper, wall_s, names, ablation_rows, leakage_rows, gain_rows,
+                 robust_rows, margins, robust_runs)
     return {'wall_s': wall_s, 'simulation_s': sim_s, 'runs': len(tuned) + len(paper),
             'claims_tuned': evaluate_claims(tuned), 'claims_paper': evaluate_claims(paper),
-            'ablations': ablation_rows, 'leakage': leakage_rows, 'gains': gain_rows}
+            'ablations': ablation_rows, 'leakage': leakage_rows, 'gains': gain_rows,
+            'loop_margins': margins, 'robust_variants': robust_rows}
