@@ -3,7 +3,7 @@
 # 5 ms valve lag (README, "A robust ARC(v)"); everything else as in the paper (Section 4).
 # controller_node and the offline tools read this file. ROS 2 params-file format.
 # control.controller is overridden by --controller on the command line.
-controller_node:
+/**:
   ros__parameters:
     control:
       controller: arcv  # Control law.

@@ -11,14 +11,12 @@ import json
 import pathlib
 import sys
 import time
+import warnings
 from typing import Callable, Sequence
 
-from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
+from hydraulic_arc.core.errors import CliError, ConfigError, HydraulicArcError  # noqa: F401
+from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import CONTROLLERS, GAIN_SETS, SCENARIOS
-
-
-class CliError(Exception):
-    """Bad input on the command line: printed as one line, exit status 2."""
 
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,12 +26,19 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help='shipped gain set (config/controller.yaml or '
                         'config/controller_paper_gains.yaml)')
     p.add_argument('--params', type=pathlib.Path, default=None,
-                   help='params file whose controller_node.control.* entries overlay the '
-                        'gain set')
+                   help="params file whose control.* entries (keyed '/**:') overlay the "
+                        'gain set, e.g. config/controller_1ms.yaml')
     p.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR,
                    help='folder with actuator_sim.yaml, controller*.yaml, scenarios.yaml')
     p.add_argument('--duration', type=float, default=None,
                    help="override the scenario's duration (s)")
+    p.add_argument('--sample-period', type=float, default=None, metavar='S',
+                   help='control sample period T_s (s); with --gains tuned the shipped gains '
+                        'for it (config/controller_1ms.yaml, _2ms.yaml) overlay '
+                        'controller.yaml')
+    p.add_argument('--plant', type=pathlib.Path, default=None,
+                   help='plant file in actuator_sim.yaml format (e.g. identify\'s '
+                        'identified_plant.yaml) instead of the one in --config-dir')
 
 
 def _positive(value: float | None, name: str) -> None:
@@ -48,8 +53,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from hydraulic_arc.core.simulation import simulate
 
     _positive(args.duration, '--duration')
+    _positive(args.sample_period, '--sample-period')
     setup = load_setup(args.scenario, args.controller, args.gains, args.config_dir,
-                       args.params)
+                       args.params, args.sample_period)
+    if getattr(args, 'plant', None) is not None:
+        import dataclasses
+
+        from hydraulic_arc.core.setup_config import load_plant_file
+        plant, sensor = load_plant_file(args.plant)
+        setup = dataclasses.replace(setup, plant=plant, sensor=sensor)
     scenario = setup.scenario
     if args.duration is not None:
         scenario = scenario.replace(duration_s=args.duration)
@@ -129,6 +141,8 @@ EXTRA_VERBS = (
     ('bench', 'hydraulic_arc.tools.bench', 'add_arguments', 'run', 'measure speed against the targets'),
     ('montecarlo', 'hydraulic_arc.tools.montecarlo', 'add_arguments', 'run',
      'robustness over the uncertainty set'),
+    ('identify', 'hydraulic_arc.tools.identify', 'add_arguments', 'run',
+     'identify the plant from excitation bags; write plant and controller files'),
 )
 
 
@@ -142,8 +156,14 @@ def _add_optional_verb(verbs, name: str, module: str, add: str, run: str,
     p.set_defaults(func=getattr(mod, run))
 
 
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    # A configuration warning is for the user: one line, no source location.
+    print(f'hydraulic_arc: warning: {message}', file=sys.stderr if file is None else file)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status."""
+    warnings.showwarning = _warning_line
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func

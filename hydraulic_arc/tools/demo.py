@@ -36,8 +36,8 @@ import numpy as np
 from hydraulic_arc.core.controllers import I_E, INTERNALS
 from hydraulic_arc.core.metrics import result_metrics, tracking_metrics
 from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
-from hydraulic_arc.core.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, RunSetup,
-                                        load_setup)
+from hydraulic_arc.core.setup_config import (CONTROLLERS, EXCITE_SCENARIOS, GAIN_SETS, SCENARIOS,
+                                             RunSetup, load_setup)
 from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, disturbance_series, simulate
 
 
@@ -67,7 +67,7 @@ COMPARE_RTOL = 1e-9
 
 def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the demo verb's options to ``parser``."""
-    parser.add_argument('--scenario', default='sine_dist', choices=SCENARIOS,
+    parser.add_argument('--scenario', default='sine_dist', choices=SCENARIOS + EXCITE_SCENARIOS,
                         help='scenario of config/scenarios.yaml (default: %(default)s)')
     parser.add_argument('--controller', default='arcv', choices=CONTROLLERS,
                         help='control law (default: %(default)s)')
@@ -170,7 +170,10 @@ def node_commands(args: argparse.Namespace, setup: RunSetup,
                  '-p', f'scenario:={args.scenario}', '-p', f'duration_s:={duration}',
                  '-p', f"use_sim_time:={'true' if args.mode == 'lockstep' else 'false'}"]
     ctrl += ['-p', f'control.sample_period_s:={period}',
-             '-p', f'control.accel_filter_hz:={float(setup.controller.accel_filter_hz)!r}']
+             '-p', f'control.accel_filter_hz:={float(setup.controller.accel_filter_hz)!r}',
+             # demo runs the scenario on activation with the full limit at once, as
+             # simulate does (the rig default holds the angle and ramps the limit).
+             '-p', 'reference_mode:=scenario', '-p', 'safety.command_ramp_s:=0.0']
     if args.mode == 'lockstep':
         # The loop runs at whatever pace the CPUs allow: a stall of a shared machine is no
         # sensor failure, so the wall-clock sensor timeout is relaxed.
