@@ -8,7 +8,7 @@ Two stages, as a commissioning engineer would run them:
    command through the first-order lag τ_v. Derivatives come from a zero-phase Butterworth
    low-pass (``scipy.signal.filtfilt``) applied to both sides, which keeps each equation
    exact for its linear terms; τ_v, the only parameter the pressure equation is nonlinear
-   in, is found by a bounded scalar search around the linear solve.
+   in, is chosen on a log grid by the simulated fit of each grid point's linear solve.
 2. **Output error** (:func:`output_error`): ``scipy.optimize.least_squares`` on the
    simulated full model (the package's own RK4 plant, :func:`hydraulic_arc.core.plant.rk4_hold`)
    driven by the recorded command, matching the measured θ̇ and P_L. Parameters are fitted
@@ -131,7 +131,7 @@ def equation_error(records: Sequence[Record], nominal: PlantParams) -> Estimate:
     :param nominal: gives D_m and P_s (known) and the search range of τ_v (1/10 to 10 times).
     :raises IdentificationError: when a regression is rank-deficient (no excitation).
     """
-    from scipy import optimize, signal
+    from scipy import signal
 
     d_m, p_s = nominal.displacement_m3_per_rad, nominal.supply_pressure_pa
     mech_x, mech_y, filt = [], [], []
@@ -154,7 +154,7 @@ def equation_error(records: Sequence[Record], nominal: PlantParams) -> Estimate:
     ym = np.concatenate(mech_y)
     _require_excitation(xm[:, :2], ('inertia_kgm2', 'viscous_damping_nms_per_rad'),
                         'the mechanical equation (1)')
-    (j, b_m, t0), *_ = np.linalg.lstsq(xm, ym, rcond=None)
+    j, b_m, t0 = _lstsq(xm, ym)
 
     def pressure_fit(tau: float):
         xs, ys = [], []
@@ -164,29 +164,52 @@ def equation_error(records: Sequence[Record], nominal: PlantParams) -> Estimate:
             xs.append(np.column_stack([-d_m * w_f, -p_f, q_f])[keep])
             ys.append(dp_f[keep])
         x, y = np.vstack(xs), np.concatenate(ys)
-        coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+        coef = _lstsq(x, y)
         return coef, float(np.sum((y - x @ coef) ** 2)), x
 
     tau0 = max(nominal.valve_time_constant_s, 1e-3)
     _, _, xp = pressure_fit(tau0)
     _require_excitation(xp, ('hydraulic_stiffness_n_per_m5', 'leakage_m5_per_ns',
                              'valve_flow_gain'), 'the pressure equation (2)')
-    found = optimize.minimize_scalar(lambda lt: pressure_fit(math.exp(lt))[1],
-                                     bounds=(math.log(tau0 / 10), math.log(tau0 * 10)),
-                                     method='bounded', options={'xatol': 1e-3})
-    tau = math.exp(found.x)
-    (k_h, k_c, k_q), _, _ = pressure_fit(tau)
-    values = {'inertia_kgm2': j, 'viscous_damping_nms_per_rad': b_m,
-              'hydraulic_stiffness_n_per_m5': k_h, 'leakage_m5_per_ns': k_c / k_h,
-              'valve_flow_gain': k_q / k_h, 'valve_time_constant_s': tau,
-              TORQUE_OFFSET: -t0}
-    bad = [k for k in IDENTIFIED if not (math.isfinite(values[k]) and values[k] > 0)]
-    if bad:
+    # The cost is not unimodal in τ_v: K and τ_v trade against each other at the top of the
+    # band, and with sensor noise the equation-error minimum can sit in the wrong basin.
+    # So every τ_v of a log grid over two decades gets its linear solve, and the one whose
+    # simulated response fits the measurements best (the output-error cost) is the start.
+    best, best_cost = None, math.inf
+    for tau in np.exp(np.linspace(math.log(tau0 / 10), math.log(tau0 * 10), 33)):
+        (k_h, k_c, k_q), _, _ = pressure_fit(tau)
+        values = {'inertia_kgm2': j, 'viscous_damping_nms_per_rad': b_m,
+                  'hydraulic_stiffness_n_per_m5': k_h, 'leakage_m5_per_ns': k_c / k_h,
+                  'valve_flow_gain': k_q / k_h, 'valve_time_constant_s': tau,
+                  TORQUE_OFFSET: -t0}
+        if not all(math.isfinite(values[k]) and values[k] > 0 for k in IDENTIFIED):
+            continue
+        cost = simulation_cost(records, nominal, values)
+        if cost < best_cost:
+            best, best_cost = values, cost
+    if best is None:
+        (k_h, k_c, k_q), _, _ = pressure_fit(tau0)
+        shown = {'hydraulic_stiffness_n_per_m5': k_h, 'leakage_m5_per_ns': k_c,
+                 'valve_flow_gain': k_q}
+        bad = [k for k, v in shown.items() if not v > 0] or list(shown)
         raise IdentificationError(
-            f"equation error gives non-physical {', '.join(bad)} "
-            f"({', '.join(f'{values[k]:.3g}' for k in bad)}): the data do not excite them")
+            f"cannot determine {', '.join(bad)}: the pressure equation (2) gives non-physical "
+            'values for every valve time constant tried (the data do not excite them)')
+    values = best
     values = {k: float(v) for k, v in values.items()}
     return Estimate(values, {k: math.nan for k in values}, 'equation_error')
+
+
+def _lstsq(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Return the least-squares solution of x·c = y with the columns scaled to unit rms.
+
+    The regressors differ by ten orders of magnitude (D_m·θ̇ in m³/s against P_L in Pa):
+    unscaled, lstsq's singular-value cut-off silently drops the small column.
+    """
+    scale = np.sqrt(np.mean(x ** 2, axis=0))
+    scale = np.where(scale > 0.0, scale, 1.0)
+    coef, *_ = np.linalg.lstsq(x / scale, y, rcond=None)
+    return coef / scale
 
 
 def _require_excitation(columns: np.ndarray, names: Sequence[str], where: str) -> None:
@@ -236,6 +259,31 @@ def simulate_record(plant: PlantParams, torque_offset_nm: float, record: Record,
     return out
 
 
+def _weights(records: Sequence[Record]) -> np.ndarray:
+    """Return the residual weights of θ̇ and P_L: the inverse of each signal's spread."""
+    omega = np.concatenate([r.omega for r in records])
+    p_l = np.concatenate([r.p_l for r in records])
+    return np.array([1.0 / max(float(np.std(omega)), 1e-12),
+                     1.0 / max(float(np.std(p_l)), 1e-12)])
+
+
+def simulation_cost(records: Sequence[Record], nominal: PlantParams,
+                    values: dict[str, float], substeps: int = 1) -> float:
+    """Return the weighted output-error sum of squares of a parameter set (inf if invalid)."""
+    try:
+        plant = nominal.replace(**{k: float(values[k]) for k in IDENTIFIED})
+    except ConfigError:
+        return math.inf
+    w = _weights(records)
+    total = 0.0
+    for rec in records:
+        e = int(EDGE_S / rec.period_s)
+        sim = simulate_record(plant, values[TORQUE_OFFSET], rec, substeps)[e:]
+        r = (sim - np.column_stack([rec.omega, rec.p_l])[e:]) * w
+        total += float(np.sum(r ** 2))
+    return total if math.isfinite(total) else math.inf
+
+
 def _offset_scale(records: Sequence[Record], nominal: PlantParams) -> float:
     """Return a torque scale (N·m) for the offset parameter: D_m times the rms of P_L."""
     p = np.concatenate([r.p_l for r in records])
@@ -258,8 +306,7 @@ def output_error(records: Sequence[Record], nominal: PlantParams, start: Estimat
     t_scale = _offset_scale(records, nominal)
     edge = [int(EDGE_S / r.period_s) for r in records]
     meas = [np.column_stack([r.omega, r.p_l])[e:] for r, e in zip(records, edge)]
-    weights = np.array([1.0 / max(np.std(np.concatenate([m[:, 0] for m in meas])), 1e-12),
-                        1.0 / max(np.std(np.concatenate([m[:, 1] for m in meas])), 1e-12)])
+    weights = _weights(records)
 
     def model(x: np.ndarray) -> tuple[PlantParams, float]:
         values = p0 * np.exp(x[:-1])

@@ -133,6 +133,8 @@ EXTRA_VERBS = (
      'robustness over the uncertainty set'),
     ('identify', 'hydraulic_arc.tools.identify', 'add_arguments', 'run',
      'identify the plant from excitation bags; write plant and controller files'),
+    ('tune', 'hydraulic_arc.tools.tune', 'add_arguments', 'run',
+     'robust gain search over the uncertainty set around a plant'),
 )
 
 

@@ -21,6 +21,7 @@ Too little excitation is a one-line error naming the parameters and why, never a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import pathlib
@@ -273,3 +274,80 @@ def run(args: argparse.Namespace) -> int:
 
 __all__ = ['load_record', 'identify', 'plant_file_text', 'controller_file_text',
            'plot_identification', 'add_arguments', 'run']
+
+
+def accuracy_study(runs: int, seed: int, folder: pathlib.Path,
+                   controller: str = 'pid') -> list[dict[str, Any]]:
+    """Identify ``runs`` plants of the montecarlo uncertainty set, each from one excite bag.
+
+    Each plant: J, B_m, P_s and C_tm drawn by
+    :func:`hydraulic_arc.tools.montecarlo.sample_uncertainty` (seed ``seed``), and k_to,
+    τ_v, 4β_e/V_m scaled by U(0.8, 1.2) from a second generator (seed ``seed + 1``), so that
+    no parameter sits at its nominal value; sensor noise at the set's drawn levels and a
+    20-bit encoder. The scenario ``excite`` runs under ``controller``, is written to a bag,
+    read back and identified with D_m and the drawn P_s as the known values.
+
+    :return: one row per plant: the true values, the estimates and their errors (%).
+    """
+    from hydraulic_arc.bags.recording import write_simulation_bag
+    from hydraulic_arc.core.setup_config import load_setup
+    from hydraulic_arc.core.simulation import simulate
+    from hydraulic_arc.tools.montecarlo import sample_uncertainty
+
+    setup = load_setup('excite', controller)
+    _, plants, _, sensors = sample_uncertainty(runs, seed, setup.plant, setup.scenario,
+                                               setup.sensor, disturbed=False)
+    rng = np.random.default_rng(seed + 1)
+    scales = rng.uniform(0.8, 1.2, (runs, 3))
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i in range(runs):
+        truth = plants[i].replace(
+            valve_flow_gain=plants[i].valve_flow_gain * float(scales[i, 0]),
+            valve_time_constant_s=plants[i].valve_time_constant_s * float(scales[i, 1]),
+            hydraulic_stiffness_n_per_m5=plants[i].hydraulic_stiffness_n_per_m5 * float(
+                scales[i, 2]))
+        sensor = sensors[i].replace(encoder_resolution_rad=2 * math.pi / 2 ** 20)
+        result = simulate(setup.scenario, setup.controller, truth, sensor, 'excite')
+        bag = folder / f'excite_{i:02d}.mcap'
+        write_simulation_bag(bag, result, dataclasses.replace(setup, plant=truth,
+                                                              sensor=sensor))
+        nominal = setup.plant.replace(supply_pressure_pa=truth.supply_pressure_pa)
+        found = identify([load_record(bag)], nominal)
+        row: dict[str, Any] = {'plant': i}
+        for k in idf.IDENTIFIED:
+            row[f'{k}_true'] = float(getattr(truth, k))
+            row[f'{k}_estimate'] = found['parameters'][k]
+            row[f'{k}_error_pct'] = 100.0 * (found['parameters'][k] / getattr(truth, k) - 1)
+        row['nrmse_heldout_velocity'] = found['quality'][0]['nrmse_heldout_velocity']
+        row['nrmse_heldout_load_pressure'] = found['quality'][0][
+            'nrmse_heldout_load_pressure']
+        rows.append(row)
+        bag.unlink()
+    return rows
+
+
+def _study_main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog='python -m hydraulic_arc.tools.identify',
+        description='Accuracy of identify over plants of the montecarlo uncertainty set.')
+    parser.add_argument('--study', type=int, default=20, help='number of plants')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--controller', default='pid')
+    parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out/identify_study'))
+    args = parser.parse_args(argv)
+    rows = accuracy_study(args.study, args.seed, args.out, args.controller)
+    (args.out / 'identify_study.json').write_text(json.dumps(rows, indent=1))
+    print('| parameter | max abs error (%) | mean abs error (%) | worst plant |')
+    print('|---|---|---|---|')
+    for k in idf.IDENTIFIED:
+        errs = np.array([abs(r[f'{k}_error_pct']) for r in rows])
+        print(f'| `{k}` | {errs.max():.3f} | {errs.mean():.3f} | {int(errs.argmax())} |')
+    worst_v = max(r['nrmse_heldout_velocity'] for r in rows)
+    worst_p = max(r['nrmse_heldout_load_pressure'] for r in rows)
+    print(f'\nworst held-out NRMSE: velocity {worst_v:.4f}, load pressure {worst_p:.4f}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(_study_main())
