@@ -24,8 +24,9 @@ target always outweighs any p99 gain.
 - The search simulates with one RK4 substep per sample (half the cost of the default two;
   within 1e-6 rad of it, tested); the best candidate is re-checked with the default.
 
-Writes into ``--out``: ``best_params.yaml`` (a partial ``controller_node`` file that overlays
-the gain set: ``simulate --params``), ``tune_trials.csv`` (one row per candidate),
+Writes into ``--out``: ``best_params.yaml`` (a ``controller_node`` file with every
+``control.*`` value of the best candidate, the ``--params`` design model included:
+``simulate --params``, or the node), ``tune_trials.csv`` (one row per candidate),
 ``tune.json`` and ``tune.png`` (nominal against worst-case error per candidate).
 """
 
@@ -142,7 +143,7 @@ class _Runner:
             self.client = Client(self.cluster)
         else:
             try:
-                self.client = Client(scheduler, timeout=10)
+                self.client = Client(scheduler, timeout=5)
             except (OSError, TimeoutError, ValueError) as err:
                 raise ConfigError(f'cannot reach the Dask scheduler {scheduler}: '
                                   f"{' '.join(str(err).split())}") from None
@@ -228,9 +229,11 @@ def write_outputs(result: dict[str, Any], context: dict[str, Any], check: dict[s
 
     folder.mkdir(parents=True, exist_ok=True)
     best = result['best']
-    control = {k: float(best[k]) for k in SEARCH_SPACE}
-    text = ('# Tuned gains (python -m hydraulic_arc tune): a partial controller_node file that\n'
-            f"# overlays the gain set. Share within {context['target_rad']:g} rad: "
+    control = {k: v for k, v in context['controller'].items() if k != 'controller'}
+    control.update({k: float(best[k]) for k in SEARCH_SPACE})
+    text = ('# Tuned gains (python -m hydraulic_arc tune): every control.* value the search ran\n'
+            '# with (gain set, --params overlay, tuned fields), so this file alone is the design.\n'
+            f"# Share within {context['target_rad']:g} rad: "
             f"{best['share_within']:.3f}, p99 {best['p99_error_rad']:.3g} rad over "
             f"{context['runs']} plants (seed {context['seed']}).\n")
     text += yaml.safe_dump({'controller_node': {'ros__parameters': {'control': control}}},
