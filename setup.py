@@ -23,7 +23,9 @@ setup(
     # rclpy and the ROS messages are deliberately absent: on a rig they come from the Jazzy
     # install (a pip copy would shadow it); without ROS, requirements-ros.txt brings wheels.
     install_requires=['numpy>=1.26', 'scipy>=1.11', 'matplotlib>=3.6', 'PyYAML>=6.0',
-                      'numba>=0.59', 'ruckig>=0.12', 'mcap>=1.2', 'mcap-ros2-support>=0.5'],
+                      'numba>=0.59', 'ruckig>=0.12', 'mcap>=1.2', 'mcap-ros2-support>=0.5',
+                      # tune: the optimiser and the distributed engine (README, Commissioning)
+                      'optuna>=3.4', 'dask>=2023.9', 'distributed>=2023.9'],
     extras_require={'test': ['pytest>=7', 'hypothesis>=6']},
     zip_safe=True,
     entry_points={

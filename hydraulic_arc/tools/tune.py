@@ -16,8 +16,10 @@ target always outweighs any p99 gain.
 - The optimiser is optuna's TPE sampler, seeded; candidates are asked in batches of
   ``--batch``, evaluated, and told back in trial order, so the search depends on the seed
   and the batch only, never on which worker finished first.
-- Each candidate is one :func:`hydraulic_arc.core.batch.simulate_batch` call (all draws, one
-  numba kernel). The candidates of a batch run on Dask: an in-process ``LocalCluster`` by
+- Each candidate runs the draws in :func:`hydraulic_arc.core.batch.simulate_batch` calls
+  (one numba kernel each) in three stages (a quarter, half, all of the set); after each, a
+  candidate that could not reach the best complete share even if every remaining run met the
+  target stops (:func:`evaluate`): it cannot be the best, and the best is never cut. The candidates of a batch run on Dask: an in-process ``LocalCluster`` by
   default, an existing cluster with ``--scheduler tcp://HOST:8786``, or no Dask at all with
   ``--scheduler none``. Every path runs the same deterministic kernel on the same inputs, so
   they give identical results for a seed (tested with a two-worker cluster).
@@ -85,13 +87,24 @@ def draw_set(context: dict[str, Any]):
     return [scenario] + scenarios, [plant] + plants, [sensor] + sensors
 
 
+#: Shares of the set after which a candidate is checked against the best share so far.
+STAGES = (0.25, 0.5, 1.0)
+
+
 def evaluate(gains: dict[str, float], context: dict[str, Any],
-             substeps: int = SEARCH_SUBSTEPS, threads: int | None = None) -> dict[str, Any]:
-    """Return the scores of one candidate over the whole set (a Dask task: plain data in/out).
+             substeps: int = SEARCH_SUBSTEPS, threads: int | None = None,
+             best_share: float = -1.0) -> dict[str, Any]:
+    """Return the scores of one candidate over the set (a Dask task: plain data in/out).
+
+    The runs go in :data:`STAGES`. After each, if even every remaining run within target
+    could not lift the share to ``best_share`` (the best of the candidates already told),
+    the candidate stops there: it provably cannot win, so the best is never cut. A stopped
+    candidate is scored on the runs it made (``runs_simulated`` says how many).
 
     :param gains: values of :data:`SEARCH_SPACE` fields.
     :param context: as :func:`draw_set`, plus ``controller`` (mapping) and ``target_rad``.
     :param threads: numba threads for this task (None: all).
+    :param best_share: the share to beat; below 0, every run is made.
     """
     from hydraulic_arc.core.batch import set_threads, simulate_batch
     from hydraulic_arc.core.params import ControllerParams
@@ -100,10 +113,24 @@ def evaluate(gains: dict[str, float], context: dict[str, Any],
         set_threads(threads)
     controller = ControllerParams(**{**context['controller'], **gains})
     scenarios, plants, sensors = draw_set(context)
-    result = simulate_batch(scenarios, controller, plants, sensors, substeps=substeps)
-    errors = result.field('max_abs_error_after_1s_rad')
-    errors = np.where(np.isfinite(errors), errors, math.inf)
-    return score(errors[0], errors[1:], context['target_rad'])
+    total = len(plants) - 1
+    errors = np.empty(0)
+    done = 0  # of the full list, run 0 (nominal) included
+    for stage in STAGES:
+        stop = 1 + max(int(round(stage * total)), 1)
+        if stop <= done:
+            continue
+        part = simulate_batch(scenarios[done:stop], controller, plants[done:stop],
+                              sensors[done:stop], substeps=substeps)
+        e = part.field('max_abs_error_after_1s_rad')
+        errors = np.concatenate([errors, np.where(np.isfinite(e), e, math.inf)])
+        done = stop
+        within = int(np.sum(errors[1:] <= context['target_rad']))
+        if done < len(plants) and (within + len(plants) - done) / total < best_share:
+            break
+    result = score(errors[0], errors[1:], context['target_rad'])
+    result['runs_simulated'] = int(done)
+    return result
 
 
 def score(nominal: float, errors: np.ndarray, target_rad: float) -> dict[str, Any]:
@@ -148,12 +175,13 @@ class _Runner:
                 raise ConfigError(f'cannot reach the Dask scheduler {scheduler}: '
                                   f"{' '.join(str(err).split())}") from None
 
-    def map(self, gains: Sequence[dict[str, float]], context: dict[str, Any]
-            ) -> list[dict[str, Any]]:
+    def map(self, gains: Sequence[dict[str, float]], context: dict[str, Any],
+            best_share: float) -> list[dict[str, Any]]:
         if self.client is None:
-            return [evaluate(g, context, threads=self.threads) for g in gains]
+            return [evaluate(g, context, threads=self.threads, best_share=best_share)
+                    for g in gains]
         futures = self.client.map(evaluate, list(gains), context=context,
-                                  threads=self.threads, pure=False)
+                                  threads=self.threads, best_share=best_share, pure=False)
         return self.client.gather(futures)
 
     def close(self) -> None:
@@ -183,24 +211,31 @@ def tune(context: dict[str, Any], budget: int, seed: int, batch: int = 8,
     runner = _Runner(scheduler, threads)
     bar = _Progress(budget * (context['runs'] + 1), progress)
     trials: list[dict[str, Any]] = []
+    simulated = 0
     start = time.perf_counter()
     try:
         while len(trials) < budget:
             asked = [study.ask() for _ in range(min(batch, budget - len(trials)))]
             gains = [_suggest(t) for t in asked]
-            for trial, g, res in zip(asked, gains, runner.map(gains, context)):
+            # Only complete candidates set the share to beat (a stopped one's is partial).
+            best_share = max((t['share_within'] for t in trials
+                              if t['runs_simulated'] == context['runs'] + 1), default=-1.0)
+            for trial, g, res in zip(asked, gains, runner.map(gains, context, best_share)):
                 study.tell(trial, res['objective'])
                 trials.append({'trial': trial.number, **g, **res})
+            simulated += sum(t['runs_simulated'] for t in trials[-len(asked):])
             bar.update(f'tune (best share {max(t["share_within"] for t in trials):.3f})',
                        len(trials) * (context['runs'] + 1))
     finally:
         bar.close()
         runner.close()
     wall = time.perf_counter() - start
-    best = max(trials, key=lambda t: (t['objective'], -t['trial']))
+    complete = [t for t in trials if t['runs_simulated'] == context['runs'] + 1]
+    best = max(complete or trials, key=lambda t: (t['objective'], -t['trial']))
     return {'trials': trials, 'best': best, 'wall_s': wall,
-            'plant_runs': budget * (context['runs'] + 1),
-            'plant_runs_per_s': budget * (context['runs'] + 1) / wall}
+            'plant_runs': simulated, 'plant_runs_per_s': simulated / wall,
+            'plant_runs_without_stopping': budget * (context['runs'] + 1),
+            'stopped_early': len(trials) - len(complete)}
 
 
 def build_context(scenario_name: str, controller: str, gains: str, plant_file: pathlib.Path,
@@ -328,8 +363,9 @@ def run(args: argparse.Namespace) -> int:
     gains = {k: best[k] for k in SEARCH_SPACE}
     check = evaluate(gains, context, substeps=2, threads=args.jobs)
     paths = write_outputs(result, context, check, args.out)
-    print(f"{args.budget} candidates x {args.runs + 1} plants in {result['wall_s']:.1f} s "
-          f"({result['plant_runs_per_s']:.0f} plant-runs/s)")
+    print(f"{args.budget} candidates x {args.runs + 1} plants in {result['wall_s']:.1f} s: "
+          f"{result['plant_runs']} plant-runs simulated ({result['plant_runs_per_s']:.0f}/s), "
+          f"{result['stopped_early']} candidates stopped early as provably worse")
     print(f"best trial {best['trial']}: share within {args.target:g} rad "
           f"{best['share_within']:.3f} (re-checked with 2 substeps: "
           f"{check['share_within']:.3f}), p99 {best['p99_error_rad']:.3g} rad, nominal "
