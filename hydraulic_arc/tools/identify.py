@@ -241,7 +241,7 @@ def _json_safe(value: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``identify``; exit status 0, or 2 with a one-line error."""
-    from hydraulic_arc.tools.cli import CliError
+    from hydraulic_arc.core.errors import CliError
 
     try:
         nominal = load_plant_file(args.plant)[0]
