@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from hydraulic_arc.core import identification as idf
-from hydraulic_arc.core.params import CONFIG_DIR, SensorParams
+from hydraulic_arc.core.params import CONFIG_DIR, SensorParams, node_section
 from hydraulic_arc.core.setup_config import load_controller, load_plant_file, load_setup
 from hydraulic_arc.tools.cli import main
 
@@ -32,7 +32,7 @@ def rig(tmp_path_factory):
     """Write the rig's plant file, record one excite bag on it, identify it."""
     folder = tmp_path_factory.mktemp('commissioning')
     doc = yaml.safe_load((CONFIG_DIR / 'actuator_sim.yaml').read_text())
-    params = doc['actuator_sim_node']['ros__parameters']
+    params = node_section(doc, 'actuator_sim_node')
     params['plant'].update(RIG)
     params['sensor'].update(RIG_SENSOR)
     plant_file = folder / 'rig.yaml'

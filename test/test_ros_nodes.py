@@ -328,11 +328,13 @@ def test_lockstep_equals_simulate_with_noise_and_quantisation(tmp_path):
 
     import yaml
 
+    from hydraulic_arc.core.params import node_section
+
     config = tmp_path / 'config'
     shutil.copytree(ROOT / 'config', config)
     path = config / 'actuator_sim.yaml'
     data = yaml.safe_load(path.read_text())
-    sensor = data['actuator_sim_node']['ros__parameters']['sensor']
+    sensor = node_section(data, 'actuator_sim_node')['sensor']
     sensor.update(encoder_resolution_rad=1e-5, angle_noise_std_rad=2e-5,
                   velocity_noise_std_rad_s=1e-3, pressure_noise_std_pa=2e4, noise_seed=11)
     path.write_text(yaml.safe_dump(data))

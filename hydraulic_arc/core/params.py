@@ -458,6 +458,21 @@ def node_params(path: str | pathlib.Path, node: str) -> dict[str, Any]:
     return merged
 
 
+def node_section(doc: Mapping[str, Any], node: str) -> dict[str, Any]:
+    """Return the ``ros__parameters`` mapping of a loaded params file that addresses ``node``.
+
+    For editing a file in place (``identify`` writes a plant file from the nominal one): the
+    first top-level key that :func:`applies_to` the node, ``/**`` included.
+
+    :raises ConfigError: when no key addresses the node.
+    """
+    for key, body in doc.items():
+        if applies_to(str(key), node) and isinstance(body, dict) and \
+                isinstance(body.get('ros__parameters'), dict):
+            return body['ros__parameters']
+    raise ConfigError(f"no parameters for node '{node}' in the file (key them '/**:')")
+
+
 def subtree(flat: Mapping[str, Any], prefix: str) -> dict[str, Any]:
     """Return the entries under ``prefix.`` with the prefix removed."""
     cut = prefix + '.'

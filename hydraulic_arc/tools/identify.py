@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 
 from hydraulic_arc.core import identification as idf
-from hydraulic_arc.core.params import CONFIG_DIR, PlantParams
+from hydraulic_arc.core.params import CONFIG_DIR, PlantParams, node_section
 from hydraulic_arc.core.setup_config import load_plant_file
 
 #: Default limit on the relative standard error of every identified parameter.
@@ -132,7 +132,7 @@ def identify(records: Sequence[idf.Record], nominal: PlantParams, train: float =
 def plant_file_text(nominal_file: pathlib.Path, parameters: dict[str, float]) -> str:
     """Return ``nominal_file`` (actuator_sim.yaml format) with the plant values replaced."""
     doc = yaml.safe_load(nominal_file.read_text())
-    plant = doc['actuator_sim_node']['ros__parameters']['plant']
+    plant = node_section(doc, 'actuator_sim_node')['plant']
     for key, value in parameters.items():
         plant[key] = float(value)
     head = ('# Identified plant (python -m hydraulic_arc identify): actuator_sim.yaml with the\n'
