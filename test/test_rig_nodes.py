@@ -18,6 +18,8 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
 from ros_helpers import Processes, ros_domain  # noqa: E402
 
+from hydraulic_arc.core.params import node_params  # noqa: E402
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config'
 DOMAIN = 100 + os.getpid() % 60
@@ -68,8 +70,10 @@ def test_params_files_apply_in_a_namespace_and_unknown_entries_are_named(tmp_pat
                 node.destroy_node()
             finally:
                 rclpy.try_shutdown()
-        # 6000 is controller.yaml's tuned gain; the paper's default (400) means ignored.
-        assert ks1.double_value == 6000.0
+        # controller.yaml's tuned gain; the paper's default (400) would mean it was ignored.
+        tuned = node_params(ROOT / 'config' / 'controller.yaml',
+                            'controller_node')['control.ks1']
+        assert tuned != 400.0 and ks1.double_value == tuned
         assert soft.double_value == 1.25 and limit.double_value == -3.0
         assert inertia.double_value == 31.5
         deadline = time.monotonic() + 10.0

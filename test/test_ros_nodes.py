@@ -35,6 +35,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from hydraulic_arc.bags import recording  # noqa: E402
 from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
 from hydraulic_arc.core.metrics import result_metrics  # noqa: E402
+from hydraulic_arc.core.params import node_params  # noqa: E402
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
                                         STATE_QOS, CdrMessage, ns_to_stamp,
                                         parse_float64, parse_fluid_pressure,
@@ -492,7 +493,10 @@ def test_rejected_parameter_change_keeps_old_values(fresh):
     result = fresh.call(SetParametersAtomically, '/controller_node/set_parameters_atomically',
                         SetParametersAtomically.Request(parameters=bad)).result
     assert not result.successful and 'inertia_min_kgm2' in result.reason
-    assert get('control.ks1', 'control.inertia_min_kgm2') == [6000.0, 20.0]
+    tuned_ks1 = node_params(ROOT / 'config' / 'controller.yaml',
+                            'controller_node')['control.ks1']
+    assert tuned_ks1 != 123.0
+    assert get('control.ks1', 'control.inertia_min_kgm2') == [tuned_ks1, 20.0]
     result = fresh.call(SetParameters, '/controller_node/set_parameters',
                         SetParameters.Request(parameters=bad[1:])).results
     assert not result[0].successful and 'must be less than' in result[0].reason
@@ -508,7 +512,7 @@ def test_rejected_parameter_change_keeps_old_values(fresh):
     assert result.results[0].successful
     assert get('control.ks1') == [5000.0]
     fresh.call(SetParameters, '/controller_node/set_parameters', SetParameters.Request(
-        parameters=[Parameter(name='control.ks1', value=value(6000.0))]))
+        parameters=[Parameter(name='control.ks1', value=value(tuned_ks1))]))
 
 
 def test_sigterm_publishes_zero_and_exits_cleanly(ros, procs):

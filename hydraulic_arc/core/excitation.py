@@ -92,12 +92,12 @@ def simulate_valve_excitation(scenario: ScenarioParams, plant: PlantParams,
                               sensor: SensorParams, sample_period_s: float,
                               command_limit_v: float, safety: SafetyParams | None = None,
                               scenario_name: str = '', substeps: int = 2):
-    """Run the open-loop valve excitation on the simulated plant; return a SimResult.
+    """Run the open-loop valve excitation on the simulated plant; return a RunData.
 
     The internals carry y_d = θ_0 (the operating point), ẏ_d = ÿ_d = 0 and u; the
     controller's own internals are NaN (there is none), ``controller`` is ``open_loop``.
     """
-    from hydraulic_arc.core.simulation import ActuatorSim, SimResult, disturbance_series
+    from hydraulic_arc.core.simulation import ActuatorSim, RunData, disturbance_series
     from hydraulic_arc.core.trajectories import sample_times
 
     t = sample_times(scenario.duration_s, sample_period_s)
@@ -120,8 +120,8 @@ def simulate_valve_excitation(scenario: ScenarioParams, plant: PlantParams,
         log_int[k, INTERNALS.index('u_unsaturated')] = u
         log_int[k, INTERNALS.index('u')] = u
         sim.advance(u)
-    return SimResult(scenario_name, 'open_loop', t, log_x, log_meas, log_int,
-                     disturbance_series(scenario, t), sim.x.copy())
+    return RunData(scenario_name, 'open_loop', t, log_meas, log_int, state=log_x,
+                   disturbance_nm=disturbance_series(scenario, t), final_state=sim.x.copy())
 
 
 __all__ = ['prbs', 'ValveExcitation', 'simulate_valve_excitation']

@@ -37,7 +37,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from hydraulic_arc.bags import wire
-from hydraulic_arc.core.errors import HydraulicArcError
+from hydraulic_arc.core.errors import ConfigError, HydraulicArcError
 from hydraulic_arc.core.params import CONFIG_DIR, ScenarioParams
 from hydraulic_arc.core.setup_config import load_scenario
 
