@@ -25,7 +25,9 @@ setup(
     install_requires=['numpy>=1.26', 'scipy>=1.11', 'matplotlib>=3.6', 'PyYAML>=6.0',
                       'numba>=0.59', 'ruckig>=0.12', 'mcap>=1.2',
                       # wire.py uses mcap_ros2._dynamic (no public encoder): cap the minor.
-                      'mcap-ros2-support>=0.5,<0.7'],
+                      'mcap-ros2-support>=0.5,<0.7',
+                      # tune: the optimiser and the distributed engine (README, Commissioning)
+                      'optuna>=3.4', 'dask>=2023.9', 'distributed>=2023.9'],
     extras_require={'test': ['pytest>=7', 'hypothesis>=6']},
     zip_safe=True,
     entry_points={

@@ -35,6 +35,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from hydraulic_arc.bags import recording  # noqa: E402
 from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
 from hydraulic_arc.core.metrics import result_metrics  # noqa: E402
+from hydraulic_arc.core.params import node_params  # noqa: E402
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
                                         STATE_QOS, CdrMessage, ns_to_stamp,
                                         parse_float64, parse_fluid_pressure,
@@ -328,11 +329,13 @@ def test_lockstep_equals_simulate_with_noise_and_quantisation(tmp_path):
 
     import yaml
 
+    from hydraulic_arc.core.params import node_section
+
     config = tmp_path / 'config'
     shutil.copytree(ROOT / 'config', config)
     path = config / 'actuator_sim.yaml'
     data = yaml.safe_load(path.read_text())
-    sensor = data['actuator_sim_node']['ros__parameters']['sensor']
+    sensor = node_section(data, 'actuator_sim_node')['sensor']
     sensor.update(encoder_resolution_rad=1e-5, angle_noise_std_rad=2e-5,
                   velocity_noise_std_rad_s=1e-3, pressure_noise_std_pa=2e4, noise_seed=11)
     path.write_text(yaml.safe_dump(data))
@@ -390,6 +393,7 @@ def test_realtime_tracks_and_both_nodes_report(ros, procs):
     procs.start('ctrl', ['hydraulic_arc.nodes.controller_node', '--ros-args',
                          '--params-file', str(CONFIG / 'controller.yaml'),
                          '-p', 'autostart:=true', '-p', 'scenario:=sine',
+                         '-p', 'reference_mode:=scenario',
                          '-p', 'control.sample_period_s:=0.002',
                          '-p', 'control.accel_filter_hz:=100.0', '-r', '__ns:=/rt'])
     states = []
@@ -489,7 +493,10 @@ def test_rejected_parameter_change_keeps_old_values(fresh):
     result = fresh.call(SetParametersAtomically, '/controller_node/set_parameters_atomically',
                         SetParametersAtomically.Request(parameters=bad)).result
     assert not result.successful and 'inertia_min_kgm2' in result.reason
-    assert get('control.ks1', 'control.inertia_min_kgm2') == [6000.0, 20.0]
+    tuned_ks1 = node_params(ROOT / 'config' / 'controller.yaml',
+                            'controller_node')['control.ks1']
+    assert tuned_ks1 != 123.0
+    assert get('control.ks1', 'control.inertia_min_kgm2') == [tuned_ks1, 20.0]
     result = fresh.call(SetParameters, '/controller_node/set_parameters',
                         SetParameters.Request(parameters=bad[1:])).results
     assert not result[0].successful and 'must be less than' in result[0].reason
@@ -505,7 +512,7 @@ def test_rejected_parameter_change_keeps_old_values(fresh):
     assert result.results[0].successful
     assert get('control.ks1') == [5000.0]
     fresh.call(SetParameters, '/controller_node/set_parameters', SetParameters.Request(
-        parameters=[Parameter(name='control.ks1', value=value(6000.0))]))
+        parameters=[Parameter(name='control.ks1', value=value(tuned_ks1))]))
 
 
 def test_sigterm_publishes_zero_and_exits_cleanly(ros, procs):
@@ -546,9 +553,11 @@ def test_one_joint_state_for_angle_and_velocity_with_stamp_skew(ros, procs):
                                  STATE_QOS)
     joint = ros.node.create_publisher(JointState, '/remap/joint_states', CONTROL_QOS)
     pressure = ros.node.create_publisher(FluidPressure, '/remap/load_pressure', CONTROL_QOS)
-    ros.spin_until(lambda: joint.get_subscription_count() >= 2
+    ros.spin_until(lambda: joint.get_subscription_count() >= 1
                    and pressure.get_subscription_count() >= 1, 30.0, 'remapped subs')
     ros.spin_for(0.3)
+    # angle and velocity remapped to one topic: one subscription feeds both inputs.
+    assert joint.get_subscription_count() == 1
     for i, theta in enumerate((0.0, -0.002)):
         js = JointState(name=['axis'], position=[theta], velocity=[0.0])
         js.header.stamp = ns_to_stamp(10 ** 9 + i * PERIOD_NS)
