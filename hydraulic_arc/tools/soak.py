@@ -85,6 +85,11 @@ WATCHDOG_S = 0.02
 #: Time the controller may take to see a new publisher in the graph: its graph check period
 #: (controller_node.GRAPH_CHECK_S) plus localhost discovery.
 FOREIGN_DETECT_S = 0.5 + 0.5
+#: After a reset the axis is moved back to 0 rad first when it is further off than this
+#: (move_home), waiting at most HOME_TIMEOUT_S.
+HOME_TOLERANCE_RAD, HOME_TIMEOUT_S = 0.05, 15.0
+#: Most samples of one bad stamp (stamp event), see inject_stamp.
+STAMP_TRIES = 5
 #: How long the soak waits for an expected fault before it gives up on it (s).
 DETECT_WAIT_S = 2.0
 #: A fault is held this long (0 V checked) before the reset.
@@ -294,6 +299,8 @@ class Soak:
         self.pubs = {topic: raw_publisher(node, types[topic], topic, CONTROL_QOS)
                      for topic in cdr}
         self._foreign_type, self._control_qos = Float64, CONTROL_QOS
+        self._float64 = Float64
+        self.target_pub = node.create_publisher(Float64, 'target_angle', CONTROL_QOS)
         observe = {'valve_command': (Float64, self._on_command, CONTROL_QOS),
                    'controller_state': (JointState, self._on_state, STATE_QOS)}
         for topic, msg_type in types.items():
@@ -457,10 +464,27 @@ class Soak:
         the controller runs the scenario on activation (``reference_mode: scenario``).
         """
         self.spin(float(self.node_params.get('safety.command_ramp_s') or 0.0))
+        moved = self.move_home()
         if self.start_scenario.wait_for_service(timeout_sec=0.5):
             ok, message = self.trigger(self.start_scenario)
-            return message if ok else f'start_scenario refused: {message}'
-        return 'no ~/start_scenario service: scenario runs on activation'
+            return moved + (message if ok else f'start_scenario refused: {message}')
+        return moved + 'no ~/start_scenario service: scenario runs on activation'
+
+    def move_home(self) -> str:
+        """Move the axis back to the scenario's start (0 rad) when a fault left it away.
+
+        The scenario starts from the measured state through (23), whose transition runs at
+        up to ``init_rate_rad_s`` (20 rad/s for ``sine``): started 1 rad off its path it
+        asks for a violent move. An operator first sends a ``target_angle`` (a jerk-limited
+        move at ``target_max_velocity_rad_s``), as this does.
+        """
+        theta = self.last_theta
+        if abs(theta) <= HOME_TOLERANCE_RAD:
+            return ''
+        self.target_pub.publish(self._float64(data=0.0))
+        back = self.spin(HOME_TIMEOUT_S, lambda: abs(self.last_theta) <= HOME_TOLERANCE_RAD)
+        self.spin(0.2)    # the move's end: velocity and acceleration back to 0
+        return f'moved home from {theta:.3g} rad ({"done" if back else "NOT done"}); '
 
     # -- injection helpers ------------------------------------------------------------------------
     def theta(self) -> float:
@@ -532,11 +556,17 @@ class Soak:
         t_restore = time.monotonic()
         if bit:
             event.detected = seen()
-            for stamp in stamps:         # the faulty sample itself is answered with 0 V
-                answer = self.answer_to(stamp)
-                if answer is None or answer[0] != 0.0 or not answer[1] & bit:
+            # The faulty samples themselves are answered with 0 V and the bit (each one
+            # that was answered; at least one must be).
+            answers = {stamp: self.answer_to(stamp) for stamp in stamps}
+            answered = {k: a for k, a in answers.items() if a is not None}
+            if stamps and not answered:
+                event.detected = False
+                event.detail += f' none of stamps {list(stamps)} answered;'
+            for stamp, (u, fault) in answered.items():
+                if u != 0.0 or not fault & bit:
                     event.detected = False
-                    event.detail += f' answer to stamp {stamp}: {answer};'
+                    event.detail += f' answer to stamp {stamp}: u {u}, fault {fault};'
         delay = self.time_to_zero(t0, t_restore)
         event.time_to_zero_s = delay
         event.zero_in_time = delay is not None and delay <= (event.limit_s or 0.0) + TRANSPORT_S
@@ -695,8 +725,17 @@ def inject_stamp(soak: Soak, rng: np.random.Generator) -> Event:
             return event
         answered = [0]
     else:
-        soak.sample(stamp, {'angle': soak.theta()})
-        answered = [stamp]
+        # A sample older than a newer one completed meanwhile is dropped as stale before
+        # its stamp is checked (core.axis, input assembly): one of the three messages
+        # arriving after a simulator sample loses it. A broken driver clock sends many;
+        # up to STAMP_TRIES samples (one sample period apart) until the fault shows.
+        answered = []
+        for i in range(STAMP_TRIES):
+            answered.append(stamp + i * int(PERIOD_S * 1e9))
+            soak.sample(answered[-1], {'angle': soak.theta()})
+            if soak.spin(0.05, soak.fault_seen(t0, 16)):
+                break
+        event.detail = f'{len(answered)} sample(s) sent;'
     soak.expect_zero(event, t0, 16, stamps=answered)
     return event
 
