@@ -8,7 +8,8 @@ their own (:func:`hydraulic_arc.tools.demo.node_commands`; each in its own proce
 exit and on Ctrl-C). Between stretches of clean tracking of random length it injects, at
 random, the abuses of issue 12 (:data:`INJECTORS`, one function each; numpy
 ``Generator(seed)`` draws the kind, the variant and the times; every kind comes once in a
-shuffled first round, then at random):
+shuffled first round, then at random; the run goes on past M minutes until that first
+round is through):
 
 ==========  ==========================================================================
 nan         1-5 complete samples with NaN or ±inf on one sensor topic
@@ -982,7 +983,8 @@ def run_soak(minutes: float, seed: int, domain: int, out_dir: pathlib.Path,
                 if value is not None:
                     rss.append((soak.elapsed(), value))
                 next_rss = soak.elapsed() + RSS_PERIOD_S
-            if soak.elapsed() >= run_s:
+            # M minutes, and at least the first round: every kind once.
+            if soak.elapsed() >= run_s and {e.kind for e in events} >= set(INJECTORS):
                 break
             event = INJECTORS[kind](soak, rng)
             events.append(event)
