@@ -45,7 +45,7 @@ def test_batch_equals_single_runs(setup_for, controller):
         got = batch.metrics(i)
         for key in ('max_abs_error_rad', 'max_abs_error_after_1s_rad', 'max_abs_command_v',
                     'command_saturated_fraction', 'estimate_in_bounds_fraction',
-                    'estimates_final'):
+                    'estimate_clipped_fraction', 'estimates_final'):
             assert got[key] == expected[key], key  # maxima, counts, last values: exact
         # Sums: numpy's pairwise summation against a running sum (and np.sin against
         # math.sin for the true T_ed) differ in the last bits only.
@@ -55,6 +55,19 @@ def test_batch_equals_single_runs(setup_for, controller):
         else:
             assert got['T_estimate_rms_error_nm'] == pytest.approx(
                 expected['T_estimate_rms_error_nm'], rel=1e-9)
+        if expected['disturbance_in_band_fraction'] is None:
+            assert got['disturbance_in_band_fraction'] is None
+        else:  # np.sin against math.sin may move one sample across a band edge
+            assert got['disturbance_in_band_fraction'] == pytest.approx(
+                expected['disturbance_in_band_fraction'], abs=1.0 / single.t.size)
+        # The oscillation figure: scipy's sosfilt of the same high-pass over the tail
+        # (the whole of these 1.5 s runs: shorter than the 2 s tail).
+        from scipy.signal import sosfilt
+
+        from hydraulic_arc.core.batch import oscillation_filter
+        hp = sosfilt(oscillation_filter(design.sample_period_s), single.error)
+        assert batch.field('oscillation_rms_last_2s_rad')[i] == pytest.approx(
+            math.sqrt(np.mean(hp ** 2)), rel=1e-9)
         after = single.t >= 1.0
         t_peak = single.t[after][np.argmax(np.abs(single.error[after]))]
         assert batch.field('time_of_max_abs_error_after_1s_s')[i] == t_peak

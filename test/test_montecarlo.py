@@ -129,3 +129,39 @@ def test_breaking_parameter_is_the_one_that_moves_the_share():
     flat = {'within_target_by_parameter': {'inertia_kgm2': bins(0.0, 0.0),
                                            'leakage_scale': bins(0.0, 0.0)}}
     assert breaking_parameter(flat) is None
+
+
+def _share_and_oscillating(controller, scenario_name: str, runs: int = 60, seed: int = 3,
+                           duration_s: float = 4.0) -> tuple[float, int]:
+    from hydraulic_arc.core.batch import simulate_batch
+    from hydraulic_arc.core.setup_config import load_plant, load_scenario
+    from hydraulic_arc.tools.montecarlo import (DEFAULT_TARGET_RAD, OSCILLATION_FACTOR,
+                                                nominal_noisy_sensor, sample_uncertainty)
+
+    plant, sensor = load_plant()
+    scenario = load_scenario(scenario_name).replace(duration_s=duration_s)
+    _, plants, scenarios, sensors = sample_uncertainty(
+        runs, seed, plant, scenario, sensor, scenario.disturbance_amplitude_nm > 0.0)
+    batch = simulate_batch(scenarios, controller, plants, sensors)
+    nominal = simulate_batch([scenario], controller, [plant], [nominal_noisy_sensor(sensor)])
+    limit = OSCILLATION_FACTOR * nominal.field('oscillation_rms_last_2s_rad')[0]
+    err = batch.field('max_abs_error_after_1s_rad')
+    return (float(np.mean(err <= DEFAULT_TARGET_RAD)),
+            int(np.sum(batch.field('oscillation_rms_last_2s_rad') > limit)))
+
+
+@pytest.mark.parametrize('scenario', ['sine', 'sine_dist'])
+def test_robust_arcv_holds_on_a_small_seeded_set(scenario):
+    # 60 plants of the montecarlo set, 4 s each (seed 3). The robust ARC(v) (tuned config:
+    # valve-lag lead, k_s1 = 8000) holds 2 mrad in all of them without oscillating
+    # (measured: 100 %, 0 in both); the paper's law with k_s1 = 6000 does not (measured:
+    # 71.7 % and 19 oscillating in sine, 88.3 % and 10 in sine_dist), so the set bites.
+    from hydraulic_arc.core.setup_config import load_controller
+
+    robust = load_controller('arcv')
+    assert robust.valve_lag_compensation_s > 0.0
+    share, oscillating = _share_and_oscillating(robust, scenario)
+    assert share == 1.0 and oscillating == 0
+    paper_law = robust.replace(valve_lag_compensation_s=0.0, ks1=6000.0)
+    share, oscillating = _share_and_oscillating(paper_law, scenario)
+    assert share < 0.95 and oscillating >= 5

@@ -89,3 +89,44 @@ def test_disturbance_is_not_held_per_sample(plant_params):
         bias = ScenarioParams(disturbance_bias_nm=800.0 * math.sin(31.4 * i * 2e-4)).kernel()
         rk4_hold(k, bias, i * 2e-4, held, 0.0, 2e-4, 2)
     assert abs(x[0] - held[0]) > 1e-6
+
+
+def test_equations_1_2_5_at_a_state_worked_by_hand(plant_params):
+    # The Section 4 plant at θ = 0.1 rad, θ̇ = 0.5 rad/s, P_L = 2 MPa, x_v = 1.5 V, u = 2 V,
+    # at the instant where the 800 N·m, 31.4 rad/s disturbance peaks (T_ed = 800 N·m):
+    #  (1) J·θ̈ = P_L·D_m − B_m·θ̇ + T_ed = 2e6·1.9167e-4 − 45·0.5 + 800 = 383.34 − 22.5 + 800
+    #      = 1160.84 N·m, so θ̈ = 1160.84/30 = 38.69467 rad/s².
+    #  (3)/(4) g = P_s − P_L = 19 MPa, √g = 4358.8989, Q_L = 3.765e-8·1.5·4358.8989
+    #      = 2.461687e-4 m³/s.
+    #  (2) Ṗ_L = (4β_e/V_m)·(−D_m·θ̇ − C_tm·P_L + Q_L)
+    #      = 4.05e12·(−9.5835e-5 − 1.9e-4 + 2.461687e-4) = 4.05e12·(−3.96663e-5)
+    #      = −1.606485e8 Pa/s.
+    #  (5) τ_v·ẋ_v = −x_v + u: ẋ_v = (2 − 1.5)/0.005 = 100 V/s.
+    assert plant_params.inertia_kgm2 == 30.0 and plant_params.valve_time_constant_s == 0.005
+    scen = ScenarioParams(disturbance_amplitude_nm=800.0, disturbance_frequency_rad_s=31.4)
+    t_peak = (math.pi / 2.0) / 31.4
+    d_theta, d_omega, d_p, d_xv = derivative(plant_params.kernel(), scen.kernel(), t_peak,
+                                             0.1, 0.5, 2e6, 1.5, 2.0)
+    # Tolerances: the hand figures are rounded to 7 significant digits.
+    assert d_theta == 0.5
+    assert d_omega == pytest.approx(38.69467, rel=1e-6)
+    assert load_flow(plant_params.kernel(), 1.5, 2e6) == pytest.approx(2.461687e-4, rel=1e-6)
+    assert d_p == pytest.approx(-1.606485e8, rel=1e-5)
+    assert d_xv == pytest.approx(100.0, rel=1e-12)
+    # Negative opening: sgn(x_v) = −1, so g = P_s + P_L = 23 MPa and Q_L < 0.
+    assert load_flow(plant_params.kernel(), -1.5, 2e6) == pytest.approx(
+        -3.765e-8 * 1.5 * math.sqrt(23e6), rel=1e-12)
+
+
+def test_state_space_6_decays_pressure_as_derived_by_hand(plant_params):
+    # (6) with the valve closed (x_v = u = 0) and the load held still (J = 1e6 kg·m²,
+    # θ̇ = ∫D_m·P_L/J stays below 2e-7 rad/s over 1 ms): (2) reduces to Ṗ_L = −(4β_e/V_m)·C_tm·P_L,
+    # so P_L(t) = P_0·exp(−384.75·t) with 4.05e12·9.5e-11 = 384.75 1/s:
+    # P_L(1 ms) = 1e6·exp(−0.38475) = 680,620.8 Pa.
+    plant = plant_params.replace(inertia_kgm2=1e6, initial_load_pressure_pa=1e6)
+    x = np.array([0.0, 0.0, 1e6, 0.0])
+    for k in range(5):
+        rk4_hold(plant.kernel(), QUIET, k * 2e-4, x, 0.0, 2e-4, 2)
+    # Tolerance: the motion the pressure drives (D_m·θ̇ < 4e-11 m³/s) shifts P_L by < 0.1 Pa.
+    assert x[2] == pytest.approx(680620.8, abs=1.0)
+    assert 0.0 < x[1] < 2e-7 and x[3] == 0.0

@@ -166,7 +166,8 @@ def _pid_step(ctrl, state: np.ndarray, e: float, e_dot: float, out: np.ndarray) 
         u_raw = u_new
     else:
         u_raw = u_old
-    for i in (I_J, I_B, I_T, I_TMEAS, I_TLOW, I_THIGH, I_TPLOW, I_TPHIGH, I_ACC, I_UA, I_US, I_UT, I_KU):
+    for i in (I_J, I_B, I_T, I_TMEAS, I_TLOW, I_THIGH, I_TPLOW, I_TPHIGH, I_ACC, I_UA, I_US,
+              I_UT, I_KU):
         out[i] = math.nan
     return u_raw
 
