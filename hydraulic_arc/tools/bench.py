@@ -122,7 +122,9 @@ def measure_paper_suite(figures: bool, config_dir: pathlib.Path = CONFIG_DIR
     if figures:
         with tempfile.TemporaryDirectory(prefix='hydraulic_arc_bench_') as tmp:
             start = time.perf_counter()
-            paper.run_paper(pathlib.Path(tmp), config_dir, figures=True)
+            # The figures and the report; the robust-ARC(v) Monte Carlo study is not the
+            # paper suite (it is a 3,600-run sweep of its own).
+            paper.run_paper(pathlib.Path(tmp), config_dir, figures=True, robust_runs=0)
             out['paper_suite_with_figures_s'] = time.perf_counter() - start
     return out
 

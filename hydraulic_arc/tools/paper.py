@@ -254,6 +254,8 @@ ROBUST_VARIANTS: tuple[tuple[str, dict[str, float], dict[str, float]], ...] = (
     ('valve-lag lead 5 ms / 0.5 ms, k_s1 = 8000 (chosen: config/controller.yaml)', {}, {}),
     ('valve-lag lead 5 ms / 0.5 ms, k_s1 = 10000', {'ks1': 10000.0}, {}),
     ('valve-lag lead 5 ms / 1 ms, k_s1 = 8000', {'valve_lead_filter_s': 0.001}, {}),
+    ('valve-lag lead 5 ms / 0.5 ms, k_s1 = 15000', {'ks1': 15000.0}, {}),
+    ('valve-lag lead 5 ms / 0.5 ms, k_s1 = 8000, k1 = 120', {'k1': 120.0}, {}),
     ('chosen, true valve τ_v = 3.5 ms (lead 30 % too slow)', {},
      {'valve_time_constant_s': 0.0035}),
     ('chosen, true valve τ_v = 7 ms (lead 29 % too fast)', {},
