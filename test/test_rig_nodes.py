@@ -68,8 +68,8 @@ def test_params_files_apply_in_a_namespace_and_unknown_entries_are_named(tmp_pat
                 node.destroy_node()
             finally:
                 rclpy.try_shutdown()
-        # 6000 is controller.yaml's tuned gain; the paper's default (400) means ignored.
-        assert ks1.double_value == 6000.0
+        # 8000 is controller.yaml's tuned gain; the paper's default (400) means ignored.
+        assert ks1.double_value == 8000.0
         assert soft.double_value == 1.25 and limit.double_value == -3.0
         assert inertia.double_value == 31.5
         deadline = time.monotonic() + 10.0

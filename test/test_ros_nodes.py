@@ -492,7 +492,7 @@ def test_rejected_parameter_change_keeps_old_values(fresh):
     result = fresh.call(SetParametersAtomically, '/controller_node/set_parameters_atomically',
                         SetParametersAtomically.Request(parameters=bad)).result
     assert not result.successful and 'inertia_min_kgm2' in result.reason
-    assert get('control.ks1', 'control.inertia_min_kgm2') == [6000.0, 20.0]
+    assert get('control.ks1', 'control.inertia_min_kgm2') == [8000.0, 20.0]  # the tuned k_s1
     result = fresh.call(SetParameters, '/controller_node/set_parameters',
                         SetParameters.Request(parameters=bad[1:])).results
     assert not result[0].successful and 'must be less than' in result[0].reason
@@ -508,7 +508,7 @@ def test_rejected_parameter_change_keeps_old_values(fresh):
     assert result.results[0].successful
     assert get('control.ks1') == [5000.0]
     fresh.call(SetParameters, '/controller_node/set_parameters', SetParameters.Request(
-        parameters=[Parameter(name='control.ks1', value=value(6000.0))]))
+        parameters=[Parameter(name='control.ks1', value=value(8000.0))]))
 
 
 def test_sigterm_publishes_zero_and_exits_cleanly(ros, procs):
