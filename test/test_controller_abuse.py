@@ -69,6 +69,7 @@ class Axis:
         self.pressures = [node.create_publisher(FluidPressure, f'{ns}/{n}', sensor_qos)
                           for n in names]
         self.ns_stamp = 10 ** 9
+        self.resend = sensor_qos is not CONTROL_QOS
 
     def spin_until(self, predicate, timeout: float = 10.0, what: str = '') -> None:
         deadline = time.monotonic() + timeout
@@ -124,7 +125,18 @@ class Axis:
             pub.publish(msg)
         if not wait:
             return None
-        self.spin_until(lambda: len(self.states) > n, 5.0, 'controller_state')
+        deadline = time.monotonic() + 5.0
+        while len(self.states) <= n:
+            assert time.monotonic() < deadline, 'timed out waiting for controller_state'
+            self.spin_for(0.3)
+            if len(self.states) <= n and self.resend:
+                # Best effort may lose a message: send the same sample again (a sample
+                # that was answered already is not answered twice).
+                self.joint.publish(js)
+                for pub, value in zip(self.pressures, pressures):
+                    msg = FluidPressure(fluid_pressure=value)
+                    msg.header.stamp = stamp
+                    pub.publish(msg)
         return self.states[-1]
 
     def diag(self):

@@ -63,7 +63,8 @@ from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS,
 __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main']
 
 #: How long start-up looks for another node of the same name (discovery needs a moment).
-DUPLICATE_CHECK_S = 0.5
+#: One discovered later still shows: its command publisher latches foreign_commander.
+DUPLICATE_CHECK_S = 2.0
 #: Period of the graph check for foreign publishers on the command topic (steady clock).
 GRAPH_CHECK_S = 0.5
 #: Watchdog period, and the gap between two of its ticks that means this process stalled.
