@@ -225,6 +225,12 @@ def test_hold_on_activation_enable_and_target_move(ros, procs):
     assert 0.2 < states[-1].position[I_YD] < 0.25                 # moving, jerk-limited
     axis.sample(math.nan)
     axis.spin_until(lambda: axis.enable and not axis.enable[-1], 10.0, 'valve_enable false')
+    # A best-effort driver against the reliable default: a warning names the topic.
+    ros[0].create_publisher(FluidPressure, '/hold/load_pressure',
+                            QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    proc = procs._started[0][0]
+    axis.spin_until(lambda: '/hold/load_pressure: a publisher offers a QoS'
+                    in procs.output(proc), 10.0, 'incompatible QoS warning')
 
 
 def test_future_stamp_faults_without_blocking_and_reset_resynchronises(ros, procs):
