@@ -257,6 +257,11 @@ def test_second_commander_faults_and_names_the_node(ros, procs):
     axis = start(procs, ros, 'foreign', 'autostart:=true')
     axis.wait_ready()
     axis.sample(0.0)
+    # The command publisher offers a deadline and a liveliness lease for drivers to watch.
+    infos = ros[0].get_publishers_info_by_topic('/foreign/valve_command')
+    assert len(infos) == 1 and infos[0].node_name == 'controller_node'
+    assert infos[0].qos_profile.deadline.nanoseconds == 50_000_000
+    assert infos[0].qos_profile.liveliness_lease_duration.nanoseconds == 500_000_000
     other = ros[0].create_publisher(Float64, '/foreign/valve_command', CONTROL_QOS)
     axis.spin_until(lambda: axis.diag() is not None and 'another publisher'
                     in axis.diag().message, 10.0, 'foreign commander diagnostics')
