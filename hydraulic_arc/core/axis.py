@@ -275,6 +275,7 @@ class Axis:
             channels.append(VELOCITY)
         channels += [PRESSURE] if opts.pressure_source == 'load' else [PRESSURE_A, PRESSURE_B]
         self.channels = tuple(channels)
+        self._skew_ns = int(round(opts.max_stamp_skew_s * 1e9))
 
     def set_params(self, control: ControllerParams | None = None,
                    safety: SafetyParams | None = None,
@@ -289,6 +290,7 @@ class Axis:
         if options is not None:
             self.options = options
             self.valve.configure(options)
+            self._skew_ns = int(round(options.max_stamp_skew_s * 1e9))
         self.supervisor.set_limits(safety, self.control.supply_pressure_pa,
                                    self.control.command_limit_v)
 
@@ -363,7 +365,7 @@ class Axis:
         if channel not in self.channels:
             return False
         entry_value = (value, missing)
-        skew_ns = int(round(self.options.max_stamp_skew_s * 1e9))
+        skew_ns = self._skew_ns
         if stamp_ns is None:
             return self._complete(None, self._entry_values(channel, entry_value), now_s)
         if skew_ns > 0:
@@ -385,9 +387,11 @@ class Axis:
                 # lock-step simulator take the second answer for the next sample.
                 self.dropped += 1
                 return False
-            entry = self._pending[stamp_ns] = [None] * 5
+            entry = self._pending[stamp_ns] = [None, None, None, None, None, 0]
+        if entry[channel] is None:
+            entry[5] += 1                 # channels present
         entry[channel] = entry_value
-        if any(entry[c] is None for c in self.channels):
+        if entry[5] < len(self.channels):
             if len(self._pending) > _PENDING_MAX:
                 del self._pending[min(self._pending)]
             return False
@@ -404,7 +408,7 @@ class Axis:
         return values
 
     def _complete(self, stamp_ns: int | None, values: list, now_s: float) -> bool:
-        missing = next((v[1] for v in values if v is not None and v[1]), '')
+        missing = next((v[1] for v in values[:5] if v is not None and v[1]), '')
         theta = _number(values[ANGLE])
         if self.options.pressure_source == 'load':
             chambers = None
