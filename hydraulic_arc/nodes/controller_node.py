@@ -50,7 +50,7 @@ from std_msgs.msg import Bool, Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from hydraulic_arc.bags import recording
-from hydraulic_arc.core.axis import (ANGLE, CHANNEL_TOPICS, PRESSURE, PRESSURE_A, PRESSURE_B,
+from hydraulic_arc.core.axis import (CHANNEL_TOPICS, PRESSURE, PRESSURE_A, PRESSURE_B,
                                      STATE_NAMES, VELOCITY, Axis, ControllerNodeOptions,
                                      LoopStats)
 from hydraulic_arc.core.params import ConfigError, ControllerParams
