@@ -80,9 +80,9 @@ def test_a_candidate_stops_only_when_it_cannot_reach_the_best_share():
         30.0, 6000.0, 1e3, 1e3, 1e5, 300.0, 1.1, 0.9))}
     full = tune.evaluate(gains, context)
     assert full['runs_simulated'] == 9
-    # A share above 1 cannot be reached: it stops after the first quarter (2 of 8 runs).
+    # A share above 1 cannot be reached: it stops after the first tenth (1 of 8 runs).
     cut = tune.evaluate(gains, context, best_share=1.01)
-    assert cut['runs_simulated'] == 3
+    assert cut["runs_simulated"] == 2
     assert cut['nominal_error_rad'] == full['nominal_error_rad']
     # A share it can still reach: all runs, the same scores as without the check.
     same = tune.evaluate(gains, context, best_share=full['share_within'])

@@ -24,6 +24,11 @@
   with no message lost (paced trials, rising); ``mcap_raw_msgs_per_s``:
   :meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_raw` in a tight loop (its ceiling).
 
+- ``montecarlo_plant_runs_per_s``: 10 s ``sine_dist`` ARC(v) runs per second of
+  :func:`hydraulic_arc.core.batch.simulate_batch` over montecarlo's draws (2 RK4 substeps);
+  ``tune_plant_runs_per_s``: the same plant-runs of a short ``tune`` search
+  (:func:`hydraulic_arc.tools.tune.tune`, in-process Dask, 1 substep, optuna included).
+
 A figure that cannot be measured here (no rclpy, or a node not yet in the package) is
 null, with the reason in ``notes``; nothing is ever estimated in its place. rclpy is
 imported only inside the ROS measurements (and in the ``pong`` child process).
@@ -66,6 +71,8 @@ KEYS: tuple[tuple[str, str, str, Callable[[float], bool] | None], ...] = (
     ('ros_realtime_late_fraction', '', '', None),
     ('recorder_msgs_per_s', 'msgs/s', '(no loss)', None),
     ('mcap_raw_msgs_per_s', 'msgs/s', '', None),
+    ('montecarlo_plant_runs_per_s', 'runs/s', '', None),
+    ('tune_plant_runs_per_s', 'runs/s', '', None),
 )
 
 #: ROS_DOMAIN_IDs of the bench (80-89): the ping-pong and the demos get their own.
@@ -181,6 +188,30 @@ def measure_mcap_raw(messages: int) -> dict[str, Any]:
             bag.close()
             wall = time.perf_counter() - start
     return {'mcap_raw_msgs_per_s': messages / wall, 'mcap_raw_message_bytes': len(cdr)}
+
+
+def measure_tune(quick: bool, config_dir: pathlib.Path = CONFIG_DIR) -> dict[str, Any]:
+    """Return montecarlo's and tune's plant-runs per second on 10 s of ``sine_dist``."""
+    from hydraulic_arc.core.batch import simulate_batch
+    from hydraulic_arc.core.setup_config import load_setup
+    from hydraulic_arc.tools import tune
+    from hydraulic_arc.tools.montecarlo import sample_uncertainty
+
+    runs = 16 if quick else 64
+    setup = load_setup('sine_dist', 'arcv', config_dir=config_dir)
+    _, plants, scenarios, sensors = sample_uncertainty(runs, 0, setup.plant, setup.scenario,
+                                                       setup.sensor)
+    simulate_batch(scenarios[:2], setup.controller, plants[:2], sensors[:2])  # compile
+    wall = _median_wall(lambda: simulate_batch(scenarios, setup.controller, plants, sensors),
+                        1 if quick else 3)
+    context = tune.build_context('sine_dist', 'arcv', 'tuned', config_dir / 'actuator_sim.yaml',
+                                 None, runs, 0, 2e-3, None, config_dir)
+    found = tune.tune(context, budget=4 if quick else 8, seed=0, batch=4, progress=False)
+    return {'montecarlo_plant_runs_per_s': runs / wall,
+            'tune_plant_runs_per_s': found['plant_runs_per_s'],
+            'details_tune': {'plant_runs': found['plant_runs'], 'wall_s': found['wall_s'],
+                             'candidates': 4 if quick else 8, 'set_size': runs,
+                             'stopped_early': found['stopped_early']}}
 
 
 def _ros_env(domain: int) -> dict[str, str]:
@@ -599,6 +630,8 @@ def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], N
     result.update(measure_step(5000 if quick else 20000))
     say('mcap raw writer')
     result.update(measure_mcap_raw(20000 if quick else 100000))
+    say('montecarlo and tune throughput')
+    result.update(measure_tune(quick))
     ros_ok = ros
     if ros:
         try:

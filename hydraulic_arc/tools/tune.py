@@ -17,7 +17,7 @@ target always outweighs any p99 gain.
   ``--batch``, evaluated, and told back in trial order, so the search depends on the seed
   and the batch only, never on which worker finished first.
 - Each candidate runs the draws in :func:`hydraulic_arc.core.batch.simulate_batch` calls
-  (one numba kernel each) in three stages (a quarter, half, all of the set); after each, a
+  (one numba kernel each) in stages (a tenth, a quarter, half, all of the set); after each, a
   candidate that could not reach the best complete share even if every remaining run met the
   target stops (:func:`evaluate`): it cannot be the best, and the best is never cut. The candidates of a batch run on Dask: an in-process ``LocalCluster`` by
   default, an existing cluster with ``--scheduler tcp://HOST:8786``, or no Dask at all with
@@ -88,7 +88,7 @@ def draw_set(context: dict[str, Any]):
 
 
 #: Shares of the set after which a candidate is checked against the best share so far.
-STAGES = (0.25, 0.5, 1.0)
+STAGES = (0.1, 0.25, 0.5, 1.0)
 
 
 def evaluate(gains: dict[str, float], context: dict[str, Any],
@@ -289,7 +289,11 @@ def write_outputs(result: dict[str, Any], context: dict[str, Any], check: dict[s
     nominal = np.array([t['nominal_error_rad'] for t in trials]) * 1e3
     worst = np.array([t['worst_error_rad'] for t in trials]) * 1e3
     share = np.array([t['share_within'] for t in trials])
-    sc = ax.scatter(nominal, worst, c=share, cmap='viridis', s=25, vmin=0.0, vmax=1.0)
+    full = np.array([t['runs_simulated'] == context['runs'] + 1 for t in trials])
+    sc = ax.scatter(nominal[full], worst[full], c=share[full], cmap='viridis', s=25, vmin=0.0,
+                    vmax=1.0, label='candidate (all plants)')
+    ax.scatter(nominal[~full], worst[~full], c=share[~full], cmap='viridis', s=25, vmin=0.0,
+               vmax=1.0, marker='x', label='stopped early (worst of the plants run)')
     ax.scatter([best['nominal_error_rad'] * 1e3], [best['worst_error_rad'] * 1e3], s=120,
                facecolors='none', edgecolors='tab:red', label=f"best (trial {best['trial']})")
     ax.axhline(context['target_rad'] * 1e3, color='k', ls='--', lw=0.8, label='target')
