@@ -16,7 +16,8 @@ from hydraulic_arc.core.params import (CONFIG_DIR, ConfigError, ControllerParams
                                   ScenarioParams, SensorParams, node_params, subtree)
 
 SCENARIOS = ('sine', 'sine_dist', 'fast_sine', 'fast_sine_dist', 'p2p', 'p2p_dist')
-#: The identification excitations beside the paper's six (README, "Commissioning").
+#: The identification excitations beside the paper's six (README, "Commissioning"); the first
+#: is a reference any controller tracks (nodes included), the second runs open loop (simulate).
 EXCITE_SCENARIOS = ('excite', 'excite_valve')
 CONTROLLERS = ('arcv', 'dcarc', 'pid')
 GAIN_SETS = {'tuned': 'controller.yaml', 'paper': 'controller_paper_gains.yaml'}
