@@ -137,3 +137,39 @@ def test_walkthrough_tune_on_the_identified_plant_then_track(rig, tmp_path, caps
     assert ctrl.leakage_m5_per_ns == pytest.approx(
         load_controller('arcv', params_file=ident / 'identified_controller.yaml')
         .leakage_m5_per_ns)
+
+
+def test_identify_a_rosbag2_folder_with_two_chamber_transducers(tmp_path):
+    """A rig's bag: a rosbag2 folder, P_A and P_B instead of P_L, no provenance record."""
+    from hydraulic_arc.bags import rosbag_mcap as rb
+    from hydraulic_arc.bags.recording import (FLUID_PRESSURE, SAMPLE_TOPICS, encode_samples,
+                                              fluid_pressure_template, sample_stamps_ns)
+    from hydraulic_arc.core.simulation import simulate
+    from hydraulic_arc.tools.identify import identify, load_record
+
+    setup = load_setup('excite', 'pid')
+    sensor = SensorParams(**RIG_SENSOR)
+    result = simulate(setup.scenario, setup.controller, setup.plant, sensor, 'excite')
+    stamps = sample_stamps_ns(result.t)
+    streams = encode_samples(stamps, result.measured, result.internals)
+    p_l = result.measured[:, 2]
+    half = 0.5 * setup.plant.supply_pressure_pa
+    template = fluid_pressure_template()
+    zeros = np.zeros(stamps.size)
+    streams['pressure_a'] = template.pack(stamps, fluid_pressure=half + 0.5 * p_l,
+                                          variance=zeros)
+    streams['pressure_b'] = template.pack(stamps, fluid_pressure=half - 0.5 * p_l,
+                                          variance=zeros)
+    topics = [t for t in SAMPLE_TOPICS if t[0] != 'load_pressure'] + [
+        ('pressure_a', FLUID_PRESSURE), ('pressure_b', FLUID_PRESSURE)]
+    folder = tmp_path / 'rig_bag'
+    with rb.BagWriter(folder) as bag:
+        bag.write_interleaved(topics, [streams[t] for t, _ in topics], stamps)
+    assert (folder / 'metadata.yaml').is_file()
+    record = load_record(folder)
+    # P_A − P_B is P_L up to the rounding of the two halves.
+    np.testing.assert_allclose(record.p_l, p_l, atol=1e-6 * half)
+    found = identify([record], setup.plant)
+    for key in idf.IDENTIFIED:
+        assert found['parameters'][key] == pytest.approx(getattr(setup.plant, key),
+                                                         rel=0.05), key
