@@ -67,7 +67,8 @@ COMPARE_RTOL = 1e-9
 
 def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the demo verb's options to ``parser``."""
-    parser.add_argument('--scenario', default='sine_dist', choices=SCENARIOS + EXCITE_SCENARIOS[:1],
+    parser.add_argument('--scenario', default='sine_dist',
+                        choices=SCENARIOS + EXCITE_SCENARIOS[:1],
                         help='scenario of config/scenarios.yaml (default: %(default)s)')
     parser.add_argument('--controller', default='arcv', choices=CONTROLLERS,
                         help='control law (default: %(default)s)')

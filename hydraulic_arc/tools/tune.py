@@ -19,10 +19,11 @@ target always outweighs any p99 gain.
 - Each candidate runs the draws in :func:`hydraulic_arc.core.batch.simulate_batch` calls
   (one numba kernel each) in stages (a tenth, a quarter, half, all of the set); after each, a
   candidate that could not reach the best complete share even if every remaining run met the
-  target stops (:func:`evaluate`): it cannot be the best, and the best is never cut. The candidates of a batch run on Dask: an in-process ``LocalCluster`` by
-  default, an existing cluster with ``--scheduler tcp://HOST:8786``, or no Dask at all with
-  ``--scheduler none``. Every path runs the same deterministic kernel on the same inputs, so
-  they give identical results for a seed (tested with a two-worker cluster).
+  target stops (:func:`evaluate`): it cannot be the best, and the best is never cut. The
+  candidates of a batch run on Dask: an in-process ``LocalCluster`` by default, an existing
+  cluster with ``--scheduler tcp://HOST:8786``, or no Dask at all with ``--scheduler none``.
+  Every path runs the same deterministic kernel on the same inputs, so they give identical
+  results for a seed (tested with a two-worker cluster).
 - The search simulates with one RK4 substep per sample (half the cost of the default two;
   within 1e-6 rad of it, tested); the best candidate is re-checked with the default.
 
@@ -267,7 +268,7 @@ def write_outputs(result: dict[str, Any], context: dict[str, Any], check: dict[s
     control = {k: v for k, v in context['controller'].items() if k != 'controller'}
     control.update({k: float(best[k]) for k in SEARCH_SPACE})
     text = ('# Tuned gains (python -m hydraulic_arc tune): every control.* value the search ran\n'
-            '# with (gain set, --params overlay, tuned fields), so this file alone is the design.\n'
+            '# with (gain set, --params overlay, tuned fields): this file alone is the design.\n'
             f"# Share within {context['target_rad']:g} rad: "
             f"{best['share_within']:.3f}, p99 {best['p99_error_rad']:.3g} rad over "
             f"{context['runs']} plants (seed {context['seed']}).\n")
