@@ -173,3 +173,17 @@ def test_identify_a_rosbag2_folder_with_two_chamber_transducers(tmp_path):
     for key in idf.IDENTIFIED:
         assert found['parameters'][key] == pytest.approx(getattr(setup.plant, key),
                                                          rel=0.05), key
+
+
+def test_identify_names_what_a_slow_sine_leaves_undetermined(rig, tmp_path, capsys):
+    # 3 s of 0.16 Hz: enough for the mechanics, too slow for the pressure and valve lags.
+    folder, plant_file, _ = rig
+    bag = tmp_path / 'sine.mcap'
+    assert main(['simulate', '--scenario', 'sine', '--controller', 'pid', '--duration', '3',
+                 '--plant', str(plant_file), '--out', str(bag), '--json']) == 0
+    capsys.readouterr()
+    assert main(['identify', str(bag), '--out', str(tmp_path / 'id')]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count('\n') == 0 and 'relative standard error' in err
+    assert 'hydraulic_stiffness_n_per_m5' in err and 'valve_time_constant_s' in err
+    assert 'inertia_kgm2' not in err  # determined: not named

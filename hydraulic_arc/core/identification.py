@@ -221,8 +221,9 @@ def _require_excitation(columns: np.ndarray, names: Sequence[str], where: str) -
     rms = np.sqrt(np.mean(columns ** 2, axis=0))
     dead = [n for n, r in zip(names, rms) if not r > 0.0]
     if dead:
-        raise IdentificationError(f"cannot determine {', '.join(dead)}: its regressor in "
-                                  f'{where} is zero (no excitation)')
+        which = 'its regressor is' if len(dead) == 1 else 'their regressors are'
+        raise IdentificationError(f"cannot determine {', '.join(dead)}: {which} zero in "
+                                  f'{where} (no excitation)')
     sv = np.linalg.svd(columns / rms, compute_uv=False)
     cond = sv[0] / sv[-1] if sv[-1] > 0 else math.inf
     if cond > 1e6:
