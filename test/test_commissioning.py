@@ -187,3 +187,16 @@ def test_identify_names_what_a_slow_sine_leaves_undetermined(rig, tmp_path, caps
     assert err.count('\n') == 0 and 'relative standard error' in err
     assert 'hydraulic_stiffness_n_per_m5' in err and 'valve_time_constant_s' in err
     assert 'inertia_kgm2' not in err  # determined: not named
+
+
+def test_identify_refuses_when_the_two_lags_cannot_be_told_apart(rig, tmp_path, capsys):
+    # The open-loop valve PRBS alone: valve lag and pressure lag in series fit either way.
+    folder, plant_file, _ = rig
+    bag = tmp_path / 'valve.mcap'
+    assert main(['simulate', '--scenario', 'excite_valve', '--plant', str(plant_file),
+                 '--out', str(bag), '--json']) == 0
+    capsys.readouterr()
+    assert main(['identify', str(bag), '--out', str(tmp_path / 'id')]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count('\n') == 0
+    assert 'hydraulic_stiffness_n_per_m5 and valve_time_constant_s apart' in err

@@ -352,6 +352,50 @@ def output_error(records: Sequence[Record], nominal: PlantParams, start: Estimat
     return Estimate(values, errors, 'output_error', float(fit.cost), int(fit.nfev), cond)
 
 
+#: Δχ² below which the fit with the two lags swapped counts as equally good (5σ).
+SWAP_DCHI2 = 25.0
+
+
+def check_lag_swap(records: Sequence[Record], nominal: PlantParams, estimate: Estimate,
+                   substeps: int = 1) -> tuple[Estimate, dict[str, float]]:
+    """Refit from the estimate with τ_v and V_m/(4β_e·C_tm) swapped; keep the better fit.
+
+    The valve (5) and the pressure equation (2) are two first-order lags in series, and a
+    series of two lags is the same transfer function whichever comes first: swapping
+    τ_v ↔ 1/(K·C_tm), K = 4β_e/V_m (so K' = 1/(C_tm·τ_v)), leaves the linear response
+    unchanged. Only the velocity coupling −D_m·θ̇ and the flow law's √g tell them apart.
+    An excitation that does (``excite`` does, measured) brings the swapped start back to
+    the same optimum; one that does not (the open-loop valve PRBS alone, measured) leaves
+    two optima whose costs differ by a few units of χ².
+
+    :return: the better estimate, and ``{'swapped_delta_chi2', 'swapped_stiffness',
+        'swapped_time_constant_s'}`` (Δχ² of the swapped optimum over the kept one).
+    :raises IdentificationError: when the two optima differ and neither is better by
+        :data:`SWAP_DCHI2`.
+    """
+    values = dict(estimate.values)
+    k, c, tau = (values['hydraulic_stiffness_n_per_m5'], values['leakage_m5_per_ns'],
+                 values['valve_time_constant_s'])
+    values['valve_time_constant_s'] = 1.0 / (k * c)
+    values['hydraulic_stiffness_n_per_m5'] = 1.0 / (c * tau)
+    other = output_error(records, nominal, Estimate(values, {}, 'swapped start'), substeps)
+    m = sum(2 * (r.t.size - int(EDGE_S / r.period_s)) for r in records)
+    best, alt = (estimate, other) if estimate.cost <= other.cost else (other, estimate)
+    dchi2 = m * (alt.cost - best.cost) / max(best.cost, 1e-300)
+    same = abs(alt.values['hydraulic_stiffness_n_per_m5']
+               / best.values['hydraulic_stiffness_n_per_m5'] - 1.0) < 0.01
+    info = {'swapped_delta_chi2': 0.0 if same else float(dchi2),
+            'swapped_stiffness_n_per_m5': alt.values['hydraulic_stiffness_n_per_m5'],
+            'swapped_time_constant_s': alt.values['valve_time_constant_s']}
+    if not same and dchi2 < SWAP_DCHI2:
+        raise IdentificationError(
+            'cannot determine hydraulic_stiffness_n_per_m5 and valve_time_constant_s apart: '
+            f"the fit with the two lags swapped ({best.values['valve_time_constant_s']:.3g} s "
+            f"/ {alt.values['valve_time_constant_s']:.3g} s) is as good (Δχ² = {dchi2:.2g} "
+            f'< {SWAP_DCHI2:g}); excite with the closed-loop multisine (scenario excite)')
+    return best, info
+
+
 def nrmse(measured: np.ndarray, predicted: np.ndarray) -> float:
     """Return rms(measured − predicted) / std(measured): 0 is a perfect fit, 1 the mean."""
     spread = float(np.std(measured))
@@ -387,4 +431,5 @@ def bounds(value: float, standard_error: float) -> tuple[float, float]:
 
 __all__ = ['IDENTIFIED', 'TORQUE_OFFSET', 'IdentificationError', 'Record', 'Estimate',
            'equation_error', 'output_error', 'simulate_record', 'valve_lag', 'nrmse',
-           'check_determined', 'bounds', 'CI_SIGMAS', 'DRIFT_FRACTION']
+           'check_determined', 'check_lag_swap', 'bounds', 'CI_SIGMAS', 'DRIFT_FRACTION',
+           'SWAP_DCHI2']

@@ -99,6 +99,7 @@ def identify(records: Sequence[idf.Record], nominal: PlantParams, train: float =
     fit_on = [p[0] for p in parts]
     start = idf.equation_error(fit_on, nominal)
     estimate = idf.output_error(fit_on, nominal, start)
+    estimate, swap = idf.check_lag_swap(fit_on, nominal, estimate)
     idf.check_determined(estimate, max_relative_se)
     plant = estimate.plant(nominal)
     offset = estimate.values[idf.TORQUE_OFFSET]
@@ -123,7 +124,8 @@ def identify(records: Sequence[idf.Record], nominal: PlantParams, train: float =
         'known': {'displacement_m3_per_rad': nominal.displacement_m3_per_rad,
                   'supply_pressure_pa': nominal.supply_pressure_pa},
         'fit': {'method': 'output_error', 'cost': estimate.cost, 'nfev': estimate.nfev,
-                'condition_number': estimate.condition_number, 'train_fraction': train},
+                'condition_number': estimate.condition_number, 'train_fraction': train,
+                **swap},
         'quality': quality,
         'bounds_margin': {'sigmas': idf.CI_SIGMAS, 'drift_fraction': idf.DRIFT_FRACTION},
     }
