@@ -99,6 +99,9 @@ def identify(records: Sequence[idf.Record], nominal: PlantParams, train: float =
     fit_on = [p[0] for p in parts]
     start = idf.equation_error(fit_on, nominal)
     estimate = idf.output_error(fit_on, nominal, start)
+    # Undetermined parameters first (the more specific message), then the lag swap, whose
+    # kept optimum must pass the same test.
+    idf.check_determined(estimate, max_relative_se)
     estimate, swap = idf.check_lag_swap(fit_on, nominal, estimate)
     idf.check_determined(estimate, max_relative_se)
     plant = estimate.plant(nominal)
