@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
@@ -34,6 +35,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from hydraulic_arc.bags import recording  # noqa: E402
 from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
 from hydraulic_arc.core.metrics import result_metrics  # noqa: E402
+from hydraulic_arc.core.params import node_params  # noqa: E402
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
                                         STATE_QOS, CdrMessage, ns_to_stamp,
                                         parse_float64, parse_fluid_pressure,
@@ -43,7 +45,7 @@ from hydraulic_arc.core.simulation import simulate  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config'
-DOMAIN = 10 + os.getpid() % 80          # this module's ids: DOMAIN .. DOMAIN + 4 (<= 93)
+DOMAIN = 10 + os.getpid() % 80          # this module's ids: DOMAIN .. DOMAIN + 6 (<= 95)
 FAULT = len(INTERNALS)                  # index of the fault bits in controller_state
 I_E = INTERNALS.index('e')
 PERIOD_NS = 200_000
@@ -287,11 +289,14 @@ def test_pre_serialised_messages_decode_as_the_normal_ones():
 
 
 # -- closed loop ------------------------------------------------------------------------
-def _demo(tmp_path, *args: str, domain: int) -> dict:
+def _demo(tmp_path, *args: str, domain: int, config_dir: pathlib.Path | None = None) -> dict:
     """Run the demo without its recorder (test_recorder_node covers the recorded demo)."""
+    env = _env(domain)
+    if config_dir is not None:
+        env['HYDRAULIC_ARC_CONFIG_DIR'] = str(config_dir)
     out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.demo', '--json', '--no-record',
                           '--domain-id', str(domain), *args], capture_output=True,
-                         text=True, timeout=120, cwd=ROOT, env=_env(domain))
+                         text=True, timeout=120, cwd=ROOT, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -315,6 +320,42 @@ def test_lockstep_equals_simulate(tmp_path):
     # It tracks: sub-milliradian error under the 800 N·m disturbance (simulate: 0.97 mrad).
     assert metrics['max_abs_error_rad'] < 2e-3
     assert metrics['loop']['steps_per_s'] > 50
+
+
+def test_lockstep_equals_simulate_with_noise_and_quantisation(tmp_path):
+    """With sensor noise and an encoder quantum the node starts (23) from the measured
+    first sample; simulate does the same, so the two still agree (to 1e-9)."""
+    import shutil
+
+    import yaml
+
+    from hydraulic_arc.core.params import node_section
+
+    config = tmp_path / 'config'
+    shutil.copytree(ROOT / 'config', config)
+    path = config / 'actuator_sim.yaml'
+    data = yaml.safe_load(path.read_text())
+    sensor = node_section(data, 'actuator_sim_node')['sensor']
+    sensor.update(encoder_resolution_rad=1e-5, angle_noise_std_rad=2e-5,
+                  velocity_noise_std_rad_s=1e-3, pressure_noise_std_pa=2e4, noise_seed=11)
+    path.write_text(yaml.safe_dump(data))
+    saved = tmp_path / 'state.npz'
+    metrics = _demo(tmp_path, '--scenario', 'sine_dist', '--controller', 'arcv',
+                    '--duration', '0.3', '--save', str(saved), domain=DOMAIN + 6,
+                    config_dir=config)
+    setup = load_setup('sine_dist', 'arcv', config_dir=config)
+    assert setup.sensor.angle_noise_std_rad == 2e-5          # the edited file was read
+    result = simulate(setup.scenario.replace(duration_s=0.3), setup.controller, setup.plant,
+                      setup.sensor, 'sine_dist')
+    # The noisy, quantised first sample moved the reference's start off the true θ(0) = 0.
+    assert result.signal('yd')[0] == result.measured[0, 0] != 0.0
+    # The demo sees only the measured angle, so its error figures are not simulate's (true
+    # error); what it must reproduce is every internal of every sample: reference, error
+    # seen by the law, estimates, band and command.
+    data = np.load(saved)
+    assert metrics['steps'] == 1500 and data['internals'].shape == result.internals.shape
+    np.testing.assert_array_equal(data['k'], np.arange(1500))
+    np.testing.assert_allclose(data['internals'], result.internals, rtol=1e-9, atol=1e-300)
 
 
 def test_composed_lockstep_equals_simulate(tmp_path):
@@ -352,6 +393,7 @@ def test_realtime_tracks_and_both_nodes_report(ros, procs):
     procs.start('ctrl', ['hydraulic_arc.nodes.controller_node', '--ros-args',
                          '--params-file', str(CONFIG / 'controller.yaml'),
                          '-p', 'autostart:=true', '-p', 'scenario:=sine',
+                         '-p', 'reference_mode:=scenario',
                          '-p', 'control.sample_period_s:=0.002',
                          '-p', 'control.accel_filter_hz:=100.0', '-r', '__ns:=/rt'])
     states = []
@@ -451,7 +493,10 @@ def test_rejected_parameter_change_keeps_old_values(fresh):
     result = fresh.call(SetParametersAtomically, '/controller_node/set_parameters_atomically',
                         SetParametersAtomically.Request(parameters=bad)).result
     assert not result.successful and 'inertia_min_kgm2' in result.reason
-    assert get('control.ks1', 'control.inertia_min_kgm2') == [6000.0, 20.0]
+    tuned_ks1 = node_params(ROOT / 'config' / 'controller.yaml',
+                            'controller_node')['control.ks1']
+    assert tuned_ks1 != 123.0
+    assert get('control.ks1', 'control.inertia_min_kgm2') == [tuned_ks1, 20.0]
     result = fresh.call(SetParameters, '/controller_node/set_parameters',
                         SetParameters.Request(parameters=bad[1:])).results
     assert not result[0].successful and 'must be less than' in result[0].reason
@@ -467,7 +512,7 @@ def test_rejected_parameter_change_keeps_old_values(fresh):
     assert result.results[0].successful
     assert get('control.ks1') == [5000.0]
     fresh.call(SetParameters, '/controller_node/set_parameters', SetParameters.Request(
-        parameters=[Parameter(name='control.ks1', value=value(6000.0))]))
+        parameters=[Parameter(name='control.ks1', value=value(tuned_ks1))]))
 
 
 def test_sigterm_publishes_zero_and_exits_cleanly(ros, procs):
@@ -508,9 +553,11 @@ def test_one_joint_state_for_angle_and_velocity_with_stamp_skew(ros, procs):
                                  STATE_QOS)
     joint = ros.node.create_publisher(JointState, '/remap/joint_states', CONTROL_QOS)
     pressure = ros.node.create_publisher(FluidPressure, '/remap/load_pressure', CONTROL_QOS)
-    ros.spin_until(lambda: joint.get_subscription_count() >= 2
+    ros.spin_until(lambda: joint.get_subscription_count() >= 1
                    and pressure.get_subscription_count() >= 1, 30.0, 'remapped subs')
     ros.spin_for(0.3)
+    # angle and velocity remapped to one topic: one subscription feeds both inputs.
+    assert joint.get_subscription_count() == 1
     for i, theta in enumerate((0.0, -0.002)):
         js = JointState(name=['axis'], position=[theta], velocity=[0.0])
         js.header.stamp = ns_to_stamp(10 ** 9 + i * PERIOD_NS)

@@ -11,14 +11,12 @@ import json
 import pathlib
 import sys
 import time
+import warnings
 from typing import Callable, Sequence
 
-from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
+from hydraulic_arc.core.errors import CliError, HydraulicArcError
+from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import CONTROLLERS, GAIN_SETS, SCENARIOS
-
-
-class CliError(Exception):
-    """Bad input on the command line: printed as one line, exit status 2."""
 
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,12 +26,16 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help='shipped gain set (config/controller.yaml or '
                         'config/controller_paper_gains.yaml)')
     p.add_argument('--params', type=pathlib.Path, default=None,
-                   help='params file whose controller_node.control.* entries overlay the '
-                        'gain set')
+                   help="params file whose control.* entries (keyed '/**:') overlay the "
+                        'gain set, e.g. config/controller_1ms.yaml')
     p.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR,
                    help='folder with actuator_sim.yaml, controller*.yaml, scenarios.yaml')
     p.add_argument('--duration', type=float, default=None,
                    help="override the scenario's duration (s)")
+    p.add_argument('--sample-period', type=float, default=None, metavar='S',
+                   help='control sample period T_s (s); with --gains tuned the shipped gains '
+                        'for it (config/controller_1ms.yaml, _2ms.yaml) overlay '
+                        'controller.yaml')
     p.add_argument('--plant', type=pathlib.Path, default=None,
                    help='plant file in actuator_sim.yaml format (e.g. identify\'s '
                         'identified_plant.yaml) instead of the one in --config-dir')
@@ -51,8 +53,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from hydraulic_arc.core.simulation import simulate
 
     _positive(args.duration, '--duration')
+    _positive(args.sample_period, '--sample-period')
+    if getattr(args, 'out', None) is not None:
+        from hydraulic_arc.bags.rosbag_mcap import check_output
+        check_output(args.out)  # fail now, not after the simulation
     setup = load_setup(args.scenario, args.controller, args.gains, args.config_dir,
-                       args.params)
+                       args.params, args.sample_period)
     if getattr(args, 'plant', None) is not None:
         import dataclasses
 
@@ -82,12 +88,16 @@ def cmd_paper(args: argparse.Namespace) -> int:
     """Reproduce Section 4: 18 runs × 2 gain sets, figures and report.md."""
     from hydraulic_arc.tools.paper import run_paper
 
-    summary = run_paper(args.out, args.config_dir, figures=not args.no_figures)
+    if args.robust_runs < 0:
+        raise CliError(f'--robust-runs must be non-negative, got {args.robust_runs}')
+    summary = run_paper(args.out, args.config_dir, figures=not args.no_figures,
+                        robust_runs=args.robust_runs)
     print(f"{summary['runs']} runs in {summary['wall_s']:.1f} s "
           f"(simulation {summary['simulation_s']:.1f} s); report: {args.out / 'report.md'}")
     for gains in ('tuned', 'paper'):
         for row in summary[f'claims_{gains}']:
-            print(f"[{gains:5s}] {'holds' if row['holds'] else 'FAILS'}: {row['claim']} "
+            verdict = row.get('basis') or ('holds' if row['holds'] else 'FAILS')
+            print(f"[{gains:5s}] {verdict}: {row['claim']} "
                   f"— {row['measured']}")
     return 0
 
@@ -111,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='output folder (default out/paper)')
     p.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR)
     p.add_argument('--no-figures', action='store_true', help='metrics and report only')
+    p.add_argument('--robust-runs', type=int, default=200, metavar='N',
+                   help='Monte Carlo runs per scenario and variant of the robust-ARC(v) '
+                   'study in report.md; 0 skips it (default: %(default)s)')
     p.set_defaults(func=cmd_paper)
 
     for name, module, add, run, help_text in EXTRA_VERBS:
@@ -148,15 +161,22 @@ def _add_optional_verb(verbs, name: str, module: str, add: str, run: str,
     p.set_defaults(func=getattr(mod, run))
 
 
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    # A configuration warning is for the user: one line, no source location.
+    print(f'hydraulic_arc: warning: {message}', file=sys.stderr if file is None else file)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status."""
+    warnings.showwarning = _warning_line
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)
-    except (ConfigError, CliError, FileNotFoundError, IsADirectoryError,
-            PermissionError) as exc:
+    except (HydraulicArcError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        # One error path: every package error (ConfigError, BagError, WireError, CliError,
+        # AnalysisError) derives from HydraulicArcError and is one line.
         print(f'hydraulic_arc: error: {_one_line(exc)}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
