@@ -148,6 +148,8 @@ EXTRA_VERBS = (
      'identify the plant from excitation bags; write plant and controller files'),
     ('tune', 'hydraulic_arc.tools.tune', 'add_arguments', 'run',
      'robust gain search over the uncertainty set around a plant'),
+    ('soak', 'hydraulic_arc.tools.soak', 'add_arguments', 'run',
+     'the axis in real time for minutes under a seeded fault injector, with checks'),
 )
 
 
