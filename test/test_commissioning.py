@@ -69,6 +69,8 @@ def test_identify_json_and_files(rig, capsys):
     ctrl = load_controller('arcv', params_file=out / 'identified_controller.yaml')
     assert ctrl.leakage_m5_per_ns == pytest.approx(result['parameters']['leakage_m5_per_ns'])
     assert ctrl.valve_flow_gain == pytest.approx(result['parameters']['valve_flow_gain'])
+    assert ctrl.valve_lag_compensation_s == pytest.approx(
+        result['parameters']['valve_time_constant_s'])
     assert ctrl.inertia_min_kgm2 < RIG['inertia_kgm2'] < ctrl.inertia_max_kgm2
     assert ctrl.damping_min_nms_per_rad < RIG['viscous_damping_nms_per_rad'] \
         < ctrl.damping_max_nms_per_rad

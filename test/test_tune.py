@@ -74,16 +74,26 @@ def test_tune_cli_bad_input_is_one_line(tmp_path, capsys):
     assert "unknown scenario 'nope'" in capsys.readouterr().err
 
 
-def test_a_candidate_stops_only_when_it_cannot_reach_the_best_share():
+def test_a_candidate_stops_only_when_it_cannot_reach_the_best_objective():
     context = _context(runs=8)
     gains = {k: float(v) for k, v in zip(tune.SEARCH_SPACE, (
         30.0, 6000.0, 1e3, 1e3, 1e5, 300.0, 1.1, 0.9))}
     full = tune.evaluate(gains, context)
     assert full['runs_simulated'] == 9
-    # A share above 1 cannot be reached: it stops after the first tenth (1 of 8 runs).
-    cut = tune.evaluate(gains, context, best_share=1.01)
-    assert cut["runs_simulated"] == 2
+    # An objective above 1 cannot be reached: it stops after the first tenth (1 of 8 runs).
+    cut = tune.evaluate(gains, context, best_objective=1.01)
+    assert cut['runs_simulated'] == 2
     assert cut['nominal_error_rad'] == full['nominal_error_rad']
-    # A share it can still reach: all runs, the same scores as without the check.
-    same = tune.evaluate(gains, context, best_share=full['share_within'])
+    # Its own objective can still be reached: all runs, the same scores as without the check.
+    same = tune.evaluate(gains, context, best_objective=full['objective'])
     assert same == full
+
+
+def test_the_objective_bound_holds_for_every_subset():
+    rng = np.random.default_rng(0)
+    target = 1e-3
+    for _ in range(200):
+        errors = rng.lognormal(np.log(8e-4), 0.5, 200)
+        true = tune.score(0.0, errors, target)['objective']
+        for k in (20, 50, 100):
+            assert tune._objective_bound(errors[:k], 200, 200 - k, target) >= true - 1e-15

@@ -9,7 +9,8 @@ the fit on the rest (NRMSE of a free-run simulation). It writes, into ``--out``:
 - ``identified_plant.yaml``: ``actuator_sim.yaml``'s format, the nominal file with the
   identified ``plant.*`` values (``simulate --plant`` runs it as the identified rig);
 - ``identified_controller.yaml``: a ``controller_node`` params file whose design model
-  (``control.leakage_m5_per_ns``, ``control.valve_flow_gain``) is the estimate and whose
+  (``control.leakage_m5_per_ns``, ``control.valve_flow_gain``,
+  ``control.valve_lag_compensation_s``) is the estimate and whose
   bounds Ω_ψ of J and B_m are the confidence intervals widened by the documented margin
   (:data:`hydraulic_arc.core.identification.CI_SIGMAS`, ``DRIFT_FRACTION``), the initial
   estimates at the identified values; ``simulate --params`` and the node load it;
@@ -155,6 +156,9 @@ def controller_file_text(result: dict[str, Any]) -> str:
     control = {
         'leakage_m5_per_ns': p['leakage_m5_per_ns'],
         'valve_flow_gain': p['valve_flow_gain'],
+        # The lead on u that cancels the valve lag (README, "A robust ARC(v)"): the identified
+        # τ_v, not the data sheet's.
+        'valve_lag_compensation_s': p['valve_time_constant_s'],
         'displacement_m3_per_rad': result['known']['displacement_m3_per_rad'],
         'supply_pressure_pa': result['known']['supply_pressure_pa'],
         'inertia_min_kgm2': max(j_lo, 1e-6), 'inertia_max_kgm2': j_hi,

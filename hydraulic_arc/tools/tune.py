@@ -18,8 +18,9 @@ target always outweighs any p99 gain.
   and the batch only, never on which worker finished first.
 - Each candidate runs the draws in :func:`hydraulic_arc.core.batch.simulate_batch` calls
   (one numba kernel each) in stages (a tenth, a quarter, half, all of the set); after each, a
-  candidate that could not reach the best complete share even if every remaining run met the
-  target stops (:func:`evaluate`): it cannot be the best, and the best is never cut. The
+  candidate whose best possible objective (every remaining run within target, p99 no lower
+  than the runs so far force) is below the best complete one stops (:func:`evaluate`): it
+  cannot be the best, and the best is never cut. The
   candidates of a batch run on Dask: an in-process ``LocalCluster`` by default, an existing
   cluster with ``--scheduler tcp://HOST:8786``, or no Dask at all with ``--scheduler none``.
   Every path runs the same deterministic kernel on the same inputs, so they give identical
@@ -94,18 +95,21 @@ STAGES = (0.1, 0.25, 0.5, 1.0)
 
 def evaluate(gains: dict[str, float], context: dict[str, Any],
              substeps: int = SEARCH_SUBSTEPS, threads: int | None = None,
-             best_share: float = -1.0) -> dict[str, Any]:
+             best_objective: float = -math.inf) -> dict[str, Any]:
     """Return the scores of one candidate over the set (a Dask task: plain data in/out).
 
-    The runs go in :data:`STAGES`. After each, if even every remaining run within target
-    could not lift the share to ``best_share`` (the best of the candidates already told),
-    the candidate stops there: it provably cannot win, so the best is never cut. A stopped
-    candidate is scored on the runs it made (``runs_simulated`` says how many).
+    The runs go in :data:`STAGES`. After each, the candidate's best possible objective is
+    bounded: share ≤ (within + remaining)/N (every remaining run within target), and
+    p99 ≥ the m-th largest error so far, m = N − ⌊0.99·(N − 1)⌋ (np.percentile's p99 lies at
+    or above the m-th largest of all N, which is at least the m-th largest of a subset). If
+    that bound is below ``best_objective`` (the best complete candidate already told), the
+    candidate stops: it provably cannot win, so the best is never cut. A stopped candidate
+    is scored on the runs it made (``runs_simulated`` says how many).
 
     :param gains: values of :data:`SEARCH_SPACE` fields.
     :param context: as :func:`draw_set`, plus ``controller`` (mapping) and ``target_rad``.
     :param threads: numba threads for this task (None: all).
-    :param best_share: the share to beat; below 0, every run is made.
+    :param best_objective: the objective to beat; -inf: every run is made.
     """
     from hydraulic_arc.core.batch import set_threads, simulate_batch
     from hydraulic_arc.core.params import ControllerParams
@@ -126,12 +130,21 @@ def evaluate(gains: dict[str, float], context: dict[str, Any],
         e = part.field('max_abs_error_after_1s_rad')
         errors = np.concatenate([errors, np.where(np.isfinite(e), e, math.inf)])
         done = stop
-        within = int(np.sum(errors[1:] <= context['target_rad']))
-        if done < len(plants) and (within + len(plants) - done) / total < best_share:
+        if done < len(plants) and _objective_bound(errors[1:], total, len(plants) - done,
+                                                   context['target_rad']) < best_objective:
             break
     result = score(errors[0], errors[1:], context['target_rad'])
     result['runs_simulated'] = int(done)
     return result
+
+
+def _objective_bound(errors: np.ndarray, total: int, remaining: int,
+                     target_rad: float) -> float:
+    """Return an upper bound of the objective of ``total`` runs given the first ones."""
+    share_ub = (int(np.sum(errors <= target_rad)) + remaining) / total
+    m = total - int(math.floor(0.99 * (total - 1)))
+    p99_lb = float(np.sort(errors)[-m]) if errors.size >= m else 0.0
+    return share_ub - min(p99_lb / target_rad, 10.0) / (10.0 * (total + 1))
 
 
 def score(nominal: float, errors: np.ndarray, target_rad: float) -> dict[str, Any]:
@@ -177,12 +190,13 @@ class _Runner:
                                   f"{' '.join(str(err).split())}") from None
 
     def map(self, gains: Sequence[dict[str, float]], context: dict[str, Any],
-            best_share: float) -> list[dict[str, Any]]:
+            best_objective: float) -> list[dict[str, Any]]:
         if self.client is None:
-            return [evaluate(g, context, threads=self.threads, best_share=best_share)
+            return [evaluate(g, context, threads=self.threads, best_objective=best_objective)
                     for g in gains]
         futures = self.client.map(evaluate, list(gains), context=context,
-                                  threads=self.threads, best_share=best_share, pure=False)
+                                  threads=self.threads, best_objective=best_objective,
+                                  pure=False)
         return self.client.gather(futures)
 
     def close(self) -> None:
@@ -218,10 +232,11 @@ def tune(context: dict[str, Any], budget: int, seed: int, batch: int = 8,
         while len(trials) < budget:
             asked = [study.ask() for _ in range(min(batch, budget - len(trials)))]
             gains = [_suggest(t) for t in asked]
-            # Only complete candidates set the share to beat (a stopped one's is partial).
-            best_share = max((t['share_within'] for t in trials
-                              if t['runs_simulated'] == context['runs'] + 1), default=-1.0)
-            for trial, g, res in zip(asked, gains, runner.map(gains, context, best_share)):
+            # Only complete candidates set the objective to beat (a stopped one's is partial).
+            best_objective = max((t['objective'] for t in trials
+                                  if t['runs_simulated'] == context['runs'] + 1),
+                                 default=-math.inf)
+            for trial, g, res in zip(asked, gains, runner.map(gains, context, best_objective)):
                 study.tell(trial, res['objective'])
                 trials.append({'trial': trial.number, **g, **res})
             simulated += sum(t['runs_simulated'] for t in trials[-len(asked):])
