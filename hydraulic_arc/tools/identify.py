@@ -169,8 +169,9 @@ def controller_file_text(result: dict[str, Any]) -> str:
     head = ('# Controller design model from identification (python -m hydraulic_arc identify).\n'
             f'# Bounds: estimate -/+ ({idf.CI_SIGMAS:g} standard errors + '
             f'{100 * idf.DRIFT_FRACTION:g} % of the estimate).\n'
-            '# A partial controller_node file: it overlays a gain set (simulate --params).\n')
-    doc = {'controller_node': {'ros__parameters': {'control': {k: float(v) for k, v in
+            '# A partial controller params file (keyed /**, as the shipped ones): it overlays a\n'
+            '# gain set (simulate --params, or the controller node).\n')
+    doc = {'/**': {'ros__parameters': {'control': {k: float(v) for k, v in
                                                                 control.items()}}}}
     return head + yaml.safe_dump(doc, sort_keys=False)
 

@@ -287,7 +287,7 @@ def write_outputs(result: dict[str, Any], context: dict[str, Any], check: dict[s
             f"# Share within {context['target_rad']:g} rad: "
             f"{best['share_within']:.3f}, p99 {best['p99_error_rad']:.3g} rad over "
             f"{context['runs']} plants (seed {context['seed']}).\n")
-    text += yaml.safe_dump({'controller_node': {'ros__parameters': {'control': control}}},
+    text += yaml.safe_dump({'/**': {'ros__parameters': {'control': control}}},
                            sort_keys=False)
     paths = [folder / 'best_params.yaml', folder / 'tune_trials.csv', folder / 'tune.json',
              folder / 'tune.png']
