@@ -69,6 +69,7 @@ class Axis:
         self.pressures = [node.create_publisher(FluidPressure, f'{ns}/{n}', sensor_qos)
                           for n in names]
         self.ns_stamp = 10 ** 9
+        self.resend = sensor_qos is not CONTROL_QOS
 
     def spin_until(self, predicate, timeout: float = 10.0, what: str = '') -> None:
         deadline = time.monotonic() + timeout
@@ -124,7 +125,18 @@ class Axis:
             pub.publish(msg)
         if not wait:
             return None
-        self.spin_until(lambda: len(self.states) > n, 5.0, 'controller_state')
+        deadline = time.monotonic() + 5.0
+        while len(self.states) <= n:
+            assert time.monotonic() < deadline, 'timed out waiting for controller_state'
+            self.spin_for(0.3)
+            if len(self.states) <= n and self.resend:
+                # Best effort may lose a message: send the same sample again (a sample
+                # that was answered already is not answered twice).
+                self.joint.publish(js)
+                for pub, value in zip(self.pressures, pressures):
+                    msg = FluidPressure(fluid_pressure=value)
+                    msg.header.stamp = stamp
+                    pub.publish(msg)
         return self.states[-1]
 
     def diag(self):
@@ -213,6 +225,12 @@ def test_hold_on_activation_enable_and_target_move(ros, procs):
     assert 0.2 < states[-1].position[I_YD] < 0.25                 # moving, jerk-limited
     axis.sample(math.nan)
     axis.spin_until(lambda: axis.enable and not axis.enable[-1], 10.0, 'valve_enable false')
+    # A best-effort driver against the reliable default: a warning names the topic.
+    ros[0].create_publisher(FluidPressure, '/hold/load_pressure',
+                            QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    proc = procs._started[0][0]
+    axis.spin_until(lambda: '/hold/load_pressure: a publisher offers a QoS'
+                    in procs.output(proc), 10.0, 'incompatible QoS warning')
 
 
 def test_future_stamp_faults_without_blocking_and_reset_resynchronises(ros, procs):
@@ -239,6 +257,11 @@ def test_second_commander_faults_and_names_the_node(ros, procs):
     axis = start(procs, ros, 'foreign', 'autostart:=true')
     axis.wait_ready()
     axis.sample(0.0)
+    # The command publisher offers a deadline and a liveliness lease for drivers to watch.
+    infos = ros[0].get_publishers_info_by_topic('/foreign/valve_command')
+    assert len(infos) == 1 and infos[0].node_name == 'controller_node'
+    assert infos[0].qos_profile.deadline.nanoseconds == 50_000_000
+    assert infos[0].qos_profile.liveliness_lease_duration.nanoseconds == 500_000_000
     other = ros[0].create_publisher(Float64, '/foreign/valve_command', CONTROL_QOS)
     axis.spin_until(lambda: axis.diag() is not None and 'another publisher'
                     in axis.diag().message, 10.0, 'foreign commander diagnostics')

@@ -17,12 +17,14 @@ target always outweighs any p99 gain.
   ``--batch``, evaluated, and told back in trial order, so the search depends on the seed
   and the batch only, never on which worker finished first.
 - Each candidate runs the draws in :func:`hydraulic_arc.core.batch.simulate_batch` calls
-  (one numba kernel each) in three stages (a quarter, half, all of the set); after each, a
-  candidate that could not reach the best complete share even if every remaining run met the
-  target stops (:func:`evaluate`): it cannot be the best, and the best is never cut. The candidates of a batch run on Dask: an in-process ``LocalCluster`` by
-  default, an existing cluster with ``--scheduler tcp://HOST:8786``, or no Dask at all with
-  ``--scheduler none``. Every path runs the same deterministic kernel on the same inputs, so
-  they give identical results for a seed (tested with a two-worker cluster).
+  (one numba kernel each) in stages (a tenth, a quarter, half, all of the set); after each, a
+  candidate whose best possible objective (every remaining run within target, p99 no lower
+  than the runs so far force) is below the best complete one stops (:func:`evaluate`): it
+  cannot be the best, and the best is never cut. The
+  candidates of a batch run on Dask: an in-process ``LocalCluster`` by default, an existing
+  cluster with ``--scheduler tcp://HOST:8786``, or no Dask at all with ``--scheduler none``.
+  Every path runs the same deterministic kernel on the same inputs, so they give identical
+  results for a seed (tested with a two-worker cluster).
 - The search simulates with one RK4 substep per sample (half the cost of the default two;
   within 1e-6 rad of it, tested); the best candidate is re-checked with the default.
 
@@ -88,23 +90,26 @@ def draw_set(context: dict[str, Any]):
 
 
 #: Shares of the set after which a candidate is checked against the best share so far.
-STAGES = (0.25, 0.5, 1.0)
+STAGES = (0.1, 0.25, 0.5, 1.0)
 
 
 def evaluate(gains: dict[str, float], context: dict[str, Any],
              substeps: int = SEARCH_SUBSTEPS, threads: int | None = None,
-             best_share: float = -1.0) -> dict[str, Any]:
+             best_objective: float = -math.inf) -> dict[str, Any]:
     """Return the scores of one candidate over the set (a Dask task: plain data in/out).
 
-    The runs go in :data:`STAGES`. After each, if even every remaining run within target
-    could not lift the share to ``best_share`` (the best of the candidates already told),
-    the candidate stops there: it provably cannot win, so the best is never cut. A stopped
-    candidate is scored on the runs it made (``runs_simulated`` says how many).
+    The runs go in :data:`STAGES`. After each, the candidate's best possible objective is
+    bounded: share ≤ (within + remaining)/N (every remaining run within target), and
+    p99 ≥ the m-th largest error so far, m = N − ⌊0.99·(N − 1)⌋ (np.percentile's p99 lies at
+    or above the m-th largest of all N, which is at least the m-th largest of a subset). If
+    that bound is below ``best_objective`` (the best complete candidate already told), the
+    candidate stops: it provably cannot win, so the best is never cut. A stopped candidate
+    is scored on the runs it made (``runs_simulated`` says how many).
 
     :param gains: values of :data:`SEARCH_SPACE` fields.
     :param context: as :func:`draw_set`, plus ``controller`` (mapping) and ``target_rad``.
     :param threads: numba threads for this task (None: all).
-    :param best_share: the share to beat; below 0, every run is made.
+    :param best_objective: the objective to beat; -inf: every run is made.
     """
     from hydraulic_arc.core.batch import set_threads, simulate_batch
     from hydraulic_arc.core.params import ControllerParams
@@ -125,12 +130,21 @@ def evaluate(gains: dict[str, float], context: dict[str, Any],
         e = part.field('max_abs_error_after_1s_rad')
         errors = np.concatenate([errors, np.where(np.isfinite(e), e, math.inf)])
         done = stop
-        within = int(np.sum(errors[1:] <= context['target_rad']))
-        if done < len(plants) and (within + len(plants) - done) / total < best_share:
+        if done < len(plants) and _objective_bound(errors[1:], total, len(plants) - done,
+                                                   context['target_rad']) < best_objective:
             break
     result = score(errors[0], errors[1:], context['target_rad'])
     result['runs_simulated'] = int(done)
     return result
+
+
+def _objective_bound(errors: np.ndarray, total: int, remaining: int,
+                     target_rad: float) -> float:
+    """Return an upper bound of the objective of ``total`` runs given the first ones."""
+    share_ub = (int(np.sum(errors <= target_rad)) + remaining) / total
+    m = total - int(math.floor(0.99 * (total - 1)))
+    p99_lb = float(np.sort(errors)[-m]) if errors.size >= m else 0.0
+    return share_ub - min(p99_lb / target_rad, 10.0) / (10.0 * (total + 1))
 
 
 def score(nominal: float, errors: np.ndarray, target_rad: float) -> dict[str, Any]:
@@ -176,12 +190,13 @@ class _Runner:
                                   f"{' '.join(str(err).split())}") from None
 
     def map(self, gains: Sequence[dict[str, float]], context: dict[str, Any],
-            best_share: float) -> list[dict[str, Any]]:
+            best_objective: float) -> list[dict[str, Any]]:
         if self.client is None:
-            return [evaluate(g, context, threads=self.threads, best_share=best_share)
+            return [evaluate(g, context, threads=self.threads, best_objective=best_objective)
                     for g in gains]
         futures = self.client.map(evaluate, list(gains), context=context,
-                                  threads=self.threads, best_share=best_share, pure=False)
+                                  threads=self.threads, best_objective=best_objective,
+                                  pure=False)
         return self.client.gather(futures)
 
     def close(self) -> None:
@@ -217,10 +232,11 @@ def tune(context: dict[str, Any], budget: int, seed: int, batch: int = 8,
         while len(trials) < budget:
             asked = [study.ask() for _ in range(min(batch, budget - len(trials)))]
             gains = [_suggest(t) for t in asked]
-            # Only complete candidates set the share to beat (a stopped one's is partial).
-            best_share = max((t['share_within'] for t in trials
-                              if t['runs_simulated'] == context['runs'] + 1), default=-1.0)
-            for trial, g, res in zip(asked, gains, runner.map(gains, context, best_share)):
+            # Only complete candidates set the objective to beat (a stopped one's is partial).
+            best_objective = max((t['objective'] for t in trials
+                                  if t['runs_simulated'] == context['runs'] + 1),
+                                 default=-math.inf)
+            for trial, g, res in zip(asked, gains, runner.map(gains, context, best_objective)):
                 study.tell(trial, res['objective'])
                 trials.append({'trial': trial.number, **g, **res})
             simulated += sum(t['runs_simulated'] for t in trials[-len(asked):])
@@ -267,11 +283,11 @@ def write_outputs(result: dict[str, Any], context: dict[str, Any], check: dict[s
     control = {k: v for k, v in context['controller'].items() if k != 'controller'}
     control.update({k: float(best[k]) for k in SEARCH_SPACE})
     text = ('# Tuned gains (python -m hydraulic_arc tune): every control.* value the search ran\n'
-            '# with (gain set, --params overlay, tuned fields), so this file alone is the design.\n'
+            '# with (gain set, --params overlay, tuned fields): this file alone is the design.\n'
             f"# Share within {context['target_rad']:g} rad: "
             f"{best['share_within']:.3f}, p99 {best['p99_error_rad']:.3g} rad over "
             f"{context['runs']} plants (seed {context['seed']}).\n")
-    text += yaml.safe_dump({'controller_node': {'ros__parameters': {'control': control}}},
+    text += yaml.safe_dump({'/**': {'ros__parameters': {'control': control}}},
                            sort_keys=False)
     paths = [folder / 'best_params.yaml', folder / 'tune_trials.csv', folder / 'tune.json',
              folder / 'tune.png']
@@ -289,7 +305,11 @@ def write_outputs(result: dict[str, Any], context: dict[str, Any], check: dict[s
     nominal = np.array([t['nominal_error_rad'] for t in trials]) * 1e3
     worst = np.array([t['worst_error_rad'] for t in trials]) * 1e3
     share = np.array([t['share_within'] for t in trials])
-    sc = ax.scatter(nominal, worst, c=share, cmap='viridis', s=25, vmin=0.0, vmax=1.0)
+    full = np.array([t['runs_simulated'] == context['runs'] + 1 for t in trials])
+    sc = ax.scatter(nominal[full], worst[full], c=share[full], cmap='viridis', s=25, vmin=0.0,
+                    vmax=1.0, label='candidate (all plants)')
+    ax.scatter(nominal[~full], worst[~full], c=share[~full], cmap='viridis', s=25, vmin=0.0,
+               vmax=1.0, marker='x', label='stopped early (worst of the plants run)')
     ax.scatter([best['nominal_error_rad'] * 1e3], [best['worst_error_rad'] * 1e3], s=120,
                facecolors='none', edgecolors='tab:red', label=f"best (trial {best['trial']})")
     ax.axhline(context['target_rad'] * 1e3, color='k', ls='--', lw=0.8, label='target')
