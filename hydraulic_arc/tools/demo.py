@@ -339,8 +339,11 @@ def run_closed_loop(args: argparse.Namespace) -> DemoResult:
     codes = children.stop()
     metrics['loop']['child_exit_status'] = codes
     if args.compare:
-        reference = result_metrics(simulate(setup.scenario, setup.controller, setup.plant,
-                                            setup.sensor, args.scenario),
+        run = simulate(setup.scenario, setup.controller, setup.plant, setup.sensor,
+                       args.scenario)
+        # The demo's error is measured θ − y_d (it never sees the true state): compare it
+        # with simulate's measured error, else sensor noise alone would read as a mismatch.
+        reference = result_metrics(dataclasses.replace(run, state=None),
                                    setup.controller.command_limit_v)
         metrics['equals_simulate'] = metrics_agree(metrics, reference, COMPARE_RTOL)
     return DemoResult(metrics, codes, str(children.logdir))
