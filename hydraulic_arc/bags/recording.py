@@ -4,8 +4,10 @@
 Per sample k (stamp k·T_s as ROS time, log time the same) the bag holds, in this order,
 what the lock-step nodes publish: ``/clock``, ``angle``, ``velocity``, ``load_pressure``,
 ``valve_command`` and ``controller_state``; ``/diagnostics`` a few times a second; and a
-Metadata record ``hydraulic_arc`` with the scenario, the controller, the gain set and one
-params-file YAML holding every parameter of the run (readable by ``--params``).
+Metadata record ``hydraulic_arc`` (:func:`provenance`, DESIGN.md "Bags") with the controller,
+the scenario, the sample period, the package version and ``params``, a ``/**:`` params file of
+every ``control.*`` and ``safety.*`` value (readable by ``--params`` and ``--params-file``);
+a simulated run adds its plant and scenario (:func:`run_metadata`).
 
 Speed: the fixed-layout messages are CDR-encoded in bulk with numpy (a structured array
 per topic, one ``tobytes``), not one message at a time through the generic encoder, and
@@ -34,7 +36,7 @@ from hydraulic_arc.core.controllers import INTERNALS
 #: Name of the MCAP Metadata record with the run's set-up.
 METADATA_NAME = 'hydraulic_arc'
 #: Version of the content of that record.
-METADATA_FORMAT = '1'
+METADATA_FORMAT = '2'
 #: Joint name in ``angle`` / ``velocity`` (``name[0]``).
 JOINT_NAME = 'axis'
 #: Default period of the ``/diagnostics`` messages of an offline bag (s), as the nodes.
@@ -268,23 +270,66 @@ def encode_samples(stamps_ns: np.ndarray, measured: np.ndarray,
 # ---------------------------------------------------------------------------------------------
 # Writing
 
-def params_yaml(setup: Any) -> str:
-    """
-    Return one params-file YAML with every parameter of a run.
+def nest(flat: Mapping[str, Any]) -> Dict[str, Any]:
+    """Return dotted parameter names as nested mappings (``control.k1`` -> control: k1:)."""
+    tree: Dict[str, Any] = {}
+    for name, value in flat.items():
+        node = tree
+        *parents, leaf = name.split('.')
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return tree
 
-    Nodes ``actuator_sim_node`` (``plant.*``, ``sensor.*``), ``controller_node``
-    (``control.*``) and ``/**`` (``scenarios.<name>.*``), the layout of ``config/``.
+
+def params_file_yaml(values: Mapping[str, Any]) -> str:
+    """Return a params file (``/**:`` ``ros__parameters:``, any namespace) of nested values."""
+    return yaml.safe_dump({'/**': {'ros__parameters': dict(values)}}, sort_keys=False)
+
+
+def params_yaml(setup: Any, safety: Any = None) -> str:
+    """
+    Return the params file of a run's ``control.*`` and ``safety.*`` values (``/**:``).
+
+    It is what ``--params`` (offline) and ``--params-file`` (controller_node) read.
 
     :param setup: a :class:`hydraulic_arc.core.setup_config.RunSetup`.
+    :param safety: its :class:`hydraulic_arc.core.safety.SafetyParams`; None: the defaults.
     """
-    doc = {
-        'actuator_sim_node': {'ros__parameters': {'plant': setup.plant.to_mapping(),
-                                                  'sensor': setup.sensor.to_mapping()}},
-        'controller_node': {'ros__parameters': {'control': setup.controller.to_mapping()}},
-        '/**': {'ros__parameters': {'scenarios': {
-            setup.scenario_name or 'run': setup.scenario.to_mapping()}}},
+    from hydraulic_arc.core.safety import SafetyParams
+
+    safety = safety if safety is not None else SafetyParams()
+    return params_file_yaml({'control': setup.controller.to_mapping(),
+                             'safety': safety.to_mapping()})
+
+
+def provenance(source: str, controller: str, scenario: str, sample_period_s: float,
+               control: Mapping[str, Any], safety: Mapping[str, Any],
+               **extra: Any) -> Dict[str, str]:
+    """
+    Return the ``hydraulic_arc`` Metadata record of a bag (DESIGN.md, "Bags").
+
+    Keys: ``format``, ``source``, ``version`` (and ``package_version``, the format-1 name),
+    ``controller``, ``scenario``, ``sample_period_s``, ``command_limit_v`` and ``params``:
+    a params file (``/**:``) of every ``control.*`` and ``safety.*`` value.
+
+    :param source: what wrote the bag: ``simulate``, ``recorder_node``.
+    :param control: ``control.*`` values by name (without the prefix); likewise ``safety``.
+    :param extra: more keys, converted to strings.
+    """
+    record = {
+        'format': METADATA_FORMAT,
+        'source': source,
+        'version': __version__,
+        'package_version': __version__,
+        'controller': str(controller),
+        'scenario': str(scenario),
+        'sample_period_s': repr(float(sample_period_s)),
+        'command_limit_v': repr(float(control.get('command_limit_v', 10.0))),
+        'params': params_file_yaml({'control': dict(control), 'safety': dict(safety)}),
     }
-    return yaml.safe_dump(doc, sort_keys=False)
+    record.update({key: str(value) for key, value in extra.items()})
+    return record
 
 
 def gain_set_name(controller: Any) -> str:
@@ -294,32 +339,38 @@ def gain_set_name(controller: Any) -> str:
 
     for gains in GAIN_SETS:
         try:
-            if load_controller(controller.controller, gains) == controller:
+            if load_controller(controller.controller, gains,
+                               sample_period_s=controller.sample_period_s) == controller:
                 return gains
         except (ConfigError, OSError):
             continue
     return 'custom'
 
 
-def run_metadata(setup: Any, source: str) -> Dict[str, str]:
+def run_metadata(setup: Any, source: str, safety: Any = None) -> Dict[str, str]:
     """
-    Return the ``hydraulic_arc`` Metadata record of a run.
+    Return the ``hydraulic_arc`` Metadata record of a simulated run.
+
+    Besides :func:`provenance`: ``gains``, ``simulated_plant: true``, ``plant`` (the
+    ``plant.*`` and ``sensor.*`` params file) and ``scenario_params`` (``scenarios.<name>.*``),
+    from which :func:`run_setup_from_metadata` rebuilds the run.
 
     :param setup: a :class:`hydraulic_arc.core.setup_config.RunSetup`.
     :param source: what produced the bag, e.g. ``simulate``.
+    :param safety: the :class:`hydraulic_arc.core.safety.SafetyParams` of the run; None: the
+        ``safety.*`` of ``config/controller.yaml``.
     """
-    return {
-        'format': METADATA_FORMAT,
-        'source': source,
-        'package_version': __version__,
-        'scenario': setup.scenario_name,
-        'controller': setup.controller.controller,
-        'gains': gain_set_name(setup.controller),
-        'sample_period_s': repr(float(setup.controller.sample_period_s)),
-        'command_limit_v': repr(float(setup.controller.command_limit_v)),
-        'simulated_plant': 'true',
-        'params': params_yaml(setup),
-    }
+    if safety is None:
+        from hydraulic_arc.core.setup_config import load_safety
+        safety = load_safety()
+    return provenance(
+        source, setup.controller.controller, setup.scenario_name,
+        setup.controller.sample_period_s, setup.controller.to_mapping(), safety.to_mapping(),
+        gains=gain_set_name(setup.controller), simulated_plant='true',
+        plant=params_file_yaml({'plant': setup.plant.to_mapping(),
+                                'sensor': setup.sensor.to_mapping()}),
+        scenario_params=params_file_yaml({'scenarios': {
+            setup.scenario_name or 'run': setup.scenario.to_mapping()}}))
 
 
 def _diagnostics(stamp_ns: int, k: int, n: int, setup: Any) -> List[Tuple[str, str, bytes]]:
@@ -409,36 +460,90 @@ def bag_metadata(path: 'os.PathLike[str] | str') -> Dict[str, Dict[str, str]]:
     return found
 
 
-def run_setup_from_metadata(meta: Mapping[str, str]) -> Optional[Any]:
-    """
-    Rebuild the :class:`~hydraulic_arc.core.setup_config.RunSetup` stored in a bag, if any.
+def _yaml_of(meta: Mapping[str, str], key: str) -> Dict[str, Any]:
+    """Return the ``ros__parameters`` of a params-file YAML stored in the record."""
+    from hydraulic_arc.core.params import ConfigError
 
-    :param meta: the ``hydraulic_arc`` record (see :func:`bag_metadata`).
-    :return: the set-up, or None when the record carries no parameters.
+    try:
+        doc = yaml.safe_load(meta[key])
+        (body,) = doc.values()
+        return body['ros__parameters']
+    except (yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError) as err:
+        raise ConfigError(f'bag metadata: unreadable {key} ({err})') from None
+
+
+def controller_params_from_metadata(meta: Mapping[str, str]) -> Optional[Tuple[Any, Any]]:
+    """
+    Return the (ControllerParams, SafetyParams) stored in a bag's ``hydraulic_arc`` record.
+
+    Reads format 2 (``params``: ``/**:`` with ``control`` and ``safety``, every bag the
+    package writes now) and format 1 (``params``: ``controller_node:`` with ``control``).
+
+    :return: None when the record carries no parameters.
     :raises hydraulic_arc.core.params.ConfigError: if the stored parameters are invalid.
     """
-    from hydraulic_arc.core.params import (ConfigError, ControllerParams, PlantParams,
-                                      ScenarioParams, SensorParams)
+    from hydraulic_arc.core.params import ControllerParams
+    from hydraulic_arc.core.safety import SafetyParams
+
+    if not meta.get('params'):
+        return None
+    if meta.get('format', '1') == '1':
+        body = _legacy_params(meta)['controller_node']['ros__parameters']
+    else:
+        body = _yaml_of(meta, 'params')
+    control = ControllerParams.from_mapping(body.get('control', {}), 'bag metadata: control')
+    safety = SafetyParams.from_mapping(body.get('safety') or {}, 'bag metadata: safety',
+                                       require_all=False)
+    return control, safety
+
+
+def _legacy_params(meta: Mapping[str, str]) -> Dict[str, Any]:
+    from hydraulic_arc.core.params import ConfigError
+
+    try:
+        doc = yaml.safe_load(meta['params'])
+        doc['controller_node']['ros__parameters']['control']
+        return doc
+    except (yaml.YAMLError, KeyError, TypeError) as err:
+        raise ConfigError(f'bag metadata: unreadable params ({err})') from None
+
+
+def run_setup_from_metadata(meta: Mapping[str, str]) -> Optional[Any]:
+    """
+    Rebuild the :class:`~hydraulic_arc.core.setup_config.RunSetup` of a simulated run's bag.
+
+    :param meta: the ``hydraulic_arc`` record (see :func:`bag_metadata`).
+    :return: the set-up, or None when the record carries no plant and scenario (a rig bag).
+    :raises hydraulic_arc.core.params.ConfigError: if the stored parameters are invalid.
+    """
+    from hydraulic_arc.core.params import (ConfigError, PlantParams, ScenarioParams,
+                                           SensorParams)
     from hydraulic_arc.core.setup_config import RunSetup
 
-    text = meta.get('params')
-    if not text:
+    if not meta.get('params'):
         return None
     try:
-        doc = yaml.safe_load(text)
-        sim = doc['actuator_sim_node']['ros__parameters']
-        control = doc['controller_node']['ros__parameters']['control']
-        (name, scenario), = doc['/**']['ros__parameters']['scenarios'].items()
-    except (yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+        if meta.get('format', '1') == '1':
+            doc = _legacy_params(meta)
+            sim = doc['actuator_sim_node']['ros__parameters']
+            scenarios = doc['/**']['ros__parameters']['scenarios']
+        else:
+            if not meta.get('plant') or not meta.get('scenario_params'):
+                return None
+            sim = _yaml_of(meta, 'plant')
+            scenarios = _yaml_of(meta, 'scenario_params')['scenarios']
+        (name, scenario), = scenarios.items()
+        plant, sensor = sim['plant'], sim['sensor']
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise ConfigError(f'bag metadata: unreadable params ({err})') from None
-    return RunSetup(str(name), ScenarioParams.from_mapping(scenario, 'bag metadata'),
-                    ControllerParams.from_mapping(control, 'bag metadata'),
-                    PlantParams.from_mapping(sim['plant'], 'bag metadata'),
-                    SensorParams.from_mapping(sim['sensor'], 'bag metadata'))
+    control, _ = controller_params_from_metadata(meta)
+    return RunSetup(str(name), ScenarioParams.from_mapping(scenario, 'bag metadata'), control,
+                    PlantParams.from_mapping(plant, 'bag metadata'),
+                    SensorParams.from_mapping(sensor, 'bag metadata'))
 
 
 __all__ = ['CdrTemplate', 'SAMPLE_TOPICS', 'METADATA_NAME', 'JOINT_NAME',
-           'bag_metadata', 'encode_samples', 'float64_template', 'clock_template',
+           'bag_metadata', 'controller_params_from_metadata', 'encode_samples', 'float64_template', 'clock_template',
            'fluid_pressure_template', 'joint_state_template', 'params_yaml',
-           'run_metadata', 'run_setup_from_metadata', 'sample_stamps_ns',
+           'params_file_yaml', 'provenance', 'run_metadata', 'run_setup_from_metadata', 'sample_stamps_ns',
            'write_simulation_bag']

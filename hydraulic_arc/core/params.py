@@ -43,6 +43,10 @@ def find_config_dir() -> pathlib.Path:
 CONFIG_DIR = find_config_dir()
 
 
+#: The annotation of a string-array field (a ROS string[] parameter; a tuple, so frozen).
+STRINGS = 'tuple[str, ...]'
+
+
 class ConfigError(ValueError):
     """A configuration value or file is invalid; the message is one line naming the key."""
 
@@ -151,6 +155,12 @@ def _coerce(owner: str, f: dataclasses.Field, value: Any, where: str) -> Any:
             raise ConfigError(f"{where}key '{f.name}' of {owner} must be true or false, "
                               f'got {value!r}')
         return value
+    if f.type == STRINGS:
+        if isinstance(value, str) or not isinstance(value, (list, tuple)) or not all(
+                isinstance(item, str) for item in value):
+            raise ConfigError(f"{where}key '{f.name}' of {owner} must be a list of strings, "
+                              f'got {value!r}')
+        return tuple(value)
     if f.type == 'str':
         if not isinstance(value, str):
             raise ConfigError(f"{where}key '{f.name}' of {owner} must be a string, "

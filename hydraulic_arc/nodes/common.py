@@ -39,7 +39,7 @@ from rclpy.task import Future
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 
-from hydraulic_arc.core.params import CONFIG_DIR, ConfigError, ScenarioParams
+from hydraulic_arc.core.params import CONFIG_DIR, STRINGS, ConfigError, ScenarioParams
 from hydraulic_arc.core.setup_config import load_scenarios
 
 #: Sensors and valve command: reliable, so that a lock-step loop never loses a sample.
@@ -62,7 +62,8 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 _DOUBLE_MAX = 1.7976931348623157e308
 _INT_MAX = 2 ** 63 - 1
 _TYPES = {'float': ParameterType.PARAMETER_DOUBLE, 'int': ParameterType.PARAMETER_INTEGER,
-          'bool': ParameterType.PARAMETER_BOOL, 'str': ParameterType.PARAMETER_STRING}
+          'bool': ParameterType.PARAMETER_BOOL, 'str': ParameterType.PARAMETER_STRING,
+          STRINGS: ParameterType.PARAMETER_STRING_ARRAY}
 
 
 # -- time ---------------------------------------------------------------------------------
@@ -245,7 +246,8 @@ def declare_dataclass(node: Node, cls: type, prefix: str = '') -> None:
     """
     for f in dataclasses.fields(cls):
         name = prefix + f.name
-        node.declare_parameter(name, f.default, descriptor(f, name))
+        default = list(f.default) if f.type == STRINGS else f.default
+        node.declare_parameter(name, default, descriptor(f, name))
 
 
 def dataclass_values(node: Node, cls: type, prefix: str = '',

@@ -13,11 +13,26 @@ one chunk is lost: with the default 1 MiB chunk size about 0.3 s of a 5 kHz run
 (exit status 1); a write that fails later stops the recorder with what was written kept.
 
 Per topic the node counts messages and, on the stamped sensor topics, samples missing
-between consecutive header stamps; both go into a log line at close and on /diagnostics.
+between consecutive header stamps at the configured ``sample_period_s`` (the controller's:
+the launch files pass the same value); both go into a log line at close and on /diagnostics.
+
+What the controller consumes, as it consumed it: ``topics`` names the controller's inputs
+(relative names) and the recorder is given the controller's remappings, so it subscribes to
+what the controller subscribes to. A driver topic remapped to two inputs (``angle`` and
+``velocity`` both to ``joint_states``) is recorded once; the bag's ``hydraulic_arc`` record
+maps each input to the topic recorded for it (``inputs``, YAML), which ``analyze`` applies.
+
+Provenance (DESIGN.md, "Bags"): the ``hydraulic_arc`` record is written at start (source,
+namespace, inputs) and again, complete, once the controller node ``controller_node`` (a
+relative name) has answered a parameter query: controller, scenario, sample period,
+version, ``params`` (every ``control.*`` and ``safety.*`` value) and ``node_params`` (every
+parameter of the controller). Readers take the last record of the name. Changes made at run
+time arrive on ``/parameter_events``, which is recorded.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import importlib
 import pathlib
@@ -27,21 +42,102 @@ import time
 from typing import Any, Dict, Iterator, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rcl_interfaces.srv import GetParameters, ListParameters
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+import yaml
 
+from hydraulic_arc import __version__
 from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.core.params import ConfigError, Params, spec
+from hydraulic_arc.nodes.common import dataclass_from_node, declare_dataclass, warn_undeclared
 
-DEFAULT_TOPICS = ['angle', 'velocity', 'load_pressure', 'valve_command', 'controller_state',
-                  '/diagnostics']
-#: Topics whose header stamp is checked for gaps.
-STAMPED = ('angle', 'velocity', 'load_pressure', 'controller_state')
+#: The controller's inputs and outputs (relative: they resolve in the node's namespace and
+#: follow its remappings), diagnostics and parameter changes.
+DEFAULT_TOPICS = ('angle', 'velocity', 'load_pressure',
+                  'pressure_a:sensor_msgs/msg/FluidPressure',
+                  'pressure_b:sensor_msgs/msg/FluidPressure',
+                  'target_angle:std_msgs/msg/Float64', 'valve_command',
+                  'valve_enable:std_msgs/msg/Bool', 'controller_state', '/diagnostics',
+                  '/parameter_events:rcl_interfaces/msg/ParameterEvent')
+#: Inputs whose header stamp is checked for gaps.
+STAMPED = ('angle', 'velocity', 'load_pressure', 'pressure_a', 'pressure_b',
+           'controller_state')
+#: Inputs that ``sensor_qos`` applies to (a driver's topics).
+SENSORS = ('angle', 'velocity', 'load_pressure', 'pressure_a', 'pressure_b')
 _STAMP = struct.Struct('<iI')
+
+
+@dataclasses.dataclass(frozen=True)
+class RecorderOptions(Params):
+    """Parameters of recorder_node (all read-only: they fix the bag at start)."""
+
+    output_dir: str = spec('.', '', 'Folder for the bag (must exist and be writable).',
+                           read_only=True)
+    file_name: str = spec('', '', 'Bag file name; empty: hydraulic_arc_YYYYmmdd_HHMMSS.mcap.',
+                          read_only=True)
+    chunk_size: int = spec(rb.DEFAULT_CHUNK_SIZE, 'B', 'MCAP chunk size (uncompressed); at '
+                           'most one chunk is lost on SIGKILL.', 4096, 1 << 30, read_only=True)
+    compression: str = spec('zstd', '', 'Chunk compression.', choices=('zstd', 'lz4', 'none'),
+                            read_only=True)
+    topics: tuple[str, ...] = spec(DEFAULT_TOPICS, '', 'Topics to record (relative names '
+                                   'resolve in the node namespace and follow remappings); '
+                                   'NAME:pkg/msg/Type for topics of other types. /clock is '
+                                   'added when use_sim_time is true.', read_only=True)
+    queue_depth: int = spec(10000, '', 'Subscription queue depth per topic (keep last).',
+                            1, 1000000, read_only=True)
+    sample_period_s: float = spec(0.0002, 's', 'Sample period of the stamped topics, for gap '
+                                  'counting (the controller\'s control.sample_period_s).',
+                                  1e-6, 1.0, read_only=True)
+    min_free_mb: int = spec(64, 'MiB', 'Refuse to start with less free disk space than this.',
+                            0, 1 << 30, read_only=True)
+    sensor_qos: str = spec('reliable', '', 'Subscriptions to the sensor inputs: reliable, or '
+                           'best_effort (matches a best-effort driver).',
+                           choices=('reliable', 'best_effort'), read_only=True)
+    controller_node: str = spec('controller_node', '', 'Node whose parameters are the bag\'s '
+                                'provenance (relative: in this namespace); empty: none.',
+                                read_only=True)
+
+
+class ControllerQuery:
+    """Ask a node for every parameter it has, without blocking the executor.
+
+    :param node: the asking node.
+    :param name: the node asked (relative names resolve in the asking node's namespace).
+    """
+
+    def __init__(self, node: Node, name: str) -> None:
+        ns = node.get_namespace().rstrip('/')
+        self.fqn = name if name.startswith('/') else f'{ns}/{name}'
+        self._node = node
+        self._list = node.create_client(ListParameters, f'{self.fqn}/list_parameters')
+        self._get = node.create_client(GetParameters, f'{self.fqn}/get_parameters')
+        self._pending: Optional[Any] = None
+        self._names: List[str] = []
+
+    def poll(self) -> Optional[Dict[str, Any]]:
+        """Advance the query; return name to value once the node has answered, else None."""
+        if self._pending is None:
+            if self._list.service_is_ready() and self._get.service_is_ready():
+                self._pending = self._list.call_async(ListParameters.Request())
+            return None
+        if not self._pending.done():
+            return None
+        result = self._pending.result()
+        self._pending = None
+        if result is None:
+            return None
+        if isinstance(result, ListParameters.Response):
+            self._names = sorted(result.result.names)
+            self._pending = self._get.call_async(GetParameters.Request(names=self._names))
+            return None
+        return {name: parameter_value_to_python(value)
+                for name, value in zip(self._names, result.values)}
 
 
 class RecorderError(RuntimeError):
@@ -101,70 +197,41 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder_node', **kwargs)
-        d = self.declare_parameter
-        d('output_dir', '.', ParameterDescriptor(
-            description='Folder for the bag (must exist and be writable).', read_only=True))
-        d('file_name', '', ParameterDescriptor(
-            description='Bag file name; empty: hydraulic_arc_YYYYmmdd_HHMMSS.mcap.',
-            read_only=True))
-        d('chunk_size', rb.DEFAULT_CHUNK_SIZE, ParameterDescriptor(
-            description='MCAP chunk size (bytes, uncompressed); at most one chunk is lost '
-                        'on SIGKILL.', read_only=True,
-            integer_range=[IntegerRange(from_value=4096, to_value=1 << 30, step=1)]))
-        d('compression', 'zstd', ParameterDescriptor(
-            description='Chunk compression: zstd, lz4 or none.', read_only=True))
-        d('topics', DEFAULT_TOPICS, ParameterDescriptor(
-            description='Topics to record (relative names resolve in the node namespace); '
-                        'NAME:pkg/msg/Type for topics of other types. /clock is added '
-                        'when use_sim_time is true.', read_only=True))
-        d('queue_depth', 10000, ParameterDescriptor(
-            description='Subscription queue depth per topic (keep last, reliable).',
-            read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=1000000, step=1)]))
-        d('sample_period_s', 0.0002, ParameterDescriptor(
-            description='Expected sample period of the stamped topics, for gap counting '
-                        '(s).', read_only=True))
-        d('min_free_mb', 64, ParameterDescriptor(
-            description='Refuse to start with less free disk space than this (MiB).',
-            read_only=True,
-            integer_range=[IntegerRange(from_value=0, to_value=1 << 30, step=1)]))
-        value = lambda name: self.get_parameter(name).value  # noqa: E731
-        folder = pathlib.Path(value('output_dir')).expanduser()
-        name = value('file_name') or datetime.datetime.now().strftime(
+        declare_dataclass(self, RecorderOptions)
+        try:
+            self.options = opts = dataclass_from_node(self, RecorderOptions)
+        except ConfigError as err:
+            raise RecorderError(str(err)) from None
+        warn_undeclared(self)
+        folder = pathlib.Path(opts.output_dir).expanduser()
+        name = opts.file_name or datetime.datetime.now().strftime(
             'hydraulic_arc_%Y%m%d_%H%M%S.mcap')
         self.path = folder / name
         if not folder.is_dir():
             raise RecorderError(f'output_dir {folder} is not a folder')
         free_mb = shutil.disk_usage(folder).free / 2 ** 20
-        if free_mb < value('min_free_mb'):
+        if free_mb < opts.min_free_mb:
             raise RecorderError(f'only {free_mb:.0f} MiB free in {folder} '
-                                f"(min_free_mb {value('min_free_mb')})")
+                                f'(min_free_mb {opts.min_free_mb})')
         if self.path.exists():
             raise RecorderError(f'{self.path} exists: not overwriting it')
         try:
-            self.bag = rb.BagWriter(self.path, chunk_size=value('chunk_size'),
-                                    compression=value('compression'),
+            self.bag = rb.BagWriter(self.path, chunk_size=opts.chunk_size,
+                                    compression=opts.compression,
                                     namespace=self.get_namespace())
         except rb.BagError as err:
             raise RecorderError(str(err)) from None
-        self.period_ns = int(round(value('sample_period_s') * 1e9))
-        topics = list(value('topics'))
+        self.period_ns = int(round(opts.sample_period_s * 1e9))
+        topics = list(opts.topics)
         self.use_sim_time = bool(self.get_parameter('use_sim_time').value)
         if self.use_sim_time and '/clock' not in topics:
             topics.append('/clock')
-        self.bag.add_metadata(recording.METADATA_NAME, {
-            'format': recording.METADATA_FORMAT, 'source': 'recorder_node',
-            'namespace': self.get_namespace(), 'topics': ' '.join(topics),
-            'started_at': datetime.datetime.now().astimezone().isoformat(),
-            'simulated_plant': 'unknown'})
         self.topics: List[str] = []
+        self.inputs: Dict[str, str] = {}
         self.dropped: Dict[str, int] = {}
         self._last_stamp: Dict[str, int] = {}
         self._qos_done: Dict[str, bool] = {}
         self.failure: Optional[str] = None
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=value('queue_depth'),
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
         self._subs = []
         for entry in topics:
             topic, _, msg_type = entry.partition(':')
@@ -175,21 +242,75 @@ class RecorderNode(Node):
                 raise RecorderError(f'topic {topic}: unknown type, give it as '
                                     f'{topic}:pkg/msg/Type')
             resolved = self.resolve_topic_name(topic)
+            if not topic.startswith('/'):
+                self.inputs[topic] = resolved
+            if resolved in self.topics:
+                continue    # remapped onto a topic already recorded: once is enough
             self.topics.append(resolved)
             stamped = topic.rsplit('/', 1)[-1] in STAMPED
             if stamped:
                 self.dropped[resolved] = 0
+            best_effort = opts.sensor_qos == 'best_effort' and topic in SENSORS
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=opts.queue_depth,
+                             reliability=(ReliabilityPolicy.BEST_EFFORT if best_effort
+                                          else ReliabilityPolicy.RELIABLE),
+                             durability=DurabilityPolicy.VOLATILE)
             callback = self._callback(resolved, rb.normalize_type(msg_type), stamped)
             sub = self.create_subscription(_message_class(msg_type), topic, callback, qos,
                                            raw=True)
             callback.holder['sub'] = sub
             self._subs.append(sub)
+        self._record: Dict[str, str] = {
+            'format': recording.METADATA_FORMAT, 'source': 'recorder_node',
+            'version': __version__, 'package_version': __version__,
+            'namespace': self.get_namespace(), 'topics': ' '.join(self.topics),
+            'inputs': yaml.safe_dump(self.inputs, sort_keys=True),
+            'sample_period_s': repr(float(opts.sample_period_s)),
+            'started_at': datetime.datetime.now().astimezone().isoformat(),
+            'simulated_plant': 'unknown'}
+        self.bag.add_metadata(recording.METADATA_NAME, self._record)
+        self.provenance_done = not opts.controller_node
+        self._query: Optional[ControllerQuery] = (
+            None if self.provenance_done else ControllerQuery(self, opts.controller_node))
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        # Wakes the executor so that SIGINT/SIGTERM are handled within 0.2 s even when idle.
-        self.create_timer(0.2, lambda: None, clock=steady)
+        # Wakes the executor so that SIGINT/SIGTERM are handled within 0.2 s even when idle;
+        # and asks the controller for its parameters until it has answered.
+        self.create_timer(0.2, self._poll_provenance, clock=steady)
         self.get_logger().info(f'recording {", ".join(self.topics)} to {self.path}')
+
+    def _poll_provenance(self) -> None:
+        if self.provenance_done or self._query is None or self.failure is not None:
+            return
+        values = self._query.poll()
+        if values is not None:
+            self.write_provenance(values)
+
+    def write_provenance(self, values: Dict[str, Any]) -> None:
+        """Write the complete ``hydraulic_arc`` record from the controller's parameters."""
+        control = {k[len('control.'):]: v for k, v in values.items()
+                   if k.startswith('control.')}
+        safety = {k[len('safety.'):]: v for k, v in values.items() if k.startswith('safety.')}
+        record = dict(self._record)
+        period = control.get('sample_period_s', self.options.sample_period_s)
+        record.update(recording.provenance(
+            'recorder_node', control.get('controller', 'unknown'),
+            values.get('scenario', ''), period, control, safety,
+            node_params=recording.params_file_yaml(recording.nest(values)),
+            controller_node=self._query.fqn if self._query else ''))
+        if abs(float(period) - self.options.sample_period_s) > 1e-12:
+            self.get_logger().warning(
+                f'the controller runs at {float(period):g} s, the recorder counts gaps at '
+                f'{self.options.sample_period_s:g} s: pass the same sample_period_s to both')
+        try:
+            self.bag.add_metadata(recording.METADATA_NAME, record)
+        except rb.BagError as err:
+            self.failure = str(err)
+            return
+        self.provenance_done = True
+        self.get_logger().info(f'provenance of {record["controller_node"]} written: '
+                               f'{record["controller"]}, scenario {record["scenario"] or "-"}')
 
     @property
     def counts(self) -> Dict[str, int]:
@@ -274,6 +395,10 @@ class RecorderNode(Node):
 
     def close(self) -> None:
         """Close the bag (summary and index) and log the counts."""
+        if not self.provenance_done and self.failure is None:
+            self.get_logger().warning(
+                f'{self._query.fqn if self._query else "the controller"} never answered: '
+                'the bag has no controller parameters')
         try:
             self.bag.close()
         except (rb.BagError, OSError) as err:

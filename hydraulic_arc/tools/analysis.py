@@ -37,7 +37,7 @@ from hydraulic_arc.core.controllers import INTERNALS
 
 #: Topics (relative to the axis namespace) that analyze needs, and those it uses if present.
 REQUIRED = ('angle', 'controller_state')
-OPTIONAL = ('velocity', 'load_pressure', 'valve_command')
+OPTIONAL = ('velocity', 'load_pressure', 'pressure_a', 'pressure_b', 'valve_command')
 
 
 class AnalysisError(ValueError):
@@ -258,11 +258,35 @@ class RunData:
     samples_dropped: Dict[str, int]      #: per stream, stamp gaps (missing samples)
     true_disturbance_nm: Optional[np.ndarray] = None
     command_limit_v: float = 10.0
+    #: Stamp of the run's first sensor sample (ns), active or not: the plots' time zero.
+    first_stamp_ns: Optional[int] = None
+    #: Sensor samples the controller did not answer with a controller_state (not active).
+    inactive_samples: int = 0
+    #: The configured sample period (s) from the metadata, else the median stamp spacing.
+    sample_period_s: Optional[float] = None
+    #: Controller lifecycle from its /diagnostics: (log time ns, state), in time order.
+    lifecycle: List[Tuple[int, str]] = dataclasses.field(default_factory=list)
+    #: What the bag's ``inputs`` mapping said was recorded for each input ({} without one).
+    inputs: Dict[str, str] = dataclasses.field(default_factory=dict)
 
     @property
     def t(self) -> np.ndarray:
         """Return the sample stamps in seconds."""
         return self.stamps_ns / 1e9
+
+    @property
+    def t_rel(self) -> np.ndarray:
+        """Return the time from the run's first sensor sample (s), what the plots show."""
+        zero = self.first_stamp_ns if self.first_stamp_ns is not None else (
+            int(self.stamps_ns[0]) if self.stamps_ns.size else 0)
+        return (self.stamps_ns - zero) / 1e9
+
+    @property
+    def faulted(self) -> np.ndarray:
+        """Return a mask of the samples with a latched fault (False without fault data)."""
+        if self.fault is None:
+            return np.zeros(self.stamps_ns.size, dtype=bool)
+        return np.nan_to_num(self.fault) != 0
 
     @property
     def error(self) -> np.ndarray:
@@ -328,32 +352,47 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     :raises AnalysisError: naming the missing topics.
     """
     metadata = metadata or {}
-    ns = find_namespace(list(raw), namespace)
-    missing = [ns + name for name in require if ns + name not in raw or not raw[ns + name].data]
+    info = metadata.get(recording.METADATA_NAME, {})
+    inputs = bag_inputs(info)
+    if inputs and (namespace is None or _ns(namespace) == _ns(info.get('namespace', '/'))):
+        ns = _ns(info.get('namespace', '/'))
+    else:
+        inputs = {}
+        ns = find_namespace(list(raw), namespace)
+
+    def topic_of(name: str) -> str:
+        return inputs.get(name, ns + name)
+
+    def has(name: str) -> bool:
+        return topic_of(name) in raw and bool(raw[topic_of(name)].data)
+
+    missing = [topic_of(name) for name in require if not has(name)]
     if missing:
         present = ', '.join(sorted(raw)) or 'none'
         raise AnalysisError(f"{path}: missing topic(s) {', '.join(missing)} "
                             f'(bag has: {present})')
-    angle_js = decode_joint_states(raw[ns + 'angle'].data)
-    if angle_js.position.shape[1] < 1:
-        raise AnalysisError(f'{path}: {ns}angle carries no position[0]')
-    angle_stamps, angle_rad = angle_js.stamps_ns, angle_js.position[:, 0]
-    has_state = ns + 'controller_state' in raw and raw[ns + 'controller_state'].data
+    angle_topic = topic_of('angle')
+    angle_js = decode_joint_states(raw[angle_topic].data)
+    joint = _joint_index(angle_js.names, _joint_name(info), f'{path}: {angle_topic}')
+    if angle_js.position.shape[1] <= joint:
+        raise AnalysisError(f'{path}: {angle_topic} carries no position[{joint}]')
+    angle_stamps, angle_rad = angle_js.stamps_ns, angle_js.position[:, joint]
+    has_state = has('controller_state')
     if has_state:
-        state = decode_joint_states(raw[ns + 'controller_state'].data)
+        state = decode_joint_states(raw[topic_of('controller_state')].data)
         state_stamps = state.stamps_ns
-        state_log = np.asarray(raw[ns + 'controller_state'].log_times_ns, dtype=np.int64)
+        state_log = np.asarray(raw[topic_of('controller_state')].log_times_ns, dtype=np.int64)
         if 'yd' not in state.names:
             raise AnalysisError(f'{path}: {ns}controller_state has no yd entry in name[]')
     else:
         state_stamps = angle_stamps
-        state_log = np.asarray(raw[ns + 'angle'].log_times_ns, dtype=np.int64)
+        state_log = np.asarray(raw[angle_topic].log_times_ns, dtype=np.int64)
     # Align on the stamps present in both streams (first occurrence of each).
     stamps, i_angle, i_state = np.intersect1d(angle_stamps, state_stamps, assume_unique=False,
                                               return_indices=True)
     if stamps.size == 0:
-        raise AnalysisError(f'{path}: no sample stamp appears in both {ns}angle and '
-                            f'{ns}controller_state')
+        raise AnalysisError(f'{path}: no sample stamp appears in both {angle_topic} and '
+                            f'{topic_of("controller_state")}')
     internals = np.full((stamps.size, len(INTERNALS)), np.nan)
     fault = None
     if has_state:
@@ -362,20 +401,29 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
                 internals[:, INTERNALS.index(name)] = state.position[i_state, j]
         if 'fault' in state.names:
             fault = state.position[i_state, state.names.index('fault')]
+    configured = info.get('sample_period_s')
+    period = (int(round(float(configured) * 1e9)) if configured else None) or _period_ns(stamps)
     velocity = None
-    if ns + 'velocity' in raw and raw[ns + 'velocity'].data:
-        vel = decode_joint_states(raw[ns + 'velocity'].data)
-        if vel.velocity.shape[1] >= 1:
-            velocity = _lookup(vel.stamps_ns, vel.velocity[:, 0], stamps)
+    if has('velocity'):
+        vel = (angle_js if topic_of('velocity') == angle_topic
+               else decode_joint_states(raw[topic_of('velocity')].data))
+        if vel.velocity.shape[1] > joint:
+            velocity = _lookup(vel.stamps_ns, vel.velocity[:, joint], stamps)
     pressure = np.full(stamps.size, np.nan)
-    if ns + 'load_pressure' in raw and raw[ns + 'load_pressure'].data:
-        p_stamps, p_values = decode_fluid_pressure(raw[ns + 'load_pressure'].data)
-        pressure = _lookup(p_stamps, p_values, stamps)
-    period = _period_ns(stamps)
+    # Pressure stamps may be skewed from the joint's (a driver's own card): nearest sample.
+    tolerance = (period or 0) // 2
+    if has('load_pressure'):
+        p_stamps, p_values = decode_fluid_pressure(raw[topic_of('load_pressure')].data)
+        pressure = _nearest(p_stamps, p_values, stamps, tolerance)
+    elif has('pressure_a') and has('pressure_b'):
+        # P_L = P_A − P_B (DESIGN.md, "Topics"), each chamber matched to the sample.
+        a_stamps, a_values = decode_fluid_pressure(raw[topic_of('pressure_a')].data)
+        b_stamps, b_values = decode_fluid_pressure(raw[topic_of('pressure_b')].data)
+        pressure = (_nearest(a_stamps, a_values, stamps, tolerance)
+                    - _nearest(b_stamps, b_values, stamps, tolerance))
     dropped = {'angle': _gaps(angle_stamps, period)}
     if has_state:
         dropped['controller_state'] = _gaps(state_stamps, period)
-    info = metadata.get(recording.METADATA_NAME, {})
     controller = info.get('controller', '')
     scenario = info.get('scenario', '')
     limit = float(info.get('command_limit_v', 10.0))
@@ -389,9 +437,108 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     name = pathlib.Path(path).name if path else 'bag'
     from hydraulic_arc.tools.plotting import LABELS
     text = label or (f'{LABELS.get(controller, controller)} ({name})' if controller else name)
+    unique_angle = np.unique(angle_stamps)
+    lifecycle = _lifecycle(raw.get('/diagnostics'))
     return RunData(str(path), text, controller, scenario, ns, stamps, angle_rad[i_angle],
                    velocity, pressure, internals, fault, state_log[i_state], metadata,
-                   {t: len(r.data) for t, r in raw.items()}, dropped, true_dist, limit)
+                   {t: len(r.data) for t, r in raw.items()}, dropped, true_dist, limit,
+                   int(unique_angle[0]) if unique_angle.size else None,
+                   int(unique_angle.size - stamps.size),
+                   period / 1e9 if period else None, lifecycle, dict(inputs))
+
+
+def _ns(namespace: str) -> str:
+    return '/' + namespace.strip('/') + '/' if namespace.strip('/') else '/'
+
+
+def bag_inputs(info: Dict[str, str]) -> Dict[str, str]:
+    """Return the recorder's input-to-topic mapping of a ``hydraulic_arc`` record ({} if none).
+
+    recorder_node stores, for each controller input (``angle``, ``velocity``, ...), the topic
+    it recorded for it: a driver's ``joint_states`` remapped to both ``angle`` and
+    ``velocity`` is one topic in the bag, named twice here.
+    """
+    import yaml
+
+    text = info.get('inputs')
+    if not text:
+        return {}
+    try:
+        mapping = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return {}
+    if not isinstance(mapping, dict):
+        return {}
+    return {str(k): str(v) for k, v in mapping.items()}
+
+
+def _joint_name(info: Dict[str, str]) -> str:
+    """Return the controller's ``joint_name`` parameter from the bag's provenance, or ''."""
+    import yaml
+
+    text = info.get('node_params')
+    if not text:
+        return ''
+    try:
+        (body,) = yaml.safe_load(text).values()
+        value = body['ros__parameters'].get('joint_name', '')
+    except (yaml.YAMLError, AttributeError, KeyError, TypeError, ValueError):
+        return ''
+    return value if isinstance(value, str) else ''
+
+
+def _joint_index(names: Sequence[str], joint: str, where: str) -> int:
+    if not joint:
+        return 0
+    if joint not in names:
+        raise AnalysisError(f"{where}: no joint '{joint}' in name[] ({', '.join(names)})")
+    return list(names).index(joint)
+
+
+def _lifecycle(diagnostics: Optional[RawTopic]) -> List[Tuple[int, str]]:
+    """Return (time ns, lifecycle state) of each controller_node status on /diagnostics.
+
+    The time is the message's log time: the recorder's clock, which is the sample clock
+    (/clock in lock-step, the system clock on a rig), where a node's own header stamp may
+    not be (its status timer runs on the steady clock).
+    """
+    if diagnostics is None:
+        return []
+    from mcap_ros2._dynamic import generate_dynamic
+
+    full_type = recording.DIAGNOSTIC_ARRAY
+    decode = generate_dynamic(full_type, rb.message_definition(full_type))[full_type]
+    states: List[Tuple[int, str]] = []
+    for data, stamp in zip(diagnostics.data, diagnostics.log_times_ns):
+        try:
+            msg = decode(data)
+        except Exception:  # noqa: BLE001 - an undecodable status is skipped, not fatal
+            continue
+        for status in msg.status:
+            if 'controller' not in status.name:
+                continue
+            for kv in status.values:
+                if kv.key == 'lifecycle':
+                    states.append((stamp, kv.value))
+    states.sort(key=lambda entry: entry[0])   # stable: equal times keep their order
+    return states
+
+
+def _nearest(stamps: np.ndarray, values: np.ndarray, wanted: np.ndarray,
+             tolerance_ns: int) -> np.ndarray:
+    """Return the values whose stamp is nearest each wanted stamp, NaN beyond the tolerance."""
+    out = np.full(wanted.size, np.nan)
+    if not stamps.size:
+        return out
+    order = np.argsort(stamps, kind='stable')
+    sorted_stamps, sorted_values = stamps[order], values[order]
+    right = np.clip(np.searchsorted(sorted_stamps, wanted), 0, len(stamps) - 1)
+    left = np.clip(right - 1, 0, len(stamps) - 1)
+    pick = np.where(np.abs(sorted_stamps[left] - wanted) < np.abs(sorted_stamps[right] - wanted),
+                    left, right)
+    hit = np.abs(sorted_stamps[pick] - wanted) <= tolerance_ns
+    out[hit] = sorted_values[pick[hit]]
+    return out
 
 
 def _lookup(stamps: np.ndarray, values: np.ndarray, wanted: np.ndarray) -> np.ndarray:
@@ -413,10 +560,12 @@ def load_run(path: 'str | pathlib.Path', namespace: Optional[str] = None,
 
     :raises AnalysisError: if the bag is not a bag or lacks what is needed.
     """
-    names = tuple(REQUIRED) + tuple(OPTIONAL)
+    names = tuple(REQUIRED) + tuple(OPTIONAL) + ('diagnostics',)
     try:
-        raw = load_raw(path, lambda topic: topic.rsplit('/', 1)[-1] in names)
         metadata = recording.bag_metadata(path)
+        mapped = set(bag_inputs(metadata.get(recording.METADATA_NAME, {})).values())
+        raw = load_raw(path, lambda topic: topic in mapped
+                       or topic.rsplit('/', 1)[-1] in names)
     except rb.BagError as err:
         raise AnalysisError(str(err)) from None
     return process(raw, str(path), namespace, metadata, require, label)
@@ -429,17 +578,36 @@ def run_metrics(run: RunData) -> Dict[str, Any]:
     """
     Return the DESIGN.md metrics of a recorded run, plus ``bag`` and ``samples_dropped``.
 
-    ``T_estimate_rms_error_nm`` is null unless the bag came from a simulated plant whose
-    scenario it records.
+    The figures describe control only: samples with a latched fault (the command was 0 V
+    and the reference frozen, so |e| there is the freeze, not the law) and sensor samples
+    the controller did not answer (not active) are left out, and ``excluded`` says how
+    many and how long (at the configured sample period). ``T_estimate_rms_error_nm`` is
+    null unless the bag came from a simulated plant whose scenario it records.
+
+    :raises AnalysisError: when no sample is left to analyse.
     """
     from hydraulic_arc.core.metrics import tracking_metrics
 
-    metrics = tracking_metrics(run.scenario, run.controller, run.t, run.error,
-                               run.internals, run.command_limit_v, run.true_disturbance_nm)
+    keep = ~run.faulted
+    if not keep.any():
+        raise AnalysisError(f'{run.path}: every controlled sample is faulted: nothing to '
+                            'analyse')
+    true = run.true_disturbance_nm
+    metrics = tracking_metrics(run.scenario, run.controller, run.t[keep], run.error[keep],
+                               run.internals[keep], run.command_limit_v,
+                               None if true is None else true[keep])
     metrics['bag'] = run.path
     metrics['samples_dropped'] = dict(run.samples_dropped)
+    period = run.sample_period_s or 0.0
+    faulted = int(np.count_nonzero(~keep))
+    total = run.stamps_ns.size + run.inactive_samples
+    metrics['excluded'] = {
+        'faulted_samples': faulted, 'faulted_s': faulted * period,
+        'inactive_samples': int(run.inactive_samples),
+        'inactive_s': run.inactive_samples * period,
+        'fraction': (faulted + run.inactive_samples) / total if total else 0.0}
     if run.fault is not None:
-        metrics['fault_fraction'] = float(np.mean(np.nan_to_num(run.fault) != 0))
+        metrics['fault_fraction'] = float(np.mean(run.faulted))
     return metrics
 
 
@@ -523,7 +691,13 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps(metrics))
         else:
+            info = item.metadata.get(recording.METADATA_NAME, {})
             print(f'# {item.path}')
+            print(f"# controller {item.controller or 'unknown'}, scenario "
+                  f"{item.scenario or 'unknown'}, sample period "
+                  f"{info.get('sample_period_s', 'unknown')} s, recorded by "
+                  f"{info.get('source', 'unknown')} (the bag's {recording.METADATA_NAME} "
+                  'metadata)' if info else '# no hydraulic_arc metadata in the bag')
             for key, value in metrics.items():
                 print(f'{key:28s} {value}')
     if args.plot is not None:
