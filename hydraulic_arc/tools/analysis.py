@@ -614,18 +614,65 @@ def run_metrics(run: RunData) -> Dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 # 5. Plots
 
+def run_bounds(run: RunData) -> Dict[str, Tuple[float, float]]:
+    """Return the bounds of Ω_ψ (15) the run's controller used (its metadata, else defaults)."""
+    from hydraulic_arc.core.params import ConfigError, ControllerParams
+
+    params = ControllerParams()
+    try:
+        stored = recording.controller_params_from_metadata(
+            run.metadata.get(recording.METADATA_NAME, {}))
+    except ConfigError:
+        stored = None
+    if stored is not None:
+        params = stored[0]
+    return {'J': (params.inertia_min_kgm2, params.inertia_max_kgm2),
+            'B': (params.damping_min_nms_per_rad, params.damping_max_nms_per_rad),
+            'T': (params.disturbance_min_nm, params.disturbance_max_nm)}
+
+
+def inactive_spans(run: RunData) -> List[Tuple[float, float]]:
+    """Return the (start, end) spans (s from the first sample) without controller_state.
+
+    Before the first controlled sample and wherever controlled samples are more than two
+    sample periods apart while the sensors ran: the controller was not active.
+    """
+    t = run.t_rel
+    if not t.size:
+        return []
+    period = run.sample_period_s or 0.0
+    spans = [(0.0, float(t[0]))] if t[0] > 1.5 * period else []
+    if period > 0 and t.size > 1:
+        gaps = np.nonzero(np.diff(t) > 2.0 * period)[0]
+        spans += [(float(t[i]), float(t[i + 1])) for i in gaps]
+    return spans
+
+
 def traces(runs: Sequence[RunData]) -> List[Any]:
-    """Return one :class:`hydraulic_arc.tools.plotting.Trace` per run."""
+    """Return one :class:`hydraulic_arc.tools.plotting.Trace` per run, time from its start.
+
+    Each run's time starts at its own first sensor sample, so overlaid runs line up at
+    their starts whatever the wall-clock time they were recorded at.
+    """
     from hydraulic_arc.tools.plotting import Trace
 
-    return [Trace(run.label, run.controller, run.t, run.error, run.internals,
-                  run.load_pressure_pa) for run in runs]
+    out = []
+    for run in runs:
+        zero = run.first_stamp_ns if run.first_stamp_ns is not None else 0
+        lifecycle = []
+        for when, state in run.lifecycle:
+            if (not lifecycle or lifecycle[-1][1] != state) and when >= zero:
+                lifecycle.append(((when - zero) / 1e9, state))
+        out.append(Trace(run.label, run.controller, run.t_rel, run.error, run.internals,
+                         run.load_pressure_pa, run.angle_rad, run.velocity_rad_s,
+                         run.faulted, inactive_spans(run), run_bounds(run), lifecycle))
+    return out
 
 
 def plot_runs(runs: Sequence[RunData], folder: 'str | pathlib.Path',
               title: Optional[str] = None) -> List[pathlib.Path]:
     """
-    Write ``overview.png`` and ``tracking_errors.png`` with all runs overlaid.
+    Write ``overview.png``, ``tracking_errors.png`` and ``signals.png``, runs overlaid.
 
     :return: the files written.
     """
@@ -635,9 +682,10 @@ def plot_runs(runs: Sequence[RunData], folder: 'str | pathlib.Path',
     folder.mkdir(parents=True, exist_ok=True)
     title = title or ' vs '.join(run.label for run in runs)
     items = traces(runs)
-    files = [folder / 'overview.png', folder / 'tracking_errors.png']
+    files = [folder / 'overview.png', folder / 'tracking_errors.png', folder / 'signals.png']
     plotting.overview(items, title, files[0])
     plotting.tracking_errors(items, title, files[1])
+    plotting.signals(items, title, files[2])
     return files
 
 
@@ -649,7 +697,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bags', nargs='+', type=pathlib.Path, metavar='BAG',
                         help='.mcap files or rosbag2 folders (metadata.yaml)')
     parser.add_argument('--plot', type=pathlib.Path, default=None, metavar='DIR',
-                        help='write overview.png and tracking_errors.png (runs overlaid)')
+                        help='write overview.png, tracking_errors.png and signals.png (runs '
+                             'overlaid, time from each run\'s first sample)')
     parser.add_argument('--json', action='store_true',
                         help='print one metrics JSON object per bag, one per line')
     parser.add_argument('--namespace', default=None,

@@ -23,12 +23,23 @@ class Trace:
     :param controller: 'arcv', 'dcarc', 'pid' or '' (colour choice).
     :param t: time (s); ``error`` (rad), ``internals`` (n, len(INTERNALS)),
         ``load_pressure_pa`` at the same instants.
+    :param angle_rad: measured θ at those instants (None: not plotted); likewise
+        ``velocity_rad_s``.
+    :param faulted: mask of the samples with a latched fault (shaded).
+    :param inactive: (start, end) spans (s) without control: lifecycle not active (shaded).
+    :param bounds: ``{'J': (low, high), 'B': ..., 'T': ...}`` of Ω_ψ (15), the run's own.
+    :param lifecycle: (time s, state) of the controller's lifecycle changes (annotated).
     """
 
-    def __init__(self, label, controller, t, error, internals, load_pressure_pa):
+    def __init__(self, label, controller, t, error, internals, load_pressure_pa,
+                 angle_rad=None, velocity_rad_s=None, faulted=None, inactive=(),
+                 bounds=None, lifecycle=()):
         self.label, self.controller = label, controller
         self.t, self.error, self.internals = t, error, internals
         self.load_pressure_pa = load_pressure_pa
+        self.angle_rad, self.velocity_rad_s = angle_rad, velocity_rad_s
+        self.faulted, self.inactive = faulted, list(inactive)
+        self.bounds, self.lifecycle = bounds, list(lifecycle)
 
     def signal(self, name: str):
         """Return one internal by name."""
@@ -129,6 +140,87 @@ def overview(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc='upper right', fontsize=8)
     axes[-1].set_xlabel('time (s)')
+    axes[0].set_title(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _spans(t, mask):
+    """Return (start, end) of the runs of True in ``mask`` over times ``t``."""
+    spans, start = [], None
+    for time, flag in zip(t, mask):
+        if flag and start is None:
+            start = time
+        elif not flag and start is not None:
+            spans.append((start, time))
+            start = None
+    if start is not None:
+        spans.append((start, t[-1]))
+    return spans
+
+
+def _shade(ax, tr, first: bool) -> None:
+    """Shade a trace's faulted (red) and not-active (grey) time on one axis."""
+    for i, (a, b) in enumerate(tr.inactive):
+        ax.axvspan(a, b, color='0.6', alpha=0.25, lw=0,
+                   label='not active (no control)' if first and i == 0 else None)
+    if tr.faulted is not None and tr.faulted.any():
+        for i, (a, b) in enumerate(_spans(tr.t, tr.faulted)):
+            ax.axvspan(a, b, color='tab:red', alpha=0.18, lw=0,
+                       label='fault latched (0 V)' if first and i == 0 else None)
+
+
+def signals(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
+    """Plot what an engineer checks on a run, runs overlaid from their first sample.
+
+    θ with y_d; θ̇ with ẏ_d; the error; the valve command; Ĵ, B̂ and T̂ with the bounds
+    of Ω_ψ (15) (and ARC(v)'s varying band (39) for T̂). Time with a latched fault is
+    shaded red, time without control (lifecycle not active) grey; the controller's
+    lifecycle changes are written along the top.
+    """
+    rows = [('angle', 'θ, y_d (rad)'), ('velocity', 'θ̇, ẏ_d (rad/s)'),
+            ('error', 'error e (mrad)'), ('u', 'valve command u (V)'),
+            ('j_hat', 'Ĵ (kg·m²)'), ('b_hat', 'B̂_m (N·m·s/rad)'), ('t_hat', 'T̂_ed (N·m)')]
+    fig, axes = plt.subplots(len(rows), 1, figsize=(9, 2.0 * len(rows)), sharex=True,
+                             constrained_layout=True)
+    keys = {'j_hat': 'J', 'b_hat': 'B', 't_hat': 'T'}
+    for i, tr in enumerate(traces):
+        st = tr.style(i)
+        for ax, (name, _) in zip(axes, rows):
+            _shade(ax, tr, i == 0 and name == 'angle')   # the shading's legend: once
+            if name == 'angle':
+                if tr.angle_rad is not None:
+                    ax.plot(tr.t, tr.angle_rad, lw=0.9, **st)
+                ax.plot(tr.t, tr.signal('yd'), lw=0.8, ls='--', color=st['color'],
+                        alpha=0.7, label=f"y_d ({st['label']})")
+            elif name == 'velocity':
+                if tr.velocity_rad_s is not None:
+                    ax.plot(tr.t, tr.velocity_rad_s, lw=0.9, **st)
+                ax.plot(tr.t, tr.signal('yd_dot'), lw=0.8, ls='--', color=st['color'],
+                        alpha=0.7)
+            elif name == 'error':
+                ax.plot(tr.t, tr.error * 1e3, lw=0.8, **st)
+            else:
+                ax.plot(tr.t, tr.signal(name), lw=0.8, **st)
+            if name in keys and tr.bounds and i == 0:
+                low, high = tr.bounds[keys[name]]
+                ax.axhline(low, color='k', ls=':', lw=0.8, label='bounds of Ω_ψ (15)')
+                ax.axhline(high, color='k', ls=':', lw=0.8)
+            if name == 't_hat' and tr.controller == 'arcv':
+                ax.fill_between(tr.t, tr.signal('t_low'), tr.signal('t_high'),
+                                color=st['color'], alpha=0.15, lw=0,
+                                label='varying band (39)' if i == 0 else None)
+        for when, state in tr.lifecycle if i == 0 else ():
+            axes[0].annotate(state, (when, 1.0), xycoords=('data', 'axes fraction'),
+                             fontsize=7, rotation=90, va='top', ha='right', color='0.3')
+    for ax, (_, label) in zip(axes, rows):
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(True, alpha=0.3)
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles))
+        if unique:
+            ax.legend(unique.values(), unique.keys(), loc='upper right', fontsize=7)
+    axes[-1].set_xlabel('time from the first sample (s)')
     axes[0].set_title(title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
