@@ -1,50 +1,140 @@
 """Launch the controller on a rig: controller_node and recorder_node, driver topics remapped.
 
-    ros2 launch hydraulic_arc rig.launch.py joint_states:=/axis_driver/joint_states \
-        pressure:=/axis_driver/load_pressure command:=/axis_driver/valve_command
+    ros2 launch hydraulic_arc rig.launch.py sample_period_s:=0.001 \
+        joint_states:=/axis_driver/joint_states pressure:=/axis_driver/load_pressure \
+        command:=/axis_driver/valve_command output_dir:=$HOME/bags
 
-A driver that publishes one sensor_msgs/JointState with both position and velocity is
-served by remapping ``angle`` and ``velocity`` to that same topic. The controller starts
-unconfigured: bring it up with ``ros2 lifecycle set /axis/controller_node configure`` and
-``... activate`` once the driver runs (the README, "ROS 2 nodes", "Rig bring-up").
+Arguments (DESIGN.md, "Configuration"):
+
+- ``namespace`` (``axis``): one namespace per axis; the nodes are ``/<namespace>/...``;
+- ``joint_states``: the driver's JointState with position and velocity: ``angle`` and
+  ``velocity`` are both remapped to it (the recorder records it once);
+- ``pressure`` (load pressure P_L), or ``pressure_a`` and ``pressure_b`` (chamber
+  pressures; given both, they replace ``pressure``);
+- ``command``: where the valve command goes;
+- ``sample_period_s`` (required): the driver's sample period, the controller's T_s. For
+  0.001 and 0.002 the shipped gains for that period (``config/controller_1ms.yaml``,
+  ``controller_2ms.yaml``) are read after ``params_file`` unless ``gains_file`` says
+  otherwise;
+- ``params_file`` (``config/controller.yaml``) and ``gains_file`` (``auto``: the shipped
+  file for the period; ``none``; or a path), read in that order, then the arguments here;
+- ``sensor_qos`` (``reliable``, or ``best_effort``), ``scenario`` (empty: none, the axis
+  holds its position until commanded), ``max_stamp_skew_s``;
+- ``output_dir`` (``.``) and ``record`` (``true``): every run is recorded there.
+
+The controller starts unconfigured: bring it up with ``ros2 lifecycle set
+/axis/controller_node configure`` and ``... activate`` once the driver runs (the README,
+"Rig bring-up").
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
 
+#: Overlays of tuned gains for other sample periods (hydraulic_arc.core.setup_config).
+PERIOD_GAINS = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
+#: controller_node parameter that selects the pressure input: load_pressure or the two
+#: chamber pressures (set to 'chambers' when pressure_a and pressure_b are given).
+PRESSURE_INPUT_PARAMETER = 'pressure_input'
+#: controller_node parameter that selects reliable or best-effort sensor subscriptions.
+SENSOR_QOS_PARAMETER = 'sensor_qos'
+
+ARGUMENTS = (
+    ('namespace', 'axis', 'namespace of the axis (one per axis)'),
+    ('joint_states', 'joint_states', "driver JointState with position and velocity (both "
+     "'angle' and 'velocity' are remapped to it)"),
+    ('pressure', 'load_pressure', 'driver FluidPressure with the load pressure P_L (Pa)'),
+    ('pressure_a', '', 'driver FluidPressure of chamber A (Pa); with pressure_b, replaces '
+     'pressure'),
+    ('pressure_b', '', 'driver FluidPressure of chamber B (Pa)'),
+    ('command', 'valve_command', 'where the valve command goes'),
+    ('params_file', '', 'controller params file; empty: config/controller.yaml'),
+    ('gains_file', 'auto', "auto: the shipped gains for sample_period_s; none; or a path"),
+    ('sample_period_s', None, "the driver's sample period (s): the controller's T_s"),
+    ('sensor_qos', 'reliable', 'reliable, or best_effort for a driver that publishes best '
+     'effort (SensorDataQoS): the controller and the recorder subscribe so'),
+    ('scenario', '', "empty: the controller's own (no motion until commanded); a scenario "
+     'name starts that scenario on activation'),
+    ('max_stamp_skew_s', '0.0', '> 0 when the driver does not stamp the pressures with the '
+     'joint state stamp'),
+    ('output_dir', '.', 'folder for the bag of the run (must exist)'),
+    ('record', 'true', 'record the run with recorder_node'),
+)
+
+
+def config_dir() -> str:
+    """Return the installed config folder of the package."""
+    return os.path.join(get_package_share_directory('hydraulic_arc'), 'config')
+
+
+def gains_files(gains_file: str, sample_period_s: float, config: str) -> list:
+    """Return the params files read after params_file for this gains_file and period."""
+    if gains_file == 'none' or not gains_file:
+        return []
+    if gains_file != 'auto':
+        return [gains_file]
+    for period, name in PERIOD_GAINS.items():
+        if abs(sample_period_s - period) <= 1e-9:
+            return [os.path.join(config, name)]
+    return []
+
+
+def remappings(context) -> list:
+    """Return the controller's remappings, which the recorder shares."""
+    value = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
+    remaps = [('angle', value('joint_states')), ('velocity', value('joint_states')),
+              ('valve_command', value('command'))]
+    if value('pressure_a') and value('pressure_b'):
+        remaps += [('pressure_a', value('pressure_a')), ('pressure_b', value('pressure_b'))]
+    else:
+        remaps.append(('load_pressure', value('pressure')))
+    return remaps
+
+
+def nodes(context) -> list:
+    """Return the controller (lifecycle, not activated) and the recorder."""
+    value = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
+    config = config_dir()
+    try:
+        period = float(value('sample_period_s'))
+    except ValueError:
+        raise RuntimeError(f"sample_period_s: not a number: {value('sample_period_s')!r}")
+    chambers = bool(value('pressure_a') and value('pressure_b'))
+    params_file = value('params_file') or os.path.join(config, 'controller.yaml')
+    overrides = {'control.sample_period_s': period, 'autostart': False,
+                 'max_stamp_skew_s': float(value('max_stamp_skew_s'))}
+    if chambers:
+        overrides[PRESSURE_INPUT_PARAMETER] = 'chambers'
+    if value('sensor_qos') != 'reliable':
+        overrides[SENSOR_QOS_PARAMETER] = value('sensor_qos')
+    if value('scenario'):
+        overrides['scenario'] = value('scenario')
+    remaps = remappings(context)
+    namespace = value('namespace')
+    actions = [LifecycleNode(
+        package='hydraulic_arc', executable='controller_node', name='controller_node',
+        namespace=namespace, output='screen',
+        parameters=[params_file, *gains_files(value('gains_file'), period, config), overrides],
+        remappings=remaps)]
+    if value('record').lower() in ('true', '1', 'yes'):
+        actions.append(Node(
+            package='hydraulic_arc', executable='recorder_node', name='recorder_node',
+            namespace=namespace, output='screen', remappings=remaps,
+            parameters=[{'output_dir': value('output_dir'), 'sample_period_s': period,
+                         'sensor_qos': value('sensor_qos')}]))
+    return actions
+
 
 def generate_launch_description() -> LaunchDescription:
-    """Return the controller (lifecycle, not activated) and the recorder."""
-    config = os.path.join(get_package_share_directory('hydraulic_arc'), 'config')
-    namespace = LaunchConfiguration('namespace')
-    joint_states = LaunchConfiguration('joint_states')
-    remaps = [('angle', joint_states), ('velocity', joint_states),
-              ('load_pressure', LaunchConfiguration('pressure')),
-              ('valve_command', LaunchConfiguration('command'))]
-    return LaunchDescription([
-        DeclareLaunchArgument('namespace', default_value='axis'),
-        DeclareLaunchArgument('joint_states', default_value='joint_states',
-                              description='driver JointState with position and velocity'),
-        DeclareLaunchArgument('pressure', default_value='load_pressure'),
-        DeclareLaunchArgument('command', default_value='valve_command'),
-        DeclareLaunchArgument('scenario', default_value='sine'),
-        DeclareLaunchArgument('params_file',
-                              default_value=os.path.join(config, 'controller.yaml')),
-        DeclareLaunchArgument('max_stamp_skew_s', default_value='0.0',
-                              description='> 0 when the driver does not stamp the pressure '
-                              'with the joint state stamp'),
-        LifecycleNode(package='hydraulic_arc', executable='controller_node',
-                      name='controller_node', namespace=namespace, output='screen',
-                      parameters=[LaunchConfiguration('params_file'),
-                                  {'scenario': LaunchConfiguration('scenario'),
-                                   'max_stamp_skew_s': LaunchConfiguration('max_stamp_skew_s'),
-                                   'autostart': False}],
-                      remappings=remaps),
-        Node(package='hydraulic_arc', executable='recorder_node', name='recorder_node',
-             namespace=namespace, output='screen', remappings=remaps),
-    ])
+    """Return the arguments and the nodes (built once the arguments are known)."""
+    declared = []
+    for name, default, description in ARGUMENTS:
+        # No default: required (ros2 launch refuses to start without it).
+        kwargs = {} if default is None else {'default_value': default}
+        declared.append(DeclareLaunchArgument(name, description=description, **kwargs))
+    return LaunchDescription(declared + [OpaqueFunction(function=nodes)])
+

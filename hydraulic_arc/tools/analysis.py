@@ -268,6 +268,9 @@ class RunData:
     lifecycle: List[Tuple[int, str]] = dataclasses.field(default_factory=list)
     #: What the bag's ``inputs`` mapping said was recorded for each input ({} without one).
     inputs: Dict[str, str] = dataclasses.field(default_factory=dict)
+    #: Stamps (ns) of the sensor samples the controller did not answer (not active).
+    inactive_stamps_ns: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.empty(0, dtype=np.int64))
 
     @property
     def t(self) -> np.ndarray:
@@ -438,13 +441,14 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     from hydraulic_arc.tools.plotting import LABELS
     text = label or (f'{LABELS.get(controller, controller)} ({name})' if controller else name)
     unique_angle = np.unique(angle_stamps)
+    unanswered = np.setdiff1d(unique_angle, stamps, assume_unique=True)
     lifecycle = _lifecycle(raw.get('/diagnostics'))
     return RunData(str(path), text, controller, scenario, ns, stamps, angle_rad[i_angle],
                    velocity, pressure, internals, fault, state_log[i_state], metadata,
                    {t: len(r.data) for t, r in raw.items()}, dropped, true_dist, limit,
                    int(unique_angle[0]) if unique_angle.size else None,
-                   int(unique_angle.size - stamps.size),
-                   period / 1e9 if period else None, lifecycle, dict(inputs))
+                   int(unanswered.size), period / 1e9 if period else None, lifecycle,
+                   dict(inputs), unanswered)
 
 
 def _ns(namespace: str) -> str:
@@ -632,20 +636,22 @@ def run_bounds(run: RunData) -> Dict[str, Tuple[float, float]]:
 
 
 def inactive_spans(run: RunData) -> List[Tuple[float, float]]:
-    """Return the (start, end) spans (s from the first sample) without controller_state.
+    """Return the (start, end) spans (s from the first sample) the controller did not answer.
 
-    Before the first controlled sample and wherever controlled samples are more than two
-    sample periods apart while the sensors ran: the controller was not active.
+    Runs of sensor samples without a controller_state (lifecycle not active), each sample
+    counting one sample period; a gap in the sensor stream itself is missing data, not
+    inactivity, and is not included.
     """
-    t = run.t_rel
-    if not t.size:
+    stamps = run.inactive_stamps_ns
+    if not stamps.size:
         return []
-    period = run.sample_period_s or 0.0
-    spans = [(0.0, float(t[0]))] if t[0] > 1.5 * period else []
-    if period > 0 and t.size > 1:
-        gaps = np.nonzero(np.diff(t) > 2.0 * period)[0]
-        spans += [(float(t[i]), float(t[i + 1])) for i in gaps]
-    return spans
+    period_ns = int(round((run.sample_period_s or 0.0) * 1e9)) or 1
+    zero = run.first_stamp_ns if run.first_stamp_ns is not None else int(stamps[0])
+    breaks = np.nonzero(np.diff(stamps) > 2 * period_ns)[0]
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [stamps.size - 1]])
+    return [((int(stamps[a]) - zero) / 1e9, (int(stamps[b]) + period_ns - zero) / 1e9)
+            for a, b in zip(starts, ends)]
 
 
 def traces(runs: Sequence[RunData]) -> List[Any]:

@@ -1,0 +1,131 @@
+"""The launch files' arguments and the nodes they build, without the launch package.
+
+``launch`` and ``launch_ros`` are not installable here (DESIGN.md, "Local ROS 2"); the
+README's hand check runs the real ones from source. Here the few classes the files use are
+recording stand-ins, so what is tested is the files' own logic: which arguments exist
+(DESIGN.md, "Configuration"), which remappings, params files and values each node gets.
+"""
+
+import importlib.util
+import pathlib
+import sys
+import types
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SHARE = '/opt/share/hydraulic_arc'
+
+
+class _Recorded:
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+class _Config:
+    """LaunchConfiguration: performs to the value the test gave (or the declared default)."""
+
+    def __init__(self, name):
+        self.name = name
+
+    def perform(self, context):
+        value = context[self.name]
+        return value.perform(context) if isinstance(value, _Config) else value
+
+
+@pytest.fixture
+def load(monkeypatch):
+    modules = {
+        'launch': types.SimpleNamespace(LaunchDescription=lambda items: list(items)),
+        'launch.actions': types.SimpleNamespace(DeclareLaunchArgument=_Recorded,
+                                                OpaqueFunction=_Recorded),
+        'launch.substitutions': types.SimpleNamespace(LaunchConfiguration=_Config),
+        'launch_ros.actions': types.SimpleNamespace(LifecycleNode=_Recorded, Node=_Recorded),
+        'ament_index_python.packages': types.SimpleNamespace(
+            get_package_share_directory=lambda name: SHARE),
+    }
+    for name, module in modules.items():
+        monkeypatch.setitem(sys.modules, name, module)
+
+    def loader(name):
+        spec = importlib.util.spec_from_file_location(name.replace('.', '_'),
+                                                      ROOT / 'launch' / name)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        items = module.generate_launch_description()
+        declared = {a.args[0]: a.kwargs.get('default_value') for a in items
+                    if a.args and isinstance(a.args[0], str)}
+        build = next(a.kwargs['function'] for a in items if 'function' in a.kwargs)
+
+        def nodes(**given):
+            context = {k: v for k, v in declared.items() if v is not None}
+            context.update(given)
+            return {a.kwargs['name']: a.kwargs for a in build(context)}
+
+        return declared, nodes
+
+    return loader
+
+
+def test_rig_launch_arguments_are_the_documented_ones(load):
+    declared, _ = load('rig.launch.py')
+    assert set(declared) >= {'namespace', 'joint_states', 'pressure', 'pressure_a',
+                             'pressure_b', 'command', 'params_file', 'sample_period_s',
+                             'output_dir', 'record'}
+    # The driver's period has no default: a wrong T_s is what made the rig chatter.
+    assert declared['sample_period_s'] is None and declared['record'] == 'true'
+
+
+def test_rig_launch_at_1ms_with_one_joint_state(load):
+    _, nodes = load('rig.launch.py')
+    built = nodes(sample_period_s='0.001', joint_states='/drv/joint_states',
+                  pressure='/drv/p_l', command='/drv/cmd', output_dir='/bags')
+    ctrl, rec = built['controller_node'], built['recorder_node']
+    remaps = dict(ctrl['remappings'])
+    assert remaps == {'angle': '/drv/joint_states', 'velocity': '/drv/joint_states',
+                      'load_pressure': '/drv/p_l', 'valve_command': '/drv/cmd'}
+    # controller.yaml, then the 1 ms gains, then the arguments: later entries win.
+    files, overrides = ctrl['parameters'][:-1], ctrl['parameters'][-1]
+    assert files == [f'{SHARE}/config/controller.yaml', f'{SHARE}/config/controller_1ms.yaml']
+    assert overrides['control.sample_period_s'] == 0.001 and overrides['autostart'] is False
+    assert 'scenario' not in overrides
+    # The recorder subscribes as the controller does and counts gaps at the same period.
+    assert rec['remappings'] == ctrl['remappings']
+    assert rec['parameters'] == [{'output_dir': '/bags', 'sample_period_s': 0.001,
+                                  'sensor_qos': 'reliable'}]
+    assert ctrl['namespace'] == rec['namespace'] == 'axis'
+
+
+def test_rig_launch_chambers_own_params_file_and_no_record(load):
+    _, nodes = load('rig.launch.py')
+    built = nodes(sample_period_s='0.0005', pressure_a='/drv/pa', pressure_b='/drv/pb',
+                  params_file='/site/axis1.yaml', record='false', sensor_qos='best_effort')
+    ctrl = built['controller_node']
+    assert set(built) == {'controller_node'}
+    remaps = dict(ctrl['remappings'])
+    assert remaps['pressure_a'] == '/drv/pa' and remaps['pressure_b'] == '/drv/pb'
+    assert 'load_pressure' not in remaps
+    # No shipped gains for 0.5 ms: the user's file alone, then the arguments.
+    assert ctrl['parameters'][:-1] == ['/site/axis1.yaml']
+    overrides = ctrl['parameters'][-1]
+    assert overrides['pressure_input'] == 'chambers' and overrides['sensor_qos'] == 'best_effort'
+
+
+def test_sim_launch_records_by_default_and_takes_the_period(load):
+    declared, nodes = load('sim_axis.launch.py')
+    assert declared['record'] == 'true' and 'sample_period_s' in declared
+    built = nodes()                                         # the old default: 2 ms
+    assert set(built) == {'actuator_sim_node', 'controller_node', 'recorder_node'}
+    ctrl = built['controller_node']
+    assert ctrl['parameters'][:-1] == [f'{SHARE}/config/controller.yaml',
+                                       f'{SHARE}/config/controller_2ms.yaml']
+    assert built['actuator_sim_node']['parameters'][-1]['sample_period_s'] == 0.002
+    assert built['recorder_node']['parameters'][-1]['sample_period_s'] == 0.002
+    built = nodes(sample_period_s='0.0002', record='false', gains='controller_paper_gains.yaml')
+    assert set(built) == {'actuator_sim_node', 'controller_node'}
+    ctrl = built['controller_node']['parameters']
+    assert ctrl[:-1] == [f'{SHARE}/config/controller_paper_gains.yaml']
+    assert 'control.accel_filter_hz' not in ctrl[-1]
+    # The paper's gains at 2.5 ms: the (39) filter is put below Nyquist (200 Hz).
+    ctrl = nodes(period='0.0025', gains='controller_paper_gains.yaml')['controller_node']
+    assert ctrl['parameters'][-1]['control.accel_filter_hz'] == pytest.approx(80.0)
