@@ -165,3 +165,114 @@ def test_simulator_stands_in_for_a_1khz_driver(tmp_path):
         assert 0.0 <= p_b <= plant.supply_pressure_pa and 0.0 <= p_a <= plant.supply_pressure_pa
         for _ in range(5):
             sim.advance(1.0)
+
+
+def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tmp_path):
+    """Simulated 1 kHz driver (one JointState), controller and recorder as the rig launch
+    starts them in /rig: the params files apply, joint_states is recorded once with the
+    input mapping, the provenance carries the controller's own values, a run-time parameter
+    change is on /parameter_events, and analyze reads the bag as it is.
+
+    Lock-step (the simulator owns /clock) so that the run equals ``simulate`` at 1 ms.
+    """
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from std_srvs.srv import Trigger
+
+    from hydraulic_arc.bags import recording
+    from hydraulic_arc.bags import rosbag_mcap as rb
+    from hydraulic_arc.core.metrics import result_metrics
+    from hydraulic_arc.core.setup_config import load_setup
+    from hydraulic_arc.core.simulation import simulate
+    from hydraulic_arc.tools import analysis
+
+    duration = '0.4'
+    remaps = ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states']
+    common = ['--ros-args', '-r', '__ns:=/rig', '-p', 'use_sim_time:=true']
+    procs = Processes(tmp_path, DOMAIN + 2)
+    bag = tmp_path / 'rig.mcap'
+    try:
+        rec = procs.start('rec', ['-m', 'hydraulic_arc.nodes.recorder_node', *common, *remaps,
+                                  '-p', f'output_dir:={tmp_path}', '-p', 'file_name:=rig.mcap',
+                                  '-p', 'sample_period_s:=0.001'])
+        procs.start('ctrl', ['-m', 'hydraulic_arc.nodes.controller_node', *common, *remaps,
+                             '--params-file', str(CONFIG / 'controller.yaml'),
+                             '--params-file', str(CONFIG / 'controller_1ms.yaml'),
+                             '-p', 'scenario:=p2p', '-p', f'duration_s:={duration}',
+                             # lock-step runs at the pace the shared CPUs allow
+                             '-p', 'safety.sensor_timeout_s:=30.0'])
+        sim = procs.start('sim', ['-m', 'hydraulic_arc.nodes.actuator_sim_node', *common,
+                                  '--params-file', str(CONFIG / 'actuator_sim.yaml'),
+                                  '-p', 'scenario:=p2p', '-p', f'duration_s:={duration}',
+                                  '-p', 'sample_period_s:=0.001', '-p', 'autostart:=false',
+                                  '-p', 'joint_states:=true', '-p', 'joint_name:=vane'])
+        with ros_domain(DOMAIN + 2):
+            rclpy.init()
+            try:
+                node = rclpy.create_node('rig_check')
+                executor = SingleThreadedExecutor()
+                executor.add_node(node)
+
+                def call(srv, name, request, timeout_s=60.0):
+                    client = node.create_client(srv, name)
+                    deadline = time.monotonic() + timeout_s
+                    while not client.service_is_ready():
+                        assert time.monotonic() < deadline, name
+                        executor.spin_once(timeout_sec=0.05)
+                    future = client.call_async(request)
+                    while not future.done():
+                        assert time.monotonic() < deadline, name
+                        executor.spin_once(timeout_sec=0.05)
+                    return future.result()
+
+                for t in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+                    assert call(ChangeState, '/rig/controller_node/change_state',
+                                ChangeState.Request(transition=Transition(id=t))).success
+                # A run-time change, as a commissioning engineer makes one (same value, so
+                # the run still equals simulate): it must reach the bag.
+                value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=6000.0)
+                result = call(SetParameters, '/rig/controller_node/set_parameters',
+                              SetParameters.Request(parameters=[
+                                  Parameter(name='control.ks1', value=value)]))
+                assert result.results[0].successful
+                deadline = time.monotonic() + 60.0
+                while not call(Trigger, '/rig/actuator_sim_node/start',
+                               Trigger.Request()).success:
+                    assert time.monotonic() < deadline, 'simulator never matched'
+                    executor.spin_once(timeout_sec=0.2)
+                node.destroy_node()
+            finally:
+                rclpy.try_shutdown()
+        deadline = time.monotonic() + 120.0
+        while 'finished' not in procs.output(sim):
+            assert time.monotonic() < deadline, 'run did not finish'
+            time.sleep(0.2)
+        time.sleep(1.0)      # the last messages reach the recorder
+        code, log = procs.stop(rec)
+        assert code == 0, log
+    finally:
+        procs.close()
+    topics = rb.bag_topics(bag)
+    # One driver topic for both inputs: recorded once, one message per sample.
+    assert '/rig/joint_states' in topics and '/rig/velocity' not in topics
+    assert '/rig/angle' not in topics
+    assert topics['/rig/joint_states'][1] == topics['/rig/controller_state'][1] == 400
+    info = recording.bag_metadata(bag)[recording.METADATA_NAME]
+    assert analysis.bag_inputs(info)['velocity'] == '/rig/joint_states'
+    assert (info['controller'], info['scenario'], info['sample_period_s']) == (
+        'arcv', 'p2p', '0.001')
+    control, safety = recording.controller_params_from_metadata(info)
+    assert control.ks1 == 6000.0 and safety.sensor_timeout_s == 30.0
+    assert topics['/parameter_events'][1] >= 1
+    # analyze reads the bag as it is, and it is the run simulate gives at 1 ms.
+    run = analysis.load_run(bag)
+    metrics = analysis.run_metrics(run)
+    setup = load_setup('p2p', 'arcv', sample_period_s=0.001)
+    ref = result_metrics(simulate(setup.scenario.replace(duration_s=0.4), setup.controller,
+                                  setup.plant, setup.sensor, 'p2p'),
+                         setup.controller.command_limit_v)
+    assert metrics['samples_dropped'] == {'angle': 0, 'controller_state': 0}
+    for key in ('max_abs_error_rad', 'rms_error_rad', 'max_abs_command_v'):
+        assert metrics[key] == pytest.approx(ref[key], rel=1e-9, abs=1e-15), key
