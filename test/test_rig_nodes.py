@@ -175,6 +175,7 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
 
     Lock-step (the simulator owns /clock) so that the run equals ``simulate`` at 1 ms.
     """
+    from diagnostic_msgs.msg import DiagnosticArray
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -237,19 +238,30 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
                               SetParameters.Request(parameters=[
                                   Parameter(name='control.ks1', value=value)]))
                 assert result.results[0].successful
+                counts = {}
+
+                def on_diagnostics(msg):
+                    for status in msg.status:
+                        if status.name.startswith('recorder_node'):
+                            counts.update({kv.key: kv.value for kv in status.values})
+
+                node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
                 deadline = time.monotonic() + 60.0
                 while not call(Trigger, '/rig/actuator_sim_node/start',
                                Trigger.Request()).success:
                     assert time.monotonic() < deadline, 'simulator never matched'
                     executor.spin_once(timeout_sec=0.2)
+                # Stop the recorder only once it reports every sample written (its counts
+                # on /diagnostics, each second): a loaded machine may lag behind the run.
+                wanted = {'count /rig/controller_state': '400', 'count /rig/joint_states': '400'}
+                deadline = time.monotonic() + 180.0
+                while any(counts.get(k) != v for k, v in wanted.items()):
+                    assert time.monotonic() < deadline, f'recorder counts {counts}'
+                    executor.spin_once(timeout_sec=0.1)
                 node.destroy_node()
             finally:
                 rclpy.try_shutdown()
-        deadline = time.monotonic() + 120.0
-        while 'finished' not in procs.output(sim):
-            assert time.monotonic() < deadline, 'run did not finish'
-            time.sleep(0.2)
-        time.sleep(1.0)      # the last messages reach the recorder
+        assert 'finished' in procs.output(sim)
         code, log = procs.stop(rec)
         assert code == 0, log
     finally:
