@@ -122,13 +122,13 @@ def test_metrics_leave_out_faulted_and_inactive_time_and_say_so(rig_bags):
 def test_overlay_aligns_runs_at_their_first_sample_and_plots(rig_bags, tmp_path):
     first, second, _ = rig_bags
     runs = [analysis.load_run(first, label='a'), analysis.load_run(second, label='b')]
-    items = analysis.traces(runs)
     # 300 s apart on the wall clock, the same time axis here: 0.2 s = first controlled sample.
-    for tr in items:
-        assert tr.t[0] == pytest.approx(INACTIVE * PERIOD_S, abs=1e-9)
-        assert tr.inactive == [(0.0, pytest.approx(INACTIVE * PERIOD_S, abs=1e-9))]
-        assert int(tr.faulted.sum()) == FAULT.stop - FAULT.start
-        assert tr.bounds == {'J': (20.0, 40.0), 'B': (30.0, 60.0), 'T': (-1000.0, 1000.0)}
+    for run in runs:
+        dec = analysis.decorations(run)
+        assert dec['t'][0] == pytest.approx(INACTIVE * PERIOD_S, abs=1e-9)
+        assert dec['inactive'] == [(0.0, pytest.approx(INACTIVE * PERIOD_S, abs=1e-9))]
+        assert int(dec['faulted'].sum()) == FAULT.stop - FAULT.start
+        assert dec['bounds'] == {'J': (20.0, 40.0), 'B': (30.0, 60.0), 'T': (-1000.0, 1000.0)}
     files = analysis.plot_runs(runs, tmp_path / 'plots')
     assert [f.name for f in files] == ['overview.png', 'tracking_errors.png', 'signals.png']
     assert all(f.stat().st_size > 20_000 for f in files)

@@ -19,6 +19,8 @@ from hydraulic_arc.core.params import (CONFIG_DIR, ConfigError, ControllerParams
 from hydraulic_arc.core.safety import SafetyParams
 
 SCENARIOS = ('sine', 'sine_dist', 'fast_sine', 'fast_sine_dist', 'p2p', 'p2p_dist')
+#: The identification excitations beside the paper's six (README, "Commissioning").
+EXCITE_SCENARIOS = ('excite', 'excite_valve')
 CONTROLLERS = ('arcv', 'dcarc', 'pid')
 GAIN_SETS = {'tuned': 'controller.yaml', 'paper': 'controller_paper_gains.yaml'}
 #: Shipped overlays of the tuned gains for other sample periods (s): only the values that
@@ -63,15 +65,29 @@ def load_scenarios(config_dir: pathlib.Path = CONFIG_DIR) -> dict[str, ScenarioP
             for name in names}
 
 
-def load_scenario(name: str, config_dir: pathlib.Path = CONFIG_DIR) -> ScenarioParams:
-    """Return one scenario by name.
+def load_scenario(name: str, config_dir: pathlib.Path = CONFIG_DIR, duration_s: float = 0.0,
+                  scenarios_file: str | pathlib.Path = '') -> ScenarioParams:
+    """Return one scenario by name: the package's one scenario lookup (CLI, nodes, tools).
 
-    :raises ConfigError: for an unknown name, listing the known ones.
+    :param config_dir: the folder holding ``scenarios.yaml``.
+    :param duration_s: overrides the scenario's duration when > 0.
+    :param scenarios_file: a ``scenarios.yaml`` elsewhere (a node's ``scenarios_file``
+        parameter); its folder replaces ``config_dir``.
+    :raises ConfigError: for an unknown name, listing the known ones, or a bad file.
     """
+    if scenarios_file:
+        scenarios_file = pathlib.Path(scenarios_file)
+        if scenarios_file.name != 'scenarios.yaml':
+            raise ConfigError(f'{scenarios_file}: the scenarios file must be named '
+                              'scenarios.yaml')
+        config_dir = scenarios_file.parent
     scenarios = load_scenarios(config_dir)
     if name not in scenarios:
         raise ConfigError(f"unknown scenario '{name}' (known: {', '.join(scenarios)})")
-    return scenarios[name]
+    scenario = scenarios[name]
+    if duration_s > 0.0:
+        scenario = scenario.replace(duration_s=float(duration_s))
+    return scenario
 
 
 def load_controller(controller: str, gains: str = 'tuned',
@@ -130,7 +146,12 @@ def load_safety(gains: str = 'tuned', config_dir: pathlib.Path = CONFIG_DIR,
 
 def load_plant(config_dir: pathlib.Path = CONFIG_DIR) -> tuple[PlantParams, SensorParams]:
     """Return the true plant and sensor parameters of ``actuator_sim.yaml``."""
-    path = _config_path(config_dir, 'actuator_sim.yaml')
+    return load_plant_file(_config_path(config_dir, 'actuator_sim.yaml'))
+
+
+def load_plant_file(path: str | pathlib.Path) -> tuple[PlantParams, SensorParams]:
+    """Return the plant and sensor parameters of a file in ``actuator_sim.yaml``'s format."""
+    path = pathlib.Path(path)
     flat = node_params(path, 'actuator_sim_node')
     plant = PlantParams.from_mapping(subtree(flat, 'plant'), f'{path}: plant')
     sensor = SensorParams.from_mapping(subtree(flat, 'sensor'), f'{path}: sensor')

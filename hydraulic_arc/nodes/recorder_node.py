@@ -37,7 +37,6 @@ import datetime
 import importlib
 import pathlib
 import shutil
-import struct
 import time
 from typing import Any, Dict, Iterator, List, Optional, Tuple
 
@@ -54,6 +53,7 @@ import yaml
 from hydraulic_arc import __version__
 from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.bags.wire import header_stamp_ns
 from hydraulic_arc.core.params import ConfigError, Params, spec
 from hydraulic_arc.nodes.common import dataclass_from_node, declare_dataclass, warn_undeclared
 
@@ -70,7 +70,6 @@ STAMPED = ('angle', 'velocity', 'load_pressure', 'pressure_a', 'pressure_b',
            'controller_state')
 #: Inputs that ``sensor_qos`` applies to (a driver's topics).
 SENSORS = ('angle', 'velocity', 'load_pressure', 'pressure_a', 'pressure_b')
-_STAMP = struct.Struct('<iI')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -340,9 +339,8 @@ class RecorderNode(Node):
                 self.failure = str(err)
                 self.get_logger().error(f'{err}; stopping, what was written is kept')
                 raise RecorderError(self.failure) from None
-            if stamped and len(data) >= 12 and data[1] == 1:
-                sec, nsec = _STAMP.unpack_from(data, 4)
-                stamp = sec * 1_000_000_000 + nsec
+            stamp = header_stamp_ns(data) if stamped else None
+            if stamp is not None:
                 last = self._last_stamp.get(topic)
                 if last is not None and period > 0 and stamp - last > period * 3 // 2:
                     self.dropped[topic] += int(round((stamp - last) / period)) - 1

@@ -14,12 +14,9 @@ import time
 import warnings
 from typing import Callable, Sequence
 
-from hydraulic_arc.core.params import CONFIG_DIR, ConfigError
+from hydraulic_arc.core.errors import CliError, HydraulicArcError
+from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import CONTROLLERS, GAIN_SETS, SCENARIOS
-
-
-class CliError(Exception):
-    """Bad input on the command line: printed as one line, exit status 2."""
 
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -39,6 +36,9 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help='control sample period T_s (s); with --gains tuned the shipped gains '
                         'for it (config/controller_1ms.yaml, _2ms.yaml) overlay '
                         'controller.yaml')
+    p.add_argument('--plant', type=pathlib.Path, default=None,
+                   help='plant file in actuator_sim.yaml format (e.g. identify\'s '
+                        'identified_plant.yaml) instead of the one in --config-dir')
 
 
 def _positive(value: float | None, name: str) -> None:
@@ -54,8 +54,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     _positive(args.duration, '--duration')
     _positive(args.sample_period, '--sample-period')
+    if getattr(args, 'out', None) is not None:
+        from hydraulic_arc.bags.rosbag_mcap import check_output
+        check_output(args.out)  # fail now, not after the simulation
     setup = load_setup(args.scenario, args.controller, args.gains, args.config_dir,
                        args.params, args.sample_period)
+    if getattr(args, 'plant', None) is not None:
+        import dataclasses
+
+        from hydraulic_arc.core.setup_config import load_plant_file
+        plant, sensor = load_plant_file(args.plant)
+        setup = dataclasses.replace(setup, plant=plant, sensor=sensor)
     scenario = setup.scenario
     if args.duration is not None:
         scenario = scenario.replace(duration_s=args.duration)
@@ -79,12 +88,16 @@ def cmd_paper(args: argparse.Namespace) -> int:
     """Reproduce Section 4: 18 runs × 2 gain sets, figures and report.md."""
     from hydraulic_arc.tools.paper import run_paper
 
-    summary = run_paper(args.out, args.config_dir, figures=not args.no_figures)
+    if args.robust_runs < 0:
+        raise CliError(f'--robust-runs must be non-negative, got {args.robust_runs}')
+    summary = run_paper(args.out, args.config_dir, figures=not args.no_figures,
+                        robust_runs=args.robust_runs)
     print(f"{summary['runs']} runs in {summary['wall_s']:.1f} s "
           f"(simulation {summary['simulation_s']:.1f} s); report: {args.out / 'report.md'}")
     for gains in ('tuned', 'paper'):
         for row in summary[f'claims_{gains}']:
-            print(f"[{gains:5s}] {'holds' if row['holds'] else 'FAILS'}: {row['claim']} "
+            verdict = row.get('basis') or ('holds' if row['holds'] else 'FAILS')
+            print(f"[{gains:5s}] {verdict}: {row['claim']} "
                   f"— {row['measured']}")
     return 0
 
@@ -108,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='output folder (default out/paper)')
     p.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR)
     p.add_argument('--no-figures', action='store_true', help='metrics and report only')
+    p.add_argument('--robust-runs', type=int, default=200, metavar='N',
+                   help='Monte Carlo runs per scenario and variant of the robust-ARC(v) '
+                   'study in report.md; 0 skips it (default: %(default)s)')
     p.set_defaults(func=cmd_paper)
 
     for name, module, add, run, help_text in EXTRA_VERBS:
@@ -128,6 +144,10 @@ EXTRA_VERBS = (
     ('bench', 'hydraulic_arc.tools.bench', 'add_arguments', 'run', 'measure speed against the targets'),
     ('montecarlo', 'hydraulic_arc.tools.montecarlo', 'add_arguments', 'run',
      'robustness over the uncertainty set'),
+    ('identify', 'hydraulic_arc.tools.identify', 'add_arguments', 'run',
+     'identify the plant from excitation bags; write plant and controller files'),
+    ('tune', 'hydraulic_arc.tools.tune', 'add_arguments', 'run',
+     'robust gain search over the uncertainty set around a plant'),
 )
 
 
@@ -154,8 +174,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)
-    except (ConfigError, CliError, FileNotFoundError, IsADirectoryError,
-            PermissionError) as exc:
+    except (HydraulicArcError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        # One error path: every package error (ConfigError, BagError, WireError, CliError,
+        # AnalysisError) derives from HydraulicArcError and is one line.
         print(f'hydraulic_arc: error: {_one_line(exc)}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:

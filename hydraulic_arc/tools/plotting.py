@@ -10,48 +10,19 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 
-from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
+from hydraulic_arc.core.rundata import RunData  # noqa: E402
 
 COLOURS = {'arcv': 'tab:red', 'dcarc': 'tab:blue', 'pid': 'tab:green'}
 LABELS = {'arcv': 'ARC(v)', 'dcarc': 'DCARC', 'pid': 'PID'}
 
 
-class Trace:
-    """The signals a plot needs from one run, from a simulation or a bag.
-
-    :param label: legend label.
-    :param controller: 'arcv', 'dcarc', 'pid' or '' (colour choice).
-    :param t: time (s); ``error`` (rad), ``internals`` (n, len(INTERNALS)),
-        ``load_pressure_pa`` at the same instants.
-    :param angle_rad: measured θ at those instants (None: not plotted); likewise
-        ``velocity_rad_s``.
-    :param faulted: mask of the samples with a latched fault (shaded).
-    :param inactive: (start, end) spans (s) without control: lifecycle not active (shaded).
-    :param bounds: ``{'J': (low, high), 'B': ..., 'T': ...}`` of Ω_ψ (15), the run's own.
-    :param lifecycle: (time s, state) of the controller's lifecycle changes (annotated).
-    """
-
-    def __init__(self, label, controller, t, error, internals, load_pressure_pa,
-                 angle_rad=None, velocity_rad_s=None, faulted=None, inactive=(),
-                 bounds=None, lifecycle=()):
-        self.label, self.controller = label, controller
-        self.t, self.error, self.internals = t, error, internals
-        self.load_pressure_pa = load_pressure_pa
-        self.angle_rad, self.velocity_rad_s = angle_rad, velocity_rad_s
-        self.faulted, self.inactive = faulted, list(inactive)
-        self.bounds, self.lifecycle = bounds, list(lifecycle)
-
-    def signal(self, name: str):
-        """Return one internal by name."""
-        return self.internals[:, INTERNALS.index(name)]
-
-    def style(self, index: int) -> dict:
-        """Return line colour and label for this trace."""
-        colour = COLOURS.get(self.controller, f'C{index}')
-        return {'color': colour, 'label': self.label}
+def _style(run: RunData, index: int) -> dict:
+    """Return line colour and label of a run: its controller's colour, its label or name."""
+    return {'color': COLOURS.get(run.controller, f'C{index}'),
+            'label': run.label or LABELS.get(run.controller, run.controller)}
 
 
-def tracking_errors(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
+def tracking_errors(traces: Sequence[RunData], title: str, path: pathlib.Path) -> None:
     """Plot tracking error against time for several runs, like Figures 2-12.
 
     When PID is among the runs, a second panel shows the ARC controllers alone, whose
@@ -63,7 +34,7 @@ def tracking_errors(traces: Sequence[Trace], title: str, path: pathlib.Path) -> 
                              constrained_layout=True, squeeze=False)
     for ax, group in zip(axes[:, 0], panels):
         for i, tr in enumerate(group):
-            ax.plot(tr.t, tr.error * 1e3, lw=0.8, **tr.style(i))
+            ax.plot(tr.t, tr.error * 1e3, lw=0.8, **_style(tr, i))
         ax.set_ylabel('tracking error e (mrad)')
         ax.grid(True, alpha=0.3)
         ax.legend(loc='upper right')
@@ -75,7 +46,7 @@ def tracking_errors(traces: Sequence[Trace], title: str, path: pathlib.Path) -> 
     plt.close(fig)
 
 
-def estimates(traces: Sequence[Trace], bounds: dict, title: str, path: pathlib.Path,
+def estimates(traces: Sequence[RunData], bounds: dict, title: str, path: pathlib.Path,
               true_values: dict | None = None, true_disturbance=None) -> None:
     """Plot Ĵ, B̂ and T̂ with the fixed bounds and ARC(v)'s varying band, like Figure 4."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, constrained_layout=True)
@@ -83,7 +54,7 @@ def estimates(traces: Sequence[Trace], bounds: dict, title: str, path: pathlib.P
             ('t_hat', 'T_ed (N·m)', 'T'))
     for ax, (name, ylabel, key) in zip(axes, rows):
         for i, tr in enumerate(traces):
-            ax.plot(tr.t, tr.signal(name), lw=0.8, **tr.style(i))
+            ax.plot(tr.t, tr.signal(name), lw=0.8, **_style(tr, i))
         low, high = bounds[key]
         ax.axhline(low, color='k', ls='--', lw=0.7, label='fixed bounds (15)')
         ax.axhline(high, color='k', ls='--', lw=0.7)
@@ -122,11 +93,11 @@ def profile(t, y, v, a, title: str, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def overview(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
+def overview(traces: Sequence[RunData], title: str, path: pathlib.Path) -> None:
     """Plot error, valve command, load pressure and T̂ with its band, runs overlaid."""
     fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
     for i, tr in enumerate(traces):
-        st = tr.style(i)
+        st = _style(tr, i)
         axes[0].plot(tr.t, tr.error * 1e3, lw=0.8, **st)
         axes[1].plot(tr.t, tr.signal('u'), lw=0.8, **st)
         axes[2].plot(tr.t, tr.load_pressure_pa * 1e-6, lw=0.8, **st)
@@ -159,24 +130,31 @@ def _spans(t, mask):
     return spans
 
 
-def _shade(ax, tr, first: bool) -> None:
-    """Shade a trace's faulted (red) and not-active (grey) time on one axis."""
-    for i, (a, b) in enumerate(tr.inactive):
+def _shade(ax, t, dec: dict, first: bool) -> None:
+    """Shade a run's faulted (red) and not-active (grey) time on one axis."""
+    for i, (a, b) in enumerate(dec.get('inactive', ())):
         ax.axvspan(a, b, color='0.6', alpha=0.25, lw=0,
                    label='not active (no control)' if first and i == 0 else None)
-    if tr.faulted is not None and tr.faulted.any():
-        for i, (a, b) in enumerate(_spans(tr.t, tr.faulted)):
+    faulted = dec.get('faulted')
+    if faulted is not None and faulted.any():
+        for i, (a, b) in enumerate(_spans(t, faulted)):
             ax.axvspan(a, b, color='tab:red', alpha=0.18, lw=0,
                        label='fault latched (0 V)' if first and i == 0 else None)
 
 
-def signals(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
+def signals(traces: Sequence[RunData], decor: Sequence[dict], title: str,
+            path: pathlib.Path) -> None:
     """Plot what an engineer checks on a run, runs overlaid from their first sample.
 
     θ with y_d; θ̇ with ẏ_d; the error; the valve command; Ĵ, B̂ and T̂ with the bounds
     of Ω_ψ (15) (and ARC(v)'s varying band (39) for T̂). Time with a latched fault is
     shaded red, time without control (lifecycle not active) grey; the controller's
     lifecycle changes are written along the top.
+
+    :param decor: per run, ``t`` (time from its first sensor sample, s), ``faulted`` (mask),
+        ``inactive`` ((start, end) spans, s), ``bounds`` (``{'J': (low, high), ...}``) and
+        ``lifecycle`` ((time s, state) changes), from
+        :func:`hydraulic_arc.tools.analysis.decorations`.
     """
     rows = [('angle', 'θ, y_d (rad)'), ('velocity', 'θ̇, ẏ_d (rad/s)'),
             ('error', 'error e (mrad)'), ('u', 'valve command u (V)'),
@@ -184,33 +162,32 @@ def signals(traces: Sequence[Trace], title: str, path: pathlib.Path) -> None:
     fig, axes = plt.subplots(len(rows), 1, figsize=(9, 2.0 * len(rows)), sharex=True,
                              constrained_layout=True)
     keys = {'j_hat': 'J', 'b_hat': 'B', 't_hat': 'T'}
-    for i, tr in enumerate(traces):
-        st = tr.style(i)
+    for i, (tr, dec) in enumerate(zip(traces, decor)):
+        st = _style(tr, i)
+        t = dec['t']
         for ax, (name, _) in zip(axes, rows):
-            _shade(ax, tr, i == 0 and name == 'angle')   # the shading's legend: once
+            _shade(ax, t, dec, i == 0 and name == 'angle')   # the shading's legend: once
             if name == 'angle':
-                if tr.angle_rad is not None:
-                    ax.plot(tr.t, tr.angle_rad, lw=0.9, **st)
-                ax.plot(tr.t, tr.signal('yd'), lw=0.8, ls='--', color=st['color'],
+                ax.plot(t, tr.angle_rad, lw=0.9, **st)
+                ax.plot(t, tr.signal('yd'), lw=0.8, ls='--', color=st['color'],
                         alpha=0.7, label=f"y_d ({st['label']})")
             elif name == 'velocity':
-                if tr.velocity_rad_s is not None:
-                    ax.plot(tr.t, tr.velocity_rad_s, lw=0.9, **st)
-                ax.plot(tr.t, tr.signal('yd_dot'), lw=0.8, ls='--', color=st['color'],
+                ax.plot(t, tr.velocity_rad_s, lw=0.9, **st)
+                ax.plot(t, tr.signal('yd_dot'), lw=0.8, ls='--', color=st['color'],
                         alpha=0.7)
             elif name == 'error':
-                ax.plot(tr.t, tr.error * 1e3, lw=0.8, **st)
+                ax.plot(t, tr.error * 1e3, lw=0.8, **st)
             else:
-                ax.plot(tr.t, tr.signal(name), lw=0.8, **st)
-            if name in keys and tr.bounds and i == 0:
-                low, high = tr.bounds[keys[name]]
+                ax.plot(t, tr.signal(name), lw=0.8, **st)
+            if name in keys and dec.get('bounds') and i == 0:
+                low, high = dec['bounds'][keys[name]]
                 ax.axhline(low, color='k', ls=':', lw=0.8, label='bounds of Ω_ψ (15)')
                 ax.axhline(high, color='k', ls=':', lw=0.8)
             if name == 't_hat' and tr.controller == 'arcv':
-                ax.fill_between(tr.t, tr.signal('t_low'), tr.signal('t_high'),
+                ax.fill_between(t, tr.signal('t_low'), tr.signal('t_high'),
                                 color=st['color'], alpha=0.15, lw=0,
                                 label='varying band (39)' if i == 0 else None)
-        for when, state in tr.lifecycle if i == 0 else ():
+        for when, state in dec.get('lifecycle', ()) if i == 0 else ():
             axes[0].annotate(state, (when, 1.0), xycoords=('data', 'axes fraction'),
                              fontsize=7, rotation=90, va='top', ha='right', color='0.3')
     for ax, (_, label) in zip(axes, rows):
