@@ -42,7 +42,7 @@ def test_paper_gain_set_is_not_overlaid():
 
 def test_target_move_at_1ms_tracks_within_1_mrad():
     # The target: a 0.3 rad move with the shipped 1 ms gains, max |e| <= 1 mrad.
-    # Measured 0.54 mrad; 1 mrad leaves room for the ARC(v) law changing underneath.
+    # Measured 0.30 mrad; 1 mrad leaves room for the ARC(v) law changing underneath.
     params, m = _run('p2p', 0.001, move_distance_rad=0.3)
     assert params.sample_period_s == 0.001
     assert m['max_abs_error_rad'] <= 1e-3
@@ -51,8 +51,8 @@ def test_target_move_at_1ms_tracks_within_1_mrad():
 
 @pytest.mark.parametrize('period, bound', [(0.001, 1.5e-3), (0.002, 2.0e-3)])
 def test_disturbed_sine_at_slower_periods_has_no_chatter(period, bound):
-    # Chatter shows as a saturated valve (measured: ks1 = 10000 at 1 ms, 7500 at 2 ms).
-    # Measured max |e|: 1.04 mrad at 1 ms, 1.49 mrad at 2 ms.
+    # Chatter shows as a saturated valve (measured at 2 ms: from ks1 = 8000; the shipped
+    # 4500). Measured max |e|: 0.57 mrad at 1 ms, 1.19 mrad at 2 ms.
     _, m = _run('sine_dist', period)
     assert m['command_saturated_fraction'] == 0.0 and m['max_abs_command_v'] < 5.0
     assert m['max_abs_error_rad'] <= bound
