@@ -18,8 +18,9 @@ Arguments (DESIGN.md, "Configuration"):
   otherwise;
 - ``params_file`` (``config/controller.yaml``) and ``gains_file`` (``auto``: the shipped
   file for the period; ``none``; or a path), read in that order, then the arguments here;
-- ``sensor_qos`` (``reliable``, or ``best_effort``), ``scenario`` (empty: none, the axis
-  holds its position until commanded), ``max_stamp_skew_s``;
+- ``sensor_qos`` (``reliable``, or ``best_effort``), ``scenario`` (what ``~/start_scenario``
+  runs; activation holds the measured angle: no motion until commanded),
+  ``max_stamp_skew_s``;
 - ``output_dir`` (``.``) and ``record`` (``true``): every run is recorded there.
 
 The controller starts unconfigured: bring it up with ``ros2 lifecycle set
@@ -39,7 +40,7 @@ from launch_ros.actions import LifecycleNode, Node
 PERIOD_GAINS = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
 #: controller_node parameter that selects the pressure input: load_pressure or the two
 #: chamber pressures (set to 'chambers' when pressure_a and pressure_b are given).
-PRESSURE_INPUT_PARAMETER = 'pressure_input'
+PRESSURE_INPUT_PARAMETER = 'pressure_source'
 #: controller_node parameter that selects reliable or best-effort sensor subscriptions.
 SENSOR_QOS_PARAMETER = 'sensor_qos'
 
@@ -57,8 +58,8 @@ ARGUMENTS = (
     ('sample_period_s', None, "the driver's sample period (s): the controller's T_s"),
     ('sensor_qos', 'reliable', 'reliable, or best_effort for a driver that publishes best '
      'effort (SensorDataQoS): the controller and the recorder subscribe so'),
-    ('scenario', '', "empty: the controller's own (no motion until commanded); a scenario "
-     'name starts that scenario on activation'),
+    ('scenario', '', "the scenario that ~/start_scenario runs (empty: the params file's); "
+     'activation itself holds the measured angle (reference_mode hold)'),
     ('max_stamp_skew_s', '0.0', '> 0 when the driver does not stamp the pressures with the '
      'joint state stamp'),
     ('output_dir', '.', 'folder for the bag of the run (must exist)'),
@@ -106,6 +107,7 @@ def nodes(context) -> list:
     chambers = bool(value('pressure_a') and value('pressure_b'))
     params_file = value('params_file') or os.path.join(config, 'controller.yaml')
     overrides = {'control.sample_period_s': period, 'autostart': False,
+                 'reference_mode': 'hold',      # no motion until commanded
                  'max_stamp_skew_s': float(value('max_stamp_skew_s'))}
     if chambers:
         overrides[PRESSURE_INPUT_PARAMETER] = 'chambers'

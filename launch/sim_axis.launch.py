@@ -63,6 +63,8 @@ def nodes(context) -> list:
                       name='controller_node', namespace=namespace, output='screen',
                       parameters=[*gains,
                                   {**control, 'scenario': value('scenario'),
+                                   # the simulated axis tracks its scenario at activation
+                                   'reference_mode': 'scenario',
                                    'autostart': True, 'use_sim_time': lockstep}]),
     ]
     if value('record').lower() in ('true', '1', 'yes'):

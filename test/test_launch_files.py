@@ -88,7 +88,8 @@ def test_rig_launch_at_1ms_with_one_joint_state(load):
     files, overrides = ctrl['parameters'][:-1], ctrl['parameters'][-1]
     assert files == [f'{SHARE}/config/controller.yaml', f'{SHARE}/config/controller_1ms.yaml']
     assert overrides['control.sample_period_s'] == 0.001 and overrides['autostart'] is False
-    assert 'scenario' not in overrides
+    # No motion until commanded on the rig, whatever the params file says.
+    assert 'scenario' not in overrides and overrides['reference_mode'] == 'hold'
     # The recorder subscribes as the controller does and counts gaps at the same period.
     assert rec['remappings'] == ctrl['remappings']
     assert rec['parameters'] == [{'output_dir': '/bags', 'sample_period_s': 0.001,
@@ -108,7 +109,7 @@ def test_rig_launch_chambers_own_params_file_and_no_record(load):
     # No shipped gains for 0.5 ms: the user's file alone, then the arguments.
     assert ctrl['parameters'][:-1] == ['/site/axis1.yaml']
     overrides = ctrl['parameters'][-1]
-    assert overrides['pressure_input'] == 'chambers' and overrides['sensor_qos'] == 'best_effort'
+    assert overrides['pressure_source'] == 'chambers' and overrides['sensor_qos'] == 'best_effort'
 
 
 def test_sim_launch_records_by_default_and_takes_the_period(load):
@@ -120,6 +121,7 @@ def test_sim_launch_records_by_default_and_takes_the_period(load):
     assert ctrl['parameters'][:-1] == [f'{SHARE}/config/controller.yaml',
                                        f'{SHARE}/config/controller_2ms.yaml']
     assert built['actuator_sim_node']['parameters'][-1]['sample_period_s'] == 0.002
+    assert ctrl['parameters'][-1]['reference_mode'] == 'scenario'      # today's behaviour
     assert built['recorder_node']['parameters'][-1]['sample_period_s'] == 0.002
     built = nodes(sample_period_s='0.0002', record='false', gains='controller_paper_gains.yaml')
     assert set(built) == {'actuator_sim_node', 'controller_node'}
