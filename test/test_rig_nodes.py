@@ -206,6 +206,9 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
                              '--params-file', str(CONFIG / 'controller.yaml'),
                              '--params-file', str(CONFIG / 'controller_1ms.yaml'),
                              '-p', 'scenario:=p2p', '-p', f'duration_s:={duration}',
+                             # track the scenario from activation, no ramp: as simulate does
+                             '-p', 'reference_mode:=scenario',
+                             '-p', 'safety.command_ramp_s:=0.0',
                              # lock-step runs at the pace the shared CPUs allow
                              '-p', 'safety.sensor_timeout_s:=30.0'])
         sim = procs.start('sim', ['-m', 'hydraulic_arc.nodes.actuator_sim_node', *common,
@@ -237,7 +240,9 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
                                 ChangeState.Request(transition=Transition(id=t))).success
                 # A run-time change, as a commissioning engineer makes one (same value, so
                 # the run still equals simulate): it must reach the bag.
-                value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=6000.0)
+                tuned = node_params(ROOT / 'config' / 'controller.yaml',
+                                    'controller_node')['control.ks1']
+                value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=tuned)
                 result = call(SetParameters, '/rig/controller_node/set_parameters',
                               SetParameters.Request(parameters=[
                                   Parameter(name='control.ks1', value=value)]))
@@ -280,7 +285,7 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
     assert (info['controller'], info['scenario'], info['sample_period_s']) == (
         'arcv', 'p2p', '0.001')
     control, safety = recording.controller_params_from_metadata(info)
-    assert control.ks1 == 6000.0 and safety.sensor_timeout_s == 30.0
+    assert control.ks1 == tuned and safety.sensor_timeout_s == 30.0
     assert topics['/parameter_events'][1] >= 1
     # analyze reads the bag as it is, and it is the run simulate gives at 1 ms.
     run = analysis.load_run(bag)
