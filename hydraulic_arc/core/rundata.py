@@ -11,7 +11,7 @@ matplotlib.
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -52,6 +52,17 @@ class RunData:
     metadata: Dict[str, Dict[str, str]] = dataclasses.field(default_factory=dict)
     counts: Dict[str, int] = dataclasses.field(default_factory=dict)  #: messages per topic
     samples_dropped: Dict[str, int] = dataclasses.field(default_factory=dict)
+    # A recorded run's rig context (tools.analysis): what the metrics leave out and the plots
+    # shade. The stamp of the first sensor sample (ns), active or not: the plots' time zero.
+    first_stamp_ns: Optional[int] = None
+    #: Stamps (ns) of sensor samples the controller did not answer (not active).
+    inactive_stamps_ns: Optional[np.ndarray] = None
+    #: The configured sample period (s) from the bag's metadata, else the stamp spacing.
+    sample_period_s: Optional[float] = None
+    #: The controller's lifecycle from its /diagnostics: (log time ns, state).
+    lifecycle: List[Tuple[int, str]] = dataclasses.field(default_factory=list)
+    #: The recorder's input-to-topic mapping ({} without one).
+    inputs: Dict[str, str] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.stamps_ns is None:
@@ -91,6 +102,25 @@ class RunData:
     def command(self) -> np.ndarray:
         """Return the valve command u (V)."""
         return self.signal('u')
+
+    @property
+    def inactive_samples(self) -> int:
+        """Return how many sensor samples the controller did not answer (0 if unknown)."""
+        return 0 if self.inactive_stamps_ns is None else int(self.inactive_stamps_ns.size)
+
+    @property
+    def faulted(self) -> np.ndarray:
+        """Return a mask of the samples with a latched fault (all False without fault data)."""
+        if self.fault is None:
+            return np.zeros(len(self.t), dtype=bool)
+        return np.nan_to_num(self.fault) != 0
+
+    @property
+    def t_rel(self) -> np.ndarray:
+        """Return the time from the run's first sensor sample (s), what the plots show."""
+        zero = self.first_stamp_ns if self.first_stamp_ns is not None else (
+            int(self.stamps_ns[0]) if len(self.stamps_ns) else 0)
+        return (self.stamps_ns - zero) / 1e9
 
     @property
     def angle_rad(self) -> np.ndarray:
