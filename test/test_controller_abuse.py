@@ -270,9 +270,15 @@ def test_second_commander_faults_and_names_the_node(ros, procs):
     assert fault(state) & Fault.FOREIGN_COMMANDER and state.position[I_U] == 0.0
     assert not axis.call(Trigger, 'reset_fault', Trigger.Request()).success
     ros[0].destroy_publisher(other)
-    axis.spin_for(1.5)                               # the graph check runs every 0.5 s
-    axis.sample(0.0)
-    result = axis.call(Trigger, 'reset_fault', Trigger.Request())
+    # The graph check runs every 0.5 s; the publisher's removal takes its time to be seen.
+    deadline = time.monotonic() + 20.0
+    while True:
+        axis.spin_for(0.5)
+        axis.sample(0.0)
+        result = axis.call(Trigger, 'reset_fault', Trigger.Request())
+        if result.success or time.monotonic() > deadline:
+            break
+        assert 'another publisher' in result.message, result.message
     assert result.success, result.message
 
 
