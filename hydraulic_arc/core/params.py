@@ -2,8 +2,8 @@
 
 Every physical parameter carries its unit in its name and in its field metadata, so one
 table serves the ROS nodes (parameter descriptors), the command line and the README.
-Values come from ROS 2 params-file YAML (``node_name: ros__parameters: ...``) in
-``config/``; the offline tools read the same files as the nodes.
+Values come from ROS 2 params-file YAML (``/**: ros__parameters: ...``, so that a file applies
+under any namespace) in ``config/``; the offline tools read the same files as the nodes.
 """
 
 from __future__ import annotations
@@ -13,17 +13,22 @@ import dataclasses
 import math
 import os
 import pathlib
+import warnings
 from typing import Any, Mapping
 
 import yaml
+
+from hydraulic_arc.core.errors import ConfigError  # noqa: F401 - the name callers import
 
 
 def find_config_dir() -> pathlib.Path:
     """Return the shipped ``config/`` folder: source tree, colcon or pip install.
 
-    ``HYDRAULIC_ARC_CONFIG_DIR`` overrides; then the source checkout's ``config/``; then
-    ``<prefix>/share/hydraulic_arc/config`` above the installed package (colcon's and pip's
-    data_files layout).
+    The package's one config finder (the CLI, the nodes and the tools all use it, through
+    :data:`CONFIG_DIR`). ``HYDRAULIC_ARC_CONFIG_DIR`` overrides; then the source checkout's
+    ``config/``; then ``<prefix>/share/hydraulic_arc/config`` above the installed package
+    (colcon's and pip's data_files layout); then the ament index, where there is one (a
+    package installed in another prefix than its Python files).
     """
     override = os.environ.get('HYDRAULIC_ARC_CONFIG_DIR')
     if override:
@@ -36,14 +41,17 @@ def find_config_dir() -> pathlib.Path:
         installed = parent / 'share' / 'hydraulic_arc' / 'config'
         if (installed / 'scenarios.yaml').is_file():
             return installed
+    try:  # ament_index_python is ROS's but pure Python and rclpy-free
+        from ament_index_python.packages import get_package_share_directory
+        indexed = pathlib.Path(get_package_share_directory('hydraulic_arc')) / 'config'
+        if (indexed / 'scenarios.yaml').is_file():
+            return indexed
+    except Exception:  # noqa: BLE001 - no ament index or no package in it
+        pass
     return source
 
 
 CONFIG_DIR = find_config_dir()
-
-
-class ConfigError(ValueError):
-    """A configuration value or file is invalid; the message is one line naming the key."""
 
 
 def spec(default: Any, unit: str, description: str, low: float | None = None,
@@ -292,9 +300,20 @@ class ControllerParams(Params):
     min_pressure_margin: float = spec(
         0.02, '', 'Guard of (11): g(P_L, u) ≥ margin·P_s before the square root.',
         1e-6, 1.0)
+    valve_lag_compensation_s: float = spec(
+        0.0, 's', 'Extension: design-model valve lag τ_v that a lead on u cancels; 0: off '
+        '(the paper).', 0.0, 1.0)
+    valve_lead_filter_s: float = spec(
+        0.0005, 's', 'Extension: time constant of the lead on u (its high-frequency gain is '
+        'τ_v/this).', 1e-6, 1.0)
 
     def validate(self) -> None:
         name = type(self).__name__
+        if (self.valve_lag_compensation_s > 0.0
+                and self.valve_lead_filter_s >= self.valve_lag_compensation_s):
+            raise ConfigError(f"key 'valve_lead_filter_s' of {name} "
+                              f'({self.valve_lead_filter_s:g}) must be below '
+                              f"'valve_lag_compensation_s' ({self.valve_lag_compensation_s:g})")
         _require_less(name, 'inertia_min_kgm2', self.inertia_min_kgm2,
                       'inertia_max_kgm2', self.inertia_max_kgm2)
         _require_less(name, 'damping_min_nms_per_rad', self.damping_min_nms_per_rad,
@@ -330,7 +349,9 @@ class ControllerParams(Params):
 class ScenarioParams(Params):
     """One scenario of Section 4: reference trajectory, disturbance and duration."""
 
-    reference: str = spec('sine', '', 'Reference kind.', choices=('sine', 'p2p'))
+    reference: str = spec('sine', '', 'Reference kind (multisine, valve_prbs: the excitations '
+                          'of the README, "Commissioning").',
+                          choices=('sine', 'p2p', 'multisine', 'valve_prbs'))
     duration_s: float = spec(10.0, 's', 'Simulated time.', 1e-3, 1e5)
     amplitude_rad: float = spec(0.5, 'rad', 'Sine amplitude.', 0.0, 100.0)
     frequency_rad_s: float = spec(1.0, 'rad/s', 'Sine angular frequency.', 0.0, 1e4)
@@ -349,6 +370,11 @@ class ScenarioParams(Params):
                                               0.0, 1e5)
     disturbance_phase_rad: float = spec(0.0, 'rad', 'Phase of T_ed(t).', -10.0, 10.0)
     disturbance_bias_nm: float = spec(0.0, 'N·m', 'Constant part of T_ed(t).', -1e7, 1e7)
+    max_frequency_rad_s: float = spec(
+        62.83185307179586, 'rad/s', 'Highest excited frequency: the multisine band top, and '
+        'π/(PRBS bit time) of valve_prbs.', 1e-3, 1e5)
+    valve_amplitude_v: float = spec(
+        0.0, 'V', 'valve_prbs: PRBS command amplitude around the operating point.', 0.0, 10.0)
 
 
 for _cls in (PlantParams, SensorParams, ControllerParams, ScenarioParams):
@@ -392,17 +418,59 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return flat
 
 
+class DeprecatedConfigWarning(FutureWarning):
+    """A params file uses a form that is still read but will not be (shown by default)."""
+
+
+def applies_to(key: str, node: str) -> bool:
+    """Return True when a params-file top-level key addresses ``node`` in some namespace.
+
+    ``/**`` addresses every node; ``node``, ``/node``, ``/**/node`` and ``/ns/node`` (any
+    namespace: the offline tools have none) address the node by name.
+    """
+    if key == '/**':
+        return True
+    return key.rsplit('/', 1)[-1] == node
+
+
 def node_params(path: str | pathlib.Path, node: str) -> dict[str, Any]:
     """Return one node's parameters from a params file, '/**' entries merged first.
 
-    :raises ConfigError: when neither the node nor '/**' is in the file.
+    The shipped files are keyed ``/**:`` so that they apply under any namespace, as ROS 2
+    params files do. The old form ``node_name:`` is still read, with a
+    :class:`DeprecatedConfigWarning`: under a namespace (``/axis/controller_node``) ROS 2
+    silently ignores it.
+
+    :raises ConfigError: when no key of the file addresses the node.
     """
     nodes = read_params_file(path)
-    if node not in nodes and '/**' not in nodes:
-        raise ConfigError(f"{path}: no parameters for node '{node}'")
-    merged = dict(nodes.get('/**', {}))
-    merged.update(nodes.get(node, {}))
+    keys = [key for key in nodes if applies_to(key, node)]
+    if not keys:
+        raise ConfigError(f"{path}: no parameters for node '{node}' (key them '/**:')")
+    merged: dict[str, Any] = {}
+    # Wildcard entries first, the node's own name last (the more specific one wins).
+    for key in sorted(keys, key=lambda k: '*' not in k):
+        merged.update(nodes[key])
+    if node in nodes and '*' not in node:
+        warnings.warn(f"{path}: top-level key '{node}:' is deprecated: it does not apply "
+                      f"under a namespace in ROS 2; key the file '/**:'",
+                      DeprecatedConfigWarning, stacklevel=2)
     return merged
+
+
+def node_section(doc: Mapping[str, Any], node: str) -> dict[str, Any]:
+    """Return the ``ros__parameters`` mapping of a loaded params file that addresses ``node``.
+
+    For editing a file in place (``identify`` writes a plant file from the nominal one): the
+    first top-level key that :func:`applies_to` the node, ``/**`` included.
+
+    :raises ConfigError: when no key addresses the node.
+    """
+    for key, body in doc.items():
+        if applies_to(str(key), node) and isinstance(body, dict) and \
+                isinstance(body.get('ros__parameters'), dict):
+            return body['ros__parameters']
+    raise ConfigError(f"no parameters for node '{node}' in the file (key them '/**:')")
 
 
 def subtree(flat: Mapping[str, Any], prefix: str) -> dict[str, Any]:

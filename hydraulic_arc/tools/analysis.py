@@ -25,14 +25,17 @@ import dataclasses
 import json
 import math
 import pathlib
-import struct
 import sys
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+import warnings
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
 from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.bags import wire
+from hydraulic_arc.core import rundata
+from hydraulic_arc.core.errors import CliError, HydraulicArcError
 from hydraulic_arc.core.controllers import INTERNALS
 
 #: Topics (relative to the axis namespace) that analyze needs, and those it uses if present.
@@ -40,7 +43,7 @@ REQUIRED = ('angle', 'controller_state')
 OPTIONAL = ('velocity', 'load_pressure', 'valve_command')
 
 
-class AnalysisError(ValueError):
+class AnalysisError(HydraulicArcError, ValueError):
     """A bag cannot be analysed; the message is one line naming the bag and what is missing."""
 
 
@@ -87,191 +90,18 @@ def load_raw(path: 'str | pathlib.Path',
 # ---------------------------------------------------------------------------------------------
 # 2. Process: CDR → arrays
 
-class _Cdr:
-    """Read little- or big-endian CDR (XCDR1) field by field (the general, slow path)."""
-
-    def __init__(self, data: bytes) -> None:
-        self.data = data
-        self.end = '<' if data[1] & 1 else '>'
-        self.pos = 4
-
-    def _align(self, size: int) -> None:
-        self.pos += (-(self.pos - 4)) % size
-
-    def _scalar(self, code: str, size: int) -> Any:
-        self._align(size)
-        (value,) = struct.unpack_from(self.end + code, self.data, self.pos)
-        self.pos += size
-        return value
-
-    def u32(self) -> int:
-        return self._scalar('I', 4)
-
-    def i32(self) -> int:
-        return self._scalar('i', 4)
-
-    def f64(self) -> float:
-        return self._scalar('d', 8)
-
-    def string(self) -> str:
-        size = self.u32()
-        text = self.data[self.pos:self.pos + size - 1].decode('utf-8')
-        self.pos += size
-        return text
-
-    def f64_seq(self) -> List[float]:
-        count = self.u32()
-        if count == 0:
-            return []
-        self._align(8)
-        values = list(struct.unpack_from(f'{self.end}{count}d', self.data, self.pos))
-        self.pos += 8 * count
-        return values
-
-    def stamp_ns(self) -> int:
-        sec = self.i32()
-        return sec * 1_000_000_000 + self.u32()
-
-
-def _parse_joint_state(data: bytes) -> Tuple[int, str, List[str], List[List[float]]]:
-    reader = _Cdr(data)
-    stamp = reader.stamp_ns()
-    frame_id = reader.string()
-    names = [reader.string() for _ in range(reader.u32())]
-    arrays = [reader.f64_seq() for _ in range(3)]
-    return stamp, frame_id, names, arrays
-
-
-def _parse_fluid_pressure(data: bytes) -> Tuple[int, str, float]:
-    reader = _Cdr(data)
-    stamp = reader.stamp_ns()
-    frame_id = reader.string()
-    return stamp, frame_id, reader.f64()
-
-
-def _fast_rows(datas: Sequence[bytes], template: recording.CdrTemplate) -> Optional[np.ndarray]:
-    """Return the messages as a structured array if all share the template's layout."""
-    if any(len(d) != template.size for d in datas):
-        return None
-    blob = b''.join(datas)
-    raw = np.frombuffer(blob, dtype=np.uint8).reshape(len(datas), template.size)
-    fixed = np.ones(template.size, dtype=bool)
-    for name in template.dtype.names:
-        offset = template.dtype.fields[name][1]
-        fixed[offset:offset + template.dtype.fields[name][0].itemsize] = False
-    reference = np.frombuffer(template.template, dtype=np.uint8)
-    if not np.array_equal(raw[:, fixed], np.broadcast_to(reference[fixed],
-                                                         (len(datas), int(fixed.sum())))):
-        return None
-    return np.frombuffer(blob, dtype=template.dtype)
-
-
-def _stamps(rows: np.ndarray) -> np.ndarray:
-    return rows['sec'].astype(np.int64) * 1_000_000_000 + rows['nanosec'].astype(np.int64)
-
-
-@dataclasses.dataclass
-class JointStates:
-    """Decoded JointState messages: stamps and, per field, an (n, m) array (NaN-padded)."""
-
-    stamps_ns: np.ndarray
-    names: List[str]
-    position: np.ndarray
-    velocity: np.ndarray
-    effort: np.ndarray
-
-
-def decode_joint_states(datas: Sequence[bytes]) -> JointStates:
-    """
-    Decode JointState CDR messages; vectorised when names and array sizes never change.
-
-    :param datas: the messages.
-    :return: the arrays; with changing layouts, names are those of the first message and
-        the arrays are padded with NaN to the longest.
-    """
-    if not datas:
-        empty = np.empty((0, 0))
-        return JointStates(np.empty(0, dtype=np.int64), [], empty, empty, empty)
-    _, frame_id, names, arrays = _parse_joint_state(datas[0])
-    if datas[0][1] & 1:
-        template = recording.joint_state_template(names, *(len(a) for a in arrays),
-                                                  frame_id=frame_id)
-        rows = _fast_rows(datas, template)
-        if rows is not None:
-            out = []
-            for field, array in zip(('position', 'velocity', 'effort'), arrays):
-                out.append(rows[field].reshape(len(datas), len(array)).astype(np.float64)
-                           if array else np.empty((len(datas), 0)))
-            return JointStates(_stamps(rows), names, *out)
-    parsed = [_parse_joint_state(d) for d in datas]
-    stamps = np.array([p[0] for p in parsed], dtype=np.int64)
-    out = []
-    for i in range(3):
-        width = max(len(p[3][i]) for p in parsed)
-        array = np.full((len(parsed), width), np.nan)
-        for row, p in enumerate(parsed):
-            array[row, :len(p[3][i])] = p[3][i]
-        out.append(array)
-    return JointStates(stamps, names, *out)
-
-
-def decode_fluid_pressure(datas: Sequence[bytes]) -> Tuple[np.ndarray, np.ndarray]:
-    """Return (stamps_ns, fluid_pressure) of FluidPressure CDR messages."""
-    if not datas:
-        return np.empty(0, dtype=np.int64), np.empty(0)
-    _, frame_id, _ = _parse_fluid_pressure(datas[0])
-    if datas[0][1] & 1:
-        rows = _fast_rows(datas, recording.fluid_pressure_template(frame_id))
-        if rows is not None:
-            return _stamps(rows), rows['fluid_pressure'][:, 0].astype(np.float64)
-    parsed = [_parse_fluid_pressure(d) for d in datas]
-    return (np.array([p[0] for p in parsed], dtype=np.int64),
-            np.array([p[2] for p in parsed], dtype=np.float64))
-
-
-def decode_float64(datas: Sequence[bytes]) -> np.ndarray:
-    """Return the values of Float64 CDR messages."""
-    return np.array([_Cdr(d).f64() for d in datas], dtype=np.float64)
+# The decoders are the wire module's (one owner of CDR); named here as this step's API.
+JointStates = wire.JointStates
+decode_joint_states = wire.decode_joint_states
+decode_fluid_pressure = wire.decode_fluid_pressure
+decode_float64 = wire.decode_float64
 
 
 # ---------------------------------------------------------------------------------------------
 # 3. Data model
 
-@dataclasses.dataclass
-class RunData:
-    """One recorded run, aligned on the samples that have both angle and controller_state."""
-
-    path: str
-    label: str
-    controller: str
-    scenario: str
-    namespace: str
-    stamps_ns: np.ndarray                #: (n,) sample stamps (ns)
-    angle_rad: np.ndarray                #: (n,) measured θ
-    velocity_rad_s: Optional[np.ndarray]  #: (n,) measured θ̇, None without the topic
-    load_pressure_pa: np.ndarray         #: (n,) measured P_L, NaN without the topic
-    internals: np.ndarray                #: (n, len(INTERNALS)), NaN where a name is absent
-    fault: Optional[np.ndarray]          #: (n,) fault code where controller_state has one
-    log_times_ns: np.ndarray             #: (n,) log time of each sample's controller_state
-    metadata: Dict[str, Dict[str, str]]  #: the bag's MCAP metadata records by name
-    counts: Dict[str, int]               #: messages per topic in the bag
-    samples_dropped: Dict[str, int]      #: per stream, stamp gaps (missing samples)
-    true_disturbance_nm: Optional[np.ndarray] = None
-    command_limit_v: float = 10.0
-
-    @property
-    def t(self) -> np.ndarray:
-        """Return the sample stamps in seconds."""
-        return self.stamps_ns / 1e9
-
-    @property
-    def error(self) -> np.ndarray:
-        """Return the tracking error θ − y_d (rad), from the measured angle."""
-        return self.angle_rad - self.internals[:, INTERNALS.index('yd')]
-
-    def signal(self, name: str) -> np.ndarray:
-        """Return one internal by its name in :data:`INTERNALS`."""
-        return self.internals[:, INTERNALS.index(name)]
+#: One recorded run: the package's one run-data container, built by :func:`process`.
+RunData = rundata.RunData
 
 
 def find_namespace(topics: Sequence[str], namespace: Optional[str] = None) -> str:
@@ -315,7 +145,8 @@ def _period_ns(stamps: np.ndarray) -> Optional[int]:
 
 def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] = None,
             metadata: Optional[Dict[str, Dict[str, str]]] = None,
-            require: Sequence[str] = REQUIRED, label: Optional[str] = None) -> RunData:
+            require: Sequence[str] = REQUIRED, label: Optional[str] = None,
+            bag_has: Optional[Sequence[str]] = None) -> RunData:
     """
     Turn a bag's messages into a :class:`RunData`.
 
@@ -325,13 +156,14 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     :param metadata: the bag's metadata records (:func:`hydraulic_arc.bags.recording.bag_metadata`).
     :param require: topics (relative) that must be present.
     :param label: legend label; default: controller and bag name.
+    :param bag_has: every topic of the bag (named when some are missing); default: ``raw``'s.
     :raises AnalysisError: naming the missing topics.
     """
     metadata = metadata or {}
     ns = find_namespace(list(raw), namespace)
     missing = [ns + name for name in require if ns + name not in raw or not raw[ns + name].data]
     if missing:
-        present = ', '.join(sorted(raw)) or 'none'
+        present = ', '.join(sorted(raw if bag_has is None else bag_has)) or 'none'
         raise AnalysisError(f"{path}: missing topic(s) {', '.join(missing)} "
                             f'(bag has: {present})')
     angle_js = decode_joint_states(raw[ns + 'angle'].data)
@@ -362,7 +194,7 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
                 internals[:, INTERNALS.index(name)] = state.position[i_state, j]
         if 'fault' in state.names:
             fault = state.position[i_state, state.names.index('fault')]
-    velocity = None
+    velocity = np.full(stamps.size, np.nan)
     if ns + 'velocity' in raw and raw[ns + 'velocity'].data:
         vel = decode_joint_states(raw[ns + 'velocity'].data)
         if vel.velocity.shape[1] >= 1:
@@ -389,9 +221,12 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     name = pathlib.Path(path).name if path else 'bag'
     from hydraulic_arc.tools.plotting import LABELS
     text = label or (f'{LABELS.get(controller, controller)} ({name})' if controller else name)
-    return RunData(str(path), text, controller, scenario, ns, stamps, angle_rad[i_angle],
-                   velocity, pressure, internals, fault, state_log[i_state], metadata,
-                   {t: len(r.data) for t, r in raw.items()}, dropped, true_dist, limit)
+    measured = np.column_stack([angle_rad[i_angle], velocity, pressure])
+    return RunData(scenario, controller, stamps / 1e9, measured, internals,
+                   disturbance_nm=true_dist, fault=fault, command_limit_v=limit, label=text,
+                   path=str(path), namespace=ns, stamps_ns=stamps,
+                   log_times_ns=state_log[i_state], metadata=metadata,
+                   counts={t: len(r.data) for t, r in raw.items()}, samples_dropped=dropped)
 
 
 def _lookup(stamps: np.ndarray, values: np.ndarray, wanted: np.ndarray) -> np.ndarray:
@@ -417,9 +252,17 @@ def load_run(path: 'str | pathlib.Path', namespace: Optional[str] = None,
     try:
         raw = load_raw(path, lambda topic: topic.rsplit('/', 1)[-1] in names)
         metadata = recording.bag_metadata(path)
+        # load_raw keeps only the topics analyze reads: name the others too when some lack
+        # (a damaged bag has already been reported once by load_raw).
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', rb.TruncatedBagWarning)
+            bag_has = list(rb.bag_topics(path))
     except rb.BagError as err:
         raise AnalysisError(str(err)) from None
-    return process(raw, str(path), namespace, metadata, require, label)
+    try:
+        return process(raw, str(path), namespace, metadata, require, label, bag_has)
+    except wire.WireError as err:
+        raise AnalysisError(f'{path}: {err}') from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -435,7 +278,7 @@ def run_metrics(run: RunData) -> Dict[str, Any]:
     from hydraulic_arc.core.metrics import tracking_metrics
 
     metrics = tracking_metrics(run.scenario, run.controller, run.t, run.error,
-                               run.internals, run.command_limit_v, run.true_disturbance_nm)
+                               run.internals, run.command_limit_v, run.disturbance_nm)
     metrics['bag'] = run.path
     metrics['samples_dropped'] = dict(run.samples_dropped)
     if run.fault is not None:
@@ -445,14 +288,6 @@ def run_metrics(run: RunData) -> Dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------------
 # 5. Plots
-
-def traces(runs: Sequence[RunData]) -> List[Any]:
-    """Return one :class:`hydraulic_arc.tools.plotting.Trace` per run."""
-    from hydraulic_arc.tools.plotting import Trace
-
-    return [Trace(run.label, run.controller, run.t, run.error, run.internals,
-                  run.load_pressure_pa) for run in runs]
-
 
 def plot_runs(runs: Sequence[RunData], folder: 'str | pathlib.Path',
               title: Optional[str] = None) -> List[pathlib.Path]:
@@ -466,10 +301,9 @@ def plot_runs(runs: Sequence[RunData], folder: 'str | pathlib.Path',
     folder = pathlib.Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     title = title or ' vs '.join(run.label for run in runs)
-    items = traces(runs)
     files = [folder / 'overview.png', folder / 'tracking_errors.png']
-    plotting.overview(items, title, files[0])
-    plotting.tracking_errors(items, title, files[1])
+    plotting.overview(runs, title, files[0])
+    plotting.tracking_errors(runs, title, files[1])
     return files
 
 
@@ -501,9 +335,6 @@ def _json_safe(value: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``analyze``: metrics of each bag, optionally plots; exit status 0."""
-    import warnings
-
-    from hydraulic_arc.tools.cli import CliError
 
     labels = args.label or []
     if labels and len(labels) != len(args.bags):
@@ -512,10 +343,7 @@ def run(args: argparse.Namespace) -> int:
     for i, bag in enumerate(args.bags):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter('always', rb.TruncatedBagWarning)
-            try:
-                runs.append(load_run(bag, args.namespace, label=labels[i] if labels else None))
-            except AnalysisError as err:
-                raise CliError(str(err)) from None
+            runs.append(load_run(bag, args.namespace, label=labels[i] if labels else None))
         for warning in caught:
             print(f'hydraulic_arc: warning: {warning.message}', file=sys.stderr, flush=True)
     for item in runs:

@@ -59,7 +59,7 @@ def reference_from_metadata(run: analysis.RunData, period_s: float) -> np.ndarra
     if setup is None:
         raise ConfigError(f'{run.path}: no controller_state reference and no scenario '
                           'metadata to rebuild it from')
-    if run.velocity_rad_s is None:
+    if np.all(np.isnan(run.velocity_rad_s)):
         raise ConfigError(f'{run.path}: needs {run.namespace}velocity to start the reference')
     period_ns = int(round(period_s * 1e9))
     k = np.round((run.stamps_ns - run.stamps_ns[0]) / period_ns)
@@ -160,7 +160,7 @@ def replay_run(run: analysis.RunData, params: ControllerParams,
     :raises ConfigError: if the sensor streams needed are absent.
     """
     n = run.stamps_ns.size
-    if run.velocity_rad_s is None:
+    if np.all(np.isnan(run.velocity_rad_s)):
         raise ConfigError(f'{run.path}: missing topic {run.namespace}velocity')
     pressure = run.load_pressure_pa
     if params.controller != 'pid' and np.all(np.isnan(pressure)):
@@ -306,12 +306,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``replay``: print the command comparison; exit status 0."""
-    from hydraulic_arc.tools.cli import CliError
-
-    try:
-        data = analysis.load_run(args.bag, args.namespace, require=('angle',))
-    except analysis.AnalysisError as err:
-        raise CliError(str(err)) from None
+    if args.out is not None:
+        rb.check_output(args.out)  # before the work, not after it
+    data = analysis.load_run(args.bag, args.namespace, require=('angle',))
     params, safety, source, safety_source = replay_params(data, args.controller, args.gains,
                                                          args.params, args.config_dir)
     result = replay_run(data, params, safety)
@@ -320,11 +317,7 @@ def run(args: argparse.Namespace) -> int:
         meta = {'controller': params.controller, 'params_source': source,
                 'params_file': str(args.params or ''), 'source_bag': str(args.bag),
                 'controller_params': _yaml(params.to_mapping())}
-        try:
-            report['messages_written'] = write_replay_bag(args.out, args.bag, data, result,
-                                                          meta)
-        except rb.BagError as err:
-            raise CliError(str(err)) from None
+        report['messages_written'] = write_replay_bag(args.out, args.bag, data, result, meta)
         report['out'] = str(args.out)
     if args.json:
         print(json.dumps(report))
