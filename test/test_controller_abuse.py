@@ -200,7 +200,9 @@ def test_invalid_lifecycle_transitions_answer_false_and_the_node_keeps_running(r
 
 @pytest.mark.parametrize('value', ['-5.0', '.nan', 'abc'])
 def test_bad_start_up_parameter_is_one_line_without_traceback(tmp_path, value):
-    out = subprocess.run([sys.executable] + BASE + ['-p', f'control.k1:={value}'],
+    # No params file: one keyed '/**' that sets control.k1 wins over -p (rcl's merge order).
+    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.nodes.controller_node',
+                          '--ros-args', '-p', f'control.k1:={value}'],
                          capture_output=True, text=True, timeout=60, cwd=ROOT,
                          env=ros_helpers.ros_env(DOMAIN))
     text = out.stdout + out.stderr
