@@ -200,7 +200,9 @@ def test_invalid_lifecycle_transitions_answer_false_and_the_node_keeps_running(r
 
 @pytest.mark.parametrize('value', ['-5.0', '.nan', 'abc'])
 def test_bad_start_up_parameter_is_one_line_without_traceback(tmp_path, value):
-    out = subprocess.run([sys.executable] + BASE + ['-p', f'control.k1:={value}'],
+    # No params file: one keyed '/**' that sets control.k1 wins over -p (rcl's merge order).
+    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.nodes.controller_node',
+                          '--ros-args', '-p', f'control.k1:={value}'],
                          capture_output=True, text=True, timeout=60, cwd=ROOT,
                          env=ros_helpers.ros_env(DOMAIN))
     text = out.stdout + out.stderr
@@ -270,9 +272,15 @@ def test_second_commander_faults_and_names_the_node(ros, procs):
     assert fault(state) & Fault.FOREIGN_COMMANDER and state.position[I_U] == 0.0
     assert not axis.call(Trigger, 'reset_fault', Trigger.Request()).success
     ros[0].destroy_publisher(other)
-    axis.spin_for(1.5)                               # the graph check runs every 0.5 s
-    axis.sample(0.0)
-    result = axis.call(Trigger, 'reset_fault', Trigger.Request())
+    # The graph check runs every 0.5 s; the publisher's removal takes its time to be seen.
+    deadline = time.monotonic() + 20.0
+    while True:
+        axis.spin_for(0.5)
+        axis.sample(0.0)
+        result = axis.call(Trigger, 'reset_fault', Trigger.Request())
+        if result.success or time.monotonic() > deadline:
+            break
+        assert 'another publisher' in result.message, result.message
     assert result.success, result.message
 
 
