@@ -153,3 +153,25 @@ def test_decimate_and_folder_bag(tmp_path):
 
 def test_vendored_message_texts_match_the_installed_ones():
     assert INTERNALS[-1] == 'u'
+
+
+def test_metadata_of_an_older_version_fills_newer_keys_with_their_defaults(run_bag):
+    """A bag written before a parameter existed still loads; the parameter takes its default
+    (the behaviour of that version), while a key that is wrong is still rejected."""
+    import yaml
+
+    from hydraulic_arc.core.params import ConfigError, ControllerParams
+
+    path, _, setup, _ = run_bag
+    info = dict(recording.bag_metadata(path)[recording.METADATA_NAME])
+    doc = yaml.safe_load(info['params'])
+    (body,) = doc.values()
+    del body['ros__parameters']['control']['valve_lag_compensation_s']
+    info['params'] = yaml.safe_dump(doc)
+    control, _ = recording.controller_params_from_metadata(info)
+    assert control.valve_lag_compensation_s == ControllerParams().valve_lag_compensation_s
+    assert control.ks1 == setup.controller.ks1
+    body['ros__parameters']['control']['no_such_gain'] = 1.0
+    info['params'] = yaml.safe_dump(doc)
+    with pytest.raises(ConfigError, match='no_such_gain'):
+        recording.controller_params_from_metadata(info)

@@ -333,7 +333,10 @@ def controller_params_from_metadata(meta: Mapping[str, str]) -> Optional[Tuple[A
         body = _legacy_params(meta)['controller_node']['ros__parameters']
     else:
         body = _yaml_of(meta, 'params')
-    control = ControllerParams.from_mapping(body.get('control', {}), 'bag metadata: control')
+    # A bag from an earlier version lacks the parameters added since; their defaults are
+    # what that version did (each new feature defaults to off), so they are filled in.
+    control = ControllerParams.from_mapping(body.get('control', {}), 'bag metadata: control',
+                                            require_all=False)
     safety = SafetyParams.from_mapping(body.get('safety') or {}, 'bag metadata: safety',
                                        require_all=False)
     return control, safety
@@ -379,9 +382,11 @@ def run_setup_from_metadata(meta: Mapping[str, str]) -> Optional[Any]:
     except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise ConfigError(f'bag metadata: unreadable params ({err})') from None
     control, _ = controller_params_from_metadata(meta)
-    return RunSetup(str(name), ScenarioParams.from_mapping(scenario, 'bag metadata'), control,
-                    PlantParams.from_mapping(plant, 'bag metadata'),
-                    SensorParams.from_mapping(sensor, 'bag metadata'))
+    # As in controller_params_from_metadata: keys added since the bag was written default.
+    return RunSetup(str(name), ScenarioParams.from_mapping(scenario, 'bag metadata',
+                                                           require_all=False), control,
+                    PlantParams.from_mapping(plant, 'bag metadata', require_all=False),
+                    SensorParams.from_mapping(sensor, 'bag metadata', require_all=False))
 
 
 __all__ = ['CdrTemplate', 'SAMPLE_TOPICS', 'METADATA_NAME', 'JOINT_NAME',
