@@ -1090,7 +1090,9 @@ def _checks(report: dict[str, Any], events: list[Event]) -> dict[str, dict[str, 
     rss = report['rss_mib']
     missing = [k for k in INJECTORS if not by_kind[k]['events']]
     zero = [e for e in injected if e.limit_s is not None]
-    lost = {t: c for t, c in bag.items() if c['received'] != c['in_bag']}
+    # The soak's own subscription may drop under load (keep-last history); the bag must
+    # not: it holds at least every message the soak received in the same window.
+    lost = {t: c for t, c in bag.items() if c['in_bag'] < c['received']}
     unexpected = [e for e in events if e.kind == 'unexpected']
     codes = report.get('child_exit_status', {})
     return {
