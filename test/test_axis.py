@@ -1,5 +1,6 @@
 """The axis core without ROS: input assembly, stamps, reference schedule, safety, adapters."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -8,6 +9,7 @@ import pytest
 from hydraulic_arc.core.axis import (ANGLE, I_FAULT, PRESSURE, PRESSURE_A, PRESSURE_B, VELOCITY,
                                      Axis, ControllerNodeOptions, STATE_NAMES)
 from hydraulic_arc.core.controllers import INTERNALS
+from hydraulic_arc.core.excitation import ValveExcitation
 from hydraulic_arc.core.params import ControllerParams
 from hydraulic_arc.core.safety import Fault, SafetyParams
 from hydraulic_arc.core.setup_config import load_setup
@@ -273,3 +275,96 @@ def test_timeout_tick_gives_zero():
     assert not axis.tick(NOW + 0.1)
     assert axis.tick(NOW + 0.3) and axis.command_v == 0.0
     assert axis.supervisor.latched & Fault.SENSOR_TIMEOUT
+
+
+def excite_valve_axis(controller='pid', **scenario):
+    """An axis running excite_valve from activation, and the simulated plant it drives."""
+    from hydraulic_arc.core.simulation import ActuatorSim
+    setup = load_setup('excite_valve', controller, 'tuned')
+    setup = dataclasses.replace(setup, scenario=setup.scenario.replace(**scenario))
+    axis = Axis(setup.controller, SafetyParams(),
+                ControllerNodeOptions(reference_mode='scenario'), setup.scenario)
+    axis.activate()
+    sim = ActuatorSim(setup.plant, setup.scenario, setup.sensor,
+                      setup.controller.sample_period_s)
+    return setup, axis, sim
+
+
+def step_sim(axis, sim, period_ns, k, omega=None):
+    """Feed the simulator's sample k to the axis and apply the answer; return the command."""
+    theta, w, p_l = sim.measure()
+    stamp = REAL + k * period_ns
+    assert sample(axis, stamp, theta, w if omega is None else omega, p_l)
+    sim.advance(axis.command_v)
+    return axis.command_v
+
+
+def test_excite_valve_sends_the_simulators_prbs_and_stays_in_its_window():
+    """The node's axis core runs excite_valve as simulate does: same command, same internals.
+
+    Lock-step on the simulator with the default safety (ramp 0.5 s, soft limits): the ramp is
+    above the 0.3 V bits before the PRBS starts at 0.5 s, so the command equals
+    simulate_valve_excitation's to 1e-12 V (the same floats, in fact) over the first second.
+    """
+    from hydraulic_arc.core.excitation import simulate_valve_excitation
+    setup, axis, sim = excite_valve_axis('arcv')
+    period_s = setup.controller.sample_period_s
+    period_ns = int(round(period_s * 1e9))
+    n = int(round(1.0 / period_s))
+    ref = simulate_valve_excitation(setup.scenario.replace(duration_s=1.0), setup.plant,
+                                    setup.sensor, period_s, setup.controller.command_limit_v)
+    u = np.empty(n)
+    rows = np.empty((n, len(INTERNALS)))
+    for k in range(n):
+        u[k] = step_sim(axis, sim, period_ns, k)
+        rows[k] = axis.state[:I_FAULT]
+    assert fault(axis) == 0
+    np.testing.assert_allclose(u, ref.internals[:, I_U], rtol=0.0, atol=1e-12)
+    assert np.count_nonzero(u) > n // 3             # the PRBS runs (from 0.5 s on)
+    np.testing.assert_allclose(rows, ref.internals, rtol=0.0, atol=1e-12)  # NaN where no law
+    # After duration_s the law takes over and holds the angle measured at that sample.
+    for k in range(n, int(round(setup.scenario.duration_s / period_s))):
+        step_sim(axis, sim, period_ns, k)
+    assert fault(axis) == 0
+    theta_end = sim.measure()[0]
+    step_sim(axis, sim, period_ns, k + 1)
+    assert axis.state[I_YD] == theta_end != rows[0, I_YD] and axis.state[I_YD1] == 0.0
+    assert np.isnan(rows[:, INTERNALS.index('j_hat')]).all()           # no law, no estimate
+    assert math.isfinite(axis.state[INTERNALS.index('j_hat')])          # the law runs again
+
+
+def test_excite_valve_bounces_the_axis_inside_its_window():
+    """A window the PRBS walk reaches (±0.02 rad; the default ±0.3 rad is not reached in 10 s
+    on the default plant, 0.064 rad): the axis is sent back and stays inside, unfaulted."""
+    window = 0.02
+    setup, axis, sim = excite_valve_axis(amplitude_rad=window)
+    period_s = setup.controller.sample_period_s
+    period_ns = int(round(period_s * 1e9))
+    free = ValveExcitation(setup.scenario.replace(amplitude_rad=100.0), period_s)  # no window
+    excursion, bounced = [], 0
+    for k in range(int(round(3.0 / period_s))):
+        step_sim(axis, sim, period_ns, k)
+        excursion.append(abs(axis.state[INTERNALS.index('e')]))
+        bounced += axis.state[I_U] != free.bounced(k * period_s, 0.0)
+    assert fault(axis) == 0
+    # The window bounces the axis back; it overshoots by the travel during the valve lag and
+    # the deceleration at the walk's velocity (3.2 mrad measured at ±0.3 V): 5 mrad allowed.
+    assert max(excursion) < window + 0.005, max(excursion)
+    assert max(excursion) > 0.9 * window, max(excursion)    # it did reach the edge
+    assert bounced > 0                                       # and bits were sent inverted
+
+
+def test_a_fault_during_excite_valve_gives_zero_volts():
+    """An implausible velocity latches a fault: 0 V from that sample on, the offset on the wire."""
+    setup, axis, sim = excite_valve_axis()
+    period_s = setup.controller.sample_period_s
+    period_ns = int(round(period_s * 1e9))
+    start = int(round(0.6 / period_s))              # inside the PRBS
+    for k in range(start):
+        step_sim(axis, sim, period_ns, k)
+    assert axis.command_v != 0.0
+    step_sim(axis, sim, period_ns, start, omega=1e3)
+    assert fault(axis) & Fault.SENSOR_IMPLAUSIBLE
+    for k in range(start + 1, start + 200):
+        assert step_sim(axis, sim, period_ns, k) == 0.0
+        assert axis.valve_value == axis.valve.offset and not axis.enabled

@@ -22,6 +22,11 @@ sample it answers with one command and one ``controller_state`` row:
    move with the node's limits) or :meth:`Axis.start_scenario`. With
    ``reference_mode = scenario`` activation starts the scenario from the measured state, (23),
    as the simulator runs do;
+   the open-loop scenario ``excite_valve`` (reference ``valve_prbs``) starts the same way but
+   sends :class:`hydraulic_arc.core.excitation.ValveExcitation`'s guarded PRBS instead of the
+   law's command (4.–6. act on it unchanged; the following-error check watches the excursion
+   beyond the excitation window instead of e); after ``duration_s`` the law holds the
+   measured angle;
 4. **the control law** (:class:`hydraulic_arc.core.controllers.Controller`) and **the safety
    supervisor** (:class:`hydraulic_arc.core.safety.SafetySupervisor`); the command limit
    ramps from 0 over ``safety.command_ramp_s`` after activation and after a reset;
@@ -44,6 +49,7 @@ import math
 import numpy as np
 
 from hydraulic_arc.core.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNALS, Controller
+from hydraulic_arc.core.excitation import ValveExcitation
 from hydraulic_arc.core.params import ControllerParams, Params, ScenarioParams, spec
 from hydraulic_arc.core.safety import OK, WARN, Fault, SafetyParams, SafetySupervisor, fault_names
 from hydraulic_arc.core.simulation import scenario_reference
@@ -239,7 +245,10 @@ class Axis:
     After :meth:`feed` or :meth:`step` returned True, the answer is :attr:`command_v`
     (volts, limited), :attr:`valve_value` (what goes on the wire), :attr:`state` (the row of
     :data:`STATE_NAMES`) and :attr:`stamp_ns`; :attr:`k` is the sample index since the
-    reference started (-1 before).
+    reference started (-1 before). During the open-loop ``excite_valve`` the row is
+    :meth:`ValveExcitation.internals`' (y_d = θ_0, ẏ_d = ÿ_d = 0, e = θ − θ_0, p = θ̇ + e,
+    ``u_unsaturated`` the PRBS bit, u the command sent) and every internal of the law
+    (estimates, filters, robust and adaptive terms) is NaN: the law does not run.
     """
 
     def __init__(self, control: ControllerParams, safety: SafetyParams,
@@ -346,6 +355,7 @@ class Axis:
         self._table: np.ndarray | None = None
         self._trajectory: Trajectory | None = None
         self._scenario_pending = False
+        self._excitation: ValveExcitation | None = None
         self._hold = True
         self.k = -1
         self._counted_k = -1
@@ -486,21 +496,34 @@ class Axis:
         k = int(round((stamp_ns - self._start_ns) / (period_s * 1e9)))
         dt_s = (k - self.k) * period_s if self.k >= 0 else period_s
         self.k = k
+        excitation = self._excitation
+        if excitation is not None and k >= excitation.samples:
+            # The excitation is over: the law holds where the axis stands, as on activation.
+            self._excitation = excitation = None
+            self._table, self._trajectory = None, Hold(theta)
         yd, yd1, yd2 = self._reference(k) if reference is None else reference
         if not usable:
             return self._answer_zero(yd, yd1, yd2)
-        controller = self.controller
-        u_law = controller.step(theta, omega, p_l, yd, yd1, yd2)
-        internals = controller.internals
-        sup.check_following_error(internals[I_E], self.axis_time_s)
+        state = self.state
+        if excitation is None:
+            u_law = self.controller.step(theta, omega, p_l, yd, yd1, yd2)
+            state[:I_FAULT] = self.controller.internals
+            error = state[I_E]
+        else:
+            u_law = excitation.bounced(k * period_s, theta)
+            state[:I_FAULT] = math.nan
+            # No reference is tracked: the guard is the excursion beyond the window.
+            error = max(abs(theta - excitation.operating_point_rad)
+                        - self.scenario.amplitude_rad, 0.0)
+        sup.check_following_error(error, self.axis_time_s)
         ramp_s = sup.params.command_ramp_s
         elapsed = self.axis_time_s - self._ramp_from_s
         limit = None if ramp_s <= 0.0 or elapsed >= ramp_s else \
             self.control.command_limit_v * max(elapsed, 0.0) / ramp_s
         u = sup.limit_command(u_law, theta, limit)
         self.steps += 1
-        state = self.state
-        state[:I_FAULT] = internals
+        if excitation is not None:
+            excitation.internals(state, theta, omega, u_law, u)
         state[I_U] = u
         state[I_FAULT] = sup.fault_code
         self.command_v = u
@@ -575,6 +598,7 @@ class Axis:
         self._start_ns = stamp_ns
         self.k = -1
         self._counted_k = -1
+        self._excitation = None
         if self._hold and not self._scenario_pending:
             self._table = None
             self._trajectory = Hold(theta)
@@ -584,6 +608,10 @@ class Axis:
         t = sample_times(self.scenario.duration_s, self.control.sample_period_s)
         self._table = scenario_reference(self.scenario, t, theta, omega)
         self._trajectory = scenario_trajectory(self.scenario, theta, omega, 0.0)
+        if self.scenario.reference == 'valve_prbs':
+            self._excitation = ValveExcitation(
+                self.scenario, self.control.sample_period_s, self.supervisor.params,
+                self.control.supply_pressure_pa, self.control.command_limit_v)
 
     def _reference(self, k: int) -> tuple[float, float, float]:
         """Return (y_d, ẏ_d, ÿ_d) at sample k: the table, else the trajectory itself."""
@@ -611,6 +639,7 @@ class Axis:
             return False, f'target_angle {target_rad} rad: {exc}'
         self._table = None
         self._trajectory = move
+        self._excitation = None
         return True, f'moving to {target_rad:.4g} rad in {move.duration_s:.3g} s'
 
     def start_scenario(self) -> tuple[bool, str]:

@@ -28,6 +28,9 @@ from hydraulic_arc.core.controllers import INTERNALS
 from hydraulic_arc.core.params import PlantParams, ScenarioParams, SensorParams
 from hydraulic_arc.core.safety import SafetyParams, SafetySupervisor
 
+_I_YD, _I_E, _I_P = INTERNALS.index('yd'), INTERNALS.index('e'), INTERNALS.index('p')
+_I_UU, _I_U = INTERNALS.index('u_unsaturated'), INTERNALS.index('u')
+
 #: Taps of the maximal-length 11-bit Fibonacci LFSR x¹¹ + x⁹ + 1 (period 2047 bits).
 _LFSR_BITS, _LFSR_TAP = 11, 9
 
@@ -73,6 +76,14 @@ class ValveExcitation:
 
     def command(self, t_s: float, theta: float) -> float:
         """Return the valve command (V) at run time ``t_s`` for the measured angle θ."""
+        return self.supervisor.limit_command(self.bounced(t_s, theta), theta)
+
+    def bounced(self, t_s: float, theta: float) -> float:
+        """Return the PRBS bit (V) at ``t_s``, sent inverted where it drives out of the window.
+
+        Guard 1 only: the caller applies the supervisor (the axis core applies its own, with
+        the command ramp). The first finite θ becomes the operating point θ_0.
+        """
         if not math.isfinite(theta):
             return 0.0
         if self.operating_point_rad is None:
@@ -85,7 +96,26 @@ class ValveExcitation:
         window = self.scenario.amplitude_rad
         if (excursion >= window and u > 0.0) or (excursion <= -window and u < 0.0):
             u = -u  # back into the window
-        return self.supervisor.limit_command(u, theta)
+        return u
+
+    @property
+    def samples(self) -> int:
+        """Return the number of samples of the run (``duration_s``/T_s, as the simulator)."""
+        return int(round(self.scenario.duration_s / self.sample_period_s))
+
+    def internals(self, row: np.ndarray, theta: float, omega: float, u_unsaturated: float,
+                  u: float) -> None:
+        """Write this sample's :data:`INTERNALS` into ``row``; the law's stay as they are.
+
+        y_d = θ_0, ẏ_d = ÿ_d = 0, e = θ − θ_0, p = θ̇ + e, ``u_unsaturated`` the bit
+        before the supervisor, ``u`` the command sent.
+        """
+        op = self.operating_point_rad
+        row[_I_YD:_I_YD + 3] = (op, 0.0, 0.0)
+        row[_I_E] = theta - op
+        row[_I_P] = omega + (theta - op)
+        row[_I_UU] = u_unsaturated
+        row[_I_U] = u
 
 
 def simulate_valve_excitation(scenario: ScenarioParams, plant: PlantParams,
@@ -107,18 +137,13 @@ def simulate_valve_excitation(scenario: ScenarioParams, plant: PlantParams,
     log_x = np.empty((t.size, 4))
     log_meas = np.empty((t.size, 3))
     log_int = np.full((t.size, len(INTERNALS)), np.nan)
-    i_yd, i_e, i_p = INTERNALS.index('yd'), INTERNALS.index('e'), INTERNALS.index('p')
     for k in range(t.size):
         log_x[k] = sim.x
         theta, omega, p_l = sim.measure()
         log_meas[k] = theta, omega, p_l
-        u = excitation.command(float(t[k]), theta)
-        op = excitation.operating_point_rad
-        log_int[k, i_yd:i_yd + 3] = (op, 0.0, 0.0)
-        log_int[k, i_e] = theta - op
-        log_int[k, i_p] = omega + (theta - op)
-        log_int[k, INTERNALS.index('u_unsaturated')] = u
-        log_int[k, INTERNALS.index('u')] = u
+        bit = excitation.bounced(float(t[k]), theta)
+        u = excitation.supervisor.limit_command(bit, theta)
+        excitation.internals(log_int[k], theta, omega, bit, u)
         sim.advance(u)
     return RunData(scenario_name, 'open_loop', t, log_meas, log_int, state=log_x,
                    disturbance_nm=disturbance_series(scenario, t), final_state=sim.x.copy())
