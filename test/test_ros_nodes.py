@@ -322,6 +322,24 @@ def test_lockstep_equals_simulate(tmp_path):
     assert metrics['loop']['steps_per_s'] > 50
 
 
+def test_lockstep_excite_valve_sends_simulates_prbs(tmp_path):
+    """The open-loop excite_valve through the nodes (reference_mode scenario): the commands
+    the controller node sent are simulate's to 1e-12 V, and the metrics agree (1e-9)."""
+    saved = tmp_path / 'excite_valve.npz'
+    metrics = _demo(tmp_path, '--scenario', 'excite_valve', '--controller', 'pid',
+                    '--duration', '1.0', '--compare', '--save', str(saved), domain=DOMAIN + 1)
+    assert metrics['equals_simulate'] is True and metrics['controller'] == 'open_loop'
+    setup = load_setup('excite_valve', 'pid')
+    run = simulate(setup.scenario.replace(duration_s=1.0), setup.controller, setup.plant,
+                   setup.sensor, 'excite_valve')
+    u_sim = run.internals[:, INTERNALS.index('u')]
+    u_node = np.load(saved)['internals'][:, INTERNALS.index('u')]
+    assert u_node.shape == u_sim.shape == (5000,)
+    np.testing.assert_allclose(u_node, u_sim, rtol=0.0, atol=1e-12)
+    assert np.count_nonzero(u_node) == 2500              # 0 V at rest, then the ±0.3 V PRBS
+    assert metrics['faulted_samples'] == 0
+
+
 def test_lockstep_equals_simulate_with_noise_and_quantisation(tmp_path):
     """With sensor noise and an encoder quantum the node starts (23) from the measured
     first sample; simulate does the same, so the two still agree (to 1e-9)."""

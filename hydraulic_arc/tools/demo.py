@@ -70,7 +70,7 @@ COMPARE_RTOL = 1e-9
 def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the demo verb's options to ``parser``."""
     parser.add_argument('--scenario', default='sine_dist',
-                        choices=SCENARIOS + EXCITE_SCENARIOS[:1],
+                        choices=SCENARIOS + EXCITE_SCENARIOS,
                         help='scenario of config/scenarios.yaml (default: %(default)s)')
     parser.add_argument('--controller', default='arcv', choices=CONTROLLERS,
                         help='control law (default: %(default)s)')
@@ -526,7 +526,9 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
     if getattr(args, 'save', None):
         np.savez(args.save, t=t, k=k, internals=internals, fault=values[:, len(INTERNALS)],
                  names=np.array(INTERNALS))
-    metrics = tracking_metrics(args.scenario, args.controller, t, internals[:, I_E],
+    # excite_valve runs open loop on the node too (Axis): no control law acts, as simulate says.
+    controller = 'open_loop' if setup.scenario.reference == 'valve_prbs' else args.controller
+    metrics = tracking_metrics(args.scenario, controller, t, internals[:, I_E],
                                internals, setup.controller.command_limit_v,
                                disturbance_series(setup.scenario, t))
     wall = max(first_last[1] - first_last[0], 1e-9)
