@@ -41,6 +41,9 @@ PERIOD_GAINS = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
 #: controller_node parameter that selects the pressure input: load_pressure or the two
 #: chamber pressures (set to 'chambers' when pressure_a and pressure_b are given).
 PRESSURE_INPUT_PARAMETER = 'pressure_source'
+#: valve_message choices of controller_node and the message type each puts on valve_command.
+VALVE_TYPES = {'float64': 'std_msgs/msg/Float64',
+               'float64_multi_array': 'std_msgs/msg/Float64MultiArray'}
 #: controller_node parameter that selects reliable or best-effort sensor subscriptions.
 SENSOR_QOS_PARAMETER = 'sensor_qos'
 
@@ -62,9 +65,20 @@ ARGUMENTS = (
      'activation itself holds the measured angle (reference_mode hold)'),
     ('max_stamp_skew_s', '0.0', '> 0 when the driver does not stamp the pressures with the '
      'joint state stamp'),
+    ('valve_message', 'float64', 'float64 (std_msgs/Float64), or float64_multi_array for '
+     "ros2_control's forward_command_controller: the controller sends it, the recorder "
+     'records it so'),
     ('output_dir', '.', 'folder for the bag of the run (must exist)'),
     ('record', 'true', 'record the run with recorder_node'),
 )
+
+
+def recorder_topics(valve_type: str) -> list:
+    """Return recorder_node's default topics with valve_command of the type that is sent."""
+    from hydraulic_arc.bags.recording import RECORDER_TOPICS
+
+    return [f'valve_command:{valve_type}' if topic == 'valve_command' else topic
+            for topic in RECORDER_TOPICS]
 
 
 def config_dir() -> str:
@@ -115,6 +129,11 @@ def nodes(context) -> list:
         overrides[SENSOR_QOS_PARAMETER] = value('sensor_qos')
     if value('scenario'):
         overrides['scenario'] = value('scenario')
+    valve_type = VALVE_TYPES.get(value('valve_message'))
+    if valve_type is None:
+        raise RuntimeError(f"valve_message: {value('valve_message')!r} is not one of "
+                           f"{', '.join(VALVE_TYPES)}")
+    overrides['valve_message'] = value('valve_message')
     remaps = remappings(context)
     namespace = value('namespace')
     actions = [LifecycleNode(
@@ -127,7 +146,8 @@ def nodes(context) -> list:
             package='hydraulic_arc', executable='recorder_node', name='recorder_node',
             namespace=namespace, output='screen', remappings=remaps,
             parameters=[{'output_dir': value('output_dir'), 'sample_period_s': period,
-                         'sensor_qos': value('sensor_qos')}]))
+                         'sensor_qos': value('sensor_qos'),
+                         'topics': recorder_topics(valve_type)}]))
     return actions
 
 

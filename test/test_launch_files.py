@@ -92,8 +92,14 @@ def test_rig_launch_at_1ms_with_one_joint_state(load):
     assert 'scenario' not in overrides and overrides['reference_mode'] == 'hold'
     # The recorder subscribes as the controller does and counts gaps at the same period.
     assert rec['remappings'] == ctrl['remappings']
+    from hydraulic_arc.bags.recording import RECORDER_TOPICS
+
     assert rec['parameters'] == [{'output_dir': '/bags', 'sample_period_s': 0.001,
-                                  'sensor_qos': 'reliable'}]
+                                  'sensor_qos': 'reliable',
+                                  'topics': [t.replace('valve_command',
+                                                       'valve_command:std_msgs/msg/Float64')
+                                             for t in RECORDER_TOPICS]}]
+    assert overrides['valve_message'] == 'float64'
     assert ctrl['namespace'] == rec['namespace'] == 'axis'
 
 
@@ -131,3 +137,17 @@ def test_sim_launch_records_by_default_and_takes_the_period(load):
     # The paper's gains at 2.5 ms: the (39) filter is put below Nyquist (200 Hz).
     ctrl = nodes(period='0.0025', gains='controller_paper_gains.yaml')['controller_node']
     assert ctrl['parameters'][-1]['control.accel_filter_hz'] == pytest.approx(80.0)
+
+
+def test_rig_launch_valve_message_sets_the_controller_and_the_recorder(load):
+    """A forward_command_controller rig: the controller sends Float64MultiArray and the
+    recorder records valve_command as that type (a Float64 subscription would never match)."""
+    _, nodes = load('rig.launch.py')
+    built = nodes(sample_period_s='0.001', valve_message='float64_multi_array')
+    assert built['controller_node']['parameters'][-1]['valve_message'] == 'float64_multi_array'
+    topics = built['recorder_node']['parameters'][-1]['topics']
+    assert 'valve_command:std_msgs/msg/Float64MultiArray' in topics
+    assert not any(t == 'valve_command' or t.endswith('msg/Float64') and
+                   t.startswith('valve_command') for t in topics)
+    with pytest.raises(RuntimeError, match='valve_message'):
+        nodes(sample_period_s='0.001', valve_message='volts')

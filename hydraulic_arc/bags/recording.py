@@ -141,6 +141,17 @@ def params_yaml(setup: Any, safety: Any = None) -> str:
                              'safety': safety.to_mapping()})
 
 
+#: The controller's inputs and outputs (relative: they resolve in the node's namespace and
+#: follow its remappings), diagnostics and parameter changes: recorder_node's default
+#: ``topics`` (here, without rclpy, so that rig.launch.py can adjust them).
+RECORDER_TOPICS = ('angle', 'velocity', 'load_pressure',
+                   'pressure_a:sensor_msgs/msg/FluidPressure',
+                   'pressure_b:sensor_msgs/msg/FluidPressure',
+                   'target_angle:std_msgs/msg/Float64', 'valve_command',
+                   'valve_enable:std_msgs/msg/Bool', 'controller_state', '/diagnostics',
+                   '/parameter_events:rcl_interfaces/msg/ParameterEvent')
+
+
 def provenance(source: str, controller: str, scenario: str, sample_period_s: float,
                control: Mapping[str, Any], safety: Mapping[str, Any],
                **extra: Any) -> Dict[str, str]:
@@ -389,7 +400,7 @@ def run_setup_from_metadata(meta: Mapping[str, str]) -> Optional[Any]:
                     SensorParams.from_mapping(sensor, 'bag metadata', require_all=False))
 
 
-__all__ = ['CdrTemplate', 'SAMPLE_TOPICS', 'METADATA_NAME', 'JOINT_NAME',
+__all__ = ['CdrTemplate', 'RECORDER_TOPICS', 'SAMPLE_TOPICS', 'METADATA_NAME', 'JOINT_NAME',
            'bag_metadata', 'controller_params_from_metadata', 'encode_samples', 'float64_template', 'clock_template',
            'fluid_pressure_template', 'joint_state_template', 'params_yaml',
            'params_file_yaml', 'provenance', 'run_metadata', 'run_setup_from_metadata', 'sample_stamps_ns',

@@ -53,18 +53,11 @@ import yaml
 from hydraulic_arc import __version__
 from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
+from hydraulic_arc.bags.recording import RECORDER_TOPICS as DEFAULT_TOPICS
 from hydraulic_arc.bags.wire import header_stamp_ns
 from hydraulic_arc.core.params import ConfigError, Params, spec
 from hydraulic_arc.nodes.common import dataclass_from_node, declare_dataclass, warn_undeclared
 
-#: The controller's inputs and outputs (relative: they resolve in the node's namespace and
-#: follow its remappings), diagnostics and parameter changes.
-DEFAULT_TOPICS = ('angle', 'velocity', 'load_pressure',
-                  'pressure_a:sensor_msgs/msg/FluidPressure',
-                  'pressure_b:sensor_msgs/msg/FluidPressure',
-                  'target_angle:std_msgs/msg/Float64', 'valve_command',
-                  'valve_enable:std_msgs/msg/Bool', 'controller_state', '/diagnostics',
-                  '/parameter_events:rcl_interfaces/msg/ParameterEvent')
 #: Inputs whose header stamp is checked for gaps.
 STAMPED = ('angle', 'velocity', 'load_pressure', 'pressure_a', 'pressure_b',
            'controller_state')
