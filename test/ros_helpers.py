@@ -134,3 +134,34 @@ def raw_round_trip(messages: Sequence[object], domain: int, node_name: str,
             return [got.get(i) for i in range(len(messages))]
         finally:
             rclpy.shutdown(context=context)
+
+
+class Spinner:
+    """An rclpy test node's waits and service calls; subclasses set ``node`` and ``executor``."""
+
+    node = None
+    executor = None
+
+    def spin_until(self, predicate, timeout: float = 10.0, what: str = '') -> None:
+        """Spin until ``predicate()`` holds; fail the test after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, seconds: float) -> None:
+        """Spin for ``seconds``."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, srv_type, name: str, request, timeout: float = 20.0):
+        """Call service ``name`` and return its response (fail after ``timeout`` s)."""
+        client = self.node.create_client(srv_type, name)
+        try:
+            self.spin_until(client.service_is_ready, timeout, name)
+            future = client.call_async(request)
+            self.spin_until(future.done, timeout, f'{name} response')
+            return future.result()
+        finally:
+            self.node.destroy_client(client)

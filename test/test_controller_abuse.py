@@ -44,7 +44,7 @@ BASE = ['-m', 'hydraulic_arc.nodes.controller_node', '--ros-args',
         '-p', 'safety.sensor_timeout_s:=2.0']
 
 
-class Axis:
+class Axis(ros_helpers.Spinner):
     """The test's view of one controller in namespace ``ns``: sensors in, answers out."""
 
     def __init__(self, node, executor, ns: str, sensor_qos=CONTROL_QOS,
@@ -71,26 +71,8 @@ class Axis:
         self.ns_stamp = 10 ** 9
         self.resend = sensor_qos is not CONTROL_QOS
 
-    def spin_until(self, predicate, timeout: float = 10.0, what: str = '') -> None:
-        deadline = time.monotonic() + timeout
-        while not predicate():
-            assert time.monotonic() < deadline, f'timed out waiting for {what}'
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
-
     def call(self, srv_type, name: str, request, timeout: float = 20.0):
-        client = self.node.create_client(srv_type, f'{self.ns}/controller_node/{name}')
-        try:
-            self.spin_until(client.service_is_ready, timeout, name)
-            future = client.call_async(request)
-            self.spin_until(future.done, timeout, f'{name} response')
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
+        return super().call(srv_type, f'{self.ns}/controller_node/{name}', request, timeout)
 
     def transition(self, transition_id: int) -> bool:
         return self.call(ChangeState, 'change_state',

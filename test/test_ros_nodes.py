@@ -32,6 +32,8 @@ from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
+from ros_helpers import Spinner  # noqa: E402
+
 from hydraulic_arc.bags import recording  # noqa: E402
 from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
 from hydraulic_arc.core.metrics import result_metrics  # noqa: E402
@@ -107,7 +109,7 @@ def ros():
     rclpy.try_shutdown()
 
 
-class Ros:
+class Ros(Spinner):
     """Publishers, subscribers and clients of the test node, with a spin-until helper."""
 
     def __init__(self, node, executor) -> None:
@@ -124,27 +126,6 @@ class Ros:
         self.velocity = node.create_publisher(JointState, 'velocity', CONTROL_QOS)
         self.pressure = node.create_publisher(FluidPressure, 'load_pressure', CONTROL_QOS)
         self.ns = 10 ** 9
-
-    def spin_until(self, predicate, timeout: float = 10.0, what: str = '') -> None:
-        deadline = time.monotonic() + timeout
-        while not predicate():
-            assert time.monotonic() < deadline, f'timed out waiting for {what}'
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def call(self, srv_type, name: str, request, timeout: float = 20.0):
-        client = self.node.create_client(srv_type, name)
-        try:
-            self.spin_until(client.service_is_ready, timeout, name)
-            future = client.call_async(request)
-            self.spin_until(future.done, timeout, f'{name} response')
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
 
     def clear(self) -> None:
         self.commands.clear()
@@ -294,7 +275,8 @@ def _demo(tmp_path, *args: str, domain: int, config_dir: pathlib.Path | None = N
     env = _env(domain)
     if config_dir is not None:
         env['HYDRAULIC_ARC_CONFIG_DIR'] = str(config_dir)
-    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.demo', '--json', '--no-record',
+    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.demo', '--json',
+                          '--no-record',
                           '--domain-id', str(domain), *args], capture_output=True,
                          text=True, timeout=120, cwd=ROOT, env=env)
     assert out.returncode == 0, out.stderr[-2000:]

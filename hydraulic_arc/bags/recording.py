@@ -401,7 +401,7 @@ def run_setup_from_metadata(meta: Mapping[str, str]) -> Optional[Any]:
 
 
 __all__ = ['CdrTemplate', 'RECORDER_TOPICS', 'SAMPLE_TOPICS', 'METADATA_NAME', 'JOINT_NAME',
-           'bag_metadata', 'controller_params_from_metadata', 'encode_samples', 'float64_template', 'clock_template',
-           'fluid_pressure_template', 'joint_state_template', 'params_yaml',
-           'params_file_yaml', 'provenance', 'run_metadata', 'run_setup_from_metadata', 'sample_stamps_ns',
-           'write_simulation_bag']
+           'bag_metadata', 'controller_params_from_metadata', 'encode_samples',
+           'float64_template', 'clock_template', 'fluid_pressure_template',
+           'joint_state_template', 'params_yaml', 'params_file_yaml', 'provenance',
+           'run_metadata', 'run_setup_from_metadata', 'sample_stamps_ns', 'write_simulation_bag']

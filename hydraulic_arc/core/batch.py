@@ -3,9 +3,10 @@
 Each run has its own true plant, scenario (disturbance) and sensor chain; all runs share one
 controller design (the nominal model, which is what a robustness study asks for). The runs
 are spread over the cores by numba's ``prange``; each run calls the very kernels of
-:func:`hydraulic_arc.core.simulation.closed_loop` (:func:`~hydraulic_arc.core.simulation.measure`,
-:func:`~hydraulic_arc.core.controllers.controller_step`, :func:`~hydraulic_arc.core.plant.rk4_hold`)
-in the same order, so a run of the batch is bit-for-bit the run :func:`simulate` gives.
+:func:`hydraulic_arc.core.simulation.closed_loop`
+(:func:`~hydraulic_arc.core.simulation.measure`,
+:func:`~hydraulic_arc.core.controllers.controller_step`,
+:func:`~hydraulic_arc.core.plant.rk4_hold`) in the same order, so a run of the batch is bit-for-bit the run :func:`simulate` gives.
 
 Per-run parameters travel as numpy record arrays whose fields are those of the kernel
 tuples (``PlantParams.kernel()`` …): the kernels read ``plant.inertia_kgm2`` from a record

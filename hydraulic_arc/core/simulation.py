@@ -3,7 +3,8 @@
 One sample k: the sensors read x(t_k) (:func:`measure`), the controller computes u_k from
 the measurements and the reference, and the plant is integrated over [t_k, t_k + T_s]
 with u_k held (:func:`hydraulic_arc.core.plant.rk4_hold`). The loop is one compiled kernel;
-:func:`simulate` prepares its inputs and wraps its outputs in a :class:`~hydraulic_arc.core.rundata.RunData`.
+:func:`simulate` prepares its inputs and wraps its outputs in a
+:class:`~hydraulic_arc.core.rundata.RunData`.
 """
 
 from __future__ import annotations

@@ -153,7 +153,8 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
     :param raw: from :func:`load_raw`.
     :param path: the bag's path (for labels and messages).
     :param namespace: the axis namespace; None detects it.
-    :param metadata: the bag's metadata records (:func:`hydraulic_arc.bags.recording.bag_metadata`).
+    :param metadata: the bag's metadata records
+        (:func:`hydraulic_arc.bags.recording.bag_metadata`).
     :param require: topics (relative) that must be present.
     :param label: legend label; default: controller and bag name.
     :param bag_has: every topic of the bag (named when some are missing); default: ``raw``'s.
