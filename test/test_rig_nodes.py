@@ -297,3 +297,97 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
     assert metrics['samples_dropped'] == {'angle': 0, 'controller_state': 0}
     for key in ('max_abs_error_rad', 'rms_error_rad', 'max_abs_command_v'):
         assert metrics[key] == pytest.approx(ref[key], rel=1e-9, abs=1e-15), key
+
+
+def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
+    """Issue 8's rig test: the simulator as a 1 kHz driver (one JointState ``vane``, chamber
+    pressures), the controller as rig.launch.py starts it (namespace, controller.yaml + the
+    1 ms gains, reference_mode hold, pressure_source chambers, the command ramp on).
+
+    Activation must not move the axis (|Δθ| < 1e-4 rad over the first 1 s of samples); a
+    0.3 rad ``target_angle`` then tracks with max |e| ≤ 1 mrad (the README's aim; 0.30 mrad
+    offline with ``simulate --sample-period 0.001``). Lock-step, so the shared CPUs set only
+    the pace, not the result.
+    """
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
+
+    from hydraulic_arc.core.axis import STATE_NAMES
+    from hydraulic_arc.nodes.common import STATE_QOS
+
+    i_yd, i_e, i_fault = (STATE_NAMES.index(n) for n in ('yd', 'e', 'fault'))
+    remaps = ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states']
+    common = ['--ros-args', '-r', '__ns:=/axis', '-p', 'use_sim_time:=true']
+    procs = Processes(tmp_path, DOMAIN + 3)
+    try:
+        procs.start('ctrl', ['-m', 'hydraulic_arc.nodes.controller_node', *common, *remaps,
+                             '--params-file', str(CONFIG / 'controller.yaml'),
+                             '--params-file', str(CONFIG / 'controller_1ms.yaml'),
+                             '-p', 'control.sample_period_s:=0.001',
+                             '-p', 'reference_mode:=hold', '-p', 'pressure_source:=chambers',
+                             '-p', 'joint_name:=vane', '-p', 'velocity_source:=angle_message',
+                             # lock-step runs at the pace the shared CPUs allow
+                             '-p', 'safety.sensor_timeout_s:=30.0'])
+        procs.start('sim', ['-m', 'hydraulic_arc.nodes.actuator_sim_node', *common,
+                            '--params-file', str(CONFIG / 'actuator_sim.yaml'),
+                            '-p', 'scenario:=p2p', '-p', 'duration_s:=4.0',
+                            '-p', 'sample_period_s:=0.001', '-p', 'autostart:=false',
+                            '-p', 'joint_states:=true', '-p', 'joint_name:=vane',
+                            '-p', 'pressures:=chambers'])
+        with ros_domain(DOMAIN + 3):
+            rclpy.init()
+            try:
+                node = rclpy.create_node('rig_move_check')
+                executor = SingleThreadedExecutor()
+                executor.add_node(node)
+                states, angles = [], []
+                node.create_subscription(JointState, '/axis/controller_state',
+                                         lambda m: states.append(list(m.position)), STATE_QOS)
+                node.create_subscription(JointState, '/axis/joint_states',
+                                         lambda m: angles.append(m.position[0]), STATE_QOS)
+                target = node.create_publisher(Float64, '/axis/target_angle', 10)
+
+                def spin_until(predicate, what, timeout_s=120.0):
+                    deadline = time.monotonic() + timeout_s
+                    while not predicate():
+                        assert time.monotonic() < deadline, what
+                        executor.spin_once(timeout_sec=0.02)
+
+                def call(srv, name, request):
+                    client = node.create_client(srv, name)
+                    spin_until(client.service_is_ready, name, 60.0)
+                    future = client.call_async(request)
+                    spin_until(future.done, name, 60.0)
+                    return future.result()
+
+                for t in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+                    assert call(ChangeState, '/axis/controller_node/change_state',
+                                ChangeState.Request(transition=Transition(id=t))).success
+                spin_until(lambda: call(Trigger, '/axis/actuator_sim_node/start',
+                                        Trigger.Request()).success, 'simulator start')
+                spin_until(lambda: len(states) >= 1000 and len(angles) >= 1000,
+                           '1 s of samples')
+                first_second = list(angles[:1000])
+                held = [s[i_yd] for s in states[:1000]]
+                start = len(states)
+                target.publish(Float64(data=0.3))
+                spin_until(lambda: len(states) > start and any(
+                    abs(s[i_yd] - 0.3) < 1e-9 for s in states[start:]), 'the move to finish')
+                end = len(states) + 300          # and 0.3 s settled at the target
+                spin_until(lambda: len(states) >= end, 'settling')
+                node.destroy_node()
+            finally:
+                rclpy.try_shutdown()
+    finally:
+        procs.close()
+    # No motion until commanded: the reference holds the measured angle, the axis stays.
+    assert max(first_second) - min(first_second) < 1e-4
+    assert max(held) - min(held) < 1e-4
+    move = states[start:end]
+    assert all(s[i_fault] == 0 for s in states[:end])
+    errors = [abs(s[i_e]) for s in move]
+    assert max(errors) <= 1e-3, max(errors)
+    assert abs(move[-1][i_yd] - 0.3) < 1e-9
