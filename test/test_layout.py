@@ -59,7 +59,18 @@ def test_tools_import_without_rclpy():
 
 
 def test_the_blocker_bites():
-    """The check above can fail: a node module does not import with rclpy blocked."""
+    """The checks above can fail: a module that needs a blocked package does not import.
+
+    numpy stands in for the forbidden package (every machine has it, with or without ROS);
+    with rclpy present, a node module is shown to fail under the rclpy block too.
+    """
+    out = _import_blocked(['hydraulic_arc.core.plant'], {'numpy'})
+    assert out.returncode != 0
+    assert 'blocked by the tier test' in out.stderr
+    try:
+        import rclpy  # noqa: F401
+    except ImportError:
+        return
     out = _import_blocked(['hydraulic_arc.nodes.controller_node'], {'rclpy'})
     assert out.returncode != 0
     assert 'blocked by the tier test' in out.stderr
