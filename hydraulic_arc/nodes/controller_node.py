@@ -348,7 +348,12 @@ class ControllerNode(LifecycleNode):
     def _on_target(self, msg: Float64) -> None:
         """Plan a point-to-point move from the current reference state to a new angle."""
         ok, message = self.axis.set_target(msg.data)
-        (self.get_logger().info if ok else self.get_logger().warning)(message)
+        # One call site per severity: rclpy raises (and the node dies) when one line logs
+        # at two severities ("Logger severity cannot be changed between calls").
+        if ok:
+            self.get_logger().info(message)
+        else:
+            self.get_logger().warning(message)
 
     # -- outputs -----------------------------------------------------------------------
     def _send(self, value: float) -> None:
