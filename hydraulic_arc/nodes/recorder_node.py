@@ -395,8 +395,11 @@ class RecorderNode(Node):
         except (rb.BagError, OSError) as err:
             self.get_logger().error(f'closing {self.path}: {err}; chunks written are kept')
         total = sum(self.counts.values())
-        log = self.get_logger().warning if total == 0 else self.get_logger().info
-        log(f'closed {self.summary_line()}' + (' — no message recorded' if total == 0 else ''))
+        # One call site per severity (rclpy refuses a line that logs at two severities).
+        if total == 0:
+            self.get_logger().warning(f'closed {self.summary_line()} — no message recorded')
+        else:
+            self.get_logger().info(f'closed {self.summary_line()}')
 
 
 def main(args: Optional[List[str]] = None) -> int:
