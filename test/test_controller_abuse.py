@@ -227,10 +227,18 @@ def test_hold_on_activation_enable_and_target_move(ros, procs):
     assert 0.2 < states[-1].position[I_YD] < 0.25                 # moving, jerk-limited
     axis.sample(math.nan)
     axis.spin_until(lambda: axis.enable and not axis.enable[-1], 10.0, 'valve_enable false')
+    # A target while faulted is refused with a warning, after the accepted one was logged
+    # at info: rclpy 7.1 raised "Logger severity cannot be changed between calls" when one
+    # line logged at both severities, and the node died (seen in the soak).
+    proc = procs._started[0][0]
+    pub.publish(Float64(data=0.1))
+    axis.spin_until(lambda: 'target_angle ignored' in procs.output(proc), 10.0,
+                    'target refused')
+    axis.spin_for(0.3)
+    assert proc.poll() is None, procs.output(proc)[-2000:]
     # A best-effort driver against the reliable default: a warning names the topic.
     ros[0].create_publisher(FluidPressure, '/hold/load_pressure',
                             QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
-    proc = procs._started[0][0]
     axis.spin_until(lambda: '/hold/load_pressure: a publisher offers a QoS'
                     in procs.output(proc), 10.0, 'incompatible QoS warning')
 
