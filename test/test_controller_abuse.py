@@ -278,11 +278,17 @@ def test_second_node_of_the_same_name_refuses_to_start(ros, procs):
     first = start(procs, ros, 'dup')
     first.lifecycle_state()                          # the first is up and discovered
     second = procs.start('dup2', BASE + ['-r', '__ns:=/dup'])
-    code, text = procs.wait(second, 60.0)
-    assert code not in (0, None), text
+    code, text = procs.wait(second, 30.0)
     assert 'Traceback' not in text
-    errors = [line for line in text.splitlines() if line.startswith('error:')]
-    assert len(errors) == 1 and 'another node named /dup/controller_node' in errors[0]
+    if code is None:
+        # Issue 12.8: "refuses to start (or faults)". Where discovery of the first outlasts
+        # the second's start-up look (a loaded machine), the second comes up and each sees
+        # the other's command publisher: a latched foreign_commander fault (0 V) naming it.
+        assert 'another publisher on the valve command topic: /dup/controller_node' in text
+    else:
+        assert code != 0, text
+        errors = [line for line in text.splitlines() if line.startswith('error:')]
+        assert len(errors) == 1 and 'another node named /dup/controller_node' in errors[0]
     assert first.lifecycle_state() == 'unconfigured'         # the first runs on
 
 
