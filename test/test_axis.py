@@ -306,7 +306,7 @@ def test_excite_valve_sends_the_simulators_prbs_and_stays_in_its_window():
     above the 0.3 V bits before the PRBS starts at 0.5 s, so the command equals
     simulate_valve_excitation's to 1e-12 V (the same floats, in fact) over the first second.
     """
-    from hydraulic_arc.core.excitation import simulate_valve_excitation
+    from hydraulic_arc.core.simulation import simulate_valve_excitation
     setup, axis, sim = excite_valve_axis('arcv')
     period_s = setup.controller.sample_period_s
     period_ns = int(round(period_s * 1e9))

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from hydraulic_arc.core.excitation import ValveExcitation, prbs, simulate_valve_excitation
+from hydraulic_arc.core.excitation import ValveExcitation, prbs
 from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.core.setup_config import load_scenario, load_setup
-from hydraulic_arc.core.simulation import simulate
+from hydraulic_arc.core.simulation import simulate, simulate_valve_excitation
 from hydraulic_arc.core.trajectories import Multisine, scenario_trajectory
 
 TS = 2e-4

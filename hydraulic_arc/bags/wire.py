@@ -34,6 +34,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from hydraulic_arc.bags import msgdefs
 from hydraulic_arc.core.errors import BagError, WireError
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -696,12 +697,10 @@ def encode(msg_type: str, msg: Any, use_installed: bool = True) -> bytes:
     :return: The CDR bytes, with the 4-byte encapsulation header.
     :raises BagError: if the message does not fit the type.
     """
-    from hydraulic_arc.bags import rosbag_mcap as rb
-
-    full_type = rb.normalize_type(msg_type)
-    encoder = _encoder(full_type, rb.message_definition(full_type, use_installed))
+    full_type = msgdefs.normalize_type(msg_type)
+    encoder = _encoder(full_type, msgdefs.message_definition(full_type, use_installed))
     try:
-        return encoder(rb.to_plain(msg))
+        return encoder(msgdefs.to_plain(msg))
     except (ValueError, TypeError, KeyError, AttributeError, OverflowError) as err:
         raise BagError(f'cannot encode {full_type}: {err}') from None
 
@@ -711,11 +710,9 @@ def _decoder(full_type: str, use_installed: bool) -> Callable[[bytes], Any]:
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
 
-    from hydraulic_arc.bags import rosbag_mcap as rb
-
-    schema = Schema(id=1, name=full_type, encoding=rb.SCHEMA_ENCODING,
-                    data=rb.message_definition(full_type, use_installed).encode('utf-8'))
-    return DecoderFactory().decoder_for(rb.MESSAGE_ENCODING, schema)
+    schema = Schema(id=1, name=full_type, encoding=msgdefs.SCHEMA_ENCODING,
+                    data=msgdefs.message_definition(full_type, use_installed).encode('utf-8'))
+    return DecoderFactory().decoder_for(msgdefs.MESSAGE_ENCODING, schema)
 
 
 def decode(msg_type: str, data: bytes, use_installed: bool = True) -> Any:
@@ -727,10 +724,8 @@ def decode(msg_type: str, data: bytes, use_installed: bool = True) -> Any:
     :return: An object with the ROS field names as attributes.
     :raises WireError: if the header is not plain CDR or the bytes do not decode.
     """
-    from hydraulic_arc.bags import rosbag_mcap as rb
-
     byte_order(data)
-    decoder = _decoder(rb.normalize_type(msg_type), use_installed)
+    decoder = _decoder(msgdefs.normalize_type(msg_type), use_installed)
     try:
         return decoder(bytes(data))
     except Exception as err:  # noqa: BLE001 - mcap_ros2 raises struct/Index/Unicode errors

@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from hydraulic_arc.core.controllers import INTERNALS
-from hydraulic_arc.core.params import PlantParams, ScenarioParams, SensorParams
+from hydraulic_arc.core.params import ScenarioParams
 from hydraulic_arc.core.safety import SafetyParams, SafetySupervisor
 
 _I_YD, _I_E, _I_P = INTERNALS.index('yd'), INTERNALS.index('e'), INTERNALS.index('p')
@@ -118,35 +118,4 @@ class ValveExcitation:
         row[_I_U] = u
 
 
-def simulate_valve_excitation(scenario: ScenarioParams, plant: PlantParams,
-                              sensor: SensorParams, sample_period_s: float,
-                              command_limit_v: float, safety: SafetyParams | None = None,
-                              scenario_name: str = '', substeps: int = 2):
-    """Run the open-loop valve excitation on the simulated plant; return a RunData.
-
-    The internals carry y_d = θ_0 (the operating point), ẏ_d = ÿ_d = 0 and u; the
-    controller's own internals are NaN (there is none), ``controller`` is ``open_loop``.
-    """
-    from hydraulic_arc.core.simulation import ActuatorSim, RunData, disturbance_series
-    from hydraulic_arc.core.trajectories import sample_times
-
-    t = sample_times(scenario.duration_s, sample_period_s)
-    sim = ActuatorSim(plant, scenario, sensor, sample_period_s, substeps)
-    excitation = ValveExcitation(scenario, sample_period_s, safety, plant.supply_pressure_pa,
-                                 command_limit_v)
-    log_x = np.empty((t.size, 4))
-    log_meas = np.empty((t.size, 3))
-    log_int = np.full((t.size, len(INTERNALS)), np.nan)
-    for k in range(t.size):
-        log_x[k] = sim.x
-        theta, omega, p_l = sim.measure()
-        log_meas[k] = theta, omega, p_l
-        bit = excitation.bounced(float(t[k]), theta)
-        u = excitation.supervisor.limit_command(bit, theta)
-        excitation.internals(log_int[k], theta, omega, bit, u)
-        sim.advance(u)
-    return RunData(scenario_name, 'open_loop', t, log_meas, log_int, state=log_x,
-                   disturbance_nm=disturbance_series(scenario, t), final_state=sim.x.copy())
-
-
-__all__ = ['prbs', 'ValveExcitation', 'simulate_valve_excitation']
+__all__ = ['prbs', 'ValveExcitation']

@@ -16,9 +16,11 @@ import numpy as np
 from hydraulic_arc.core._jit import njit
 from hydraulic_arc.core.controllers import (INTERNALS, KINDS, controller_step,
                                             initial_controller_state)
+from hydraulic_arc.core.excitation import ValveExcitation
 from hydraulic_arc.core.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
 from hydraulic_arc.core.plant import initial_state, rk4_hold
 from hydraulic_arc.core.rundata import RunData
+from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.core.trajectories import sample_times, scenario_trajectory
 
 #: RK4 substeps per 0.2 ms sample: 2 agree with solve_ivp (DOP853, rtol 1e-13) to 6e-10 rad
@@ -127,7 +129,7 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
     :param scenario: reference, disturbance and duration.
     :param controller: the controller and its gains (``controller.controller`` picks it);
         a ``valve_prbs`` scenario runs open loop instead
-        (:func:`hydraulic_arc.core.excitation.simulate_valve_excitation`).
+        (:func:`simulate_valve_excitation`).
     :param plant: the true plant.
     :param sensor: the measurement chain (ideal when None).
     :param scenario_name: label carried into the result and its metrics.
@@ -135,7 +137,6 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
     """
     sensor = sensor or SensorParams()
     if scenario.reference == 'valve_prbs':  # open loop: no controller acts (README, excite)
-        from hydraulic_arc.core.excitation import simulate_valve_excitation
         return simulate_valve_excitation(scenario, plant, sensor, controller.sample_period_s,
                                          controller.command_limit_v, None, scenario_name,
                                          substeps)
@@ -156,6 +157,38 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
                    disturbance_nm=dist, final_state=x.copy(),
                    command_limit_v=controller.command_limit_v)
 
+
+
+def simulate_valve_excitation(scenario: ScenarioParams, plant: PlantParams,
+                              sensor: SensorParams, sample_period_s: float,
+                              command_limit_v: float, safety: SafetyParams | None = None,
+                              scenario_name: str = '', substeps: int = 2):
+    """Run the open-loop valve excitation on the simulated plant; return a RunData.
+
+    The excitation itself (PRBS, excursion window, supervisor) is
+    :class:`hydraulic_arc.core.excitation.ValveExcitation`; this runs it on
+    :class:`ActuatorSim` as :func:`simulate` runs a controller.
+
+    The internals carry y_d = θ_0 (the operating point), ẏ_d = ÿ_d = 0 and u; the
+    controller's own internals are NaN (there is none), ``controller`` is ``open_loop``.
+    """
+    t = sample_times(scenario.duration_s, sample_period_s)
+    sim = ActuatorSim(plant, scenario, sensor, sample_period_s, substeps)
+    excitation = ValveExcitation(scenario, sample_period_s, safety, plant.supply_pressure_pa,
+                                 command_limit_v)
+    log_x = np.empty((t.size, 4))
+    log_meas = np.empty((t.size, 3))
+    log_int = np.full((t.size, len(INTERNALS)), np.nan)
+    for k in range(t.size):
+        log_x[k] = sim.x
+        theta, omega, p_l = sim.measure()
+        log_meas[k] = theta, omega, p_l
+        bit = excitation.bounced(float(t[k]), theta)
+        u = excitation.supervisor.limit_command(bit, theta)
+        excitation.internals(log_int[k], theta, omega, bit, u)
+        sim.advance(u)
+    return RunData(scenario_name, 'open_loop', t, log_meas, log_int, state=log_x,
+                   disturbance_nm=disturbance_series(scenario, t), final_state=sim.x.copy())
 
 class ActuatorSim:
     """The simulated actuator, one sample at a time: what ``actuator_sim_node`` wraps.
