@@ -17,7 +17,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
-        (f'share/{PACKAGE}/config', glob.glob('config/*.yaml')),
+        (f'share/{PACKAGE}/config', sorted(glob.glob('config/*.yaml') + glob.glob('config/*.json')
+                                             + glob.glob('config/*.xml'))),
         (f'share/{PACKAGE}/launch', glob.glob('launch/*.py')),
     ],
     # rclpy and the ROS messages are deliberately absent: on a rig they come from the Jazzy

@@ -1,0 +1,66 @@
+# The manual: `mkdocs build --strict` (CI, .ci/run) fails on a broken link, a broken anchor
+# or a page that is missing. The parameter reference is filled in by docs/hooks/parameters.py.
+site_name: hydraulic_arc
+site_description: >-
+  Adaptive robust control (Yu & Qi 2014) of a hydraulic rotary servo axis: the law, the
+  full-order plant, ROS 2 Jazzy nodes, MCAP recording, analysis, replay and commissioning.
+docs_dir: docs
+site_dir: site
+strict: true
+exclude_docs: |
+  /hooks/
+hooks:
+  - docs/hooks/parameters.py
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - toc.follow
+    - content.code.copy
+  palette:
+    primary: blue grey
+markdown_extensions:
+  - admonition
+  - attr_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  nav:
+    not_found: warn
+  links:
+    not_found: warn
+    anchors: warn
+nav:
+  - Home: index.md
+  - Command line: cli.md
+  - Reproduce the paper:
+      - The paper, reproduced: paper.md
+      - Tuned gains: gains.md
+  - Run on a rig:
+      - Rig bring-up: rig.md
+      - ROS 2 nodes: nodes.md
+      - Parameters: parameters.md
+  - Record, analyze, replay:
+      - Recording, analysis and replay: recording.md
+      - Foxglove and PlotJuggler layouts: layouts.md
+  - Commissioning: commissioning.md
+  - Robustness:
+      - Monte Carlo: montecarlo.md
+      - Soak test: soak.md
+  # The real-time and speed pages of other issues join this section (realtime.md,
+  # per-sample-path.md, rig-load.md, reliability.md, benchmarks.md).
+  - Real time and speed:
+      - Speed: speed.md
+  - Internals:
+      - Equations to code: equations.md
+      - Departures from the paper: departures.md
+      - Code layout: layout.md
+      - Tests: tests.md
+      - ROS 2 without a ROS install: ros_env_notes.md
