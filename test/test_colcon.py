@@ -48,7 +48,8 @@ def test_colcon_build_installs_the_ros_layout(tmp_path):
     share = prefix / 'share'
     assert (share / 'ament_index' / 'resource_index' / 'packages' / 'hydraulic_arc').is_file()
     assert (share / 'hydraulic_arc' / 'package.xml').is_file()
-    for folder, pattern in (('config', '*.yaml'), ('launch', '*.py')):
+    for folder, pattern in (('config', '*.yaml'), ('config', '*.json'), ('config', '*.xml'),
+                            ('launch', '*.py')):
         expected = {p.name for p in (ROOT / folder).glob(pattern)}
         installed = {p.name for p in (share / 'hydraulic_arc' / folder).glob(pattern)}
         assert expected and expected <= installed, f'{folder}: {expected - installed}'
