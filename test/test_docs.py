@@ -48,7 +48,8 @@ def test_ci_runs_the_readme_test_command():
     command = _readme_command('Install and run the tests')
     assert command.endswith('.venv/bin/python -m pytest -q test'), command
     ci = (ROOT / '.ci' / 'run').read_text(encoding='utf-8')
-    assert command in ci.splitlines(), 'the README test command is not a line of .ci/run'
+    # A failed install inside the && list would not stop a `set -e` script: CI exits on it.
+    assert command + ' || exit 1' in ci.splitlines(), 'CI does not run the README command'
     assert re.search(r'^\S+ -m mkdocs build --strict', ci, re.MULTILINE), 'CI builds the docs'
 
 
