@@ -105,6 +105,10 @@ def test_sigkill_leaves_complete_chunks_readable(lockstep_bag, tmp_path, procs):
     # At most one 64 KiB chunk (~90 samples of all topics) is lost, the rest is intact.
     assert result.t.size - 200 <= len(angles) <= result.t.size
     assert angles == analysis.load_raw(src)['/angle'].data[:len(angles)]
+    # And here none: the recorder ends its open chunk before it publishes the counts that
+    # the publisher waited for, so every message counted was in the file when it was killed
+    # (issue 16.3: the counts once ran ahead of the file by one chunk, 482 /angle messages).
+    assert len(angles) == result.t.size
 
 
 def test_unwritable_folder_fails_at_start_with_one_line(tmp_path, procs):

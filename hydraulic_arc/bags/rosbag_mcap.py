@@ -761,6 +761,24 @@ class BagWriter:
         if done:
             self._note_times(min(times[:done]), max(times[:done]))
 
+    def flush(self) -> None:
+        """
+        Write the open chunk to the file now (if it holds a message): what was written so far
+        then survives a killed writer. Each call ends a chunk, so calling it often costs
+        compression.
+
+        :raises BagError: if the writer is closed or the file cannot be written.
+        """
+        self._check_open()
+        flush = getattr(self._writer, 'flush', None)    # mcap >= 1.6
+        try:
+            if flush is not None:
+                flush()
+            else:   # older mcap: the same step, its (name-mangled) private method
+                self._writer._Writer__finalize_chunk()
+        except OSError as err:
+            raise self._io_error(err) from None
+
     def add_metadata(self, name: str, data: Dict[str, Any]) -> None:
         """
         Write an MCAP Metadata record (outside the chunks, so it survives a killed writer).

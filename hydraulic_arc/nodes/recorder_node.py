@@ -8,8 +8,11 @@ keep-last ``queue_depth`` (10000 = 2 s at 5 kHz per topic).
 Nothing lost: SIGINT and SIGTERM close the file (summary and index). After a SIGKILL the
 file lacks its summary; every completed chunk is still readable
 (:func:`hydraulic_arc.bags.rosbag_mcap.read_bag` warns and reads up to the damage), so at most
-one chunk is lost: with the default 1 MiB chunk size about 0.3 s of a 5 kHz run
-(the README, "Recording"). An unwritable folder or a full disk is a one-line error at start
+the open chunk is lost. The open chunk is ended (written) before every /diagnostics status,
+once a second, so the counts published there are always in the file and a SIGKILL loses at
+most the last second, or one chunk (``chunk_size``, uncompressed) if that fills sooner.
+Messages are written in the order they are taken, topic by topic in batches (not sample by
+sample), so one chunk can hold ~700 messages of one topic: the bound is in time, not samples. An unwritable folder or a full disk is a one-line error at start
 (exit status 1); a write that fails later stops the recorder with what was written kept.
 
 Per topic the node counts messages and, on the stamped sensor topics, samples missing
@@ -371,6 +374,18 @@ class RecorderNode(Node):
         return f'{self.path}: ' + ', '.join(parts)
 
     def _publish_diagnostics(self) -> None:
+        # The counts published must be in the file: a tool that sees them and then kills the
+        # recorder must find every message counted (issue 16.3: the counts once ran ahead of
+        # the file by the open chunk, 482 /angle messages of one 64 KiB chunk). Ending the
+        # chunk once a second also bounds what a SIGKILL loses to the last second.
+        failed_now = False
+        if self.failure is None:
+            try:
+                self.bag.flush()
+            except rb.BagError as err:
+                self.failure = str(err)
+                failed_now = True
+                self.get_logger().error(f'{err}; stopping, what was written is kept')
         drops = sum(self.dropped.values())
         level = DiagnosticStatus.ERROR if self.failure else (
             DiagnosticStatus.WARN if drops else DiagnosticStatus.OK)
@@ -383,6 +398,8 @@ class RecorderNode(Node):
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(array)
+        if failed_now:
+            raise RecorderError(self.failure)
 
     def close(self) -> None:
         """Close the bag (summary and index) and log the counts."""
