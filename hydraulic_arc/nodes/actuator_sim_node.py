@@ -199,6 +199,9 @@ class ActuatorSimNode(Node):
         self._stale = False
         self._behind = False
         self._resends = 0
+        #: Samples published (one per sample: a JointState or angle + velocity, and the
+        #: pressures), on /diagnostics as ``published``: what a recorder must have recorded.
+        self._published = 0
         joint = opts.joint_name
         qos = CONTROL_QOS if opts.sensor_qos == 'reliable' else BEST_EFFORT_QOS
         self._angle = CdrMessage(recording.joint_state_template([joint], n_position=1),
@@ -368,6 +371,7 @@ class ActuatorSimNode(Node):
             ns = time.time_ns()
         self._awaiting = True
         self._sent_at = time.monotonic()
+        self._published += 1
         if self._joint_pub is not None:
             self._joint_pub.publish(self._joint.pack(ns, theta, omega))
         else:
@@ -406,7 +410,7 @@ class ActuatorSimNode(Node):
         values = {'mode': self.options.mode, 'state': self.state, 'step': self.sim.k,
                   'sim_time_s': self.sim.t, 'steps_total': self.steps_total,
                   'steps_per_s': rate, 'real_time_factor': rtf, 'resends': self._resends,
-                  'command_v': self._held_v}
+                  'published': self._published, 'command_v': self._held_v}
         self._diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
                                            f'{self.get_name()}: simulated axis', level,
                                            message, values))
