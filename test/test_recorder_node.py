@@ -108,7 +108,10 @@ def test_sigkill_leaves_complete_chunks_readable(lockstep_bag, tmp_path, procs):
     # And here none: the recorder ends its open chunk before it publishes the counts that
     # the publisher waited for, so every message counted was in the file when it was killed
     # (issue 16.3: the counts once ran ahead of the file by one chunk, 482 /angle messages).
-    assert len(angles) == result.t.size
+    # Every topic: the open chunk holds whichever topics were taken last.
+    for topic, _ in recording.SAMPLE_TOPICS:
+        name = rb.resolve_topic(topic)
+        assert len(raw[name].data) == result.t.size, name
 
 
 def test_unwritable_folder_fails_at_start_with_one_line(tmp_path, procs):

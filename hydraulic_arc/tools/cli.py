@@ -151,6 +151,9 @@ EXTRA_VERBS = (
      'robust gain search over the uncertainty set around a plant'),
     ('soak', 'hydraulic_arc.tools.soak', 'add_arguments', 'run',
      'the axis in real time for minutes under a seeded fault injector, with checks'),
+    ('rigcheck', 'hydraulic_arc.tools.rigcheck', 'add_arguments', 'run',
+     'driver, controller and recorder at a rig rate: skipped samples, age, faults, drops, '
+     'CPU'),
 )
 
 

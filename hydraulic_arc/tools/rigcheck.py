@@ -1,0 +1,561 @@
+"""The ``rigcheck`` verb: the rig loop at a rig's rate and load, measured from its own bag.
+
+``python -m hydraulic_arc rigcheck [--rate HZ] [--duration S] [--sensor-qos Q] [--json]``
+starts three processes, each in a process group of its own on localhost DDS
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, the run's ``ROS_DOMAIN_ID``; all killed on
+exit and on Ctrl-C), as ``launch/rig.launch.py`` and a rig driver would:
+
+- ``actuator_sim_node`` as the driver: real time, wall-clock stamps, one
+  ``sensor_msgs/JointState`` ``joint_states`` (joint ``vane``, position + velocity) and a
+  ``FluidPressure`` ``load_pressure``, best effort or reliable (``--sensor-qos``);
+- ``controller_node`` as rig.launch.py starts it: namespace ``/axis``, ``angle`` and
+  ``velocity`` remapped to ``joint_states``, controller.yaml plus the shipped gains for the
+  period (``controller_1ms.yaml``, ``_2ms.yaml``), ``reference_mode: hold``;
+- ``recorder_node`` with the controller's remappings.
+
+It configures and activates the controller, starts the driver, holds for
+:data:`HOLD_S`, sends a ``target_angle`` of ``--target`` rad (a jerk-limited move) and
+holds it until ``--duration`` has passed since the start. Then it reads the bag back
+(the mcap reader, :func:`hydraulic_arc.tools.analysis.load_raw`) and reports:
+
+- samples: published by the driver (its ``/diagnostics`` count), recorded, answered (a
+  ``controller_state`` with the sample's stamp) and skipped (published − answered);
+- sample age: ``controller_state`` DDS publish time minus its stamp (the sample's wall
+  stamp), p50/p99/max, and how many answers came more than 20 ms late;
+- faults: every fault bit seen in the answers (names from
+  :func:`hydraulic_arc.core.safety.fault_names`) and when the first came;
+- recorder drops: per driver topic, published − recorded;
+- CPU % of one core per process, from ``/proc/PID/stat`` over the run, and the machine's
+  busy share from ``/proc/stat`` (how loaded it was);
+- tracking: max |e| during the move, after it (the hold), and at the end.
+
+It measures whatever happens (faults included) and prints the table, or with ``--json``
+one JSON object. Exit status 0 when every aim held (0 faults, 0 skipped, 0 drops, age p99 ≤
+:data:`AGE_P99_AIM_S`, hold error ≤ :data:`HOLD_ERROR_AIM_RAD`), 1 when the run was
+measured and an aim failed, 2 on bad input or when the run could not be measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Any, Callable, Dict, List, Optional
+
+import numpy as np
+
+from hydraulic_arc.core.errors import CliError, HydraulicArcError
+from hydraulic_arc.core.params import CONFIG_DIR
+from hydraulic_arc.core.setup_config import period_gains_file
+
+NAMESPACE = '/axis'
+JOINT = 'vane'
+#: Hold before the move (s): the controller's hold on activation is part of the check.
+HOLD_S = 1.0
+#: Aims (issue 15, item 6): sample age p99 and the error while holding the target.
+AGE_P99_AIM_S = 0.002
+HOLD_ERROR_AIM_RAD = 0.002
+#: An answer this late counts as "late" in the report (issue 15: the 20 ms of the rig run).
+LATE_S = 0.020
+DRIVER_STATUS = 'actuator_sim_node: simulated axis'
+RECORDER_STATUS = 'recorder_node: bag'
+PROCESSES = ('driver', 'controller', 'recorder')
+
+
+class RigCheckError(HydraulicArcError):
+    """The run could not be started or measured; the message is one line."""
+
+
+def node_commands(period_s: float, duration_s: float, sensor_qos: str,
+                  out_dir: pathlib.Path, bag_name: str,
+                  config: pathlib.Path = CONFIG_DIR) -> Dict[str, List[str]]:
+    """Return the argv of the driver, controller and recorder processes (rig.launch.py's)."""
+    py = [sys.executable, '-m']
+    ns = ['-r', f'__ns:={NAMESPACE}']
+    remaps = ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states']
+    period = repr(float(period_s))
+    driver = py + ['hydraulic_arc.nodes.actuator_sim_node', '--ros-args', *ns,
+                   '--params-file', str(config / 'actuator_sim.yaml'),
+                   '-p', 'mode:=realtime', '-p', 'scenario:=p2p',
+                   '-p', f'duration_s:={float(duration_s)!r}', '-p', 'stop_at_end:=true',
+                   '-p', f'sample_period_s:={period}', '-p', 'autostart:=false',
+                   '-p', 'joint_states:=true', '-p', f'joint_name:={JOINT}',
+                   '-p', 'stamps:=wall', '-p', f'sensor_qos:={sensor_qos}']
+    gains = period_gains_file(period_s)
+    params = ['--params-file', str(config / 'controller.yaml')]
+    if gains is not None:
+        params += ['--params-file', str(config / gains)]
+    controller = py + ['hydraulic_arc.nodes.controller_node', '--ros-args', *ns, *remaps,
+                       *params, '-p', f'control.sample_period_s:={period}',
+                       '-p', 'autostart:=false', '-p', 'reference_mode:=hold',
+                       '-p', f'joint_name:={JOINT}', '-p', 'velocity_source:=angle_message',
+                       '-p', f'sensor_qos:={sensor_qos}']
+    recorder = py + ['hydraulic_arc.nodes.recorder_node', '--ros-args', *ns, *remaps,
+                     '-p', f'output_dir:={out_dir}', '-p', f'file_name:={bag_name}',
+                     '-p', f'sample_period_s:={period}', '-p', f'sensor_qos:={sensor_qos}']
+    return {'driver': driver, 'controller': controller, 'recorder': recorder}
+
+
+def cpu_seconds(pid: int) -> Optional[float]:
+    """Return user + system CPU seconds of a process from /proc/PID/stat; None if gone."""
+    try:
+        text = pathlib.Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(')') + 2:].split()     # after "pid (comm) "
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def machine_busy() -> Optional[tuple[int, int]]:
+    """Return (busy, total) jiffies of all CPUs from /proc/stat; None without it."""
+    try:
+        first = pathlib.Path('/proc/stat').read_text().splitlines()[0].split()
+    except (OSError, IndexError):
+        return None
+    values = [int(v) for v in first[1:]]
+    idle = values[3] + (values[4] if len(values) > 4 else 0)
+    return sum(values) - idle, sum(values)
+
+
+class _Processes:
+    """The run's children, each in its own process group; every group is killed at the end."""
+
+    def __init__(self, env: Dict[str, str], logdir: pathlib.Path) -> None:
+        self.env = env
+        self.logdir = logdir
+        self.procs: Dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, argv: List[str]) -> None:
+        with open(self.logdir / f'{name}.log', 'wb') as out:
+            self.procs[name] = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
+                                                env=self.env, stdin=subprocess.DEVNULL,
+                                                start_new_session=True)
+
+    def check_alive(self) -> None:
+        for name, proc in self.procs.items():
+            if proc.poll() is not None:
+                raise RigCheckError(f'{name} exited with status {proc.returncode}: '
+                                    f'{self.tail(name)}')
+
+    def tail(self, name: str, lines: int = 1) -> str:
+        try:
+            text = (self.logdir / f'{name}.log').read_text(errors='replace').strip()
+        except OSError:
+            return ''
+        return ' | '.join(text.splitlines()[-lines:]) or '(no output)'
+
+    def cpu(self) -> Dict[str, Optional[float]]:
+        return {name: cpu_seconds(proc.pid) for name, proc in self.procs.items()}
+
+    def stop(self, name: str, timeout_s: float = 15.0) -> Optional[int]:
+        proc = self.procs.get(name)
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            self._signal(proc, signal.SIGINT)
+        try:
+            return proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self._signal(proc, signal.SIGKILL)
+            return proc.wait()
+
+    @staticmethod
+    def _signal(proc: subprocess.Popen, sig: int) -> None:
+        try:
+            os.killpg(proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def kill_all(self) -> None:
+        for proc in self.procs.values():
+            self._signal(proc, signal.SIGKILL)
+            try:
+                proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                pass
+
+
+class _Driver:
+    """rigcheck's own node: lifecycle calls, the target, the /diagnostics counts."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from lifecycle_msgs.srv import ChangeState, GetState
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import Float64
+        from std_srvs.srv import Trigger
+
+        from hydraulic_arc.nodes.common import CONTROL_QOS
+
+        rclpy.init()
+        self.node = rclpy.create_node('rigcheck', namespace=NAMESPACE)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.status: Dict[str, Dict[str, str]] = {}
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
+        self.change_state = self.node.create_client(ChangeState, 'controller_node/change_state')
+        self.get_state = self.node.create_client(GetState, 'controller_node/get_state')
+        self._get = GetState
+        self.start_sim = self.node.create_client(Trigger, 'actuator_sim_node/start')
+        self.target = self.node.create_publisher(Float64, 'target_angle', CONTROL_QOS)
+        self._float64 = Float64
+        self._change = ChangeState
+        self._trigger = Trigger
+
+    def _on_diag(self, msg: Any) -> None:
+        for status in msg.status:
+            if status.name in (DRIVER_STATUS, RECORDER_STATUS):
+                values = {kv.key: kv.value for kv in status.values}
+                values['message'] = status.message
+                self.status[status.name] = values
+
+    def spin(self, seconds: float, until: Optional[Callable[[], bool]] = None,
+             alive: Optional[Callable[[], None]] = None) -> bool:
+        """Spin for up to ``seconds``; True as soon as ``until`` holds."""
+        deadline = time.monotonic() + seconds
+        last_check = 0.0
+        while time.monotonic() < deadline:
+            if until is not None and until():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+            if alive is not None and time.monotonic() - last_check > 0.5:
+                alive()
+                last_check = time.monotonic()
+        return until is not None and until()
+
+    def call(self, client: Any, request: Any, what: str, timeout_s: float = 30.0,
+             alive: Optional[Callable[[], None]] = None) -> Any:
+        """Call a service, re-sending the request until it is answered (one may be lost)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if not client.service_is_ready():
+                self.spin(0.1, alive=alive)
+                continue
+            future = client.call_async(request)
+            if self.spin(min(5.0, max(0.1, deadline - time.monotonic())), future.done, alive):
+                return future.result()
+        raise RigCheckError(f'{what} did not answer within {timeout_s:g} s')
+
+    def transition(self, transition_id: int, what: str, goal: str,
+                   alive: Callable[[], None]) -> None:
+        from lifecycle_msgs.msg import Transition
+
+        request = self._change.Request(transition=Transition(id=transition_id))
+        result = self.call(self.change_state, request, f'controller_node {what}', alive=alive)
+        if result.success:
+            return
+        # A re-sent request is refused when the first one (answered late) already did it.
+        state = self.call(self.get_state, self._get.Request(), 'controller_node get_state',
+                          alive=alive).current_state.label
+        if state != goal:
+            raise RigCheckError(f'controller_node refused to {what} (it is {state})')
+
+    def start_driver(self, alive: Callable[[], None], timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        message = ''
+        while time.monotonic() < deadline:
+            result = self.call(self.start_sim, self._trigger.Request(), 'actuator_sim_node',
+                               alive=alive)
+            if result.success:
+                return
+            message = result.message
+            self.spin(0.2, alive=alive)
+        raise RigCheckError(f'the driver did not start: {message}')
+
+    def send_target(self, angle_rad: float) -> None:
+        self.target.publish(self._float64(data=float(angle_rad)))
+
+    def count(self, status: str, key: str) -> Optional[int]:
+        value = self.status.get(status, {}).get(key)
+        return int(value) if value is not None and value.isdigit() else None
+
+    def close(self) -> None:
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _max(values: np.ndarray) -> Optional[float]:
+    """Return the largest finite value (NaN: the law did not run, e.g. after a fault)."""
+    finite = values[np.isfinite(values)]
+    return float(finite.max()) if finite.size else None
+
+
+def _percentiles(values: np.ndarray) -> Dict[str, Optional[float]]:
+    if values.size == 0:
+        return {'p50': None, 'p99': None, 'max': None}
+    return {'p50': float(np.percentile(values, 50)), 'p99': float(np.percentile(values, 99)),
+            'max': float(values.max())}
+
+
+def analyse_bag(path: pathlib.Path, published: Dict[str, Optional[int]], target_rad: float,
+                target_sent_ns: Optional[int]) -> Dict[str, Any]:
+    """
+    Measure the run from its bag.
+
+    :param path: the recorder's bag.
+    :param published: driver topic (resolved) → messages the driver published (None:
+        unknown).
+    :param target_rad: the target sent.
+    :param target_sent_ns: wall time it was sent (None: not sent).
+    :return: the ``samples``, ``age_s``, ``faults``, ``recorder`` and ``tracking`` parts.
+    """
+    from hydraulic_arc.bags import wire
+    from hydraulic_arc.core.axis import STATE_NAMES
+    from hydraulic_arc.core.safety import fault_names
+    from hydraulic_arc.tools import analysis
+
+    raw = analysis.load_raw(path)
+    state_topic = f'{NAMESPACE}/controller_state'
+    joint_topic = f'{NAMESPACE}/joint_states'
+    if state_topic not in raw or joint_topic not in raw:
+        raise RigCheckError(f'{path}: no {state_topic} or {joint_topic} recorded '
+                            f'(topics: {", ".join(sorted(raw)) or "none"})')
+    joints = wire.decode_joint_states(raw[joint_topic].data)
+    states = wire.decode_joint_states(raw[state_topic].data)
+    publish_ns = np.asarray(raw[state_topic].publish_times_ns, dtype=np.int64)
+    sample_stamps = np.unique(joints.stamps_ns)
+    # The answer to a sample: the first controller_state with its stamp.
+    _, first = np.unique(states.stamps_ns, return_index=True)
+    first = np.sort(first)
+    answered = first[np.isin(states.stamps_ns[first], sample_stamps)]
+    values = states.position[answered]
+    stamps = states.stamps_ns[answered]
+    age_s = (publish_ns[answered] - stamps) / 1e9
+    i_e, i_yd, i_fault = (STATE_NAMES.index(n) for n in ('e', 'yd', 'fault'))
+    faults = np.nan_to_num(values[:, i_fault]).astype(np.int64) if values.size else \
+        np.zeros(0, dtype=np.int64)
+    bits = int(np.bitwise_or.reduce(faults)) if faults.size else 0
+    faulted = np.flatnonzero(faults)
+    t0 = int(stamps[0]) if stamps.size else 0
+    n_published = published.get(joint_topic)
+    report: Dict[str, Any] = {
+        'samples': {'published': n_published, 'recorded': int(sample_stamps.size),
+                    'answered': int(answered.size),
+                    'skipped': (None if n_published is None
+                                else int(n_published - answered.size)),
+                    'skipped_recorded': int(sample_stamps.size
+                                            - np.isin(sample_stamps, stamps).sum())},
+        'age_s': {**_percentiles(age_s), 'late': int((age_s > LATE_S).sum()),
+                  'late_limit_s': LATE_S},
+        'faults': {'bits': bits, 'names': fault_names(bits),
+                   'samples_with_fault': int(faulted.size),
+                   'first_s': (float((stamps[faulted[0]] - t0) / 1e9) if faulted.size
+                               else None)},
+        'recorder': {topic: {'published': n, 'recorded': len(raw[topic].data)
+                             if topic in raw else 0,
+                             'dropped': (None if n is None else
+                                         int(n - (len(raw[topic].data) if topic in raw
+                                                  else 0)))}
+                     for topic, n in published.items()},
+    }
+    e = np.abs(values[:, i_e]) if values.size else np.zeros(0)
+    yd = values[:, i_yd] if values.size else np.zeros(0)
+    tracking: Dict[str, Any] = {'target_rad': target_rad, 'move_max_abs_e_rad': None,
+                                'hold_max_abs_e_rad': None, 'hold_s': None,
+                                'final_abs_e_rad': (float(e[-1]) if e.size and np.isfinite(e[-1])
+                                                    else None)}
+    if target_sent_ns is not None and e.size:
+        after = np.flatnonzero(stamps >= target_sent_ns)
+        done = after[np.abs(yd[after] - target_rad) < 1e-9] if after.size else after
+        if after.size:
+            end = done[0] if done.size else e.size
+            tracking['move_max_abs_e_rad'] = _max(e[after[0]:end])
+        if done.size:
+            hold = e[done[0]:]
+            tracking['hold_max_abs_e_rad'] = _max(hold)
+            tracking['hold_s'] = float((stamps[-1] - stamps[done[0]]) / 1e9)
+    report['tracking'] = tracking
+    return report
+
+
+def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: float,
+              out_dir: pathlib.Path, domain_id: int,
+              progress: Callable[[str], None] = lambda line: None) -> Dict[str, Any]:
+    """Run the driver, controller and recorder; return the report (see the module doc)."""
+    from hydraulic_arc.tools.localhost_dds import localhost_env
+
+    period_s = 1.0 / rate_hz
+    bag_name = 'rigcheck.mcap'
+    bag = out_dir / bag_name
+    if bag.exists():
+        raise RigCheckError(f'{bag} exists: not overwriting it')
+    env = localhost_env(domain_id, PYTHONUNBUFFERED='1')
+    os.environ.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+                       'ROS_DOMAIN_ID': str(domain_id)})
+    commands = node_commands(period_s, duration_s, sensor_qos, out_dir, bag_name)
+    procs = _Processes(env, out_dir)
+    report: Dict[str, Any] = {
+        'rate_hz': rate_hz, 'sample_period_s': period_s, 'duration_s': duration_s,
+        'sensor_qos': sensor_qos, 'bag': str(bag), 'logs': str(out_dir),
+        'cpus': os.cpu_count(), 'domain_id': domain_id}
+    driver = None
+    try:
+        for name in ('recorder', 'controller', 'driver'):
+            procs.start(name, commands[name])
+        driver = _Driver()
+        alive = procs.check_alive
+        from lifecycle_msgs.msg import Transition
+        driver.transition(Transition.TRANSITION_CONFIGURE, 'configure', 'inactive', alive)
+        driver.transition(Transition.TRANSITION_ACTIVATE, 'activate', 'active', alive)
+        driver.spin(30.0, lambda: driver.count(RECORDER_STATUS, 'count '
+                                               f'{NAMESPACE}/joint_states') is not None,
+                    alive)
+        progress(f'rigcheck: {rate_hz:g} Hz for {duration_s:g} s, sensors {sensor_qos}')
+        cpu0, busy0, wall0 = procs.cpu(), machine_busy(), time.monotonic()
+        load0 = os.getloadavg()
+        driver.start_driver(alive)
+        driver.spin(HOLD_S, alive=alive)
+        target_ns = time.time_ns()
+        driver.send_target(target_rad)
+        progress(f'rigcheck: target {target_rad:g} rad sent')
+        finished = driver.spin(duration_s + 30.0, lambda: driver.status.get(
+            DRIVER_STATUS, {}).get('state') == 'finished', alive)
+        cpu1, busy1, wall1 = procs.cpu(), machine_busy(), time.monotonic()
+        if not finished:
+            raise RigCheckError(f'the driver did not finish within {duration_s + 30:g} s')
+        joint_topic, pressure_topic = f'{NAMESPACE}/joint_states', f'{NAMESPACE}/load_pressure'
+        n_published = driver.count(DRIVER_STATUS, 'published')
+        # Let the recorder write what is still queued (its counts come once a second).
+        driver.spin(30.0, lambda: (n_published is not None and all(
+            (driver.count(RECORDER_STATUS, f'count {t}') or 0) >= n_published
+            for t in (joint_topic, pressure_topic))), alive)
+        driver.spin(1.5, alive=alive)     # and one status more: nothing else still queued
+        report['cpu_percent'] = {
+            name: (None if cpu0[name] is None or cpu1[name] is None
+                   else round(100.0 * (cpu1[name] - cpu0[name]) / (wall1 - wall0), 1))
+            for name in PROCESSES}
+        report['machine'] = {
+            'busy_percent': (None if busy0 is None or busy1 is None else round(
+                100.0 * (busy1[0] - busy0[0]) / max(busy1[1] - busy0[1], 1), 1)),
+            'loadavg_1min_start': round(load0[0], 2),
+            'loadavg_1min_end': round(os.getloadavg()[0], 2)}
+        report['recorder_line'] = ''
+        driver.close()
+        driver = None
+        codes = {name: procs.stop(name) for name in ('driver', 'controller', 'recorder')}
+        report['exit_status'] = codes
+        log = (out_dir / 'recorder.log').read_text(errors='replace')
+        closed = [line for line in log.splitlines() if 'closed ' in line]
+        report['recorder_line'] = closed[-1].split('closed ', 1)[1] if closed else ''
+        published = {joint_topic: n_published, pressure_topic: n_published}
+        report.update(analyse_bag(bag, published, target_rad, target_ns))
+    finally:
+        if driver is not None:
+            driver.close()
+        procs.kill_all()
+    report['aims'] = aims(report)
+    return report
+
+
+def aims(report: Dict[str, Any]) -> Dict[str, bool]:
+    """Return each aim of issue 15 item 6 and whether it held."""
+    p99 = report['age_s']['p99']
+    hold = report['tracking']['hold_max_abs_e_rad']
+    drops = [v['dropped'] for v in report['recorder'].values()]
+    return {'no_fault': report['faults']['bits'] == 0,
+            'no_skipped_sample': report['samples']['skipped'] == 0,
+            'no_recorder_drop': all(d == 0 for d in drops),
+            f'age_p99_le_{AGE_P99_AIM_S * 1e3:g}ms': p99 is not None and p99 <= AGE_P99_AIM_S,
+            f'hold_error_le_{HOLD_ERROR_AIM_RAD * 1e3:g}mrad':
+                hold is not None and hold <= HOLD_ERROR_AIM_RAD}
+
+
+def _ms(value: Optional[float]) -> str:
+    return '-' if value is None else f'{value * 1e3:.3f} ms'
+
+
+def _mrad(value: Optional[float]) -> str:
+    return '-' if value is None else f'{value * 1e3:.3f} mrad'
+
+
+def table(report: Dict[str, Any]) -> str:
+    """Return the report as a text table."""
+    s, a, f, t = report['samples'], report['age_s'], report['faults'], report['tracking']
+    rows = [
+        ('rate / duration', f"{report['rate_hz']:g} Hz, {report['duration_s']:g} s, "
+                            f"sensors {report['sensor_qos']}"),
+        ('samples published', s['published']),
+        ('samples recorded', s['recorded']),
+        ('samples answered', s['answered']),
+        ('samples skipped', s['skipped']),
+        ('sample age p50/p99/max', f"{_ms(a['p50'])} / {_ms(a['p99'])} / {_ms(a['max'])}"),
+        (f"answers > {a['late_limit_s'] * 1e3:g} ms late", a['late']),
+        ('faults', f"{f['names']}" + (f" (first at {f['first_s']:.3f} s, "
+                                      f"{f['samples_with_fault']} samples)"
+                                      if f['bits'] else '')),
+    ]
+    for topic, r in report['recorder'].items():
+        rows.append((f'recorder drops {topic}', f"{r['dropped']} "
+                                                 f"({r['recorded']} of {r['published']})"))
+    for name, value in report['cpu_percent'].items():
+        rows.append((f'CPU {name}', '-' if value is None else f'{value:.1f} % of a core'))
+    m = report['machine']
+    rows.append(('machine', f"{report['cpus']} CPUs, busy {m['busy_percent']} %, load "
+                            f"{m['loadavg_1min_start']} → {m['loadavg_1min_end']}"))
+    rows += [('|e| max during move', _mrad(t['move_max_abs_e_rad'])),
+             ('|e| max while holding', _mrad(t['hold_max_abs_e_rad'])
+              + ('' if t['hold_s'] is None else f" over {t['hold_s']:.1f} s")),
+             ('|e| at the end', _mrad(t['final_abs_e_rad']))]
+    failed = [name for name, ok in report['aims'].items() if not ok]
+    rows.append(('aims', 'all held' if not failed else 'FAILED: ' + ', '.join(failed)))
+    rows.append(('bag', report['bag']))
+    width = max(len(r[0]) for r in rows)
+    return '\n'.join(f'{name:{width}s}  {value}' for name, value in rows)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the rigcheck options."""
+    parser.add_argument('--rate', type=float, default=1000.0, metavar='HZ',
+                        help='driver and controller rate (default %(default)g Hz)')
+    parser.add_argument('--duration', type=float, default=60.0, metavar='S',
+                        help='run length from the driver start (default %(default)g s)')
+    parser.add_argument('--sensor-qos', choices=('best_effort', 'reliable'),
+                        default='best_effort',
+                        help='driver publishers and sensor subscriptions (default '
+                             '%(default)s, as most drivers)')
+    parser.add_argument('--target', type=float, default=0.3, metavar='RAD',
+                        help=f'target angle sent {HOLD_S:g} s after the start (default '
+                             '%(default)g rad)')
+    parser.add_argument('--out', type=pathlib.Path, default=None,
+                        help='folder for the bag and the process logs (kept; must exist); '
+                             'default: a new temporary folder')
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS_DOMAIN_ID (default $ROS_DOMAIN_ID, else from the pid)')
+    parser.add_argument('--json', action='store_true', help='print the report as JSON')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the check and print its report; see the module doc for the exit status."""
+    from hydraulic_arc.tools.demo import _domain_id
+
+    if not 1.0 <= args.rate <= 20000.0:
+        raise CliError(f'--rate must lie in 1..20000 Hz, got {args.rate:g}')
+    if not 2.0 * HOLD_S <= args.duration <= 86400.0:
+        raise CliError(f'--duration must lie in {2 * HOLD_S:g}..86400 s, got {args.duration:g}')
+    if not abs(args.target) <= 1.0:
+        raise CliError(f'--target must lie in -1..1 rad, got {args.target:g}')
+    if args.out is None:
+        out = pathlib.Path(tempfile.mkdtemp(prefix='hydraulic_arc_rigcheck_'))
+    else:
+        out = args.out
+        if not out.is_dir():
+            raise CliError(f'--out {out} is not a folder')
+    domain = _domain_id(args.domain_id)
+    progress = (lambda line: print(line, file=sys.stderr, flush=True))
+    try:
+        report = run_check(args.rate, args.duration, args.sensor_qos, args.target, out,
+                           domain, progress)
+    except RigCheckError as err:
+        print(f'hydraulic_arc: error: rigcheck: {err} (logs in {out})', file=sys.stderr)
+        return 2
+    print(json.dumps(report) if args.json else table(report))
+    return 0 if all(report['aims'].values()) else 1
