@@ -3,7 +3,7 @@
 The run's aims may fail on a loaded machine (it is a measuring tool); what must hold is that
 it runs, measures, and that what it reports agrees with its bag read back independently
 (mcap_ros2's decoder, not the package's CDR reader) and with the recorder's own count.
-ROS_DOMAIN_ID 176, localhost discovery.
+ROS_DOMAIN_ID 231 (170-189 are used by other rig tests), localhost discovery.
 """
 
 import json
@@ -28,7 +28,7 @@ RATE_HZ, DURATION_S = 500.0, 5.0
 @pytest.fixture(scope='module')
 def rigcheck_run(tmp_path_factory):
     out = tmp_path_factory.mktemp('rigcheck')
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='176',
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='231',
                PYTHONPATH=str(ROOT))
     proc = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'rigcheck', '--rate',
                            str(RATE_HZ), '--duration', str(DURATION_S), '--out', str(out),
@@ -92,7 +92,7 @@ def test_rigcheck_report_agrees_with_its_bag(rigcheck_run):
 
 
 def test_rigcheck_refuses_bad_input_with_one_line(tmp_path):
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='177')
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='232')
     for argv, words in ((['--rate', '0'], '--rate must lie'),
                         (['--duration', '1'], '--duration must lie'),
                         (['--out', str(tmp_path / 'missing')], 'is not a folder')):
@@ -101,3 +101,26 @@ def test_rigcheck_refuses_bad_input_with_one_line(tmp_path):
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and words in lines[0], proc.stderr
+
+
+def test_rigcheck_refuses_a_domain_with_other_nodes(tmp_path):
+    # Its driver must never feed somebody else's controller (a rig's on the same domain).
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='232')
+    other = subprocess.Popen([sys.executable, '-c',
+                              'import rclpy, time\n'
+                              'rclpy.init()\n'
+                              'node = rclpy.create_node("rig_operator", namespace="/axis")\n'
+                              'print("up", flush=True)\n'
+                              'rclpy.spin(node)\n'], env=env, stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        assert other.stdout.readline().strip() == 'up'
+        proc = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'rigcheck',
+                               '--duration', '5', '--out', str(tmp_path)], cwd=ROOT, env=env,
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        other.kill()
+        other.wait()
+    assert proc.returncode == 2, proc.stderr
+    assert 'has nodes already (/axis/rig_operator)' in proc.stderr
+    assert not (tmp_path / 'rigcheck.mcap').exists()     # nothing was started

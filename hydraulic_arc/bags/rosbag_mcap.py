@@ -601,6 +601,9 @@ class BagWriter:
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._schemas: Dict[str, int] = {}
         self._channels: Dict[str, Tuple[int, str]] = {}
+        #: (topic as given, type as given) → (channel id, resolved topic): write_raw's
+        #: per-message lookup without resolving and normalising names again.
+        self._known: Dict[Tuple[str, str], Tuple[int, str]] = {}
         self._topic_meta: Dict[str, Dict[str, Any]] = {}
         self._counts: Dict[str, int] = {}
         self._start_ns: Optional[int] = None
@@ -698,7 +701,11 @@ class BagWriter:
         log_time = int(log_time_ns)
         if log_time < 0:
             raise BagError(f'negative log time {log_time} on {topic}')
-        channel_id, name = self._channel(topic, msg_type, qos_yaml, topic_type_hash)
+        known = self._known.get((topic, msg_type))
+        if known is None:   # first message of this (topic, type): checked and registered
+            known = self._known[(topic, msg_type)] = self._channel(topic, msg_type, qos_yaml,
+                                                                   topic_type_hash)
+        channel_id, name = known
         sequence = self._counts[name]
         publish_time = log_time if publish_time_ns is None else int(publish_time_ns)
         try:

@@ -3,7 +3,10 @@
 Raw subscriptions (``raw=True``): the bag stores the CDR bytes exactly as DDS delivered
 them, through :meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_raw`, with each topic's
 offered QoS and type hash in its channel metadata as rosbag2 does. QoS: reliable,
-keep-last ``queue_depth`` (10000 = 2 s at 5 kHz per topic).
+keep-last ``queue_depth`` (10000 = 2 s at 5 kHz per topic). The executor does not wait on
+them: every ``poll_period_s`` (5 ms) a timer takes all that is queued on each
+(:class:`PolledGroup`), ~20 messages per wake-up at 1 kHz instead of one; the log time of
+each message is still its DDS receive time.
 
 Nothing lost: SIGINT and SIGTERM close the file (summary and index). After a SIGKILL the
 file lacks its summary; every completed chunk is still readable
@@ -12,12 +15,17 @@ the open chunk is lost. The open chunk is ended (written) before every /diagnost
 once a second, so the counts published there are always in the file and a SIGKILL loses at
 most the last second, or one chunk (``chunk_size``, uncompressed) if that fills sooner.
 Messages are written in the order they are taken, topic by topic in batches (not sample by
-sample), so one chunk can hold ~700 messages of one topic: the bound is in time, not samples. An unwritable folder or a full disk is a one-line error at start
-(exit status 1); a write that fails later stops the recorder with what was written kept.
+sample), so one chunk can hold ~700 messages of one topic: the bound is in time, not
+samples. An unwritable folder or a full disk is a one-line error at start (exit status 1);
+a write that fails later stops the recorder with what was written kept.
 
 Per topic the node counts messages and, on the stamped sensor topics, samples missing
 between consecutive header stamps at the configured ``sample_period_s`` (the controller's:
 the launch files pass the same value); both go into a log line at close and on /diagnostics.
+A gap there is a sample missing from the stream, not necessarily one the recorder lost: a
+driver that falls behind and publishes one sample for several periods (wall stamps) leaves
+the same gap. What the recorder lost is the driver's published count minus the bag's
+(``python -m hydraulic_arc rigcheck`` reports both; docs/rig-load.md).
 
 What the controller consumes, as it consumed it: ``topics`` names the controller's inputs
 (relative names) and the recorder is given the controller's remappings, so it subscribes to
@@ -46,6 +54,7 @@ from typing import Any, Dict, Iterator, List, Optional, Tuple
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.srv import GetParameters, ListParameters
 import rclpy
+from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -97,6 +106,11 @@ class RecorderOptions(Params):
     controller_node: str = spec('controller_node', '', 'Node whose parameters are the bag\'s '
                                 'provenance (relative: in this namespace); empty: none.',
                                 read_only=True)
+    poll_period_s: float = spec(0.005, 's', 'Take what is queued on every topic this often '
+                                '(the subscription queues, queue_depth deep, hold it '
+                                'meanwhile; log times are the DDS receive times); 0: the '
+                                'executor delivers each message as it comes (more CPU).',
+                                0.0, 1.0, read_only=True)
 
 
 class ControllerQuery:
@@ -182,6 +196,34 @@ def take_queued(sub: Any, limit: int = DRAIN_MAX) -> Iterator[Tuple[Any, Dict[st
             yield taken[0], taken[1]
 
 
+class PolledGroup(CallbackGroup):
+    """
+    Subscriptions the executor does not wait on while :attr:`polling`: the node takes their
+    messages itself, all that is queued, on a timer (:func:`take_queued`).
+
+    Why: rclpy's executor rebuilds its wait set and runs a task for every wake-up, and at
+    1 kHz the messages of 3-4 topics arrive one at a time: ~70 % of the recorder's CPU went
+    there (py-spy, docs/rig-load.md). Polling every ``poll_period_s`` takes ~20 messages
+    per wake-up at 1 kHz. ``CallbackGroup`` is rclpy's extension point for this: the
+    executor leaves out of its wait set every entity whose group says it cannot execute.
+    With :attr:`polling` False (take_queued does not work on this rclpy) the executor
+    delivers every message, one per wake-up, as without the group.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.polling = True
+
+    def can_execute(self, entity: Any) -> bool:
+        return not self.polling
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return not self.polling
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
 def _message_class(msg_type: str) -> Any:
     pkg, _, name = rb.normalize_type(msg_type).split('/')
     return getattr(importlib.import_module(f'{pkg}.msg'), name)
@@ -228,6 +270,9 @@ class RecorderNode(Node):
         self._qos_done: Dict[str, bool] = {}
         self.failure: Optional[str] = None
         self._subs = []
+        polling = opts.poll_period_s > 0
+        self._poll_group = PolledGroup() if polling else None
+        self._polled: List[Tuple[Any, Any]] = []
         for entry in topics:
             topic, _, msg_type = entry.partition(':')
             if not msg_type:
@@ -252,9 +297,10 @@ class RecorderNode(Node):
                              durability=DurabilityPolicy.VOLATILE)
             callback = self._callback(resolved, rb.normalize_type(msg_type), stamped)
             sub = self.create_subscription(_message_class(msg_type), topic, callback, qos,
-                                           raw=True)
+                                           raw=True, callback_group=self._poll_group)
             callback.holder['sub'] = sub
             self._subs.append(sub)
+            self._polled.append((sub, callback.record))
         self._record: Dict[str, str] = {
             'format': recording.METADATA_FORMAT, 'source': 'recorder_node',
             'version': __version__, 'package_version': __version__,
@@ -273,7 +319,21 @@ class RecorderNode(Node):
         # Wakes the executor so that SIGINT/SIGTERM are handled within 0.2 s even when idle;
         # and asks the controller for its parameters until it has answered.
         self.create_timer(0.2, self._poll_provenance, clock=steady)
+        if polling:
+            self.create_timer(opts.poll_period_s, self._poll, clock=steady)
         self.get_logger().info(f'recording {", ".join(self.topics)} to {self.path}')
+
+    def _poll(self) -> None:
+        """Write what is queued on every subscription (the polled path, :class:`PolledGroup`)."""
+        if self.failure is not None or self._poll_group is None:
+            return
+        for sub, record in self._polled:
+            for data, info in take_queued(sub):
+                record(data, info)
+        if not _take_works and self._poll_group.polling:
+            self._poll_group.polling = False
+            self.get_logger().warning('this rclpy has no take_message: the executor delivers '
+                                      'each message (more CPU per message)')
 
     def _poll_provenance(self) -> None:
         if self.provenance_done or self._query is None or self.failure is not None:
@@ -352,6 +412,7 @@ class RecorderNode(Node):
                     record(taken, taken_info)
 
         on_message.holder = holder  # type: ignore[attr-defined]
+        on_message.record = record  # type: ignore[attr-defined]
         return on_message
 
     def _offered_qos(self, topic: str) -> tuple:

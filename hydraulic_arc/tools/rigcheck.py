@@ -13,7 +13,8 @@ exit and on Ctrl-C), as ``launch/rig.launch.py`` and a rig driver would:
   period (``controller_1ms.yaml``, ``_2ms.yaml``), ``reference_mode: hold``;
 - ``recorder_node`` with the controller's remappings.
 
-It configures and activates the controller, starts the driver, holds for
+It refuses a ``ROS_DOMAIN_ID`` where other nodes run (its driver would feed their
+controller). It configures and activates the controller, starts the driver, holds for
 :data:`HOLD_S`, sends a ``target_angle`` of ``--target`` rad (a jerk-limited move) and
 holds it until ``--duration`` has passed since the start. Then it reads the bag back
 (the mcap reader, :func:`hydraulic_arc.tools.analysis.load_raw`) and reports:
@@ -46,7 +47,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -66,6 +67,8 @@ LATE_S = 0.020
 DRIVER_STATUS = 'actuator_sim_node: simulated axis'
 RECORDER_STATUS = 'recorder_node: bag'
 PROCESSES = ('driver', 'controller', 'recorder')
+#: How long rigcheck listens for other nodes on its domain before it starts (s).
+DISCOVERY_S = 2.0
 
 
 class RigCheckError(HydraulicArcError):
@@ -73,9 +76,13 @@ class RigCheckError(HydraulicArcError):
 
 
 def node_commands(period_s: float, duration_s: float, sensor_qos: str,
-                  out_dir: pathlib.Path, bag_name: str,
-                  config: pathlib.Path = CONFIG_DIR) -> Dict[str, List[str]]:
-    """Return the argv of the driver, controller and recorder processes (rig.launch.py's)."""
+                  out_dir: pathlib.Path, bag_name: str, config: pathlib.Path = CONFIG_DIR,
+                  recorder_params: Sequence[str] = ()) -> Dict[str, List[str]]:
+    """Return the argv of the driver, controller and recorder processes (rig.launch.py's).
+
+    ``recorder_params`` are more ``NAME:=VALUE`` parameters of the recorder (e.g.
+    ``poll_period_s:=0`` to compare its executor path).
+    """
     py = [sys.executable, '-m']
     ns = ['-r', f'__ns:={NAMESPACE}']
     remaps = ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states']
@@ -99,6 +106,8 @@ def node_commands(period_s: float, duration_s: float, sensor_qos: str,
     recorder = py + ['hydraulic_arc.nodes.recorder_node', '--ros-args', *ns, *remaps,
                      '-p', f'output_dir:={out_dir}', '-p', f'file_name:={bag_name}',
                      '-p', f'sample_period_s:={period}', '-p', f'sensor_qos:={sensor_qos}']
+    for param in recorder_params:
+        recorder += ['-p', param]
     return {'driver': driver, 'controller': controller, 'recorder': recorder}
 
 
@@ -379,7 +388,8 @@ def analyse_bag(path: pathlib.Path, published: Dict[str, Optional[int]], target_
 
 def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: float,
               out_dir: pathlib.Path, domain_id: int,
-              progress: Callable[[str], None] = lambda line: None) -> Dict[str, Any]:
+              progress: Callable[[str], None] = lambda line: None,
+              recorder_params: Sequence[str] = ()) -> Dict[str, Any]:
     """Run the driver, controller and recorder; return the report (see the module doc)."""
     from hydraulic_arc.tools.localhost_dds import localhost_env
 
@@ -391,17 +401,28 @@ def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: fl
     env = localhost_env(domain_id, PYTHONUNBUFFERED='1')
     os.environ.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                        'ROS_DOMAIN_ID': str(domain_id)})
-    commands = node_commands(period_s, duration_s, sensor_qos, out_dir, bag_name)
+    commands = node_commands(period_s, duration_s, sensor_qos, out_dir, bag_name,
+                             recorder_params=recorder_params)
     procs = _Processes(env, out_dir)
     report: Dict[str, Any] = {
         'rate_hz': rate_hz, 'sample_period_s': period_s, 'duration_s': duration_s,
         'sensor_qos': sensor_qos, 'bag': str(bag), 'logs': str(out_dir),
-        'cpus': os.cpu_count(), 'domain_id': domain_id}
+        'cpus': os.cpu_count(), 'domain_id': domain_id,
+        'recorder_params': list(recorder_params)}
     driver = None
     try:
+        driver = _Driver()
+        # A domain of its own: on a domain with other nodes (a rig's!) its driver would feed
+        # their controller, and their topics would pollute the measurement.
+        driver.spin(DISCOVERY_S)
+        others = sorted(f"{ns.rstrip('/')}/{name}" for name, ns
+                        in driver.node.get_node_names_and_namespaces()
+                        if (name, ns) != ('rigcheck', NAMESPACE))
+        if others:
+            raise RigCheckError(f'ROS_DOMAIN_ID {domain_id} has nodes already '
+                                f'({", ".join(others[:4])}): give --domain-id a free one')
         for name in ('recorder', 'controller', 'driver'):
             procs.start(name, commands[name])
-        driver = _Driver()
         alive = procs.check_alive
         from lifecycle_msgs.msg import Transition
         driver.transition(Transition.TRANSITION_CONFIGURE, 'configure', 'inactive', alive)
@@ -448,6 +469,14 @@ def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: fl
         report['recorder_line'] = closed[-1].split('closed ', 1)[1] if closed else ''
         published = {joint_topic: n_published, pressure_topic: n_published}
         report.update(analyse_bag(bag, published, target_rad, target_ns))
+        cpu_s = (None if cpu0['recorder'] is None or cpu1['recorder'] is None
+                 else cpu1['recorder'] - cpu0['recorder'])
+        from hydraulic_arc.bags import rosbag_mcap as rb
+        # Every message of the bag (almost all of them came within the CPU window).
+        messages = sum(n for _, n in rb.bag_topics(bag).values())
+        report['recorder_messages'] = messages
+        report['recorder_cpu_us_per_message'] = (
+            None if cpu_s is None or not messages else round(1e6 * cpu_s / messages, 1))
     finally:
         if driver is not None:
             driver.close()
@@ -498,6 +527,8 @@ def table(report: Dict[str, Any]) -> str:
                                                  f"({r['recorded']} of {r['published']})"))
     for name, value in report['cpu_percent'].items():
         rows.append((f'CPU {name}', '-' if value is None else f'{value:.1f} % of a core'))
+    rows.append(('recorder CPU per message', f"{report['recorder_cpu_us_per_message']} µs "
+                                             f"({report['recorder_messages']} messages)"))
     m = report['machine']
     rows.append(('machine', f"{report['cpus']} CPUs, busy {m['busy_percent']} %, load "
                             f"{m['loadavg_1min_start']} → {m['loadavg_1min_end']}"))
@@ -530,6 +561,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'default: a new temporary folder')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID (default $ROS_DOMAIN_ID, else from the pid)')
+    parser.add_argument('--recorder-param', action='append', default=[],
+                        metavar='NAME:=VALUE',
+                        help='one more recorder_node parameter (repeatable), e.g. '
+                             'poll_period_s:=0')
     parser.add_argument('--json', action='store_true', help='print the report as JSON')
 
 
@@ -543,6 +578,9 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f'--duration must lie in {2 * HOLD_S:g}..86400 s, got {args.duration:g}')
     if not abs(args.target) <= 1.0:
         raise CliError(f'--target must lie in -1..1 rad, got {args.target:g}')
+    for param in args.recorder_param:
+        if ':=' not in param:
+            raise CliError(f'--recorder-param {param!r}: give it as NAME:=VALUE')
     if args.out is None:
         out = pathlib.Path(tempfile.mkdtemp(prefix='hydraulic_arc_rigcheck_'))
     else:
@@ -553,7 +591,7 @@ def run(args: argparse.Namespace) -> int:
     progress = (lambda line: print(line, file=sys.stderr, flush=True))
     try:
         report = run_check(args.rate, args.duration, args.sensor_qos, args.target, out,
-                           domain, progress)
+                           domain, progress, args.recorder_param)
     except RigCheckError as err:
         print(f'hydraulic_arc: error: rigcheck: {err} (logs in {out})', file=sys.stderr)
         return 2
