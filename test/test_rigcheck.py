@@ -116,11 +116,13 @@ def test_rigcheck_refuses_a_domain_with_other_nodes(tmp_path):
     try:
         assert other.stdout.readline().strip() == 'up'
         proc = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'rigcheck',
-                               '--duration', '5', '--out', str(tmp_path)], cwd=ROOT, env=env,
+                               '--duration', '5', '--out', str(tmp_path), '--json'], cwd=ROOT,
+                              env=env,
                               capture_output=True, text=True, timeout=120)
     finally:
         other.kill()
         other.wait()
     assert proc.returncode == 2, proc.stderr
     assert 'has nodes already (/axis/rig_operator)' in proc.stderr
-    assert not (tmp_path / 'rigcheck.mcap').exists()     # nothing was started
+    # Seen at the start (nothing started) or, on a slow machine, before the activation.
+    assert 'samples' not in proc.stdout

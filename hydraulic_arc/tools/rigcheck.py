@@ -67,8 +67,11 @@ LATE_S = 0.020
 DRIVER_STATUS = 'actuator_sim_node: simulated axis'
 RECORDER_STATUS = 'recorder_node: bag'
 PROCESSES = ('driver', 'controller', 'recorder')
+#: The nodes rigcheck starts.
+OUR_NODES = tuple(f'{NAMESPACE}/{name}' for name in ('actuator_sim_node', 'controller_node',
+                                                     'recorder_node'))
 #: How long rigcheck listens for other nodes on its domain before it starts (s).
-DISCOVERY_S = 2.0
+DISCOVERY_S = 3.0
 
 
 class RigCheckError(HydraulicArcError):
@@ -278,6 +281,18 @@ class _Driver:
             self.spin(0.2, alive=alive)
         raise RigCheckError(f'the driver did not start: {message}')
 
+    def refuse_others(self, domain_id: int, ours: Sequence[str]) -> None:
+        """Raise RigCheckError when the domain has a node that is not one of ``ours``."""
+        names = sorted(f"{ns.rstrip('/')}/{name}" for name, ns
+                       in self.node.get_node_names_and_namespaces())
+        names.remove(f'{NAMESPACE}/rigcheck')
+        for name in ours:
+            if name in names:
+                names.remove(name)
+        if names:
+            raise RigCheckError(f'ROS_DOMAIN_ID {domain_id} has nodes already '
+                                f'({", ".join(names[:4])}): give --domain-id a free one')
+
     def send_target(self, angle_rad: float) -> None:
         self.target.publish(self._float64(data=float(angle_rad)))
 
@@ -415,17 +430,15 @@ def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: fl
         # A domain of its own: on a domain with other nodes (a rig's!) its driver would feed
         # their controller, and their topics would pollute the measurement.
         driver.spin(DISCOVERY_S)
-        others = sorted(f"{ns.rstrip('/')}/{name}" for name, ns
-                        in driver.node.get_node_names_and_namespaces()
-                        if (name, ns) != ('rigcheck', NAMESPACE))
-        if others:
-            raise RigCheckError(f'ROS_DOMAIN_ID {domain_id} has nodes already '
-                                f'({", ".join(others[:4])}): give --domain-id a free one')
+        driver.refuse_others(domain_id, ())
         for name in ('recorder', 'controller', 'driver'):
             procs.start(name, commands[name])
         alive = procs.check_alive
         from lifecycle_msgs.msg import Transition
         driver.transition(Transition.TRANSITION_CONFIGURE, 'configure', 'inactive', alive)
+        # Again, before the controller may command anything, once discovery has had the
+        # start-up's seconds: exactly our nodes, once each.
+        driver.refuse_others(domain_id, OUR_NODES)
         driver.transition(Transition.TRANSITION_ACTIVATE, 'activate', 'active', alive)
         driver.spin(30.0, lambda: driver.count(RECORDER_STATUS, 'count '
                                                f'{NAMESPACE}/joint_states') is not None,
