@@ -563,9 +563,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--duration', type=float, default=60.0, metavar='S',
                         help='run length from the driver start (default %(default)g s)')
     parser.add_argument('--sensor-qos', choices=('best_effort', 'reliable'),
-                        default='best_effort',
-                        help='driver publishers and sensor subscriptions (default '
-                             '%(default)s, as most drivers)')
+                        default='reliable',
+                        help="driver publishers and sensor subscriptions (default "
+                             "%(default)s, rig.launch.py's; best_effort as most drivers)")
     parser.add_argument('--target', type=float, default=0.3, metavar='RAD',
                         help=f'target angle sent {HOLD_S:g} s after the start (default '
                              '%(default)g rad)')
