@@ -3,10 +3,12 @@
 Raw subscriptions (``raw=True``): the bag stores the CDR bytes exactly as DDS delivered
 them, through :meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_raw`, with each topic's
 offered QoS and type hash in its channel metadata as rosbag2 does. QoS: reliable,
-keep-last ``queue_depth`` (10000 = 2 s at 5 kHz per topic). The executor does not wait on
-them: every ``poll_period_s`` (5 ms) a timer takes all that is queued on each
-(:class:`PolledGroup`), ~20 messages per wake-up at 1 kHz instead of one; the log time of
-each message is still its DDS receive time.
+keep-last ``queue_depth`` (10000 = 2 s at 5 kHz per topic). The executor delivers each
+message and the callback takes what else is queued (:func:`take_queued`). With
+``poll_period_s`` > 0 the executor does not wait on them at all: a timer takes all that is
+queued on each (:class:`PolledGroup`), ~20 messages per wake-up at 1 kHz instead of one;
+the log time of each message is still its DDS receive time. Off by default: measured, it
+lost more messages at 5 kHz on a saturated machine (docs/rig-load.md).
 
 Nothing lost: SIGINT and SIGTERM close the file (summary and index). After a SIGKILL the
 file lacks its summary; every completed chunk is still readable
@@ -106,10 +108,11 @@ class RecorderOptions(Params):
     controller_node: str = spec('controller_node', '', 'Node whose parameters are the bag\'s '
                                 'provenance (relative: in this namespace); empty: none.',
                                 read_only=True)
-    poll_period_s: float = spec(0.005, 's', 'Take what is queued on every topic this often '
-                                '(the subscription queues, queue_depth deep, hold it '
-                                'meanwhile; log times are the DDS receive times); 0: the '
-                                'executor delivers each message as it comes (more CPU).',
+    poll_period_s: float = spec(0.0, 's', '> 0: take what is queued on every topic this '
+                                'often, the executor not waking per message (about 2/3 of '
+                                'the CPU per message, but more messages lost in the DDS '
+                                'transport at 5 kHz on a saturated machine: '
+                                'docs/rig-load.md); 0: the executor delivers each message.',
                                 0.0, 1.0, read_only=True)
 
 
@@ -202,9 +205,9 @@ class PolledGroup(CallbackGroup):
     messages itself, all that is queued, on a timer (:func:`take_queued`).
 
     Why: rclpy's executor rebuilds its wait set and runs a task for every wake-up, and at
-    1 kHz the messages of 3-4 topics arrive one at a time: ~70 % of the recorder's CPU went
-    there (py-spy, docs/rig-load.md). Polling every ``poll_period_s`` takes ~20 messages
-    per wake-up at 1 kHz. ``CallbackGroup`` is rclpy's extension point for this: the
+    1 kHz the messages of 3-4 topics arrive one at a time: ~55 % of the recorder's samples
+    were there (py-spy, docs/rig-load.md). Polling every ``poll_period_s`` takes ~20
+    messages per wake-up at 1 kHz. ``CallbackGroup`` is rclpy's extension point for this: the
     executor leaves out of its wait set every entity whose group says it cannot execute.
     With :attr:`polling` False (take_queued does not work on this rclpy) the executor
     delivers every message, one per wake-up, as without the group.

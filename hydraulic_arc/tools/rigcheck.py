@@ -84,7 +84,7 @@ def node_commands(period_s: float, duration_s: float, sensor_qos: str,
     """Return the argv of the driver, controller and recorder processes (rig.launch.py's).
 
     ``recorder_params`` are more ``NAME:=VALUE`` parameters of the recorder (e.g.
-    ``poll_period_s:=0`` to compare its executor path).
+    ``poll_period_s:=0.005`` to try the polled path).
     """
     py = [sys.executable, '-m']
     ns = ['-r', f'__ns:={NAMESPACE}']
@@ -577,7 +577,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--recorder-param', action='append', default=[],
                         metavar='NAME:=VALUE',
                         help='one more recorder_node parameter (repeatable), e.g. '
-                             'poll_period_s:=0')
+                             'poll_period_s:=0.005')
     parser.add_argument('--json', action='store_true', help='print the report as JSON')
 
 
