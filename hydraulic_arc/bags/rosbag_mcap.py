@@ -409,6 +409,9 @@ class BagWriter:
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._schemas: Dict[str, int] = {}
         self._channels: Dict[str, Tuple[int, str]] = {}
+        #: (topic as given, type as given) → (channel id, resolved topic): write_raw's
+        #: per-message lookup without resolving and normalising names again.
+        self._known: Dict[Tuple[str, str], Tuple[int, str]] = {}
         self._topic_meta: Dict[str, Dict[str, Any]] = {}
         self._counts: Dict[str, int] = {}
         self._start_ns: Optional[int] = None
@@ -506,7 +509,11 @@ class BagWriter:
         log_time = int(log_time_ns)
         if log_time < 0:
             raise BagError(f'negative log time {log_time} on {topic}')
-        channel_id, name = self._channel(topic, msg_type, qos_yaml, topic_type_hash)
+        known = self._known.get((topic, msg_type))
+        if known is None:   # first message of this (topic, type): checked and registered
+            known = self._known[(topic, msg_type)] = self._channel(topic, msg_type, qos_yaml,
+                                                                   topic_type_hash)
+        channel_id, name = known
         sequence = self._counts[name]
         publish_time = log_time if publish_time_ns is None else int(publish_time_ns)
         try:
@@ -568,6 +575,24 @@ class BagWriter:
                 self._counts[name] = base + done
         if done:
             self._note_times(min(times[:done]), max(times[:done]))
+
+    def flush(self) -> None:
+        """
+        Write the open chunk to the file now (if it holds a message): what was written so far
+        then survives a killed writer. Each call ends a chunk, so calling it often costs
+        compression.
+
+        :raises BagError: if the writer is closed or the file cannot be written.
+        """
+        self._check_open()
+        flush = getattr(self._writer, 'flush', None)    # mcap >= 1.6
+        try:
+            if flush is not None:
+                flush()
+            else:   # older mcap: the same step, its (name-mangled) private method
+                self._writer._Writer__finalize_chunk()
+        except OSError as err:
+            raise self._io_error(err) from None
 
     def add_metadata(self, name: str, data: Dict[str, Any]) -> None:
         """
