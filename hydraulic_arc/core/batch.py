@@ -18,6 +18,7 @@ ones) come from re-running them singly with :func:`hydraulic_arc.core.simulation
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
 from typing import Any, Callable, Sequence
@@ -31,9 +32,9 @@ from hydraulic_arc.core.controllers import (I_B, I_J, I_T, I_THIGH, I_TLOW, I_TP
                                        KINDS, controller_step, initial_controller_state)
 from hydraulic_arc.core.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
 from hydraulic_arc.core.plant import disturbance_torque, initial_state, rk4_hold
-from hydraulic_arc.core.simulation import (DEFAULT_SUBSTEPS, measure, scenario_reference,
-                                      sensor_noise)
-from hydraulic_arc.core.trajectories import sample_times
+from hydraulic_arc.core.simulation import (DEFAULT_SUBSTEPS, measure, sensor_noise,
+                                           sensor_noise_stds)
+from hydraulic_arc.core.trajectories import Initialised, Sine, sample_times, scenario_trajectory
 
 #: Per-run summary, in the order of the kernel's output columns. Units: rad, V, N·m.
 SUMMARY_FIELDS = (
@@ -61,10 +62,20 @@ _DISTURBANCE_FIELDS = ('disturbance_amplitude_nm', 'disturbance_frequency_rad_s'
 
 @njit
 def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
-                cstate: np.ndarray, reference: np.ndarray, noise: np.ndarray, substeps: int,
-                first_after: int, saturation_v: float, osc_sos: np.ndarray,
-                out: np.ndarray) -> None:
+                cstate: np.ndarray, reference: np.ndarray, correction: np.ndarray,
+                noise: np.ndarray, substeps: int, first_after: int, saturation_v: float,
+                osc_sos: np.ndarray, out: np.ndarray) -> None:
     """Run one closed loop as :func:`~hydraulic_arc.core.simulation.closed_loop` does; summarise.
+
+    :param reference: (5, n): y_d, ẏ_d, ÿ_d, then τ and e^(−λτ) of (23)'s start-up
+        correction (rows 3 and 4 are read only when ``correction[0]`` is 1).
+    :param correction: (7,): a flag, then A, B, C, λ, 2C, 2λ of
+        :class:`~hydraulic_arc.core.trajectories.Initialised`. With the flag set, the rows
+        0–2 are the shared base trajectory and each sample's reference is the base plus
+        the run's own correction δ, computed here with the very operations, in the very
+        order, of ``Initialised.sample_many`` (so the floats are those of the table
+        :func:`~hydraulic_arc.core.simulation.simulate` builds); with it clear, rows 0–2
+        are the run's whole reference table.
 
     :param first_after: index of the first sample at or after 1 s (``n`` when none).
     :param saturation_v: |u| at or above which a sample counts as saturated.
@@ -89,12 +100,22 @@ def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
     saturated = 0
     in_band = 0
     sum_t2 = 0.0
+    corrected = correction[0] == 1.0
+    ca, cb, cc, lam = correction[1], correction[2], correction[3], correction[4]
+    cc2, lam2, lam_sq = correction[5], correction[6], lam * lam
     for k in range(n):
         t = k * ts
-        e_true = x[0] - reference[0, k]
+        yd, vd, ad = reference[0, k], reference[1, k], reference[2, k]
+        if corrected:  # (23): y_d = y_base + δ, as Initialised.sample_many
+            tau, decay = reference[3, k], reference[4, k]
+            poly = ca + cb * tau + cc * tau * tau
+            dpoly = cb + cc2 * tau
+            yd = yd + poly * decay
+            vd = vd + (dpoly - lam * poly) * decay
+            ad = ad + (cc2 - lam2 * dpoly + lam_sq * poly) * decay
+        e_true = x[0] - yd
         theta, omega, p_l = measure(sensor, x, noise, k)
-        u = controller_step(kind, ctrl, cstate, theta, omega, p_l, reference[0, k],
-                            reference[1, k], reference[2, k], internals)
+        u = controller_step(kind, ctrl, cstate, theta, omega, p_l, yd, vd, ad, internals)
         # The metrics of the logged run, accumulated instead of logged.
         a = abs(e_true)
         if a > max_e:
@@ -149,7 +170,8 @@ def run_summary(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
 @njit(parallel=True)
 def batch_closed_loop(kind: int, ctrl, plants: np.ndarray, scenarios: np.ndarray,
                       sensors: np.ndarray, x0: np.ndarray, cstate0: np.ndarray,
-                      references: np.ndarray, ref_index: np.ndarray, noise: np.ndarray,
+                      references: np.ndarray, ref_index: np.ndarray,
+                      corrections: np.ndarray, noise: np.ndarray,
                       noise_index: np.ndarray, substeps: int, first_after: int,
                       saturation_v: float, osc_sos: np.ndarray, summary: np.ndarray,
                       final_state: np.ndarray) -> None:
@@ -160,7 +182,8 @@ def batch_closed_loop(kind: int, ctrl, plants: np.ndarray, scenarios: np.ndarray
     :param plants: record array of per-run ``PlantParams`` kernel fields; ``scenarios``
         and ``sensors`` likewise.
     :param x0: (runs, 4) initial plant states; ``cstate0``: the initial controller state.
-    :param references: (m, 3, n) reference tables; run i uses ``references[ref_index[i]]``.
+    :param references: (m, 5, n) reference tables; run i uses ``references[ref_index[i]]``
+        with its ``corrections[i]`` (see :func:`run_summary`).
     :param noise: (q, 3, n) scaled sensor noise; run i uses ``noise[noise_index[i]]``.
     :param summary: (runs, len(SUMMARY_FIELDS)), written; ``final_state``: (runs, 4).
     """
@@ -168,7 +191,8 @@ def batch_closed_loop(kind: int, ctrl, plants: np.ndarray, scenarios: np.ndarray
         x = x0[i].copy()
         cstate = cstate0.copy()
         run_summary(kind, ctrl[0], plants[i], scenarios[i], sensors[i], x, cstate,
-                    references[ref_index[i]], noise[noise_index[i]], substeps, first_after,
+                    references[ref_index[i]], corrections[i], noise[noise_index[i]],
+                    substeps, first_after,
                     saturation_v, osc_sos, summary[i])
         for j in range(4):
             final_state[i, j] = x[j]
@@ -245,6 +269,89 @@ def _reference_key(scenario: ScenarioParams, theta0: float, omega0: float) -> tu
     return base, theta0, omega0
 
 
+#: Length of a run's correction row (see :func:`run_summary`).
+_CORRECTION_SIZE = 7
+
+
+class _References:
+    """The reference tables of a batch: one shared table where the draws allow, else per run.
+
+    Every run starts its reference from its own first measured sample (23), so with sensor
+    noise no two runs have the same table. For a sine the base trajectory does not depend on
+    that start, only the correction δ of :class:`~hydraulic_arc.core.trajectories.Initialised`
+    does, and δ is three numbers (A, B, C) per run: the batch keeps one base table (with τ
+    and e^(−λτ)) for all runs and the kernel adds each run's δ sample by sample. Other
+    references (a point-to-point move planned from the measured angle) get a table per
+    run, rebuilt chunk by chunk.
+    """
+
+    def __init__(self, t: np.ndarray) -> None:
+        self.t = t
+        self.shared: dict[tuple, np.ndarray] = {}
+        self.chunk_keys: dict[tuple, int] = {}
+        self.chunk_tables: list[np.ndarray] = []
+
+    def start_chunk(self) -> None:
+        """Forget the per-run tables of the last chunk (the shared ones stay)."""
+        self.chunk_keys.clear()
+        self.chunk_tables.clear()
+
+    def _index(self, key: tuple, build: Callable[[], np.ndarray]) -> int:
+        if key not in self.chunk_keys:
+            self.chunk_keys[key] = len(self.chunk_tables)
+            self.chunk_tables.append(build())
+        return self.chunk_keys[key]
+
+    def add(self, scenario: ScenarioParams, theta0: float, omega0: float,
+            correction: np.ndarray) -> int:
+        """Return the table index of one run; write its correction row in place."""
+        t = self.t
+        trajectory = scenario_trajectory(scenario, theta0, omega0, float(t[0]))
+        if isinstance(trajectory, Initialised) and isinstance(trajectory.base, Sine):
+            base = trajectory.base
+            key = ('sine', base.amplitude_rad, base.frequency_rad_s, base.bias_rad,
+                   trajectory.t0, trajectory.rate)
+            if key not in self.shared:
+                # τ and e^(−λτ) exactly as Initialised.sample_many computes them.
+                tau = np.maximum(np.asarray(t, dtype=float) - trajectory.t0, 0.0)
+                self.shared[key] = np.ascontiguousarray(np.vstack(
+                    base.sample_many(t) + (tau, np.exp(-trajectory.rate * tau))))
+            cc, lam = trajectory.coef_c, trajectory.rate
+            correction[:] = (1.0, trajectory.coef_a, trajectory.coef_b, cc, lam, 2.0 * cc,
+                             2.0 * lam)
+            return self._index(key, lambda: self.shared[key])
+        correction[:] = 0.0
+
+        def whole() -> np.ndarray:
+            table = np.zeros((5, t.size))
+            table[:3] = np.vstack(trajectory.sample_many(t))
+            return table
+        return self._index(_reference_key(scenario, theta0, omega0), whole)
+
+    def stacked(self) -> np.ndarray:
+        """Return this chunk's tables as one (m, 5, n) array."""
+        return np.ascontiguousarray(np.stack(self.chunk_tables))
+
+
+def _draw_noise(sensors: Sequence[SensorParams], n: int,
+                pool: concurrent.futures.Executor) -> tuple[np.ndarray, np.ndarray]:
+    """Return the chunk's (q, 3, n) scaled noise and each run's index into it.
+
+    Each noisy run draws from its own ``noise_seed`` (:func:`sensor_noise`, the draws of
+    :func:`~hydraulic_arc.core.simulation.simulate`) on the pool's threads: numpy's
+    generators release the GIL while they fill an array. The ideal sensors share one
+    block of zeros.
+    """
+    noisy = [i for i, s in enumerate(sensors) if sensor_noise_stds(s).any()]
+    blocks = len(noisy) + (len(noisy) < len(sensors))
+    noise = np.zeros((blocks, 3, n))
+    index = np.full(len(sensors), len(noisy), dtype=np.int64)
+    index[noisy] = np.arange(len(noisy))
+    list(pool.map(lambda j: sensor_noise(sensors[noisy[j]], n, out=noise[j]),
+                  range(len(noisy))))
+    return noise, index
+
+
 def simulate_batch(scenarios: Sequence[ScenarioParams], controller: ControllerParams,
                    plants: Sequence[PlantParams],
                    sensors: Sequence[SensorParams] | None = None,
@@ -289,42 +396,32 @@ def simulate_batch(scenarios: Sequence[ScenarioParams], controller: ControllerPa
     osc_sos = oscillation_filter(ts)
     x0_all = np.array([initial_state(p) for p in plants])
     sensor_k = [s.kernel() for s in sensors]
-    # One reference table per distinct (reference, measured initial state), started from
-    # the first measured sample as (23) and the ROS node do: one table when the sensors
-    # are ideal, one per noisy run otherwise (built chunk by chunk, like the noise).
-    ref_keys: dict[tuple, int] = {}
-    tables: list[np.ndarray] = []
-
-    def reference_index(i: int, noise_i: np.ndarray) -> int:
-        theta0, omega0, _ = measure(sensor_k[i], x0_all[i], noise_i, 0)
-        key = _reference_key(scenarios[i], theta0, omega0)
-        if key not in ref_keys:
-            ref_keys[key] = len(tables)
-            tables.append(scenario_reference(scenarios[i], t, theta0, omega0))
-        return ref_keys[key]
-
+    references = _References(t)
     plant_rec = kernel_records(plants)
     scen_rec = kernel_records(scenarios)
     sensor_rec = kernel_records(sensors)
     summary = np.empty((runs, len(SUMMARY_FIELDS)))
     final_state = np.empty((runs, 4))
-    for start in range(0, runs, chunk_runs):
-        stop = min(start + chunk_runs, runs)
-        blocks = [sensor_noise(s, n) for s in sensors[start:stop]]
-        noise = np.ascontiguousarray(np.stack(blocks))
-        noise_index = np.arange(stop - start, dtype=np.int64)
-        if len(tables) > 1:  # per-run tables live for one chunk; a shared one stays
-            ref_keys.clear()
-            tables.clear()
-        ref_index = np.array([reference_index(start + j, noise[j]) for j in range(stop - start)],
-                             dtype=np.int64)
-        references = np.ascontiguousarray(np.stack(tables))
-        batch_closed_loop(kind, ctrl, plant_rec[start:stop], scen_rec[start:stop],
-                          sensor_rec[start:stop], x0_all[start:stop], cstate0, references,
-                          ref_index, noise, noise_index, substeps,
-                          first_after, saturation_v, osc_sos, summary[start:stop],
-                          final_state[start:stop])
-        if progress is not None:
-            progress(stop)
+    threads = _jit.numba.get_num_threads() if _jit.numba is not None else 1
+    with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
+        for start in range(0, runs, chunk_runs):
+            stop = min(start + chunk_runs, runs)
+            noise, noise_index = _draw_noise(sensors[start:stop], n, pool)
+            references.start_chunk()
+            ref_index = np.empty(stop - start, dtype=np.int64)
+            corrections = np.zeros((stop - start, _CORRECTION_SIZE))
+            for j in range(stop - start):
+                # (23) starts from the first *measured* sample, as the ROS node does.
+                theta0, omega0, _ = measure(sensor_k[start + j], x0_all[start + j],
+                                            noise[noise_index[j]], 0)
+                ref_index[j] = references.add(scenarios[start + j], theta0, omega0,
+                                              corrections[j])
+            batch_closed_loop(kind, ctrl, plant_rec[start:stop], scen_rec[start:stop],
+                              sensor_rec[start:stop], x0_all[start:stop], cstate0,
+                              references.stacked(), ref_index, corrections, noise,
+                              noise_index, substeps, first_after, saturation_v, osc_sos,
+                              summary[start:stop], final_state[start:stop])
+            if progress is not None:
+                progress(stop)
     return BatchResult(controller.controller, summary, final_state,
                        float(n * ts), int(n))

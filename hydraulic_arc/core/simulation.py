@@ -104,19 +104,30 @@ def measured_start_reference(scenario: ScenarioParams, t: np.ndarray, sensor_ker
     return scenario_reference(scenario, t, theta0, omega0)
 
 
-def sensor_noise(sensor: SensorParams, n: int,
-                 rng: np.random.Generator | None = None) -> np.ndarray:
+def sensor_noise_stds(sensor: SensorParams) -> np.ndarray:
+    """Return the standard deviations of the angle, velocity and pressure noise."""
+    return np.array([sensor.angle_noise_std_rad, sensor.velocity_noise_std_rad_s,
+                     sensor.pressure_noise_std_pa])
+
+
+def sensor_noise(sensor: SensorParams, n: int, rng: np.random.Generator | None = None,
+                 out: np.ndarray | None = None) -> np.ndarray:
     """Return the (3, n) scaled noise of angle, velocity and pressure.
 
     :param rng: the generator to draw from; a fresh one seeded with ``noise_seed`` if None.
+    :param out: a C-contiguous (3, n) float array to draw into (the same numbers).
     """
-    stds = np.array([sensor.angle_noise_std_rad, sensor.velocity_noise_std_rad_s,
-                     sensor.pressure_noise_std_pa])
+    stds = sensor_noise_stds(sensor)
+    if out is None:
+        out = np.empty((3, n))
     if not stds.any():
-        return np.zeros((3, n))
+        out[:] = 0.0
+        return out
     if rng is None:
         rng = np.random.default_rng(sensor.noise_seed)
-    return rng.standard_normal((3, n)) * stds[:, None]
+    rng.standard_normal(out=out)
+    out *= stds[:, None]
+    return out
 
 
 def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: PlantParams,
