@@ -109,6 +109,8 @@ def test_montecarlo_writes_its_report(tmp_path):
     ['--jobs', '-1'],
     ['--duration', '-1'],
     ['--scenario', 'nope'],
+    ['--task-runs', '0'],
+    ['--scheduler', 'tcp://127.0.0.1:9'],
 ])
 def test_bad_input_is_a_one_line_error(argv, tmp_path, capsys):
     status = cli.main(['montecarlo', '--out', str(tmp_path), '--quiet'] + argv)
@@ -165,3 +167,40 @@ def test_robust_arcv_holds_on_a_small_seeded_set(scenario):
     paper_law = robust.replace(valve_lag_compensation_s=0.0, ks1=6000.0)
     share, oscillating = _share_and_oscillating(paper_law, scenario)
     assert share < 0.95 and oscillating >= 5
+
+
+def test_results_do_not_depend_on_tasks_or_workers(nominal):
+    """No Dask, the in-process cluster, two worker processes: the same floats, in order.
+
+    Each run depends only on its own draws (its noise on its own seed), so splitting the
+    set into tasks of 7, 3 or 1 runs and spreading them over workers changes nothing: the
+    summaries and final states are compared exactly (NaN where a field does not apply).
+    """
+    from distributed import Client, LocalCluster
+
+    from hydraulic_arc.core.setup_config import load_controller
+    from hydraulic_arc.tools.montecarlo import run_batch
+    from hydraulic_arc.tools.scheduler import DaskClient
+
+    plant, scenario, sensor = nominal
+    _, plants, scenarios, sensors = sample_uncertainty(
+        7, 5, plant, scenario.replace(duration_s=1.2), sensor)
+    design = load_controller('arcv')
+    here = run_batch(design, scenarios, plants, sensors, None, task_runs=7)
+    seen = []
+    dask = DaskClient(None)
+    try:
+        local = run_batch(design, scenarios, plants, sensors, dask.client, task_runs=3,
+                          progress=seen.append)
+    finally:
+        dask.close()
+    assert sorted(seen) == seen and seen[-1] == 7
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        spread = run_batch(design, scenarios, plants, sensors, client, task_runs=1,
+                           threads=1)
+        assert len(client.scheduler_info()['workers']) == 2
+    for other in (local, spread):
+        np.testing.assert_array_equal(other.summary, here.summary)
+        np.testing.assert_array_equal(other.final_state, here.final_state)
+    assert here.summary.shape == (7, 14) and np.isfinite(here.field('rms_error_rad')).all()

@@ -40,6 +40,7 @@ from hydraulic_arc.core.setup_config import (CONTROLLERS, GAIN_SETS, SCENARIOS, 
 
 if TYPE_CHECKING:  # the kernels (numba) load when the study runs, not with the CLI
     from hydraulic_arc.core.batch import BatchResult
+    from hydraulic_arc.core.params import ControllerParams
     from hydraulic_arc.core.rundata import RunData
 
 #: The uncertainty set: (low, high) of each uniformly sampled quantity, and its unit.
@@ -243,11 +244,70 @@ class _Progress:
             self._bar.close()
 
 
+def batch_task(design: 'ControllerParams', scenarios: Sequence[ScenarioParams],
+               plants: Sequence[PlantParams], sensors: Sequence[SensorParams],
+               threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Run one task's share of the set (a Dask task: plain data in, arrays out).
+
+    :param threads: numba threads (None or 0: every core of the worker). numba's setting
+        is per thread, so the task sets it on the worker thread that runs it.
+    :return: the batch's ``summary`` and ``final_state`` rows of these runs.
+    """
+    from hydraulic_arc.core.batch import set_threads, simulate_batch
+
+    set_threads(threads)
+    result = simulate_batch(scenarios, design, plants, sensors, chunk_runs=len(plants))
+    return result.summary, result.final_state
+
+
+def run_batch(design: 'ControllerParams', scenarios: Sequence[ScenarioParams],
+              plants: Sequence[PlantParams], sensors: Sequence[SensorParams],
+              client: Any = None, task_runs: int = 50, threads: int | None = None,
+              progress: Callable[[int], None] | None = None) -> 'BatchResult':
+    """Run the set in tasks of ``task_runs`` runs: on a Dask ``client``, or here when None.
+
+    Every run depends on its own draws only (its noise on its own seed), so the result is
+    the same, bit for bit, however the runs are split into tasks and whichever worker runs
+    which task; the rows come back in run order.
+
+    :param progress: called with the number of runs finished so far.
+    """
+    from hydraulic_arc.core.batch import BatchResult
+
+    bounds = [(a, min(a + task_runs, len(plants))) for a in range(0, len(plants), task_runs)]
+    parts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    done = 0
+    if client is None:
+        for i, (a, b) in enumerate(bounds):
+            parts[i] = batch_task(design, scenarios[a:b], plants[a:b], sensors[a:b], threads)
+            done += b - a
+            if progress is not None:
+                progress(done)
+    else:
+        from distributed import as_completed
+
+        futures = {client.submit(batch_task, design, scenarios[a:b], plants[a:b],
+                                 sensors[a:b], threads, pure=False): i
+                   for i, (a, b) in enumerate(bounds)}
+        for future in as_completed(futures):
+            i = futures[future]
+            parts[i] = future.result()
+            done += bounds[i][1] - bounds[i][0]
+            if progress is not None:
+                progress(done)
+    summary = np.concatenate([parts[i][0] for i in range(len(bounds))])
+    final_state = np.concatenate([parts[i][1] for i in range(len(bounds))])
+    ts = design.sample_period_s
+    steps = int(round(scenarios[0].duration_s / ts))
+    return BatchResult(design.controller, summary, final_state, float(steps * ts), steps)
+
+
 def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, seed: int,
                    gains: str = 'tuned', config_dir: pathlib.Path = CONFIG_DIR,
                    duration_s: float | None = None, target_rad: float = DEFAULT_TARGET_RAD,
                    jobs: int | None = None, progress: bool = True,
-                   chunk_runs: int = 50) -> tuple[dict[str, Any], dict[str, 'RunData']]:
+                   chunk_runs: int = 50, scheduler: str | None = None
+                   ) -> tuple[dict[str, Any], dict[str, 'RunData']]:
     """Run the study; return the JSON object and the re-run worst case of each controller.
 
     :param scenario_name: a scenario of ``scenarios.yaml``.
@@ -256,11 +316,15 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
     :param seed: seed of the sampling (and, through it, of every run's sensor noise).
     :param duration_s: override the scenario's duration (s).
     :param target_rad: error target on max |e| after 1 s.
-    :param jobs: numba threads; all cores when None or 0.
+    :param jobs: numba threads (per task); all cores when None or 0.
+    :param chunk_runs: runs per task.
+    :param scheduler: where the tasks run (:mod:`hydraulic_arc.tools.scheduler`): None
+        for an in-process Dask cluster (the CLI's default), an address, or ``none``.
     """
     from hydraulic_arc.core.batch import set_threads, simulate_batch
     from hydraulic_arc.core.metrics import result_metrics
     from hydraulic_arc.core.simulation import simulate
+    from hydraulic_arc.tools.scheduler import DaskClient
 
     start = time.perf_counter()
     threads = set_threads(jobs)
@@ -275,13 +339,14 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
     entries: dict[str, Any] = {}
     worst_results: dict[str, 'RunData'] = {}
     sim_times: dict[str, float] = {}
+    dask = DaskClient(scheduler)
     try:
         for index, name in enumerate(controllers):
             design = load_controller(name, gains, config_dir)
             t0 = time.perf_counter()
             offset = index * runs
-            result = simulate_batch(scenarios, design, plants, sensors, chunk_runs=chunk_runs,
-                                    progress=lambda done: bar.update(name, offset + done))
+            result = run_batch(design, scenarios, plants, sensors, dask.client, chunk_runs,
+                               jobs, progress=lambda done: bar.update(name, offset + done))
             nominal = simulate_batch([scenario], design, [plant], [nominal_noisy_sensor(sensor)])
             sim_times[name] = time.perf_counter() - t0
             entry = summarise(result, samples, target_rad,
@@ -305,6 +370,7 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
             worst_results[name] = rerun
     finally:
         bar.close()
+        dask.close()
     report = {
         'scenario': scenario_name, 'gains': gains, 'runs': runs, 'seed': seed,
         'duration_s': scenario.duration_s, 'steps_per_run': int(round(
@@ -319,6 +385,9 @@ def run_montecarlo(scenario_name: str, controllers: Sequence[str], runs: int, se
         'nominal_plant': {'supply_pressure_pa': plant.supply_pressure_pa,
                           'leakage_m5_per_ns': plant.leakage_m5_per_ns},
         'threads': threads,
+        'scheduler': 'none' if dask.client is None else (
+            'in-process' if scheduler is None else scheduler),
+        'task_runs': chunk_runs,
         'simulation_s': sum(sim_times.values()),
         'wall_s': time.perf_counter() - start,
         'controllers': entries,
@@ -478,7 +547,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out/montecarlo'),
                         help='output folder (default out/montecarlo)')
     parser.add_argument('--jobs', type=int, default=0,
-                        help='numba threads (default 0: every core)')
+                        help='numba threads per task (default 0: every core of the worker)')
+    parser.add_argument('--scheduler', default=None,
+                        help='Dask scheduler address (tcp://HOST:8786); "none": no Dask; '
+                             'default: an in-process LocalCluster')
+    parser.add_argument('--task-runs', type=int, default=50,
+                        help='runs per task (default 50)')
     parser.add_argument('--gains', default='tuned', choices=sorted(GAIN_SETS))
     parser.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR)
     parser.add_argument('--duration', type=float, default=None,
@@ -510,6 +584,8 @@ def run(args: argparse.Namespace, echo: Callable[[str], None] = print) -> int:
         raise CliError(f'--seed must be non-negative, got {args.seed}')
     if args.jobs < 0:
         raise CliError(f'--jobs must be non-negative, got {args.jobs}')
+    if args.task_runs < 1:
+        raise CliError(f'--task-runs must be at least 1, got {args.task_runs}')
     if args.duration is not None and not args.duration > 0:
         raise CliError(f'--duration must be positive, got {args.duration}')
     if not args.target > 0:
@@ -519,14 +595,16 @@ def run(args: argparse.Namespace, echo: Callable[[str], None] = print) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     report, worst = run_montecarlo(args.scenario, controllers, args.runs, args.seed,
                                    args.gains, args.config_dir, args.duration, args.target,
-                                   args.jobs, progress=not args.quiet)
+                                   args.jobs, progress=not args.quiet,
+                                   chunk_runs=args.task_runs, scheduler=args.scheduler)
     (args.out / 'montecarlo.json').write_text(json.dumps(report, indent=1))
     write_csv(args.out / 'montecarlo_runs.csv', report)
     if not args.no_plot:
         plot(report, worst, args.out / 'montecarlo.png')
     echo(f"{report['runs']} runs × {len(controllers)} controllers of {report['scenario']} "
          f"({report['duration_s']:g} s each) in {report['simulation_s']:.1f} s simulation, "
-         f"{report['wall_s']:.1f} s in all, {report['threads']} threads; "
+         f"{report['wall_s']:.1f} s in all, {report['threads']} threads, Dask "
+         f"{report['scheduler']}; "
          f"target max |e| after 1 s ≤ {report['error_target_rad']:g} rad")
     echo(f"{'controller':10s} {'p50':>10s} {'p90':>10s} {'p99':>10s} {'max':>10s} "
          f"{'in target':>10s} {'oscillating':>11s}  worst case")

@@ -167,27 +167,11 @@ class _Runner:
     """Evaluate a batch of candidates: serially, or on a Dask client."""
 
     def __init__(self, scheduler: str | None, threads: int | None) -> None:
-        self.client = None
-        self.cluster = None
+        from hydraulic_arc.tools.scheduler import DaskClient
+
+        self.dask = DaskClient(scheduler)
+        self.client = self.dask.client
         self.threads = threads
-        if scheduler == 'none':
-            return
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError:
-            raise ConfigError('dask distributed is not installed: pip install distributed, '
-                              'or use --scheduler none') from None
-        if scheduler is None:
-            # In-process: one worker thread, whose numba kernel uses every core.
-            self.cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                                        dashboard_address=None)
-            self.client = Client(self.cluster)
-        else:
-            try:
-                self.client = Client(scheduler, timeout=5)
-            except (OSError, TimeoutError, ValueError) as err:
-                raise ConfigError(f'cannot reach the Dask scheduler {scheduler}: '
-                                  f"{' '.join(str(err).split())}") from None
 
     def map(self, gains: Sequence[dict[str, float]], context: dict[str, Any],
             best_objective: float) -> list[dict[str, Any]]:
@@ -200,10 +184,7 @@ class _Runner:
         return self.client.gather(futures)
 
     def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        self.dask.close()
 
 
 def tune(context: dict[str, Any], budget: int, seed: int, batch: int = 8,
