@@ -138,8 +138,70 @@ def test_bench_quick_json_reports_every_key(capsys):
         assert report[key] is not None, key  # measurable on any machine
     assert report['step_us_p50'] <= report['step_us_p99']
     assert set(report['details']['offline_per_controller']) == {'arcv', 'dcarc', 'pid'}
-    assert report['targets']['offline_realtime_factor']['met'] in (True, False)
-    assert report['targets']['ros_lockstep_ratio']['met'] is None  # not measured here
+    # Every figure with a floor has it (or a reason) and the ratio figure / floor.
+    from hydraulic_arc.tools.bench import FIGURES
+    for f in FIGURES:
+        if not f.floor:
+            assert f.key not in report['ratios']
+            continue
+        floor = report['floors'][f.key]
+        if floor is None:
+            assert report['floor_notes'][f.key], f'{f.key}: floor null without a reason'
+            assert report['ratios'][f.key] is None
+        elif report[f.key] is not None:
+            assert report['ratios'][f.key] == pytest.approx(report[f.key] / floor, rel=1e-12)
+    for key in ('offline_steps_per_s', 'paper_suite_s', 'step_us_p99',
+                'montecarlo_plant_runs_per_s', 'tune_plant_runs_per_s'):
+        assert report['floors'][key] > 0, key  # measured beside the figure on any machine
+        assert report['targets'][key]['met'] in (True, False), key
+    assert report['targets']['ros_lockstep_steps_per_s']['met'] is None  # not measured here
+
+
+def _report(**figures):
+    return {'machine': {}, **figures}
+
+
+def test_bench_compare_pairs_repeats_and_knows_which_way_is_better():
+    from hydraulic_arc.tools.bench import compare, compare_table
+
+    ours = [_report(offline_steps_per_s=200.0, step_us_p99=10.0, montecarlo_plant_runs_per_s=5),
+            _report(offline_steps_per_s=300.0, step_us_p99=12.0)]
+    theirs = [_report(offline_steps_per_s=100.0, step_us_p99=20.0, paper_suite_s=3.0),
+              _report(offline_steps_per_s=200.0, step_us_p99=24.0, paper_suite_s=3.1)]
+    out = compare(ours, theirs)
+    offline = out['figures']['offline_steps_per_s']
+    # Paired by repeat: 200/100 and 300/200; the median of two is their mean.
+    assert (offline['ratio_min'], offline['ratio_max'], offline['ratio']) == (1.5, 2.0, 1.75)
+    assert offline['repeats'] == 2 and offline['ours_better'] is True
+    step = out['figures']['step_us_p99']
+    assert step['ratio'] == 0.5 and step['ours_better'] is True  # lower µs is better
+    assert 'paper_suite_s' not in out['figures'] and out['only_theirs'] == ['paper_suite_s']
+    assert out['only_ours'] == ['montecarlo_plant_runs_per_s']
+    # One report on their side (a JSON file) pairs with each of ours.
+    single = compare(ours, theirs[:1])['figures']['offline_steps_per_s']
+    assert (single['ratio_min'], single['ratio_max']) == (2.0, 3.0)
+    text = compare_table(out, 'REF')
+    assert 'offline_steps_per_s' in text and 'ours better' in text
+
+
+def test_bench_against_a_json_file(tmp_path, capsys):
+    """bench --against FILE --quick --no-ros: ours measured, compared with the file's."""
+    from hydraulic_arc.tools import cli
+
+    earlier = tmp_path / 'earlier.json'
+    earlier.write_text(__import__('json').dumps(
+        _report(offline_steps_per_s=1e5, step_us_p99=20.0, not_a_figure=3.0)))
+    assert cli.main(['bench', '--against', str(earlier), '--quick', '--no-ros',
+                     '--repeats', '1', '--json']) == 0
+    out = __import__('json').loads(capsys.readouterr().out)
+    assert out['kind'] == 'file' and len(out['ours']) == 1
+    figures = out['comparison']['figures']
+    assert set(figures) == {'offline_steps_per_s', 'step_us_p99'}
+    ours = out['ours'][0]
+    assert figures['offline_steps_per_s']['ratio'] == pytest.approx(
+        ours['offline_steps_per_s'] / 1e5, rel=1e-12)
+    assert cli.main(['bench', '--against', str(tmp_path / 'missing'), '--repeats', '1']) == 2
+    assert 'neither a file nor a commit' in capsys.readouterr().err
 
 
 def test_bench_ros_roundtrip_floor():

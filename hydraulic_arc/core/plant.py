@@ -109,3 +109,20 @@ def initial_state(plant_params) -> np.ndarray:
     """Return the initial state vector (θ, θ̇, P_L, x_v) of a PlantParams."""
     return np.array([plant_params.initial_angle_rad, plant_params.initial_velocity_rad_s,
                      plant_params.initial_load_pressure_pa, 0.0])
+
+
+@njit
+def integrate_commands(plant, scenario, x: np.ndarray, commands: np.ndarray, period_s: float,
+                       substeps: int, log_x: np.ndarray) -> None:
+    """Drive the plant alone with a command sequence: each u_k held over one sample (7).
+
+    The plant's share of a closed-loop run (the same :func:`rk4_hold` steps, the state
+    logged as :func:`hydraulic_arc.core.simulation.closed_loop` logs it) with no sensor and
+    no controller: ``bench`` measures it as the floor of the offline figures.
+
+    :param x: plant state, advanced in place; ``log_x``: (n, 4), the state before each step.
+    """
+    for k in range(commands.shape[0]):
+        for j in range(4):
+            log_x[k, j] = x[j]
+        rk4_hold(plant, scenario, k * period_s, x, commands[k], period_s, substeps)
