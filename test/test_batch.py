@@ -210,3 +210,52 @@ def test_bench_ros_roundtrip_floor():
 
     rate = measure_roundtrip(0.5, 'events')
     assert math.isfinite(rate) and rate > 10.0  # round trips did complete
+
+
+def test_shared_sine_table_with_in_kernel_correction_equals_per_run_tables(setup_for):
+    """The kernel's (23) correction on one shared table gives the per-run tables' floats.
+
+    Before, every noisy run had its own numpy table (scenario_reference from its measured
+    first sample); now a sine shares one base table and the kernel adds each run's δ. Both
+    are run here through the same kernel on the same noisy runs: summaries and final states
+    must be identical, bit for bit (the kernel repeats Initialised.sample_many's operations
+    in its order; no tolerance).
+    """
+    from hydraulic_arc.core.batch import (_References, batch_closed_loop,
+                                          initial_controller_state, oscillation_filter)
+    from hydraulic_arc.core.controllers import KINDS
+    from hydraulic_arc.core.plant import initial_state
+    from hydraulic_arc.core.simulation import measure, scenario_reference, sensor_noise
+    from hydraulic_arc.core.trajectories import sample_times
+    from hydraulic_arc.tools.montecarlo import sample_uncertainty
+
+    base = setup_for('sine_dist', 'arcv')
+    scenario = base.scenario.replace(duration_s=DURATION_S)
+    _, plants, scenarios, sensors = sample_uncertainty(4, 11, base.plant, scenario, base.sensor)
+    design = base.controller
+    t = sample_times(DURATION_S, design.sample_period_s)
+    x0 = np.array([initial_state(p) for p in plants])
+    noise = np.stack([sensor_noise(s, t.size) for s in sensors])
+    starts = [measure(s.kernel(), x0[i], noise[i], 0) for i, s in enumerate(sensors)]
+    per_run = np.zeros((4, 5, t.size))
+    for i, (theta0, omega0, _) in enumerate(starts):
+        per_run[i, :3] = scenario_reference(scenarios[i], t, theta0, omega0)
+    refs = _References(t)
+    shared_corr = np.zeros((4, 7))
+    shared_index = np.array([refs.add(scenarios[i], starts[i][0], starts[i][1], shared_corr[i])
+                             for i in range(4)], dtype=np.int64)
+    assert len(refs.chunk_tables) == 1 and (shared_corr[:, 0] == 1.0).all()
+    outputs = []
+    for tables, index, corr in ((per_run, np.arange(4), np.zeros((4, 7))),
+                                (refs.stacked(), shared_index, shared_corr)):
+        summary, final = np.empty((4, len(SUMMARY_FIELDS))), np.empty((4, 4))
+        batch_closed_loop(KINDS['arcv'], kernel_records([design]), kernel_records(plants),
+                          kernel_records(scenarios), kernel_records(sensors), x0,
+                          initial_controller_state(design), np.ascontiguousarray(tables),
+                          np.ascontiguousarray(index, dtype=np.int64), corr, noise,
+                          np.arange(4, dtype=np.int64), 2, int(round(1.0 / t[1])),
+                          design.command_limit_v * (1 - 1e-12),
+                          oscillation_filter(design.sample_period_s), summary, final)
+        outputs.append((summary, final))
+    np.testing.assert_array_equal(outputs[0][0], outputs[1][0])
+    np.testing.assert_array_equal(outputs[0][1], outputs[1][1])

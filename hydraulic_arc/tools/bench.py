@@ -88,6 +88,8 @@ class Figure:
     target: str = ''
     test: Callable[[float], bool] | None = None
     higher_is_better: bool = True
+    #: For a figure without a floor: what it is instead.
+    role: str = 'a floor of others'
 
 
 #: The reported figures, in table order. Adding a figure with its floor is one entry here
@@ -103,14 +105,15 @@ FIGURES: tuple[Figure, ...] = (
     Figure('ros_roundtrip_per_s', 'round trips/s', ''),
     Figure('ros_lockstep_steps_per_s', 'steps/s', 'ros_roundtrip_per_s', '≥ 0.5',
            lambda r: r >= 0.5),
-    Figure('ros_lockstep_ratio', '', ''),
+    Figure('ros_lockstep_ratio', '', '',
+           role='= ratios.ros_lockstep_steps_per_s (kept for earlier reports)'),
     Figure('ros_composed_steps_per_s', 'steps/s', 'ros_inprocess_roundtrip_per_s', '≥ 0.5',
            lambda r: r >= 0.5),
     Figure('ros_realtime_latency_us_p50', 'µs', 'relay_latency_us_p50',
            higher_is_better=False),
     Figure('ros_realtime_latency_us_p99', 'µs', 'relay_latency_us_p99',
            higher_is_better=False),
-    Figure('ros_realtime_late_fraction', '', '', higher_is_better=False),
+    Figure('ros_realtime_late_fraction', '', 'relay_late_fraction', higher_is_better=False),
     Figure('recorder_msgs_per_s', 'msgs/s', 'mcap_raw_msgs_per_s'),
     Figure('mcap_raw_msgs_per_s', 'msgs/s', ''),
     Figure('montecarlo_plant_runs_per_s', 'runs/s', 'single_run_x_cores_runs_per_s', '≥ 0.8',
@@ -131,6 +134,7 @@ FLOORS: dict[str, str] = {
     'ros_inprocess_roundtrip_per_s': 'a Float64 ping-pong between two nodes of one process',
     'relay_latency_us_p50': 'a relay node that does no work (relay_floor, wired at merge)',
     'relay_latency_us_p99': 'the same, p99',
+    'relay_late_fraction': 'the same, its share of late samples',
     'mcap_raw_msgs_per_s': 'the MCAP writer alone in a tight loop',
     'single_run_x_cores_runs_per_s': 'one run alone, times the cores',
     'tune_batch_runs_per_s': 'the batch kernel alone over the same set and substeps',
@@ -816,7 +820,7 @@ def table(report: dict[str, Any]) -> str:
     for f in FIGURES:
         met = report['targets'].get(f.key, {}).get('met')
         floor = report['floors'].get(f.key)
-        text = (FLOORS.get(f.floor, f.floor) if f.floor else '(a floor of others)')
+        text = FLOORS.get(f.floor, f.floor) if f.floor else f'({f.role})'
         note = report['notes'].get(f.key) or report['floor_notes'].get(f.key)
         ratio = report['ratios'].get(f.key)
         lines.append(f"{f.key:30s} {_format(ratio) if f.floor else '':>8s} {f.target:>7s} "
