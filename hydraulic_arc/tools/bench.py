@@ -334,6 +334,7 @@ def measure_tune(quick: bool, config_dir: pathlib.Path = CONFIG_DIR) -> dict[str
     Carlo rate; the batch kernel alone over tune's own set and substeps, for tune's.
     """
     from hydraulic_arc.core.batch import set_threads, simulate_batch
+    from hydraulic_arc.core.params import ControllerParams
     from hydraulic_arc.core.setup_config import load_setup
     from hydraulic_arc.tools import tune
     from hydraulic_arc.tools.montecarlo import sample_uncertainty
@@ -353,7 +354,6 @@ def measure_tune(quick: bool, config_dir: pathlib.Path = CONFIG_DIR) -> dict[str
                                  None, runs, 0, 2e-3, None, config_dir)
     found = tune.tune(context, budget=4 if quick else 8, seed=0, batch=4, progress=False)
     t_scen, t_plants, t_sensors = tune.draw_set(context)
-    from hydraulic_arc.core.params import ControllerParams
     design = ControllerParams(**context['controller'])
     batch_wall = _median_wall(lambda: simulate_batch(t_scen, design, t_plants, t_sensors,
                                                      substeps=tune.SEARCH_SUBSTEPS), repeats)
