@@ -15,9 +15,12 @@ varying plant is what robustness means), and writes
   parameters, and the worst case's error trace for each controller.
 
 All controllers see the same draws (common random numbers), so their rows compare run by
-run. The simulations run in :func:`hydraulic_arc.core.batch.simulate_batch` on every core; the
-worst cases are re-run singly with :func:`hydraulic_arc.core.simulation.simulate` for their traces
-(and as a check: their metrics must equal the batch's).
+run. The simulations run in :func:`hydraulic_arc.core.batch.simulate_batch` on every core, in
+tasks of ``--task-runs`` runs on Dask as ``tune`` does (``--scheduler``: an in-process cluster
+by default, ``tcp://HOST:8786`` for a cluster, ``none`` for no Dask; the results are the same
+for any split and any workers); the worst cases are re-run singly with
+:func:`hydraulic_arc.core.simulation.simulate` for their traces (and as a check: their metrics
+must equal the batch's).
 """
 
 from __future__ import annotations
