@@ -138,8 +138,70 @@ def test_bench_quick_json_reports_every_key(capsys):
         assert report[key] is not None, key  # measurable on any machine
     assert report['step_us_p50'] <= report['step_us_p99']
     assert set(report['details']['offline_per_controller']) == {'arcv', 'dcarc', 'pid'}
-    assert report['targets']['offline_realtime_factor']['met'] in (True, False)
-    assert report['targets']['ros_lockstep_ratio']['met'] is None  # not measured here
+    # Every figure with a floor has it (or a reason) and the ratio figure / floor.
+    from hydraulic_arc.tools.bench import FIGURES
+    for f in FIGURES:
+        if not f.floor:
+            assert f.key not in report['ratios']
+            continue
+        floor = report['floors'][f.key]
+        if floor is None:
+            assert report['floor_notes'][f.key], f'{f.key}: floor null without a reason'
+            assert report['ratios'][f.key] is None
+        elif report[f.key] is not None:
+            assert report['ratios'][f.key] == pytest.approx(report[f.key] / floor, rel=1e-12)
+    for key in ('offline_steps_per_s', 'paper_suite_s', 'step_us_p99',
+                'montecarlo_plant_runs_per_s', 'tune_plant_runs_per_s'):
+        assert report['floors'][key] > 0, key  # measured beside the figure on any machine
+        assert report['targets'][key]['met'] in (True, False), key
+    assert report['targets']['ros_lockstep_steps_per_s']['met'] is None  # not measured here
+
+
+def _report(**figures):
+    return {'machine': {}, **figures}
+
+
+def test_bench_compare_pairs_repeats_and_knows_which_way_is_better():
+    from hydraulic_arc.tools.bench import compare, compare_table
+
+    ours = [_report(offline_steps_per_s=200.0, step_us_p99=10.0, montecarlo_plant_runs_per_s=5),
+            _report(offline_steps_per_s=300.0, step_us_p99=12.0)]
+    theirs = [_report(offline_steps_per_s=100.0, step_us_p99=20.0, paper_suite_s=3.0),
+              _report(offline_steps_per_s=200.0, step_us_p99=24.0, paper_suite_s=3.1)]
+    out = compare(ours, theirs)
+    offline = out['figures']['offline_steps_per_s']
+    # Paired by repeat: 200/100 and 300/200; the median of two is their mean.
+    assert (offline['ratio_min'], offline['ratio_max'], offline['ratio']) == (1.5, 2.0, 1.75)
+    assert offline['repeats'] == 2 and offline['ours_better'] is True
+    step = out['figures']['step_us_p99']
+    assert step['ratio'] == 0.5 and step['ours_better'] is True  # lower µs is better
+    assert 'paper_suite_s' not in out['figures'] and out['only_theirs'] == ['paper_suite_s']
+    assert out['only_ours'] == ['montecarlo_plant_runs_per_s']
+    # One report on their side (a JSON file) pairs with each of ours.
+    single = compare(ours, theirs[:1])['figures']['offline_steps_per_s']
+    assert (single['ratio_min'], single['ratio_max']) == (2.0, 3.0)
+    text = compare_table(out, 'REF')
+    assert 'offline_steps_per_s' in text and 'ours better' in text
+
+
+def test_bench_against_a_json_file(tmp_path, capsys):
+    """bench --against FILE --quick --no-ros: ours measured, compared with the file's."""
+    from hydraulic_arc.tools import cli
+
+    earlier = tmp_path / 'earlier.json'
+    earlier.write_text(__import__('json').dumps(
+        _report(offline_steps_per_s=1e5, step_us_p99=20.0, not_a_figure=3.0)))
+    assert cli.main(['bench', '--against', str(earlier), '--quick', '--no-ros',
+                     '--repeats', '1', '--json']) == 0
+    out = __import__('json').loads(capsys.readouterr().out)
+    assert out['kind'] == 'file' and len(out['ours']) == 1
+    figures = out['comparison']['figures']
+    assert set(figures) == {'offline_steps_per_s', 'step_us_p99'}
+    ours = out['ours'][0]
+    assert figures['offline_steps_per_s']['ratio'] == pytest.approx(
+        ours['offline_steps_per_s'] / 1e5, rel=1e-12)
+    assert cli.main(['bench', '--against', str(tmp_path / 'missing'), '--repeats', '1']) == 2
+    assert 'neither a file nor a commit' in capsys.readouterr().err
 
 
 def test_bench_ros_roundtrip_floor():
@@ -148,3 +210,52 @@ def test_bench_ros_roundtrip_floor():
 
     rate = measure_roundtrip(0.5, 'events')
     assert math.isfinite(rate) and rate > 10.0  # round trips did complete
+
+
+def test_shared_sine_table_with_in_kernel_correction_equals_per_run_tables(setup_for):
+    """The kernel's (23) correction on one shared table gives the per-run tables' floats.
+
+    Before, every noisy run had its own numpy table (scenario_reference from its measured
+    first sample); now a sine shares one base table and the kernel adds each run's δ. Both
+    are run here through the same kernel on the same noisy runs: summaries and final states
+    must be identical, bit for bit (the kernel repeats Initialised.sample_many's operations
+    in its order; no tolerance).
+    """
+    from hydraulic_arc.core.batch import (_References, batch_closed_loop,
+                                          initial_controller_state, oscillation_filter)
+    from hydraulic_arc.core.controllers import KINDS
+    from hydraulic_arc.core.plant import initial_state
+    from hydraulic_arc.core.simulation import measure, scenario_reference, sensor_noise
+    from hydraulic_arc.core.trajectories import sample_times
+    from hydraulic_arc.tools.montecarlo import sample_uncertainty
+
+    base = setup_for('sine_dist', 'arcv')
+    scenario = base.scenario.replace(duration_s=DURATION_S)
+    _, plants, scenarios, sensors = sample_uncertainty(4, 11, base.plant, scenario, base.sensor)
+    design = base.controller
+    t = sample_times(DURATION_S, design.sample_period_s)
+    x0 = np.array([initial_state(p) for p in plants])
+    noise = np.stack([sensor_noise(s, t.size) for s in sensors])
+    starts = [measure(s.kernel(), x0[i], noise[i], 0) for i, s in enumerate(sensors)]
+    per_run = np.zeros((4, 5, t.size))
+    for i, (theta0, omega0, _) in enumerate(starts):
+        per_run[i, :3] = scenario_reference(scenarios[i], t, theta0, omega0)
+    refs = _References(t)
+    shared_corr = np.zeros((4, 7))
+    shared_index = np.array([refs.add(scenarios[i], starts[i][0], starts[i][1], shared_corr[i])
+                             for i in range(4)], dtype=np.int64)
+    assert len(refs.chunk_tables) == 1 and (shared_corr[:, 0] == 1.0).all()
+    outputs = []
+    for tables, index, corr in ((per_run, np.arange(4), np.zeros((4, 7))),
+                                (refs.stacked(), shared_index, shared_corr)):
+        summary, final = np.empty((4, len(SUMMARY_FIELDS))), np.empty((4, 4))
+        batch_closed_loop(KINDS['arcv'], kernel_records([design]), kernel_records(plants),
+                          kernel_records(scenarios), kernel_records(sensors), x0,
+                          initial_controller_state(design), np.ascontiguousarray(tables),
+                          np.ascontiguousarray(index, dtype=np.int64), corr, noise,
+                          np.arange(4, dtype=np.int64), 2, int(round(1.0 / t[1])),
+                          design.command_limit_v * (1 - 1e-12),
+                          oscillation_filter(design.sample_period_s), summary, final)
+        outputs.append((summary, final))
+    np.testing.assert_array_equal(outputs[0][0], outputs[1][0])
+    np.testing.assert_array_equal(outputs[0][1], outputs[1][1])
