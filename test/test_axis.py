@@ -368,3 +368,134 @@ def test_a_fault_during_excite_valve_gives_zero_volts():
     for k in range(start + 1, start + 200):
         assert step_sim(axis, sim, period_ns, k) == 0.0
         assert axis.valve_value == axis.valve.offset and not axis.enabled
+
+
+# -- freshest sample only, stale samples, overruns (issue 15.1, 16.5) ------------------------
+def deferred(axis, stamp_ns, theta=0.0, now=None, channels=(ANGLE, VELOCITY, PRESSURE)):
+    """Feed one sample's channels with defer=True (a backlog being drained)."""
+    now = NOW + stamp_ns * 1e-9 if now is None else now
+    for channel in channels:
+        assert not axis.feed(channel, stamp_ns, theta if channel == ANGLE else 0.0, now,
+                             defer=True)
+
+
+def test_a_backlog_is_answered_once_with_its_newest_sample_and_the_rest_counted():
+    axis = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.0})
+    assert sample(axis, REAL)
+    for i in range(1, 6):
+        deferred(axis, REAL + i * T_NS, theta=-0.001 * i)
+    # Sample 6 is incomplete (its pressure is still on the way): it must not be answered.
+    deferred(axis, REAL + 6 * T_NS, channels=(ANGLE, VELOCITY))
+    assert axis.answer_newest(NOW)
+    assert axis.stamp_ns == REAL + 5 * T_NS and axis.steps == 2
+    assert axis.state[INTERNALS.index('e')] == -0.005          # computed from sample 5
+    assert axis.skipped == 4 and axis.overruns == 1 and axis.longest_overrun == 4
+    assert not axis.answer_newest(NOW)                          # nothing held: no answer
+    axis.count_answer(1000, 500, False)
+    stats = axis.stats.summary(True)
+    assert stats['skipped_samples'] == 4 and stats['missing_samples'] == 0
+    assert stats['overruns'] == 1
+    # Its pressure completes sample 6, answered at once with nothing skipped.
+    assert axis.feed(PRESSURE, REAL + 6 * T_NS, 0.0, NOW)
+    assert axis.last_skipped == 0 and fault(axis) == 0
+
+
+def test_skipped_samples_still_feed_the_period_check_so_skipping_is_no_period_mismatch():
+    # 640 samples at T_s, only every 4th answered: the period measured is the driver's.
+    axis = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.0})
+    for i in range(640):
+        deferred(axis, REAL + i * T_NS)
+        if i % 4 == 3:
+            assert axis.answer_newest(NOW + i * T_NS * 1e-9)
+    assert fault(axis) == 0 and axis.skipped == 480
+    assert axis.measured_period_s == pytest.approx(T_NS * 1e-9, rel=1e-9)
+
+
+def test_skipping_longer_than_max_overrun_latches_overrun_and_zero():
+    # 1 kHz; 0.02 s limit: 20 samples skipped are tolerated, 21 are not.
+    axis = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.02},
+                sample_period_s=0.001)
+    ms = 1_000_000
+    assert sample(axis, REAL)
+    for i in range(1, 22):
+        deferred(axis, REAL + i * ms, theta=-0.001)
+    assert axis.answer_newest(NOW) and axis.last_skipped == 20 and fault(axis) == 0
+    assert axis.command_v > 0.0
+    for i in range(22, 44):
+        deferred(axis, REAL + i * ms, theta=-0.001)
+    assert axis.answer_newest(NOW) and axis.last_skipped == 21
+    assert fault(axis) & Fault.OVERRUN and axis.command_v == 0.0
+    assert 'overrun: 21 samples' in axis.status('active')[1]
+
+
+def test_a_stale_sample_latches_sample_stale_and_gets_zero_never_a_command():
+    axis = make(safety={'command_ramp_s': 0.0, 'max_sample_age_s': 0.005})
+    deferred(axis, REAL)
+    assert axis.answer_newest(NOW, wall_ns=REAL + 4_000_000)      # 4 ms old: answered
+    deferred(axis, REAL + T_NS, theta=-0.002)
+    assert axis.answer_newest(NOW, wall_ns=REAL + 4_900_000)
+    assert fault(axis) == 0 and axis.command_v > 0.0
+    deferred(axis, REAL + 2 * T_NS, theta=-0.002)
+    assert axis.answer_newest(NOW, wall_ns=REAL + 2 * T_NS + 5_100_000)   # 5.1 ms old
+    assert fault(axis) & Fault.SAMPLE_STALE and axis.command_v == 0.0
+    assert axis.valve_value == 0.0 and math.isnan(axis.state[INTERNALS.index('e')])
+    assert 'sample stale: 5.1 ms old' in axis.status('active')[1]
+    # The cause persists while the samples stay old; a fresh one lets the reset through.
+    deferred(axis, REAL + 3 * T_NS)
+    assert axis.answer_newest(NOW, wall_ns=REAL + 3 * T_NS + 9_000_000)
+    ok, message = axis.reset_fault(NOW)
+    assert not ok and 'sample stale' in message
+    deferred(axis, REAL + 4 * T_NS)
+    assert axis.answer_newest(NOW, wall_ns=REAL + 4 * T_NS + 1_000_000)
+    ok, message = axis.reset_fault(NOW)
+    assert ok, message
+
+
+def test_without_wall_time_there_is_no_age_check_and_zero_turns_it_off():
+    # Simulated time (use_sim_time): stamps an hour old are no fault.
+    axis = make(safety={'command_ramp_s': 0.0, 'max_sample_age_s': 0.005})
+    deferred(axis, REAL)
+    assert axis.answer_newest(NOW) and fault(axis) == 0
+    off = make(safety={'command_ramp_s': 0.0, 'max_sample_age_s': 0.0})
+    deferred(off, REAL)
+    assert off.answer_newest(NOW, wall_ns=REAL + 3600 * 10 ** 9) and fault(off) == 0
+
+
+def test_deferred_answers_equal_immediate_answers_without_a_backlog():
+    # The same stream answered sample by sample both ways: identical commands and states.
+    setup = load_setup('sine_dist', 'arcv')
+    a = Axis(setup.controller, SafetyParams(), ControllerNodeOptions(
+        reference_mode='scenario'), setup.scenario)
+    b = Axis(setup.controller, SafetyParams(), ControllerNodeOptions(
+        reference_mode='scenario'), setup.scenario)
+    a.activate()
+    b.activate()
+    period = int(round(setup.controller.sample_period_s * 1e9))
+    for i in range(200):
+        theta = 0.01 * math.sin(0.05 * i)
+        now = NOW + i * period * 1e-9
+        assert sample(a, REAL + i * period, theta=theta, now=now)
+        deferred(b, REAL + i * period, theta=theta, now=now)
+        assert b.answer_newest(now)
+        assert a.valve_value == b.valve_value
+        np.testing.assert_array_equal(a.state, b.state)
+
+
+def test_repeated_stamps_in_the_past_fault_within_a_few_samples():
+    axis = make()
+    for i in range(5):
+        assert sample(axis, REAL + i * T_NS)
+    # Two late messages (stamped before the last sample) are dropped as out of order ...
+    assert not sample(axis, REAL + 2 * T_NS)
+    assert not sample(axis, REAL + 3 * T_NS)
+    assert fault(axis) == 0 and axis.dropped == 2
+    # ... a third in a row is a driver whose clock went back: latched, answered with 0 V.
+    assert sample(axis, REAL + 1 * T_NS)
+    assert fault(axis) & Fault.STAMP_IMPLAUSIBLE and axis.command_v == 0.0
+    assert '3 samples in a row stamped before' in axis.status('active')[1]
+    # One late message between good ones never adds up.
+    axis = make()
+    for i in range(20):
+        assert sample(axis, REAL + 2 * i * T_NS)
+        assert not sample(axis, REAL + (2 * i - 1) * T_NS) or i == 0
+    assert fault(axis) == 0

@@ -169,3 +169,14 @@ def test_fuzz_controller_step_output_is_finite_and_within_limit(law, samples, li
         assert math.isfinite(u) and abs(u) <= limit
         assert controller.internals[-1] == u
     assert np.all(np.isfinite(controller.state))
+
+
+def test_check_age_latches_sample_stale_beyond_the_limit_only():
+    s = supervisor(max_sample_age_s=0.005)
+    assert s.check_age(0.005) and not s.latched               # at the limit: still fresh
+    assert not s.check_age(0.0051)
+    assert s.latched == Fault.SAMPLE_STALE and s.limit_command(5.0, 0.0) == 0.0
+    assert fault_names(int(s.latched)) == 'sample_stale'
+    assert fault_names(int(Fault.OVERRUN | Fault.SAMPLE_STALE)) == 'sample_stale+overrun'
+    off = supervisor(max_sample_age_s=0.0)
+    assert off.check_age(3600.0) and not off.latched          # 0: the check is off

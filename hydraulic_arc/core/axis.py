@@ -14,9 +14,16 @@ sample it answers with one command and one ``controller_state`` row:
    a stamp further ahead or more than the window back (a driver clock step, a bad stamp,
    ``nanosec`` ≥ 1e9) latches ``STAMP_IMPLAUSIBLE`` and is not taken as the last stamp, so
    one bad stamp cannot block the stream; a reset re-synchronises to the stream. A stamp
-   back by less than the window is an out-of-order message: dropped and counted. The
+   back by less than the window is an out-of-order message: dropped and counted, and
+   ``safety.max_stamps_behind`` of them in a row latch ``STAMP_IMPLAUSIBLE``. The
    spacing of the stamps (median of 64 differences) is checked against T_s
    (``SAMPLE_PERIOD_MISMATCH``, which also catches stamps that do not advance);
+   **freshest sample only**: the node feeds a backlog with ``defer=True`` and answers only
+   the newest complete sample (:meth:`Axis.answer_newest`); the superseded ones pass the
+   stamp checks (the period is measured on every stamp the driver sent) and are counted as
+   skipped; skipping for longer than ``safety.max_overrun_s`` latches ``OVERRUN``, and a
+   sample older than ``safety.max_sample_age_s`` when answered (wall stamps) latches
+   ``SAMPLE_STALE``: 0 V, never a command computed from it;
 3. **the reference schedule**: on activation and after a fault reset the reference holds the
    measured angle (ẏ_d = ÿ_d = 0); it moves only on :meth:`Axis.set_target` (a jerk-limited
    move with the node's limits) or :meth:`Axis.start_scenario`. With
@@ -142,7 +149,9 @@ class LoopStats:
     latest :attr:`WINDOW` samples are kept. A sample is late when its command goes
     out more than one sample period after its stamp (system clock: meaningful where the
     stamps are the system time, as the simulator's in real-time mode; off with
-    ``use_sim_time``), and skipped when no sample with its index k arrived at all.
+    ``use_sim_time``); skipped when it arrived complete but a newer sample was answered
+    instead (the controller was behind: freshest sample only), and missing when no
+    complete sample with its index k arrived at all.
     """
 
     WINDOW = 1 << 17          # 26 s at 5 kHz
@@ -157,14 +166,19 @@ class LoopStats:
         self.answered = 0
         self.late = 0
         self.skipped = 0
+        self.missing = 0
+        self.overruns = 0
 
-    def add(self, latency_ns: int, compute_ns: int, late: bool, skipped: int) -> None:
-        """Count one answered sample, and the samples skipped before it."""
+    def add(self, latency_ns: int, compute_ns: int, late: bool, skipped: int,
+            missing: int = 0) -> None:
+        """Count one answered sample, and the samples skipped and missing before it."""
         self._latency_ns[self.answered % self.WINDOW] = latency_ns
         self._compute_ns[self.answered % self.WINDOW] = compute_ns
         self.answered += 1
         self.late += late
         self.skipped += skipped
+        self.missing += missing
+        self.overruns += skipped > 0
 
     def summary(self, wall_stamps: bool) -> dict:
         """Return the figures (latency in µs), ``late_fraction`` null without wall stamps."""
@@ -178,13 +192,15 @@ class LoopStats:
 
         p50, p99, top = percentiles(self._latency_ns)
         c50, c99, _ = percentiles(self._compute_ns)
-        due = self.answered + self.skipped
-        late = (self.late + self.skipped) / due if wall_stamps and due else None
+        due = self.answered + self.skipped + self.missing
+        late = ((self.late + self.skipped + self.missing) / due if wall_stamps and due
+                else None)
         return {'samples': self.answered, 'latency_us_p50': p50, 'latency_us_p99': p99,
                 'latency_us_max': top, 'compute_us_p50': c50, 'compute_us_p99': c99,
                 'latency_window': n,
                 'late_samples': self.late if wall_stamps else None,
-                'skipped_samples': self.skipped, 'late_fraction': late}
+                'skipped_samples': self.skipped, 'missing_samples': self.missing,
+                'overruns': self.overruns, 'late_fraction': late}
 
 
 class Hold(Trajectory):
@@ -270,6 +286,11 @@ class Axis:
         self.samples = 0          # complete samples assembled
         self.steps = 0            # control-law steps
         self.dropped = 0          # duplicate or out-of-order samples, not answered
+        self.skipped = 0          # complete samples superseded by a newer one (deferred feed)
+        self.overruns = 0         # answers that came after skipped samples
+        self.longest_overrun = 0  # most samples skipped in a row
+        self.last_skipped = 0     # samples skipped before the latest answer
+        self._held: tuple | None = None
         self.received = [0] * 5   # messages per channel
         self.latest_stamps: list[int | None] = [None] * 5
         self._configure_channels()
@@ -346,6 +367,9 @@ class Axis:
         self._fresh = [False] * 5
         self._diffs = np.zeros(_PERIOD_BLOCK)
         self._n_diffs = 0
+        self._behind = 0          # consecutive samples stamped before the last one
+        self._held = None
+        self._skipping = 0        # samples superseded since the last answer
         self.measured_period_s: float | None = None
         self._velocity_estimate: tuple[int, float, float] | None = None
 
@@ -362,13 +386,18 @@ class Axis:
 
     # -- input assembly ----------------------------------------------------------------
     def feed(self, channel: int, stamp_ns: int | None, value: float | None,
-             now_s: float, missing: str = '') -> bool:
+             now_s: float, missing: str = '', defer: bool = False) -> bool:
         """Take one channel's value; return True when it completed a sample that was answered.
 
         :param channel: :data:`ANGLE`, :data:`VELOCITY`, :data:`PRESSURE`, ...
         :param stamp_ns: the message's stamp; None for an invalid stamp (nanosec ≥ 1e9).
         :param value: the value; ``missing`` says why there is none (joint absent).
         :param now_s: steady clock.
+        :param defer: hold a completed sample instead of answering it (always False is
+            returned): the node feeds a whole backlog this way and then answers only the
+            newest complete sample with :meth:`answer_newest`; the samples it superseded
+            are counted as skipped (their stamps still pass the stamp checks, so the
+            sample-period check measures the driver's stamps, not the answered subset).
         """
         self.received[channel] += 1
         self.latest_stamps[channel] = stamp_ns
@@ -377,7 +406,8 @@ class Axis:
         entry_value = (value, missing)
         skew_ns = self._skew_ns
         if stamp_ns is None:
-            return self._complete(None, self._entry_values(channel, entry_value), now_s)
+            return self._complete(None, self._entry_values(channel, entry_value), now_s,
+                                  defer)
         if skew_ns > 0:
             self._latest[channel] = (stamp_ns, entry_value)
             self._fresh[channel] = True
@@ -389,7 +419,7 @@ class Axis:
             for c in self.channels:
                 self._fresh[c] = False
             values = [self._latest[c][1] if c in self.channels else None for c in range(5)]
-            return self._complete(max(stamps), values, now_s)
+            return self._complete(max(stamps), values, now_s, defer)
         entry = self._pending.get(stamp_ns)
         if entry is None:
             if self._last_ns is not None and stamp_ns == self._last_ns:
@@ -408,7 +438,7 @@ class Axis:
         del self._pending[stamp_ns]
         for old in [s for s in self._pending if s < stamp_ns]:
             del self._pending[old]
-        return self._complete(stamp_ns, entry, now_s)
+        return self._complete(stamp_ns, entry, now_s, defer)
 
     def _entry_values(self, channel: int, entry_value: tuple) -> list:
         values = [None] * 5
@@ -417,7 +447,8 @@ class Axis:
         values[channel] = entry_value
         return values
 
-    def _complete(self, stamp_ns: int | None, values: list, now_s: float) -> bool:
+    def _complete(self, stamp_ns: int | None, values: list, now_s: float,
+                  defer: bool = False) -> bool:
         missing = next((v[1] for v in values[:5] if v is not None and v[1]), '')
         theta = _number(values[ANGLE])
         if self.options.pressure_source == 'load':
@@ -430,7 +461,54 @@ class Axis:
             omega = self._estimate_velocity(stamp_ns, theta)
         else:
             omega = _number(values[VELOCITY])
+        if defer:
+            self._hold_newest(stamp_ns, theta, omega, p_l, now_s, chambers, missing)
+            return False
         return self.step(stamp_ns, theta, omega, p_l, now_s, chambers, missing)
+
+    # -- freshest sample only --------------------------------------------------------------
+    def _hold_newest(self, stamp_ns: int | None, theta: float, omega: float, p_l: float,
+                     now_s: float, chambers: tuple[float, float] | None,
+                     missing: str) -> None:
+        """Check a completed sample's stamp and hold it as the newest, superseding the last."""
+        stamp_ok = self._check_stamp(stamp_ns, now_s)
+        if stamp_ok is None:
+            self.dropped += 1
+            return
+        if self._held is not None:
+            self.skipped += 1
+            self._skipping += 1
+        self._held = (stamp_ok, stamp_ns, theta, omega, p_l, chambers, missing)
+
+    def answer_newest(self, now_s: float, wall_ns: int | None = None) -> bool:
+        """Answer the newest sample held by ``feed(..., defer=True)``; False when none.
+
+        The samples skipped since the last answer make this answer an overrun (counted);
+        skipping for more than ``safety.max_overrun_s`` (samples × T_s) latches ``OVERRUN``.
+
+        :param wall_ns: the system time now (ns) where the stamps are wall stamps of this
+            host's clock (or a synchronised one): the sample's age is checked against
+            ``safety.max_sample_age_s``; None: no age check (simulated time).
+        """
+        held = self._held
+        if held is None:
+            return False
+        self._held = None
+        skipped, self._skipping = self._skipping, 0
+        self.last_skipped = skipped
+        if skipped:
+            self.overruns += 1
+            self.longest_overrun = max(self.longest_overrun, skipped)
+            limit_s = self.supervisor.params.max_overrun_s
+            period_s = self.control.sample_period_s
+            if limit_s > 0.0 and skipped * period_s > limit_s:
+                self.supervisor.latch(
+                    Fault.OVERRUN, f'overrun: {skipped} samples ({skipped * period_s * 1e3:.4g}'
+                    f' ms) skipped in a row before this answer (max_overrun_s '
+                    f'{limit_s * 1e3:g} ms)')
+        stamp_ok, stamp_ns, theta, omega, p_l, chambers, missing = held
+        return self._answer(stamp_ok, stamp_ns, theta, omega, p_l, now_s, chambers, missing,
+                            None, wall_ns)
 
     def _estimate_velocity(self, stamp_ns: int | None, theta: float) -> float:
         """θ̇ estimate from the angle (``velocity_source: estimate``).
@@ -465,7 +543,8 @@ class Axis:
     # -- one sample ----------------------------------------------------------------------
     def step(self, stamp_ns: int | None, theta: float, omega: float, p_l: float,
              now_s: float, chambers: tuple[float, float] | None = None,
-             missing: str = '', reference: tuple[float, float, float] | None = None) -> bool:
+             missing: str = '', reference: tuple[float, float, float] | None = None,
+             wall_ns: int | None = None) -> bool:
         """Answer one complete sample; return False when it is dropped (not answered).
 
         A duplicate stamp, or one back by less than ``safety.stamp_window_s`` (out of order),
@@ -477,15 +556,28 @@ class Axis:
         :param missing: why the configured joint is absent ('' when present).
         :param reference: (y_d, ẏ_d, ÿ_d) to use instead of the schedule's (``replay`` of a
             recorded reference); the schedule still decides when control starts.
+        :param wall_ns: the system time now (ns), for the age check of wall stamps
+            (:meth:`answer_newest`); None: none.
         """
-        sup = self.supervisor
-        period_s = self.control.sample_period_s
         stamp_ok = self._check_stamp(stamp_ns, now_s)
         if stamp_ok is None:
             self.dropped += 1
             return False
+        self.last_skipped = 0
+        return self._answer(stamp_ok, stamp_ns, theta, omega, p_l, now_s, chambers, missing,
+                            reference, wall_ns)
+
+    def _answer(self, stamp_ok: bool, stamp_ns: int | None, theta: float, omega: float,
+                p_l: float, now_s: float, chambers: tuple[float, float] | None,
+                missing: str, reference: tuple[float, float, float] | None,
+                wall_ns: int | None) -> bool:
+        """Answer a sample whose stamp was checked (:meth:`step`, :meth:`answer_newest`)."""
+        sup = self.supervisor
+        period_s = self.control.sample_period_s
         self.samples += 1
         self.stamp_ns = stamp_ns if stamp_ns is not None and stamp_ns >= 0 else 0
+        if wall_ns is not None and stamp_ok:
+            sup.check_age((wall_ns - stamp_ns) * 1e-9)
         usable = sup.check_sample(theta, omega, p_l, now_s, chambers, missing) and stamp_ok
         if not self.active or not stamp_ok:
             return self._answer_zero(math.nan, math.nan, math.nan)
@@ -561,7 +653,14 @@ class Axis:
             return None
         if diff < 0:
             if -diff <= window_ns:
-                return None
+                self._behind += 1
+                if self._behind < sup.params.max_stamps_behind:
+                    return None
+                sup.latch(Fault.STAMP_IMPLAUSIBLE,
+                          f'stamp implausible: {self._behind} samples in a row stamped before '
+                          f'the last sample {_ns_text(last)} (latest {-diff * 1e-9:.6g} s '
+                          'before it)')
+                return False
             sup.latch(Fault.STAMP_IMPLAUSIBLE,
                       f'stamp implausible: {_ns_text(stamp_ns)} is {-diff * 1e-9:.6g} s before '
                       f'the last sample {_ns_text(last)} (window {sup.params.stamp_window_s:g} s)')
@@ -574,6 +673,7 @@ class Axis:
                       f'later (window {sup.params.stamp_window_s:g} s)')
             return False
         self._last_ns, self._last_now_s = stamp_ns, now_s
+        self._behind = 0
         anchor_ns, anchor_s = self._anchor
         self.axis_time_s = max((stamp_ns - anchor_ns) * 1e-9, now_s - anchor_s)
         self._diffs[self._n_diffs] = diff
@@ -713,18 +813,25 @@ class Axis:
                 'fault_code': sup.fault_code, 'command_v': self.command_v,
                 'valve_value': self.valve_value, 'valve_enable': self.enabled,
                 'samples': self.samples, 'steps': self.steps, 'dropped_samples': self.dropped,
+                'skipped_samples': self.skipped, 'overruns': self.overruns,
+                'longest_overrun_samples': self.longest_overrun,
                 'reference': 'hold' if self._hold else 'moving',
                 'measured_sample_period_s': (math.nan if self.measured_period_s is None
                                              else self.measured_period_s),
                 'last_stamp_ns': self._last_ns if self._last_ns is not None else -1}
 
     def count_answer(self, latency_ns: int, compute_ns: int, late: bool) -> None:
-        """Count one answered sample in :attr:`stats` (skipped samples from k)."""
+        """Count one answered sample in :attr:`stats`.
+
+        Skipped: the samples this answer superseded (:meth:`answer_newest`); missing: the
+        rest of the gap in k since the last counted answer (never arrived complete).
+        """
         k = self.k
-        skipped = k - self._counted_k - 1 if self._counted_k >= 0 and k >= 0 else 0
+        gap = k - self._counted_k - 1 if self._counted_k >= 0 and k >= 0 else 0
         if k >= 0:
             self._counted_k = k
-        self.stats.add(latency_ns, compute_ns, late, max(skipped, 0))
+        skipped = self.last_skipped
+        self.stats.add(latency_ns, compute_ns, late, skipped, max(gap - skipped, 0))
 
 
 def _number(entry: tuple | None) -> float:

@@ -21,7 +21,11 @@ a sample may be used, whether the axis is in a fault, and what command may leave
   commander, a missing joint): :meth:`SafetySupervisor.latch` with the cause, and
   :meth:`SafetySupervisor.hold_cause` to refuse a reset while such a cause lasts;
 - past a soft angle limit, a command that would drive further out is cut to 0 V (not
-  latched: the axis may always be driven back; ``SOFT_LIMIT`` is set while it acts).
+  latched: the axis may always be driven back; ``SOFT_LIMIT`` is set while it acts);
+- a sample older than ``max_sample_age_s`` when it is answered (:meth:`check_age`, wall
+  stamps only) gives 0 V and the latched fault ``SAMPLE_STALE``: never a command computed
+  from old data; the axis core latches ``OVERRUN`` when it had to skip samples for longer
+  than ``max_overrun_s`` (it answers only the newest complete sample).
 
 Latched faults clear only through :meth:`SafetySupervisor.reset` (the node's
 ``~/reset_fault`` service, or a lifecycle deactivate/activate), and only once their cause is
@@ -51,11 +55,13 @@ class Fault(enum.IntFlag):
     SAMPLE_PERIOD_MISMATCH = 32  #: latched: the stamps' spacing is not the sample period
     FOREIGN_COMMANDER = 64   #: latched: another publisher on the valve command topic
     JOINT_MISSING = 128      #: latched: the configured joint is not in the JointState
+    SAMPLE_STALE = 256       #: latched: the sample to answer was older than max_sample_age_s
+    OVERRUN = 512            #: latched: the controller skipped samples for max_overrun_s
 
 
 LATCHING = (Fault.SENSOR_TIMEOUT | Fault.SENSOR_IMPLAUSIBLE | Fault.FOLLOWING_ERROR
             | Fault.STAMP_IMPLAUSIBLE | Fault.SAMPLE_PERIOD_MISMATCH | Fault.FOREIGN_COMMANDER
-            | Fault.JOINT_MISSING)
+            | Fault.JOINT_MISSING | Fault.SAMPLE_STALE | Fault.OVERRUN)
 
 #: diagnostic_msgs/DiagnosticStatus levels (the numbers of the message definition).
 OK, WARN, ERROR = 0, 1, 2
@@ -97,6 +103,18 @@ class SafetyParams(Params):
         -3.0, 'rad', 'Soft limit: below it, no command that drives further down.', -1e3, 1e3)
     soft_angle_max_rad: float = spec(
         3.0, 'rad', 'Soft limit: above it, no command that drives further up.', -1e3, 1e3)
+    max_sample_age_s: float = spec(
+        0.01, 's', 'A sample older than this when it is answered (system time now minus its '
+        'stamp; only with wall stamps, i.e. not use_sim_time) latches sample_stale: 0 V, '
+        'never a command from an older sample. 0: off.', 0.0, 60.0)
+    max_overrun_s: float = spec(
+        0.05, 's', 'The controller answers only the newest complete sample; skipping '
+        'consecutive samples worth more than this (skipped count x sample period) latches '
+        'overrun. 0: off.', 0.0, 60.0)
+    max_stamps_behind: int = spec(
+        3, '', 'This many consecutive samples stamped before the last one (out of order, '
+        'within stamp_window_s) latch stamp_implausible; fewer are dropped and counted.',
+        1, 1000)
     reset_estimates_on_fault_reset: bool = spec(
         False, '', 'A fault reset also returns the estimates to their initial values.')
 
@@ -142,6 +160,7 @@ class SafetySupervisor:
         self.reason = ''
         self._last_sample_s: float | None = None
         self._last_sample_plausible = True
+        self._last_sample_stale = ''
         self._error_reset()
         self._causes: dict[Fault, str] = {}
 
@@ -239,6 +258,22 @@ class SafetySupervisor:
             self._latch(Fault.SENSOR_IMPLAUSIBLE, f'sensor implausible: {why}')
         return not self.latched
 
+    def check_age(self, age_s: float) -> bool:
+        """Latch ``SAMPLE_STALE`` when a sample about to be answered is too old.
+
+        :param age_s: system time now minus the sample's stamp (same clock: wall stamps
+            from this host, or from a host synchronised to it, e.g. by PTP).
+        :return: True when the sample is fresh enough to be answered (or the check is off).
+        """
+        limit = self.params.max_sample_age_s
+        if limit <= 0.0 or age_s <= limit:
+            self._last_sample_stale = ''
+            return True
+        self._last_sample_stale = (f'sample stale: {age_s * 1e3:.4g} ms old when answered '
+                                   f'(max_sample_age_s {limit * 1e3:g} ms)')
+        self._latch(Fault.SAMPLE_STALE, self._last_sample_stale)
+        return False
+
     def check_timeout(self, now_s: float) -> bool:
         """Latch ``SENSOR_TIMEOUT`` when the last sample is too old; return True if timed out.
 
@@ -310,6 +345,7 @@ class SafetySupervisor:
         self.reason = ''
         self._last_sample_s = None
         self._last_sample_plausible = True
+        self._last_sample_stale = ''
         self._error_reset()
         for fault, cause in self._causes.items():    # a lasting cause outlives the re-arm
             self._latch(fault, cause)
@@ -327,6 +363,8 @@ class SafetySupervisor:
             return False, 'cause persists: no fresh complete sensor sample'
         if not self._last_sample_plausible:
             return False, 'cause persists: the latest sensor sample is implausible'
+        if self._last_sample_stale:
+            return False, f'cause persists: {self._last_sample_stale}'
         for cause in self._causes.values():
             return False, f'cause persists: {cause}'
         cleared = fault_names(self.latched)
