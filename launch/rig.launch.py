@@ -21,7 +21,11 @@ Arguments (DESIGN.md, "Configuration"):
 - ``sensor_qos`` (``reliable``, or ``best_effort``), ``scenario`` (what ``~/start_scenario``
   runs; activation holds the measured angle: no motion until commanded),
   ``max_stamp_skew_s``;
-- ``output_dir`` (``.``) and ``record`` (``true``): every run is recorded there.
+- ``output_dir`` (``.``) and ``record`` (``true``): every run is recorded there;
+- ``thread_priority`` (SCHED_FIFO priority of the control thread, e.g. ``80``),
+  ``lock_memory`` (``true``: mlockall) and ``cpu_affinity`` (cores, e.g. ``[3]`` or ``3``),
+  named as ros2_control's controller_manager names them; empty: the params file's value
+  (off by default). docs/realtime.md says what a rig needs for them.
 
 The controller starts unconfigured: bring it up with ``ros2 lifecycle set
 /axis/controller_node configure`` and ``... activate`` once the driver runs (the README,
@@ -70,7 +74,36 @@ ARGUMENTS = (
      'records it so'),
     ('output_dir', '.', 'folder for the bag of the run (must exist)'),
     ('record', 'true', 'record the run with recorder_node'),
+    ('thread_priority', '', "SCHED_FIFO priority (1-99) of the controller's control thread; "
+     "empty: the params file's (0: off)"),
+    ('lock_memory', '', "true: the controller locks its memory (mlockall); empty: the params "
+     "file's (false)"),
+    ('cpu_affinity', '', "cores for the controller's control thread, e.g. [3] or 2,3; empty: "
+     "the params file's (any core)"),
 )
+
+
+def realtime_overrides(context) -> dict:
+    """Return the controller's real-time parameters given as arguments (none: the file's)."""
+    value = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
+    out = {}
+    if value('thread_priority'):
+        try:
+            out['thread_priority'] = int(value('thread_priority'))
+        except ValueError:
+            raise RuntimeError(f"thread_priority: not an integer: {value('thread_priority')!r}")
+    if value('lock_memory'):
+        flag = value('lock_memory').lower()
+        if flag not in ('true', 'false', '1', '0', 'yes', 'no'):
+            raise RuntimeError(f'lock_memory: not true or false: {flag!r}')
+        out['lock_memory'] = flag in ('true', '1', 'yes')
+    if value('cpu_affinity'):
+        text = value('cpu_affinity').strip().strip('[]')
+        try:
+            out['cpu_affinity'] = [int(core) for core in text.split(',') if core.strip()]
+        except ValueError:
+            raise RuntimeError(f"cpu_affinity: not a list of cores: {value('cpu_affinity')!r}")
+    return out
 
 
 def recorder_topics(valve_type: str) -> list:
@@ -134,6 +167,7 @@ def nodes(context) -> list:
         raise RuntimeError(f"valve_message: {value('valve_message')!r} is not one of "
                            f"{', '.join(VALVE_TYPES)}")
     overrides['valve_message'] = value('valve_message')
+    overrides.update(realtime_overrides(context))
     remaps = remappings(context)
     namespace = value('namespace')
     actions = [LifecycleNode(

@@ -151,3 +151,19 @@ def test_rig_launch_valve_message_sets_the_controller_and_the_recorder(load):
                    t.startswith('valve_command') for t in topics)
     with pytest.raises(RuntimeError, match='valve_message'):
         nodes(sample_period_s='0.001', valve_message='volts')
+
+
+def test_rig_launch_real_time_arguments_reach_the_controller_only_when_given(load):
+    declared, nodes = load('rig.launch.py')
+    assert {'thread_priority', 'lock_memory', 'cpu_affinity'} <= set(declared)
+    plain = nodes(sample_period_s='0.001')['controller_node']['parameters'][-1]
+    # Not given: the params file decides (off unless a site file turns them on).
+    assert not {'thread_priority', 'lock_memory', 'cpu_affinity'} & set(plain)
+    given = nodes(sample_period_s='0.001', thread_priority='80', lock_memory='true',
+                  cpu_affinity='[1, 3]')['controller_node']['parameters'][-1]
+    assert given['thread_priority'] == 80 and given['lock_memory'] is True
+    assert given['cpu_affinity'] == [1, 3]
+    assert nodes(sample_period_s='0.001', cpu_affinity='2')['controller_node'][
+        'parameters'][-1]['cpu_affinity'] == [2]
+    with pytest.raises(RuntimeError, match='thread_priority: not an integer'):
+        nodes(sample_period_s='0.001', thread_priority='high')

@@ -8,6 +8,7 @@ under any namespace) in ``config/``; the offline tools read the same files as th
 
 from __future__ import annotations
 
+import array
 import collections
 import dataclasses
 import math
@@ -56,6 +57,8 @@ CONFIG_DIR = find_config_dir()
 
 #: The annotation of a string-array field (a ROS string[] parameter; a tuple, so frozen).
 STRINGS = 'tuple[str, ...]'
+#: The annotation of an integer-array field (a ROS integer[] parameter, e.g. CPU cores).
+INTS = 'tuple[int, ...]'
 
 
 def spec(default: Any, unit: str, description: str, low: float | None = None,
@@ -168,6 +171,12 @@ def _coerce(owner: str, f: dataclasses.Field, value: Any, where: str) -> Any:
             raise ConfigError(f"{where}key '{f.name}' of {owner} must be a list of strings, "
                               f'got {value!r}')
         return tuple(value)
+    if f.type == INTS:      # rclpy gives an integer[] parameter as an array.array('q')
+        if isinstance(value, str) or not isinstance(value, (list, tuple, array.array)) or not all(
+                isinstance(item, int) and not isinstance(item, bool) for item in value):
+            raise ConfigError(f"{where}key '{f.name}' of {owner} must be a list of integers, "
+                              f'got {value!r}')
+        return tuple(value)
     if f.type == 'str':
         if not isinstance(value, str):
             raise ConfigError(f"{where}key '{f.name}' of {owner} must be a string, "
@@ -178,6 +187,13 @@ def _coerce(owner: str, f: dataclasses.Field, value: Any, where: str) -> Any:
 
 def _check_field(owner: str, f: dataclasses.Field, value: Any) -> None:
     meta = f.metadata
+    if f.type == INTS:
+        low, high = meta.get('low'), meta.get('high')
+        for item in value:
+            if (low is not None and item < low) or (high is not None and item > high):
+                raise ConfigError(f"key '{f.name}' of {owner}: every entry must lie in "
+                                  f'[{low}, {high}], got {list(value)}')
+        return
     if f.type in ('float', 'int'):
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"key '{f.name}' of {owner} must be finite, got {value}")
@@ -426,6 +442,31 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
         else:
             flat[name] = value
     return flat
+
+
+@dataclasses.dataclass(frozen=True)
+class RealtimeOptions(Params):
+    """Real-time settings of controller_node, named as ros2_control's controller_manager
+    names them (``thread_priority``, ``lock_memory``, ``cpu_affinity``), plus the Python
+    garbage collector. Applied once, at the first configure, to the thread that spins the
+    executor (the control thread); a setting the system does not permit is one warning
+    saying how to permit it, and the node runs without it (docs/realtime.md).
+    """
+
+    thread_priority: int = spec(
+        0, '', 'SCHED_FIFO priority (1-99) of the control thread; 0: the normal scheduler. '
+        'Needs CAP_SYS_NICE or an rtprio limit (limits.conf).', 0, 99, read_only=True)
+    lock_memory: bool = spec(
+        False, '', 'mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in the loop. Needs '
+        'CAP_IPC_LOCK or a memlock limit (limits.conf).', read_only=True)
+    cpu_affinity: tuple[int, ...] = spec(
+        (), '', 'CPU cores the control thread may run on (e.g. [3] with isolcpus=3); '
+        'empty: any.', 0, 4095, read_only=True)
+    python_gc: str = spec(
+        'between_samples', '', 'between_samples: gc.freeze() after configure and the '
+        'collector disabled while active, its collections run by the watchdog timer between '
+        'samples once a generation is due; automatic: Python\'s own collector.',
+        choices=('between_samples', 'automatic'), read_only=True)
 
 
 class DeprecatedConfigWarning(FutureWarning):

@@ -53,12 +53,13 @@ from hydraulic_arc.bags import recording
 from hydraulic_arc.core.axis import (CHANNEL_TOPICS, PRESSURE, PRESSURE_A, PRESSURE_B,
                                      STATE_NAMES, VELOCITY, Axis, ControllerNodeOptions,
                                      LoopStats)
-from hydraulic_arc.core.params import ConfigError, ControllerParams
+from hydraulic_arc.core.params import ConfigError, ControllerParams, RealtimeOptions
 from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, CdrMessage,
                                         changes_of, dataclass_from_node, declare_dataclass,
                                         diagnostics, load_named_scenario, parse_fluid_pressure,
                                         parse_joint_state, period_ns, raw_publisher, run)
+from hydraulic_arc.nodes.realtime import GcGuard, apply_realtime
 
 __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main']
 
@@ -70,6 +71,9 @@ GRAPH_CHECK_S = 0.5
 #: Watchdog period, and the gap between two of its ticks that means this process stalled.
 WATCHDOG_PERIOD_S = 0.02
 WATCHDOG_STALL_S = 0.1
+#: Most messages one drain takes from one sensor subscription (a bound, never reached with
+#: the keep-last 100 queues: taking is far faster than a driver publishes).
+DRAIN_MAX = 1000
 _STAMP_BE = struct.Struct('>iI')
 _STAMP_LE = struct.Struct('<iI')
 _NS = 1_000_000_000
@@ -95,13 +99,18 @@ class ControllerNode(LifecycleNode):
         declare_dataclass(self, ControllerParams, 'control.')
         declare_dataclass(self, SafetyParams, 'safety.')
         declare_dataclass(self, ControllerNodeOptions)
+        declare_dataclass(self, RealtimeOptions)
         self._refuse_duplicate_name()
+        self._realtime = dataclass_from_node(self, RealtimeOptions)
+        self._realtime_in_effect: dict | None = None
+        self._gc = GcGuard(self._realtime.python_gc)
         options = dataclass_from_node(self, ControllerNodeOptions)
         self.axis = Axis(dataclass_from_node(self, ControllerParams, 'control.'),
                          dataclass_from_node(self, SafetyParams, 'safety.'), options)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.lifecycle = 'unconfigured'
         self._sensor_subs = []
+        self._drains: list = []
         self._command = CdrMessage(recording.float64_template(), 'data')
         self._state = CdrMessage(recording.joint_state_template(
             STATE_NAMES, n_position=len(STATE_NAMES)), 'position')
@@ -195,6 +204,11 @@ class ControllerNode(LifecycleNode):
         self.axis.controller.reset()
         self.axis.controller.step(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._subscribe()
+        if self._realtime_in_effect is None:      # once per process: one warning per setting
+            logger = self.get_logger()
+            self._realtime_in_effect = apply_realtime(self._realtime, logger.warning,
+                                                      logger.info)
+        self._gc.configured()
         self.lifecycle = 'inactive'
         self._publish_command_zero()
         self.get_logger().info(f'configured: {self.axis.control.controller}, reference '
@@ -207,6 +221,7 @@ class ControllerNode(LifecycleNode):
         """Start a fresh run: initial estimates, faults cleared, reference on next sample."""
         self.axis.activate()
         self.lifecycle = 'active'
+        self._gc.activated()
         self._publish_enable()
         return super().on_activate(state)
 
@@ -216,6 +231,7 @@ class ControllerNode(LifecycleNode):
         self.axis.deactivate()
         self._publish_command_zero()
         self._publish_enable()
+        self._gc.deactivated()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -223,6 +239,7 @@ class ControllerNode(LifecycleNode):
         for sub in self._sensor_subs:
             self.destroy_subscription(sub)
         self._sensor_subs = []
+        self._drains = []
         self.lifecycle = 'unconfigured'
         return TransitionCallbackReturn.SUCCESS
 
@@ -232,6 +249,7 @@ class ControllerNode(LifecycleNode):
         self.axis.deactivate()
         self._publish_command_zero()
         self._publish_enable()
+        self._gc.deactivated()
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -240,6 +258,7 @@ class ControllerNode(LifecycleNode):
         self._publish_command_zero()
         self.lifecycle = 'unconfigured'
         self._publish_enable()
+        self._gc.deactivated()
         return TransitionCallbackReturn.SUCCESS
 
     # -- sensors -----------------------------------------------------------------------
@@ -262,27 +281,65 @@ class ControllerNode(LifecycleNode):
                          durability=DurabilityPolicy.VOLATILE)
         for topic, feeds in topics.items():
             is_pressure = feeds[0][0] in (PRESSURE, PRESSURE_A, PRESSURE_B)
-            callback = (self._pressure_callback(feeds[0][0]) if is_pressure
-                        else self._joint_callback(feeds))
+            handler = (self._pressure_handler(feeds[0][0]) if is_pressure
+                       else self._joint_handler(feeds))
+
+            def callback(data: bytes, handler=handler) -> None:
+                self._on_sensor(handler, data)
             events = SubscriptionEventCallbacks(
                 incompatible_qos=lambda event, topic=topic: self.get_logger().warning(
                     f'{topic}: a publisher offers a QoS this subscription ({opts.sensor_qos}) '
                     f'cannot match (policy {event.last_policy_kind}); set sensor_qos to '
                     'match the driver'),
                 use_default_callbacks=False)
-            self._sensor_subs.append(self.create_subscription(
+            sub = self.create_subscription(
                 FluidPressure if is_pressure else JointState, topic, callback, qos, raw=True,
-                event_callbacks=events))
+                event_callbacks=events)
+            self._sensor_subs.append(sub)
+            self._drains.append((sub, handler))
         self._sensor_subs.append(self.create_subscription(
             Float64, 'target_angle', self._on_target, CONTROL_QOS))
 
-    def _joint_callback(self, feeds: list[tuple[int, str]]):
+    def _on_sensor(self, handler, data: bytes) -> None:
+        """One sensor message: take the backlog of every sensor, answer the newest sample.
+
+        The executor hands over one message per callback, oldest first; after a stall of
+        this process (or a burst) a queue of them waits. Answering them one by one would
+        send commands computed from old samples (the 94 ms backlog of issue 15). So the
+        first callback takes whatever waits on every sensor subscription (its stamps are
+        checked and the join by stamp completes samples), and only the newest complete
+        sample is answered; the others are counted as skipped. The callbacks that the
+        executor still has queued for the taken messages find nothing and return.
+        """
+        self._received_ns = time.perf_counter_ns()
+        handler(data, time.monotonic())
+        for sub, take in self._drains:
+            for _ in range(DRAIN_MAX):
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                if taken is None:
+                    break
+                take(taken[0], time.monotonic())
+        axis = self.axis
+        if not axis.answer_newest(time.monotonic(),
+                                  time.time_ns() if self._wall_stamps else None):
+            return
+        computed_ns = time.perf_counter_ns()
+        self._send(axis.valve_value)
+        self._state_pub.publish(self._state.pack_doubles(axis.stamp_ns, axis.state.tobytes()))
+        if axis.active:
+            late = (self._wall_stamps and time.time_ns() - axis.stamp_ns
+                    > period_ns(axis.control.sample_period_s))
+            axis.count_answer(time.perf_counter_ns() - self._received_ns,
+                              computed_ns - self._received_ns, late)
+        if axis.enabled != self._enable_sent:
+            self._publish_enable()
+
+    def _joint_handler(self, feeds: list[tuple[int, str]]):
         joint = self.options.joint_name
         arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
 
-        def on_joint_state(data: bytes) -> None:
-            self._received_ns = time.perf_counter_ns()
-            now = time.monotonic()
+        def on_joint_state(data: bytes, now: float) -> None:
             stamp = stamp_of(data)
             if joint:
                 values = self._named_joint(data, joint)
@@ -319,31 +376,18 @@ class ControllerNode(LifecycleNode):
                        else (math.nan, ''))
         return tuple(out)
 
-    def _pressure_callback(self, channel: int):
-        def on_pressure(data: bytes) -> None:
-            self._received_ns = time.perf_counter_ns()
+    def _pressure_handler(self, channel: int):
+        def on_pressure(data: bytes, now: float) -> None:
             parsed = parse_fluid_pressure(data)
             if parsed is None:
                 self._corrupt += 1
                 return
-            self._feed(channel, stamp_of(data), parsed[1], time.monotonic())
+            self._feed(channel, stamp_of(data), parsed[1], now)
         return on_pressure
 
     def _feed(self, channel: int, stamp: int | None, value, now: float,
               missing: str = '') -> None:
-        axis = self.axis
-        if not axis.feed(channel, stamp, value, now, missing):
-            return
-        computed_ns = time.perf_counter_ns()
-        self._send(axis.valve_value)
-        self._state_pub.publish(self._state.pack_doubles(axis.stamp_ns, axis.state.tobytes()))
-        if axis.active:
-            late = (self._wall_stamps and time.time_ns() - axis.stamp_ns
-                    > period_ns(axis.control.sample_period_s))
-            axis.count_answer(time.perf_counter_ns() - self._received_ns,
-                              computed_ns - self._received_ns, late)
-        if axis.enabled != self._enable_sent:
-            self._publish_enable()
+        self.axis.feed(channel, stamp, value, now, missing, defer=True)
 
     def _on_target(self, msg: Float64) -> None:
         """Plan a point-to-point move from the current reference state to a new angle."""
@@ -396,6 +440,7 @@ class ControllerNode(LifecycleNode):
             self._send(self.axis.valve_value)
         if self.axis.enabled != self._enable_sent:
             self._publish_enable()
+        self._gc.collect_due()          # between samples: this timer is one of the callbacks
 
     def _check_graph(self) -> None:
         """Latch foreign_commander while another publisher is on the command topic."""
@@ -426,7 +471,11 @@ class ControllerNode(LifecycleNode):
         values = {'lifecycle': self.lifecycle, 'scenario': self.options.scenario,
                   'reference_mode': self.options.reference_mode, **self.axis.values(),
                   'corrupt_messages': self._corrupt, 'watchdog_stalls': self._stalls,
-                  'sample_rate_hz': self._rate_hz}
+                  'sample_rate_hz': self._rate_hz,
+                  'gc_collections': self._gc.collections,
+                  'gc_longest_us': self._gc.longest_ns / 1e3}
+        if self._realtime_in_effect is not None:
+            values.update({f'rt_{k}': str(v) for k, v in self._realtime_in_effect.items()})
         self._diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
                                            f'{self.get_name()}: axis controller', level,
                                            message, values))

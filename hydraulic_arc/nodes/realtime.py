@@ -1,0 +1,135 @@
+"""Real-time settings of the control thread, and the garbage collector kept out of the loop.
+
+The names follow ros2_control's controller_manager (``thread_priority``, ``lock_memory``,
+``cpu_affinity``); the values are :class:`hydraulic_arc.core.params.RealtimeOptions`. Only
+the standard library: ``os.sched_setscheduler`` (SCHED_FIFO), ``os.sched_setaffinity`` and
+libc's ``mlockall`` through ctypes. On Linux a pid of 0 means the calling *thread*: the
+settings go to the thread that spins the executor, where every callback runs.
+
+A setting the system does not permit (no CAP_SYS_NICE or rtprio limit, no CAP_IPC_LOCK or
+memlock limit, a core that does not exist) is one warning that says how to permit it; the
+node runs without it. docs/realtime.md says what to set on a rig.
+
+The collector (``python_gc: between_samples``): after configure everything built so far is
+moved out of the collector's sight (``gc.freeze()``), and while the node is active automatic
+collection is off; :meth:`GcGuard.collect_due`, called by the watchdog timer (a callback of
+the same executor thread, so never in the middle of a sample), runs the collection of the
+oldest generation whose count is past its threshold, as Python's own trigger would, but at
+a time of our choosing. Deactivation turns automatic collection back on.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import errno
+import gc
+import os
+import time
+from typing import Callable
+
+from hydraulic_arc.core.params import RealtimeOptions
+
+__all__ = ['apply_realtime', 'GcGuard']
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+PRIORITY_HINT = ('SCHED_FIFO needs CAP_SYS_NICE or an rtprio limit: add "@realtime - rtprio '
+                 '98" to /etc/security/limits.conf (or a file in limits.d), put the rig user '
+                 'in group realtime and log in again; in a container: --cap-add=SYS_NICE '
+                 'and --ulimit rtprio=98')
+MEMLOCK_HINT = ('mlockall needs CAP_IPC_LOCK or a memlock limit above the process size: add '
+                '"@realtime - memlock unlimited" to /etc/security/limits.conf (or limits.d); '
+                'in a container: --ulimit memlock=-1')
+
+
+def apply_realtime(options: RealtimeOptions, warn: Callable[[str], None],
+                   info: Callable[[str], None]) -> dict:
+    """Apply the settings to the calling thread; return what took effect.
+
+    :param warn: called once per setting that could not be applied, with how to permit it.
+    :param info: called once with a summary of what was applied (when anything was asked).
+    :return: ``{'thread_priority': int, 'lock_memory': bool, 'cpu_affinity': list}`` of
+        what is in effect (0, False, [] where not asked or not permitted).
+    """
+    done = {'thread_priority': 0, 'lock_memory': False, 'cpu_affinity': []}
+    if options.cpu_affinity:
+        cores = sorted(set(options.cpu_affinity))
+        try:
+            os.sched_setaffinity(0, cores)
+            done['cpu_affinity'] = sorted(os.sched_getaffinity(0))
+        except OSError as exc:
+            allowed = sorted(os.sched_getaffinity(0))
+            warn(f'cpu_affinity {cores} not applied ({exc.strerror}): the cores this '
+                 f'process may use are {allowed}; running on any of them')
+    if options.lock_memory:
+        libc = ctypes.CDLL(ctypes.util.find_library('c'), use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            done['lock_memory'] = True
+        else:
+            code = ctypes.get_errno()
+            warn(f'lock_memory not applied (mlockall: {os.strerror(code)}): {MEMLOCK_HINT}; '
+                 'running with pageable memory')
+    if options.thread_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(options.thread_priority))
+            done['thread_priority'] = options.thread_priority
+        except OSError as exc:
+            why = PRIORITY_HINT if exc.errno == errno.EPERM else exc.strerror
+            warn(f'thread_priority {options.thread_priority} not applied '
+                 f'({exc.strerror}): {why}; running with the normal scheduler')
+    if options.thread_priority or options.lock_memory or options.cpu_affinity:
+        info('real-time settings in effect: '
+             f"thread_priority {done['thread_priority'] or 'off (SCHED_OTHER)'}, "
+             f"lock_memory {'on' if done['lock_memory'] else 'off'}, "
+             f"cpu_affinity {done['cpu_affinity'] or 'any core'}")
+    return done
+
+
+class GcGuard:
+    """Keep Python's garbage collector out of the active loop (``python_gc``)."""
+
+    def __init__(self, mode: str) -> None:
+        self.mode = mode
+        self.collections = 0
+        self.longest_ns = 0
+        self._disabled = False
+
+    def configured(self) -> None:
+        """After configure: collect once, then freeze what exists (never scanned again)."""
+        if self.mode == 'between_samples':
+            gc.collect()
+            gc.freeze()
+
+    def activated(self) -> None:
+        """While active, no automatic collection (it would run inside a sample)."""
+        if self.mode == 'between_samples' and gc.isenabled():
+            gc.disable()
+            self._disabled = True
+
+    def deactivated(self) -> None:
+        """Give collection back to Python."""
+        if self._disabled:
+            self._disabled = False
+            gc.enable()
+
+    def collect_due(self) -> int:
+        """Between samples: run the collection Python would have run by now; -1 if none.
+
+        The oldest generation whose count reached its threshold is collected (the young
+        one, a few tens of µs after ``gc.freeze()``, is by far the most frequent).
+        """
+        if not self._disabled:
+            return -1
+        counts, thresholds = gc.get_count(), gc.get_threshold()
+        due = -1
+        for generation in range(3):
+            if thresholds[generation] and counts[generation] >= thresholds[generation]:
+                due = generation
+        if due < 0:
+            return -1
+        start = time.perf_counter_ns()
+        gc.collect(due)
+        self.longest_ns = max(self.longest_ns, time.perf_counter_ns() - start)
+        self.collections += 1
+        return due
