@@ -391,6 +391,11 @@ def test_a_backlog_is_answered_once_with_its_newest_sample_and_the_rest_counted(
     assert axis.state[INTERNALS.index('e')] == -0.005          # computed from sample 5
     assert axis.skipped == 4 and axis.overruns == 1 and axis.longest_overrun == 4
     assert not axis.answer_newest(NOW)                          # nothing held: no answer
+    # The queue that filled before the first answer is skipped without an overrun fault.
+    fresh = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.001})
+    for i in range(50):
+        deferred(fresh, REAL + i * T_NS)
+    assert fresh.answer_newest(NOW) and fresh.skipped == 49 and fault(fresh) == 0
     axis.count_answer(1000, 500, False)
     stats = axis.stats.summary(True)
     assert stats['skipped_samples'] == 4 and stats['missing_samples'] == 0

@@ -370,6 +370,7 @@ class Axis:
         self._behind = 0          # consecutive samples stamped before the last one
         self._held = None
         self._skipping = 0        # samples superseded since the last answer
+        self._cycling = False     # answered since the stream was synchronised
         self.measured_period_s: float | None = None
         self._velocity_estimate: tuple[int, float, float] | None = None
 
@@ -496,7 +497,10 @@ class Axis:
         self._held = None
         skipped, self._skipping = self._skipping, 0
         self.last_skipped = skipped
-        if skipped:
+        cycling, self._cycling = self._cycling, True
+        # Before the first answer since (re)synchronisation there is no cycle to overrun:
+        # the queue that filled while the node came up is skipped, not a fault.
+        if skipped and cycling:
             self.overruns += 1
             self.longest_overrun = max(self.longest_overrun, skipped)
             limit_s = self.supervisor.params.max_overrun_s
@@ -564,6 +568,7 @@ class Axis:
             self.dropped += 1
             return False
         self.last_skipped = 0
+        self._cycling = True
         return self._answer(stamp_ok, stamp_ns, theta, omega, p_l, now_s, chambers, missing,
                             reference, wall_ns)
 

@@ -172,6 +172,8 @@ def _coerce(owner: str, f: dataclasses.Field, value: Any, where: str) -> Any:
                               f'got {value!r}')
         return tuple(value)
     if f.type == INTS:      # rclpy gives an integer[] parameter as an array.array('q')
+        if value is None:   # ROS: an empty list given (``-p name:=[]``) has no type
+            return ()
         if isinstance(value, str) or not isinstance(value, (list, tuple, array.array)) or not all(
                 isinstance(item, int) and not isinstance(item, bool) for item in value):
             raise ConfigError(f"{where}key '{f.name}' of {owner} must be a list of integers, "

@@ -116,8 +116,11 @@ def descriptor(f: dataclasses.Field, name: str) -> ParameterDescriptor:
     meta = f.metadata
     unit = meta.get('unit', '')
     text = meta.get('description', '') + (f' [{unit}]' if unit else '')
+    # An empty integer[] default would be typed a byte[] by rclpy, and then [0] refused:
+    # the list is typed as given (``-p x:=[]`` gives None) and checked by the dataclass.
     desc = ParameterDescriptor(name=name, type=_TYPES[f.type], description=text,
-                               read_only=bool(meta.get('read_only', False)))
+                               read_only=bool(meta.get('read_only', False)),
+                               dynamic_typing=f.type == INTS)
     low, high = meta.get('low'), meta.get('high')
     if f.type == 'float' and (low is not None or high is not None):
         desc.floating_point_range = [FloatingPointRange(
