@@ -39,9 +39,10 @@ DOMAIN = 94 + os.getpid() % 5          # 94 .. 98: apart from test_ros_nodes' 10
 PERIOD_NS = 200_000
 I_U = STATE_NAMES.index('u')
 I_YD = STATE_NAMES.index('yd')
+# The test's stamps start in 1970, not on this host's clock: no sample-age check.
 BASE = ['-m', 'hydraulic_arc.nodes.controller_node', '--ros-args',
         '--params-file', str(CONFIG / 'controller.yaml'),
-        '-p', 'safety.sensor_timeout_s:=2.0']
+        '-p', 'safety.sensor_timeout_s:=2.0', '-p', 'safety.max_sample_age_s:=0.0']
 
 
 class Axis(ros_helpers.Spinner):

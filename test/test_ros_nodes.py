@@ -171,9 +171,11 @@ def _level(status) -> int:
     return status.level[0] if isinstance(status.level, bytes) else int(status.level)
 
 
+# The test's stamps start in 1970, not on this host's clock: no sample-age check.
 CONTROLLER = ['hydraulic_arc.nodes.controller_node', '--ros-args',
               '--params-file', str(CONFIG / 'controller.yaml'), '-p', 'autostart:=true',
               '-p', 'scenario:=sine', '-p', 'safety.sensor_timeout_s:=0.3',
+              '-p', 'safety.max_sample_age_s:=0.0',
               '-p', 'safety.following_error_limit_rad:=0.05',
               '-p', 'safety.following_error_delay_s:=0.001']
 
@@ -546,7 +548,7 @@ def test_one_joint_state_for_angle_and_velocity_with_stamp_skew(ros, procs):
     procs.start('remap', ['hydraulic_arc.nodes.controller_node', '--ros-args',
                           '--params-file', str(CONFIG / 'controller.yaml'),
                           '-p', 'autostart:=true', '-p', 'max_stamp_skew_s:=0.001',
-                          '-r', '__ns:=/remap', '-r', 'angle:=joint_states',
+                          '-p', 'safety.max_sample_age_s:=0.0', '-r', '__ns:=/remap', '-r', 'angle:=joint_states',
                           '-r', 'velocity:=joint_states'])
     states = []
     ros.node.create_subscription(JointState, '/remap/controller_state', states.append,

@@ -178,5 +178,8 @@ def test_check_age_latches_sample_stale_beyond_the_limit_only():
     assert s.latched == Fault.SAMPLE_STALE and s.limit_command(5.0, 0.0) == 0.0
     assert fault_names(int(s.latched)) == 'sample_stale'
     assert fault_names(int(Fault.OVERRUN | Fault.SAMPLE_STALE)) == 'sample_stale+overrun'
+    s = supervisor(max_sample_age_s=0.005)
+    s.check_age(1.7e9)                                         # 1970 stamps: another clock
+    assert 'PTP' in s.status()[1] and 'max_sample_age_s to 0' in s.status()[1]
     off = supervisor(max_sample_age_s=0.0)
     assert off.check_age(3600.0) and not off.latched          # 0: the check is off

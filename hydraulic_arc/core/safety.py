@@ -269,8 +269,10 @@ class SafetySupervisor:
         if limit <= 0.0 or age_s <= limit:
             self._last_sample_stale = ''
             return True
+        hint = ('; are the stamps on this host\'s clock? synchronise the driver (PTP) or '
+                'set safety.max_sample_age_s to 0' if age_s > 1.0 else '')
         self._last_sample_stale = (f'sample stale: {age_s * 1e3:.4g} ms old when answered '
-                                   f'(max_sample_age_s {limit * 1e3:g} ms)')
+                                   f'(max_sample_age_s {limit * 1e3:g} ms){hint}')
         self._latch(Fault.SAMPLE_STALE, self._last_sample_stale)
         return False
 
