@@ -92,6 +92,8 @@ def test_gc_is_frozen_after_configure_off_while_active_and_run_between_samples()
         del garbage
         guard.deactivated()
         assert gc.isenabled()
+        guard.cleaned_up()
+        assert gc.get_freeze_count() == 0             # a new configure freezes afresh
     finally:
         gc.unfreeze()
         gc.enable()

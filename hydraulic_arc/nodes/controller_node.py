@@ -240,6 +240,7 @@ class ControllerNode(LifecycleNode):
             self.destroy_subscription(sub)
         self._sensor_subs = []
         self._drains = []
+        self._gc.cleaned_up()
         self.lifecycle = 'unconfigured'
         return TransitionCallbackReturn.SUCCESS
 

@@ -101,6 +101,11 @@ class GcGuard:
             gc.collect()
             gc.freeze()
 
+    def cleaned_up(self) -> None:
+        """Lifecycle cleanup: unfreeze, so that a new configure does not pile up garbage."""
+        if self.mode == 'between_samples':
+            gc.unfreeze()
+
     def activated(self) -> None:
         """While active, no automatic collection (it would run inside a sample)."""
         if self.mode == 'between_samples' and gc.isenabled():
