@@ -535,8 +535,9 @@ def test_sigterm_publishes_zero_and_exits_cleanly(ros, procs):
         for pub, msg in zip(pubs, msgs):
             msg.header.stamp = stamp
             pub.publish(msg)
-    # Answers to the three samples (the 0 V of configure may come before the match).
-    ros.spin_until(lambda: len(commands) >= 3 and commands[-1] != 0.0, 10.0, 'commands')
+    # The answer to the newest sample (the 0 V of configure may come before the match;
+    # samples that arrive together get one answer: the freshest sample only).
+    ros.spin_until(lambda: commands and commands[-1] != 0.0, 10.0, 'commands')
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(10) == 0
     ros.spin_for(0.3)
