@@ -170,7 +170,7 @@ class LoopStats:
         self.overruns = 0
 
     def add(self, latency_ns: int, compute_ns: int, late: bool, skipped: int,
-            missing: int = 0) -> None:
+            missing: int = 0, overrun: bool = False) -> None:
         """Count one answered sample, and the samples skipped and missing before it."""
         self._latency_ns[self.answered % self.WINDOW] = latency_ns
         self._compute_ns[self.answered % self.WINDOW] = compute_ns
@@ -178,7 +178,7 @@ class LoopStats:
         self.late += late
         self.skipped += skipped
         self.missing += missing
-        self.overruns += skipped > 0
+        self.overruns += overrun
 
     def summary(self, wall_stamps: bool) -> dict:
         """Return the figures (latency in µs), ``late_fraction`` null without wall stamps."""
@@ -290,6 +290,7 @@ class Axis:
         self.overruns = 0         # answers that came after skipped samples
         self.longest_overrun = 0  # most samples skipped in a row
         self.last_skipped = 0     # samples skipped before the latest answer
+        self.last_overrun = False  # the latest answer came after skipped samples
         self._held: tuple | None = None
         self.received = [0] * 5   # messages per channel
         self.latest_stamps: list[int | None] = [None] * 5
@@ -500,7 +501,8 @@ class Axis:
         cycling, self._cycling = self._cycling, True
         # Before the first answer since (re)synchronisation there is no cycle to overrun:
         # the queue that filled while the node came up is skipped, not a fault.
-        if skipped and cycling:
+        self.last_overrun = bool(skipped and cycling)
+        if self.last_overrun:
             self.overruns += 1
             self.longest_overrun = max(self.longest_overrun, skipped)
             limit_s = self.supervisor.params.max_overrun_s
@@ -568,6 +570,7 @@ class Axis:
             self.dropped += 1
             return False
         self.last_skipped = 0
+        self.last_overrun = False
         self._cycling = True
         return self._answer(stamp_ok, stamp_ns, theta, omega, p_l, now_s, chambers, missing,
                             reference, wall_ns)
@@ -836,7 +839,8 @@ class Axis:
         if k >= 0:
             self._counted_k = k
         skipped = self.last_skipped
-        self.stats.add(latency_ns, compute_ns, late, skipped, max(gap - skipped, 0))
+        self.stats.add(latency_ns, compute_ns, late, skipped, max(gap - skipped, 0),
+                       self.last_overrun)
 
 
 def _number(entry: tuple | None) -> float:
