@@ -107,7 +107,7 @@ def _stamp_ns(msg: JointState) -> int:
 def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_command(rig):
     procs, client = rig
     procs.start('driver', driver_argv())
-    # 0.1 s instead of the default 0.01 s: on the shared 2-core test machine (load ~10)
+    # 0.1 s instead of the default 0.02 s: on the shared 2-core test machine (load ~10)
     # the samples answered are up to ~60 ms old without any stall; those of the 200 ms
     # stall are older still.
     ctrl = procs.start('ctrl', ['-m', 'hydraulic_arc.nodes.controller_node',
@@ -179,7 +179,7 @@ def test_real_time_settings_not_permitted_warn_once_each_and_the_node_runs(rig):
 def test_a_stale_sample_latches_sample_stale_zero_and_reset_needs_fresh_samples(rig):
     """Samples that reach the controller 250 ms after their stamp (a lagging driver)."""
     procs, client = rig
-    # Limit 0.1 s (not the default 0.01 s): this shared machine takes up to tens of ms
+    # Limit 0.1 s (not the default 0.02 s): this shared machine takes up to tens of ms
     # from the test's publish to the controller's answer. The sensor timeout is longer
     # than the waits that keep the stale stamps increasing, and the stamp window wider
     # than the 250 ms jump back to fresh stamps (else that is a stamp fault).

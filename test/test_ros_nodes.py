@@ -528,16 +528,19 @@ def test_sigterm_publishes_zero_and_exits_cleanly(ros, procs):
             ((JointState, 'angle'), (JointState, 'velocity'), (FluidPressure, 'load_pressure'))]
     ros.spin_until(lambda: all(p.get_subscription_count() for p in pubs), 30.0, 'subs')
     ros.spin_for(0.3)
+    # One sample at a time: samples that arrive together get one answer (the freshest),
+    # and the first answered one is the angle the reference holds.
     for i, theta in enumerate((0.0, -0.002, -0.004)):
         stamp = ns_to_stamp(10 ** 9 + i * PERIOD_NS)
         msgs = [JointState(name=['axis'], position=[theta]),
                 JointState(name=['axis'], velocity=[0.1]), FluidPressure()]
+        count = len(commands)
         for pub, msg in zip(pubs, msgs):
             msg.header.stamp = stamp
             pub.publish(msg)
-    # The answer to the newest sample (the 0 V of configure may come before the match;
-    # samples that arrive together get one answer: the freshest sample only).
-    ros.spin_until(lambda: commands and commands[-1] != 0.0, 10.0, 'commands')
+        ros.spin_until(lambda: len(commands) > count, 10.0, f'the answer to sample {i}')
+    # The 0 V of configure may come before the match; the last answer drives up.
+    ros.spin_until(lambda: commands[-1] != 0.0, 10.0, 'commands')
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(10) == 0
     ros.spin_for(0.3)

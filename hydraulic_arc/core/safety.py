@@ -104,7 +104,7 @@ class SafetyParams(Params):
     soft_angle_max_rad: float = spec(
         3.0, 'rad', 'Soft limit: above it, no command that drives further up.', -1e3, 1e3)
     max_sample_age_s: float = spec(
-        0.01, 's', 'A sample older than this when it is answered (system time now minus its '
+        0.02, 's', 'A sample older than this when it is answered (system time now minus its '
         'stamp; only with wall stamps, i.e. not use_sim_time) latches sample_stale: 0 V, '
         'never a command from an older sample. 0: off.', 0.0, 60.0)
     max_overrun_s: float = spec(
