@@ -38,6 +38,7 @@ from hydraulic_arc.bags import recording  # noqa: E402
 from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
 from hydraulic_arc.core.metrics import result_metrics  # noqa: E402
 from hydraulic_arc.core.params import node_params  # noqa: E402
+from hydraulic_arc.core.safety import fault_names  # noqa: E402
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
                                         STATE_QOS, CdrMessage, ns_to_stamp,
                                         parse_float64, parse_fluid_pressure,
@@ -412,7 +413,8 @@ def test_realtime_tracks_and_both_nodes_report(ros, procs):
     span = stamps[-1] - stamps[0]
     assert span > 1.5                          # the plant ran near real time
     assert len(states) / span > 100            # at least 100 control steps per second
-    assert all(s.position[FAULT] == 0.0 for s in states)
+    faults = sorted({fault_names(int(s.position[FAULT])) for s in states} - {'none'})
+    assert not faults, (faults, ros.diag('controller_node').message)
     assert max(errors) < 0.05                  # tracks (offline at 2 ms: 2.1 mrad)
     sim = ros.diag('actuator_sim_node')
     ctrl = ros.diag('controller_node')

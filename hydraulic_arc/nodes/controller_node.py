@@ -314,13 +314,22 @@ class ControllerNode(LifecycleNode):
         """
         self._received_ns = time.perf_counter_ns()
         handler(data, time.monotonic())
-        for sub, take in self._drains:
-            for _ in range(DRAIN_MAX):
+        # Round robin, one message per subscription and round: the topics of one sample
+        # (equal stamps) come in together, as they arrived, and the join table stays
+        # small. Draining one topic whole before the next would overflow the join table
+        # with a long backlog and make the next complete sample look like a stamp jump.
+        waiting = self._drains
+        for _ in range(DRAIN_MAX):
+            if not waiting:
+                break
+            more = []
+            for sub, take in waiting:
                 with sub.handle:
                     taken = sub.handle.take_message(sub.msg_type, True)
-                if taken is None:
-                    break
-                take(taken[0], time.monotonic())
+                if taken is not None:
+                    take(taken[0], time.monotonic())
+                    more.append((sub, take))
+            waiting = more
         axis = self.axis
         if not axis.answer_newest(time.monotonic(),
                                   time.time_ns() if self._wall_stamps else None):
