@@ -504,3 +504,18 @@ def test_repeated_stamps_in_the_past_fault_within_a_few_samples():
         assert sample(axis, REAL + 2 * i * T_NS)
         assert not sample(axis, REAL + (2 * i - 1) * T_NS) or i == 0
     assert fault(axis) == 0
+
+
+def test_a_stall_between_the_age_check_and_the_publish_turns_the_answer_into_zero():
+    axis = make(safety={'command_ramp_s': 0.0, 'max_sample_age_s': 0.005})
+    deferred(axis, REAL)
+    assert axis.answer_newest(NOW, wall_ns=REAL + 1_000_000)
+    deferred(axis, REAL + T_NS, theta=-0.002)
+    assert axis.answer_newest(NOW, wall_ns=REAL + T_NS + 1_000_000)
+    assert axis.command_v > 0.0
+    assert axis.confirm_fresh(REAL + T_NS + 4_000_000)            # 4 ms: goes out as is
+    assert axis.command_v > 0.0
+    # The process stalled 200 ms before publishing: 0 V and sample_stale, not the command.
+    assert not axis.confirm_fresh(REAL + T_NS + 200_000_000)
+    assert axis.command_v == 0.0 and axis.valve_value == 0.0
+    assert axis.state[I_U] == 0.0 and fault(axis) & Fault.SAMPLE_STALE

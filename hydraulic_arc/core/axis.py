@@ -516,6 +516,23 @@ class Axis:
         return self._answer(stamp_ok, stamp_ns, theta, omega, p_l, now_s, chambers, missing,
                             None, wall_ns)
 
+    def confirm_fresh(self, wall_ns: int) -> bool:
+        """Check the answered sample's age once more just before its command goes out.
+
+        The age check of :meth:`answer_newest` runs before the control law; a stall of
+        this process between it and the publish call would send a command from a sample
+        that is stale by then. Here, past ``safety.max_sample_age_s``, ``SAMPLE_STALE``
+        latches and the answer becomes 0 V (command, valve value and state row).
+
+        :return: True when the answer may go out as it is.
+        """
+        if self.stamp_ns <= 0 or self.supervisor.check_age((wall_ns - self.stamp_ns) * 1e-9):
+            return True
+        self.stop()
+        self.state[I_U] = 0.0
+        self.state[I_FAULT] = self.supervisor.fault_code
+        return False
+
     def _estimate_velocity(self, stamp_ns: int | None, theta: float) -> float:
         """θ̇ estimate from the angle (``velocity_source: estimate``).
 

@@ -335,6 +335,8 @@ class ControllerNode(LifecycleNode):
                                   time.time_ns() if self._wall_stamps else None):
             return
         computed_ns = time.perf_counter_ns()
+        if self._wall_stamps:
+            axis.confirm_fresh(time.time_ns())   # stalled since the check: 0 V instead
         self._send(axis.valve_value)
         self._state_pub.publish(self._state.pack_doubles(axis.stamp_ns, axis.state.tobytes()))
         if axis.active:
