@@ -38,6 +38,7 @@ from hydraulic_arc.bags import recording  # noqa: E402
 from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
 from hydraulic_arc.core.metrics import result_metrics  # noqa: E402
 from hydraulic_arc.core.params import node_params  # noqa: E402
+from hydraulic_arc.core.safety import fault_names  # noqa: E402
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
                                         STATE_QOS, CdrMessage, ns_to_stamp,
                                         parse_float64, parse_fluid_pressure,
@@ -171,9 +172,11 @@ def _level(status) -> int:
     return status.level[0] if isinstance(status.level, bytes) else int(status.level)
 
 
+# The test's stamps start in 1970, not on this host's clock: no sample-age check.
 CONTROLLER = ['hydraulic_arc.nodes.controller_node', '--ros-args',
               '--params-file', str(CONFIG / 'controller.yaml'), '-p', 'autostart:=true',
               '-p', 'scenario:=sine', '-p', 'safety.sensor_timeout_s:=0.3',
+              '-p', 'safety.max_sample_age_s:=0.0',
               '-p', 'safety.following_error_limit_rad:=0.05',
               '-p', 'safety.following_error_delay_s:=0.001']
 
@@ -410,7 +413,8 @@ def test_realtime_tracks_and_both_nodes_report(ros, procs):
     span = stamps[-1] - stamps[0]
     assert span > 1.5                          # the plant ran near real time
     assert len(states) / span > 100            # at least 100 control steps per second
-    assert all(s.position[FAULT] == 0.0 for s in states)
+    faults = sorted({fault_names(int(s.position[FAULT])) for s in states} - {'none'})
+    assert not faults, (faults, ros.diag('controller_node').message)
     assert max(errors) < 0.05                  # tracks (offline at 2 ms: 2.1 mrad)
     sim = ros.diag('actuator_sim_node')
     ctrl = ros.diag('controller_node')
@@ -526,15 +530,19 @@ def test_sigterm_publishes_zero_and_exits_cleanly(ros, procs):
             ((JointState, 'angle'), (JointState, 'velocity'), (FluidPressure, 'load_pressure'))]
     ros.spin_until(lambda: all(p.get_subscription_count() for p in pubs), 30.0, 'subs')
     ros.spin_for(0.3)
+    # One sample at a time: samples that arrive together get one answer (the freshest),
+    # and the first answered one is the angle the reference holds.
     for i, theta in enumerate((0.0, -0.002, -0.004)):
         stamp = ns_to_stamp(10 ** 9 + i * PERIOD_NS)
         msgs = [JointState(name=['axis'], position=[theta]),
                 JointState(name=['axis'], velocity=[0.1]), FluidPressure()]
+        count = len(commands)
         for pub, msg in zip(pubs, msgs):
             msg.header.stamp = stamp
             pub.publish(msg)
-    # Answers to the three samples (the 0 V of configure may come before the match).
-    ros.spin_until(lambda: len(commands) >= 3 and commands[-1] != 0.0, 10.0, 'commands')
+        ros.spin_until(lambda: len(commands) > count, 10.0, f'the answer to sample {i}')
+    # The 0 V of configure may come before the match; the last answer drives up.
+    ros.spin_until(lambda: commands[-1] != 0.0, 10.0, 'commands')
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(10) == 0
     ros.spin_for(0.3)
@@ -546,7 +554,7 @@ def test_one_joint_state_for_angle_and_velocity_with_stamp_skew(ros, procs):
     procs.start('remap', ['hydraulic_arc.nodes.controller_node', '--ros-args',
                           '--params-file', str(CONFIG / 'controller.yaml'),
                           '-p', 'autostart:=true', '-p', 'max_stamp_skew_s:=0.001',
-                          '-r', '__ns:=/remap', '-r', 'angle:=joint_states',
+                          '-p', 'safety.max_sample_age_s:=0.0', '-r', '__ns:=/remap', '-r', 'angle:=joint_states',
                           '-r', 'velocity:=joint_states'])
     states = []
     ros.node.create_subscription(JointState, '/remap/controller_state', states.append,

@@ -38,7 +38,7 @@ from rclpy.task import Future
 
 from hydraulic_arc.bags import wire
 from hydraulic_arc.core.errors import ConfigError, HydraulicArcError
-from hydraulic_arc.core.params import CONFIG_DIR, STRINGS, ScenarioParams
+from hydraulic_arc.core.params import CONFIG_DIR, INTS, STRINGS, ScenarioParams
 from hydraulic_arc.core.setup_config import load_scenario
 
 #: Sensors and valve command: reliable, so that a lock-step loop never loses a sample.
@@ -62,7 +62,8 @@ _DOUBLE_MAX = 1.7976931348623157e308
 _INT_MAX = 2 ** 63 - 1
 _TYPES = {'float': ParameterType.PARAMETER_DOUBLE, 'int': ParameterType.PARAMETER_INTEGER,
           'bool': ParameterType.PARAMETER_BOOL, 'str': ParameterType.PARAMETER_STRING,
-          STRINGS: ParameterType.PARAMETER_STRING_ARRAY}
+          STRINGS: ParameterType.PARAMETER_STRING_ARRAY,
+          INTS: ParameterType.PARAMETER_INTEGER_ARRAY}
 
 
 # -- time ---------------------------------------------------------------------------------
@@ -115,8 +116,11 @@ def descriptor(f: dataclasses.Field, name: str) -> ParameterDescriptor:
     meta = f.metadata
     unit = meta.get('unit', '')
     text = meta.get('description', '') + (f' [{unit}]' if unit else '')
+    # An empty integer[] default would be typed a byte[] by rclpy, and then [0] refused:
+    # the list is typed as given (``-p x:=[]`` gives None) and checked by the dataclass.
     desc = ParameterDescriptor(name=name, type=_TYPES[f.type], description=text,
-                               read_only=bool(meta.get('read_only', False)))
+                               read_only=bool(meta.get('read_only', False)),
+                               dynamic_typing=f.type == INTS)
     low, high = meta.get('low'), meta.get('high')
     if f.type == 'float' and (low is not None or high is not None):
         desc.floating_point_range = [FloatingPointRange(
@@ -141,7 +145,7 @@ def declare_dataclass(node: Node, cls: type, prefix: str = '') -> None:
     """
     for f in dataclasses.fields(cls):
         name = prefix + f.name
-        default = list(f.default) if f.type == STRINGS else f.default
+        default = list(f.default) if f.type in (STRINGS, INTS) else f.default
         try:
             node.declare_parameter(name, default, descriptor(f, name))
         except ParameterException as exc:
