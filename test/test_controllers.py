@@ -139,3 +139,29 @@ def test_section_4_plant_satisfies_condition_9(plant_params):
     # (9): V_m/(4·β_e·C_sl) < σ = 0.01 s, which licenses the reduced model (10).
     assert pressure_time_constant_s(plant_params) == pytest.approx(1 / 384.75, rel=1e-9)
     assert pressure_time_constant_s(plant_params) < 0.01
+
+
+@pytest.mark.parametrize('law', ['arcv', 'dcarc', 'pid'])
+def test_record_entry_is_bit_identical_to_the_tuple_kernel(law):
+    """Controller.step (one-record parameters, the node's cheap entry) == controller_step.
+
+    Tolerance 0: the same compiled law reads the same float64 values, so every command,
+    internal and state value must agree bit for bit over 2,000 steps of varied inputs.
+    """
+    params = ControllerParams(controller=law)
+    ctrl = Controller(params)
+    state = initial_controller_state(params)
+    out = np.zeros(len(INTERNALS))
+    kind = {'arcv': ARCV, 'dcarc': DCARC, 'pid': PID}[law]
+    rng = np.random.default_rng(15)
+    for k in range(2000):
+        t = k * TS
+        inputs = (0.3 * math.sin(3 * t) + 1e-3 * rng.standard_normal(),
+                  0.9 * math.cos(3 * t) + 1e-2 * rng.standard_normal(),
+                  2e6 * math.sin(5 * t), 0.3 * math.sin(3 * t), 0.9 * math.cos(3 * t),
+                  -2.7 * math.sin(3 * t))
+        u_rec = ctrl.step(*inputs)
+        u_tuple = controller_step(kind, params.kernel(), state, *inputs, out)
+        assert u_rec == u_tuple
+        np.testing.assert_array_equal(ctrl.internals, out)
+        np.testing.assert_array_equal(ctrl.state, state)

@@ -47,6 +47,9 @@ def cache_dir() -> pathlib.Path:
 if numba is not None:
     numba.config.CACHE_DIR = str(cache_dir())
 
+#: True when the kernels are compiled (numba present and ``NUMBA_DISABLE_JIT`` not set).
+JIT = numba is not None and not numba.config.DISABLE_JIT
+
 
 def njit(function: Callable | None = None, **options) -> Callable:
     """Compile ``function`` in nopython mode with an on-disk cache, or return it as is."""

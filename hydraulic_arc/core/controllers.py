@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from hydraulic_arc.core._jit import njit
+from hydraulic_arc.core._jit import JIT, njit
 from hydraulic_arc.core.design_model import valve_voltage
 from hydraulic_arc.core.params import ControllerParams
 from hydraulic_arc.core.projection import adapt, clip, varying_disturbance_bounds
@@ -220,18 +220,49 @@ def controller_step(kind: int, ctrl, state: np.ndarray, theta: float, omega: flo
     return u
 
 
+@njit
+def controller_step_record(kind: int, ctrl: np.ndarray, state: np.ndarray, theta: float,
+                           omega: float, p_l: float, yd: float, yd1: float, yd2: float,
+                           out: np.ndarray) -> float:
+    """Run :func:`controller_step` with the parameters as a one-record array.
+
+    The per-sample entry of the node (:class:`Controller`): numba types a call's arguments
+    on every call, and a named tuple of 32 floats costs it about 10 µs a call where a
+    record array costs a fraction of one. The law is the same compiled code, reading the
+    same float64 fields, so the result is bit for bit that of :func:`controller_step`.
+
+    :param ctrl: :func:`kernel_record` of the parameters.
+    """
+    return controller_step(kind, ctrl[0], state, theta, omega, p_l, yd, yd1, yd2, out)
+
+
+def kernel_record(params: ControllerParams) -> np.ndarray:
+    """Return ``params.kernel()`` as a one-record array.
+
+    A plain structured array for numba (a recarray would cost a Python attribute look-up
+    in every call's typing); a recarray where the kernels run as Python, whose rows are
+    read by attribute.
+    """
+    values = params.kernel()
+    dtype = np.dtype([(name, np.float64) for name in values._fields], align=True)
+    record = np.array([tuple(values)], dtype=dtype)
+    return record if JIT else record.view(np.recarray)
+
+
 class Controller:
     """One controller instance: parameters, state and the last internals.
 
     :param params: validated gains and design model; ``params.controller`` picks the law.
+    :param internals: the array the internals are written to (length ``len(INTERNALS)``,
+        float64, contiguous), e.g. a view into the caller's state row; None: its own.
     """
 
-    def __init__(self, params: ControllerParams) -> None:
+    def __init__(self, params: ControllerParams, internals: np.ndarray | None = None) -> None:
         self._params = params
         self._kind = KINDS[params.controller]
-        self._kernel = params.kernel()
+        self._kernel = kernel_record(params)
         self.state = initial_controller_state(params)
-        self.internals = np.zeros(len(INTERNALS))
+        self.internals = np.zeros(len(INTERNALS)) if internals is None else internals
 
     @property
     def params(self) -> ControllerParams:
@@ -241,7 +272,7 @@ class Controller:
     def step(self, theta: float, omega: float, load_pressure_pa: float, yd: float,
              yd_dot: float, yd_ddot: float) -> float:
         """Run one control step; see :func:`controller_step`."""
-        return controller_step(self._kind, self._kernel, self.state, theta, omega,
+        return controller_step_record(self._kind, self._kernel, self.state, theta, omega,
                                load_pressure_pa, yd, yd_dot, yd_ddot, self.internals)
 
     def set_params(self, params: ControllerParams) -> None:
@@ -252,7 +283,7 @@ class Controller:
         if params.controller != self._params.controller:
             raise ValueError('the control law cannot change at run time')
         self._params = params
-        self._kernel = params.kernel()
+        self._kernel = kernel_record(params)
         leak = params.leakage_damping_nms_per_rad
         self.state[S_J] = min(max(self.state[S_J], params.inertia_min_kgm2),
                               params.inertia_max_kgm2)
