@@ -53,6 +53,8 @@ class Fault(enum.IntFlag):
     JOINT_MISSING = 128      #: latched: the configured joint is not in the JointState
 
 
+_NONE = Fault.NONE
+
 LATCHING = (Fault.SENSOR_TIMEOUT | Fault.SENSOR_IMPLAUSIBLE | Fault.FOLLOWING_ERROR
             | Fault.STAMP_IMPLAUSIBLE | Fault.SAMPLE_PERIOD_MISMATCH | Fault.FOREIGN_COMMANDER
             | Fault.JOINT_MISSING)
@@ -170,7 +172,7 @@ class SafetySupervisor:
     @property
     def fault_code(self) -> int:
         """Return latched and active fault bits as one integer."""
-        return int(self.latched | self.active)
+        return int(self.latched) | int(self.active)   # ints: no Flag object per sample
 
     def _latch(self, fault: Fault, reason: str) -> None:
         if not self.latched:
@@ -231,6 +233,14 @@ class SafetySupervisor:
             self._last_sample_plausible = False
             self._latch(Fault.JOINT_MISSING, missing)
             return False
+        p = self.params
+        if chambers is None and p.angle_min_rad <= theta <= p.angle_max_rad \
+                and abs(omega) <= p.velocity_limit_rad_s \
+                and abs(load_pressure_pa) <= self.supply_pressure_pa:
+            # The per-sample case: every comparison is False for NaN, so a plausible sample
+            # is also a finite one; anything else is told by implausibility() below.
+            self._last_sample_plausible = True
+            return not self.latched
         why = self.implausibility(theta, omega, load_pressure_pa)
         if not why and chambers is not None:
             why = self.chamber_implausibility(*chambers)
@@ -290,7 +300,7 @@ class SafetySupervisor:
 
         :param limit_v: a lower limit than ``command_limit_v`` (the ramp after activation).
         """
-        self.active = Fault.NONE
+        self.active = _NONE
         if self.latched or not math.isfinite(command_v):
             return 0.0
         p = self.params
