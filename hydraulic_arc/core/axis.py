@@ -257,13 +257,14 @@ class Axis:
         self.options = options or ControllerNodeOptions()
         self.control = control
         self.scenario = scenario
-        self.controller = Controller(control)
+        self.state = np.full(len(STATE_NAMES), math.nan)
+        # The law writes its internals straight into the state row: no copy per sample.
+        self.controller = Controller(control, internals=self.state[:I_FAULT])
         self.supervisor = SafetySupervisor(safety, control.supply_pressure_pa,
                                            control.command_limit_v)
         self.valve = ValveAdapter(self.options)
         self.stats = LoopStats()
         self.active = False
-        self.state = np.full(len(STATE_NAMES), math.nan)
         self.command_v = 0.0
         self.valve_value = self.valve.offset
         self.stamp_ns = 0
@@ -284,7 +285,14 @@ class Axis:
             channels.append(VELOCITY)
         channels += [PRESSURE] if opts.pressure_source == 'load' else [PRESSURE_A, PRESSURE_B]
         self.channels = tuple(channels)
+        self._wanted = [c in self.channels for c in range(5)]
         self._skew_ns = int(round(opts.max_stamp_skew_s * 1e9))
+        self._constants()
+
+    def _constants(self) -> None:
+        """Derive the per-sample constants from the parameters (not recomputed per sample)."""
+        self._period_ns = int(round(self.control.sample_period_s * 1e9))
+        self._window_ns = int(self.supervisor.params.stamp_window_s * 1e9)
 
     def set_params(self, control: ControllerParams | None = None,
                    safety: SafetyParams | None = None,
@@ -302,6 +310,7 @@ class Axis:
             self._skew_ns = int(round(options.max_stamp_skew_s * 1e9))
         self.supervisor.set_limits(safety, self.control.supply_pressure_pa,
                                    self.control.command_limit_v)
+        self._constants()
 
     @property
     def topics_needed(self) -> list[str]:
@@ -372,7 +381,7 @@ class Axis:
         """
         self.received[channel] += 1
         self.latest_stamps[channel] = stamp_ns
-        if channel not in self.channels:
+        if not self._wanted[channel]:
             return False
         entry_value = (value, missing)
         skew_ns = self._skew_ns
@@ -405,9 +414,11 @@ class Axis:
             if len(self._pending) > _PENDING_MAX:
                 del self._pending[min(self._pending)]
             return False
-        del self._pending[stamp_ns]
-        for old in [s for s in self._pending if s < stamp_ns]:
-            del self._pending[old]
+        pending = self._pending
+        del pending[stamp_ns]
+        if pending:                       # older incomplete samples: never completed now
+            for old in [s for s in pending if s < stamp_ns]:
+                del pending[old]
         return self._complete(stamp_ns, entry, now_s)
 
     def _entry_values(self, channel: int, entry_value: tuple) -> list:
@@ -418,7 +429,12 @@ class Axis:
         return values
 
     def _complete(self, stamp_ns: int | None, values: list, now_s: float) -> bool:
-        missing = next((v[1] for v in values[:5] if v is not None and v[1]), '')
+        missing = ''
+        for c in self.channels:           # ascending, as the channel numbers
+            entry = values[c]
+            if entry is not None and entry[1]:
+                missing = entry[1]
+                break
         theta = _number(values[ANGLE])
         if self.options.pressure_source == 'load':
             chambers = None
@@ -506,9 +522,9 @@ class Axis:
             return self._answer_zero(yd, yd1, yd2)
         state = self.state
         if excitation is None:
+            # Writes the internals into state[:I_FAULT] (the controller's view of the row).
             u_law = self.controller.step(theta, omega, p_l, yd, yd1, yd2)
-            state[:I_FAULT] = self.controller.internals
-            error = state[I_E]
+            error = state.item(I_E)
         else:
             u_law = excitation.bounced(k * period_s, theta)
             state[:I_FAULT] = math.nan
@@ -545,8 +561,8 @@ class Axis:
         Updates the axis time and the sample-spacing measurement.
         """
         sup = self.supervisor
-        window_ns = int(sup.params.stamp_window_s * 1e9)
-        period_ns = int(round(self.control.sample_period_s * 1e9))
+        window_ns = self._window_ns
+        period_ns = self._period_ns
         if stamp_ns is None or stamp_ns < 0:
             sup.latch(Fault.STAMP_IMPLAUSIBLE,
                       'stamp implausible: invalid header stamp (nanosec >= 1e9 or negative)')
