@@ -321,6 +321,29 @@ def parse_joint_state(data: bytes, array: int) -> Optional[Tuple[int, float]]:
     return fields.stamp_ns, values[0] if values else math.nan
 
 
+def parse_joint_state_pv(data: bytes) -> Optional[Tuple[int, float, float]]:
+    """
+    Return (stamp ns, position[0], velocity[0]) of a raw JointState in one parse.
+
+    :func:`parse_joint_state` for both arrays at once (the controller's angle and velocity
+    from one message); NaN for an empty array.
+
+    :return: None for bytes that are not a well-formed JointState.
+    """
+    known = _JOINT_LAYOUTS.match(data)
+    if known is not None:
+        stamp = _le_stamp(data)
+        if stamp is not None:
+            at_p, at_v = known[0], known[1]
+            return (stamp, _LE_F64.unpack_from(data, at_p)[0] if at_p >= 0 else math.nan,
+                    _LE_F64.unpack_from(data, at_v)[0] if at_v >= 0 else math.nan)
+    first = parse_joint_state(data, 0)     # the checked path; it learns the layout
+    if first is None:
+        return None
+    second = parse_joint_state(data, 1)
+    return first[0], first[1], second[1]
+
+
 def parse_fluid_pressure(data: bytes) -> Optional[Tuple[int, float]]:
     """Return (stamp ns, fluid_pressure) of a raw FluidPressure; None for bad bytes."""
     known = _PRESSURE_LAYOUTS.match(data)

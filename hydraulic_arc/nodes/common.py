@@ -86,6 +86,7 @@ def period_ns(period_s: float) -> int:
 # hydraulic_arc.bags.wire owns the format: these names are the nodes' view of it.
 CdrMessage = wire.CdrMessage
 parse_joint_state = wire.parse_joint_state
+parse_joint_state_pv = wire.parse_joint_state_pv
 parse_fluid_pressure = wire.parse_fluid_pressure
 parse_float64 = wire.parse_float64
 _NO_PUB_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
