@@ -291,7 +291,7 @@ class Axis:
 
     def _constants(self) -> None:
         """Derive the per-sample constants from the parameters (not recomputed per sample)."""
-        self._period_ns = int(round(self.control.sample_period_s * 1e9))
+        self.period_ns = int(round(self.control.sample_period_s * 1e9))
         self._window_ns = int(self.supervisor.params.stamp_window_s * 1e9)
 
     def set_params(self, control: ControllerParams | None = None,
@@ -562,7 +562,7 @@ class Axis:
         """
         sup = self.supervisor
         window_ns = self._window_ns
-        period_ns = self._period_ns
+        period_ns = self.period_ns
         if stamp_ns is None or stamp_ns < 0:
             sup.latch(Fault.STAMP_IMPLAUSIBLE,
                       'stamp implausible: invalid header stamp (nanosec >= 1e9 or negative)')

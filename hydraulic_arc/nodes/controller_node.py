@@ -58,7 +58,7 @@ from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, CdrMessage,
                                         changes_of, dataclass_from_node, declare_dataclass,
                                         diagnostics, load_named_scenario, parse_fluid_pressure,
-                                        parse_joint_state, period_ns, raw_publisher, run)
+                                        parse_joint_state_pv, raw_publisher, run)
 
 __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main']
 
@@ -293,12 +293,12 @@ class ControllerNode(LifecycleNode):
                     value, missing = values[index]
                     self._feed(channel, stamp, value, now, missing)
                 return
+            parsed = parse_joint_state_pv(data)   # (stamp, position[0], velocity[0])
+            if parsed is None:
+                self._corrupt += 1
+                return
             for channel, index in arrays:
-                parsed = parse_joint_state(data, index)
-                if parsed is None:
-                    self._corrupt += 1
-                    return
-                self._feed(channel, stamp, parsed[1], now)
+                self._feed(channel, stamp, parsed[index + 1], now)
         return on_joint_state
 
     @staticmethod
@@ -331,6 +331,12 @@ class ControllerNode(LifecycleNode):
 
     def _feed(self, channel: int, stamp: int | None, value, now: float,
               missing: str = '') -> None:
+        """Hand one value to the axis; publish its answer when it completed a sample.
+
+        The per-sample path: callback → :meth:`Axis.feed` → two pre-serialised publishes →
+        two timestamps into :class:`LoopStats`' preallocated arrays. Everything else
+        (statistics, diagnostics text) runs in the timers.
+        """
         axis = self.axis
         if not axis.feed(channel, stamp, value, now, missing):
             return
@@ -338,8 +344,8 @@ class ControllerNode(LifecycleNode):
         self._send(axis.valve_value)
         self._state_pub.publish(self._state.pack_doubles(axis.stamp_ns, axis.state.tobytes()))
         if axis.active:
-            late = (self._wall_stamps and time.time_ns() - axis.stamp_ns
-                    > period_ns(axis.control.sample_period_s))
+            late = (self._wall_stamps
+                    and time.time_ns() - axis.stamp_ns > axis.period_ns)
             axis.count_answer(time.perf_counter_ns() - self._received_ns,
                               computed_ns - self._received_ns, late)
         if axis.enabled != self._enable_sent:
