@@ -1,0 +1,309 @@
+"""The rclpy floor of the per-sample path: a relay that does no work, beside controller_node.
+
+What the controller costs per sample is only meaningful next to what rclpy itself costs to
+take the same messages in and put the same messages out. :func:`measure_relay_floor` runs,
+one after the other and on the same machine:
+
+1. a driver process (:func:`driver_main`) and a **relay** process (:func:`relay_main`):
+   the relay has the controller's hot subscriptions (raw ``sensor_msgs/JointState`` on
+   ``angle``, raw ``sensor_msgs/FluidPressure`` on ``load_pressure``, the controller's QoS)
+   and publishers (``valve_command`` std_msgs/Float64 with the controller's deadline and
+   liveliness QoS, ``controller_state`` sensor_msgs/JointState of the same 21 entries), in
+   the same executor (:func:`hydraulic_arc.nodes.common.make_executor`); on each pressure
+   message (the one that completes a sample) it publishes pre-serialised constant bytes;
+2. the same driver and ``controller_node`` (``velocity_source: angle_message``,
+   ``autostart``, hold mode: the law runs on every sample).
+
+The driver publishes both messages per sample at ``rate_hz``, stamped with the wall clock
+at exact multiples of the period (as a fieldbus driver stamps its cycles), and subscribes
+to both outputs (a rig driver takes the command), so both runs carry the same traffic.
+CPU time of the measured process is the sum over its threads (``/proc/<pid>/task/*/
+schedstat``, ns; rclpy's DDS threads included) over the measured samples, taken after a
+warm-up. The machine's load affects both runs alike only when they run back to back:
+compare the ratio, not the microseconds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+from hydraulic_arc.core.axis import STATE_NAMES
+from hydraulic_arc.core.errors import HydraulicArcError
+from hydraulic_arc.core.params import CONFIG_DIR
+from hydraulic_arc.tools.localhost_dds import localhost_env
+
+#: Warm-up before the measured samples (s): discovery, the kernel load, the first faults.
+WARMUP_S = 2.0
+#: The window opens only once the node under test has answered this many samples ...
+READY_ANSWERS = 200
+#: ... and the driver gives up when that has not happened this long after the warm-up (s).
+WARMUP_LIMIT_S = 90.0
+
+
+def process_cpu_ns(pid: int) -> int:
+    """Return the CPU time of every thread of ``pid`` so far (ns, from schedstat).
+
+    Falls back to ``/proc/<pid>/stat`` utime + stime (clock ticks) where schedstat is
+    missing (a kernel without CONFIG_SCHEDSTATS).
+    """
+    total = 0
+    try:
+        for task in pathlib.Path(f'/proc/{pid}/task').iterdir():
+            try:
+                total += int((task / 'schedstat').read_text().split()[0])
+            except (OSError, ValueError, IndexError):
+                continue
+        if total:
+            return total
+    except OSError:
+        pass
+    fields = pathlib.Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    ticks = int(fields[11]) + int(fields[12])
+    return ticks * 1_000_000_000 // os.sysconf('SC_CLK_TCK')
+
+
+# -- the relay ----------------------------------------------------------------------------
+def relay_main(args: list[str] | None = None) -> int:
+    """Run the relay node: the controller's hot subscriptions and publishers, no work."""
+    from sensor_msgs.msg import FluidPressure, JointState
+    from std_msgs.msg import Float64
+
+    from hydraulic_arc.bags import recording
+    from hydraulic_arc.core.axis import ControllerNodeOptions
+    from hydraulic_arc.nodes.common import (CONTROL_QOS, STATE_QOS, CdrMessage, raw_publisher,
+                                            raw_subscription, run)
+    from hydraulic_arc.nodes.controller_node import command_qos
+    from rclpy.event_handler import PublisherEventCallbacks
+    from rclpy.node import Node
+
+    class RelayNode(Node):
+        def __init__(self) -> None:
+            super().__init__('relay_floor')
+            command = CdrMessage(recording.float64_template(), 'data').pack(0, 0.0)
+            state = CdrMessage(recording.joint_state_template(
+                STATE_NAMES, n_position=len(STATE_NAMES)), 'position')
+            state_bytes = state.pack(0, *([0.0] * len(STATE_NAMES)))
+            command_pub = self.create_publisher(
+                Float64, 'valve_command', command_qos(ControllerNodeOptions()),
+                event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+            state_pub = raw_publisher(self, JointState, 'controller_state', STATE_QOS)
+
+            def on_joint(data: bytes) -> None:
+                pass
+
+            def on_pressure(data: bytes) -> None:
+                command_pub.publish(command)
+                state_pub.publish(state_bytes)
+
+            raw_subscription(self, JointState, 'angle', on_joint, CONTROL_QOS)
+            raw_subscription(self, FluidPressure, 'load_pressure', on_pressure, CONTROL_QOS)
+
+    return run(RelayNode, args)
+
+
+# -- the driver ---------------------------------------------------------------------------
+def driver_main(rate_hz: float, samples: int, warmup_s: float) -> int:
+    """Publish JointState + FluidPressure at ``rate_hz``; report the window on stdout.
+
+    Prints ``start`` when the measured window begins (after ``warmup_s``), ``end`` when its
+    last sample went out, then one JSON line: samples published in the window, outputs
+    received for them, and how many ``controller_state`` rows carried a fault.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import FluidPressure, JointState
+    from std_msgs.msg import Float64
+
+    from hydraulic_arc.bags.wire import (WireError, fluid_pressure_template,
+                                         joint_state_template, read_joint_state)
+    from hydraulic_arc.nodes.common import (CONTROL_QOS, STATE_QOS, CdrMessage, raw_publisher,
+                                            raw_subscription)
+
+    rclpy.init()
+    node = Node('relay_floor_driver')
+    joint_pub = raw_publisher(node, JointState, 'angle', CONTROL_QOS)
+    pressure_pub = raw_publisher(node, FluidPressure, 'load_pressure', CONTROL_QOS)
+    counts = {'commands': 0, 'states': 0, 'faulted_states': 0, 'answered': 0}
+    window = threading.Event()
+
+    def on_command(data: bytes) -> None:
+        counts['answered'] += 1
+        if window.is_set():
+            counts['commands'] += 1
+
+    def on_state(data: bytes) -> None:
+        if not window.is_set():
+            return
+        counts['states'] += 1
+        try:
+            fault = read_joint_state(data).arrays[0][-1]
+        except (WireError, IndexError):
+            fault = -1.0
+        counts['faulted_states'] += fault != 0.0
+
+    raw_subscription(node, Float64, 'valve_command', on_command, CONTROL_QOS)
+    raw_subscription(node, JointState, 'controller_state', on_state, STATE_QOS)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    period_ns = int(round(1e9 / rate_hz))
+    joint = CdrMessage(joint_state_template(['vane'], n_position=1, n_velocity=1), None)
+    pressure = CdrMessage(fluid_pressure_template(), None)     # the values stay 0.0
+    # Stamps at exact multiples of the period; the window opens once warmup_s has passed
+    # and the node under test answers (its start-up may take seconds: the kernel cache).
+    start_ns = (time.time_ns() + 100_000_000) // period_ns * period_ns
+    give_up = time.monotonic() + warmup_s + WARMUP_LIMIT_S
+    k, first = 0, None
+    while True:
+        stamp = start_ns + k * period_ns
+        wait = (stamp - time.time_ns()) * 1e-9
+        if wait > 0:
+            time.sleep(wait)
+        if first is None:
+            if k >= warmup_s * rate_hz and counts['answered'] >= READY_ANSWERS:
+                first = k
+                window.set()
+                print('start', flush=True)
+            elif time.monotonic() > give_up:
+                print(json.dumps({'error': 'the node under test never answered'}), flush=True)
+                break
+        elif k - first >= samples:
+            break
+        joint_pub.publish(joint.pack(stamp))
+        pressure_pub.publish(pressure.pack(stamp))
+        k += 1
+    try:
+        if first is not None:
+            print('end', flush=True)
+            time.sleep(0.2)          # the answers to the last samples
+            window.clear()
+            print(json.dumps({'published': samples, **counts}), flush=True)
+    finally:
+        stop.set()
+        spinner.join()
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+# -- the measurement ----------------------------------------------------------------------
+def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: float,
+                  env: dict[str, str], timeout_s: float) -> dict[str, Any]:
+    """Start ``target``, then the driver; return the target's CPU over the window."""
+    proc = subprocess.Popen(target, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    driver = None
+    try:
+        time.sleep(1.0)          # the node's start-up, before the driver's stamps begin
+        if proc.poll() is not None:
+            raise HydraulicArcError(f'{target[2]} exited at start-up: '
+                                    f'{proc.stderr.read().strip()[-300:]}')
+        driver = subprocess.Popen(
+            [sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'driver', str(rate_hz),
+             str(samples), str(warmup_s)], env=env, stdout=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + timeout_s
+        marks: dict[str, tuple[int, float]] = {}
+        report = None
+        for line in driver.stdout:
+            word = line.strip()
+            if word in ('start', 'end'):
+                marks[word] = (process_cpu_ns(proc.pid), time.monotonic())
+            elif word.startswith('{'):
+                report = json.loads(word)
+                break
+            if time.monotonic() > deadline:
+                break
+        driver.wait(timeout=10.0)
+        if report is None or len(marks) < 2:
+            raise HydraulicArcError(f'the relay_floor driver did not finish ({target[2]})')
+        cpu_ns = marks['end'][0] - marks['start'][0]
+        wall_s = marks['end'][1] - marks['start'][1]
+        return {'cpu_us_per_sample': cpu_ns / 1e3 / report['published'],
+                'cpu_share_of_core': cpu_ns / 1e9 / wall_s, 'wall_s': wall_s, **report}
+    finally:
+        for p in (driver, proc):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=10.0)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+
+def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
+                        warmup_s: float = WARMUP_S, domain: int = 164,
+                        timeout_s: float = 120.0) -> dict[str, Any]:
+    """Measure the per-sample CPU of the rclpy relay floor and of controller_node, side by side.
+
+    Runs driver + relay, then driver + controller_node (``config/controller.yaml``, and
+    ``controller_1ms.yaml`` / ``controller_2ms.yaml`` at 1 kHz / 500 Hz; ``velocity_source:
+    angle_message``, ``autostart``, hold: the law runs on every sample) on localhost DDS
+    (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, ``ROS_DOMAIN_ID`` = ``domain``).
+
+    :param rate_hz: sample rate of the driver (wall-clock stamps).
+    :param samples: measured samples per run, after ``warmup_s`` of warm-up.
+    :return: ``relay_cpu_us_per_sample``, ``controller_cpu_us_per_sample`` (µs of CPU of the
+        whole process per sample, every thread), ``ratio`` (controller / relay),
+        ``controller_faulted_states`` (rows with a fault bit: must be 0 for a fair figure),
+        ``rate_hz``, ``samples``, and ``relay`` / ``controller`` (each run's details:
+        ``cpu_share_of_core``, ``commands`` and ``states`` received, ``wall_s``).
+    :raises HydraulicArcError: when a process does not start or the driver does not finish.
+    """
+    env = localhost_env(domain)
+    period_s = 1.0 / rate_hz
+    params = [str(CONFIG_DIR / 'controller.yaml')]
+    extra = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
+    for value, name in extra.items():
+        if abs(period_s - value) < 1e-12:
+            params.append(str(CONFIG_DIR / name))
+    relay = [sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'relay']
+    controller = [sys.executable, '-m', 'hydraulic_arc.nodes.controller_node', '--ros-args']
+    for path in params:
+        controller += ['--params-file', path]
+    controller += ['-p', f'control.sample_period_s:={period_s!r}', '-p', 'autostart:=true',
+                   '-p', 'velocity_source:=angle_message']
+    floor = _measured_run(relay, rate_hz, samples, warmup_s, env, timeout_s)
+    ours = _measured_run(controller, rate_hz, samples, warmup_s, env, timeout_s)
+    return {'rate_hz': rate_hz, 'samples': samples,
+            'relay_cpu_us_per_sample': floor['cpu_us_per_sample'],
+            'controller_cpu_us_per_sample': ours['cpu_us_per_sample'],
+            'ratio': ours['cpu_us_per_sample'] / floor['cpu_us_per_sample'],
+            'controller_faulted_states': ours['faulted_states'],
+            'relay': floor, 'controller': ours}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``relay`` (the relay node), ``driver RATE SAMPLES WARMUP``, or ``measure [RATE]``."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == 'relay':
+        return relay_main(argv[1:])
+    if argv and argv[0] == 'driver':
+        return driver_main(float(argv[1]), int(argv[2]), float(argv[3]))
+    if argv and argv[0] == 'measure':
+        rate = float(argv[1]) if len(argv) > 1 else 1000.0
+        print(json.dumps(measure_relay_floor(rate), indent=1))
+        return 0
+    print('usage: python -m hydraulic_arc.tools.relay_floor relay|driver|measure [RATE]')
+    return 2
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
