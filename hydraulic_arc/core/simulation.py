@@ -9,6 +9,7 @@ with u_k held (:func:`hydraulic_arc.core.plant.rk4_hold`). The loop is one compi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -68,6 +69,86 @@ def closed_loop(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
         rk4_hold(plant, scenario, t, x, u, ts, substeps)
 
 
+@njit
+def closed_loop_delayed(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
+                        cstate: np.ndarray, reference: np.ndarray, noise: np.ndarray,
+                        substeps: int, apply_s: np.ndarray, log_x: np.ndarray,
+                        log_meas: np.ndarray, log_internals: np.ndarray) -> None:
+    """:func:`closed_loop` with each command reaching the valve late (a rig's transport).
+
+    u_k, computed at t_k from the measurements of t_k, is held from ``apply_s[k]`` (≥ t_k,
+    non-decreasing: the command topic delivers in order) until the next command arrives;
+    before the first arrives the valve holds 0 V. Each sample interval is integrated piece
+    by piece between arrivals, ``substeps`` RK4 steps per piece. The logged u is the
+    command computed, as the node records it.
+    """
+    ts = ctrl.sample_period_s
+    n = reference.shape[1]
+    held = 0.0
+    nxt = 0
+    for k in range(n):
+        t = k * ts
+        for j in range(4):
+            log_x[k, j] = x[j]
+        theta, omega, p_l = measure(sensor, x, noise, k)
+        log_meas[k, 0], log_meas[k, 1], log_meas[k, 2] = theta, omega, p_l
+        controller_step(kind, ctrl, cstate, theta, omega, p_l, reference[0, k],
+                        reference[1, k], reference[2, k], log_internals[k])
+        now = t
+        end = (k + 1) * ts
+        while nxt <= k and apply_s[nxt] < end:
+            at = max(apply_s[nxt], now)
+            if at > now:
+                rk4_hold(plant, scenario, now, x, held, at - now, substeps)
+                now = at
+            held = log_internals[nxt, log_internals.shape[1] - 1]
+            nxt += 1
+        if end > now:
+            rk4_hold(plant, scenario, now, x, held, end - now, substeps)
+
+
+@dataclasses.dataclass(frozen=True)
+class CommandDelay:
+    """The transport of the command from the controller to the valve on a rig.
+
+    u_k reaches the valve at t_k + ``samples``·T_s + ``latency_s`` + J_k, J_k drawn from an
+    exponential distribution of mean ``jitter_s`` (the one-sided tail of a DDS latency),
+    seeded; arrivals keep their order. A drive that writes each command at its next cycle
+    is ``samples = 1``; ``latency_s`` is the measured DDS latency (``bench``'s lock-step
+    latency p50 on the rig computer).
+
+    :param samples: whole samples of delay (0: the command acts within its sample).
+    :param latency_s: constant latency added (s).
+    :param jitter_s: mean of the exponential jitter (s); 0: none.
+    :param seed: seed of the jitter's generator.
+    """
+
+    samples: int = 0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.samples < 0 or not (self.latency_s >= 0.0 and self.jitter_s >= 0.0):
+            raise ValueError(f'a command delay must not be negative: {self}')
+
+    @property
+    def none(self) -> bool:
+        """Return True for no delay at all (the undelayed loop, bit for bit)."""
+        return self.samples == 0 and self.latency_s == 0.0 and self.jitter_s == 0.0
+
+    def mean_s(self, period_s: float) -> float:
+        """Return the mean delay (s) at sample period ``period_s``."""
+        return self.samples * period_s + self.latency_s + self.jitter_s
+
+    def apply_times(self, t: np.ndarray, period_s: float) -> np.ndarray:
+        """Return when each command reaches the valve: in order, never before its sample."""
+        late = t + self.samples * period_s + self.latency_s
+        if self.jitter_s > 0.0:
+            late = late + np.random.default_rng(self.seed).exponential(self.jitter_s, t.size)
+        return np.ascontiguousarray(np.maximum.accumulate(late))
+
+
 #: The result of :func:`simulate`: the one run-data container (kept as a name for callers).
 SimResult = RunData
 
@@ -121,7 +202,7 @@ def sensor_noise(sensor: SensorParams, n: int,
 
 def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: PlantParams,
              sensor: SensorParams | None = None, scenario_name: str = '',
-             substeps: int = DEFAULT_SUBSTEPS) -> RunData:
+             substeps: int = DEFAULT_SUBSTEPS, delay: CommandDelay | None = None) -> RunData:
     """Run one closed-loop simulation.
 
     :param scenario: reference, disturbance and duration.
@@ -132,6 +213,8 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
     :param sensor: the measurement chain (ideal when None).
     :param scenario_name: label carried into the result and its metrics.
     :param substeps: RK4 substeps per sample.
+    :param delay: the command's transport to the valve (:func:`closed_loop_delayed`);
+        None or no delay: the command acts within its sample (:func:`closed_loop`).
     """
     sensor = sensor or SensorParams()
     if scenario.reference == 'valve_prbs':  # open loop: no controller acts (README, excite)
@@ -148,9 +231,15 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
     log_int = np.empty((t.size, len(INTERNALS)))
     cstate = initial_controller_state(controller)
     scen_k = scenario.kernel()
-    closed_loop(KINDS[controller.controller], controller.kernel(), plant.kernel(), scen_k,
-                sensor.kernel(), x, cstate, reference, noise, substeps, log_x, log_meas,
-                log_int)
+    if delay is None or delay.none:
+        closed_loop(KINDS[controller.controller], controller.kernel(), plant.kernel(), scen_k,
+                    sensor.kernel(), x, cstate, reference, noise, substeps, log_x, log_meas,
+                    log_int)
+    else:
+        closed_loop_delayed(KINDS[controller.controller], controller.kernel(), plant.kernel(),
+                            scen_k, sensor.kernel(), x, cstate, reference, noise, substeps,
+                            delay.apply_times(t, controller.sample_period_s), log_x,
+                            log_meas, log_int)
     dist = disturbance_series(scenario, t)
     return RunData(scenario_name, controller.controller, t, log_meas, log_int, state=log_x,
                    disturbance_nm=dist, final_state=x.copy(),

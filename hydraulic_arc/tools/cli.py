@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import pathlib
 import sys
 import time
@@ -46,6 +47,22 @@ def _positive(value: float | None, name: str) -> None:
         raise CliError(f'{name} must be positive, got {value}')
 
 
+def _command_delay(args: argparse.Namespace):
+    """Return the CommandDelay of --delay-samples/--latency/--jitter, None for none."""
+    from hydraulic_arc.core.simulation import CommandDelay
+
+    samples = getattr(args, 'delay_samples', 0)
+    latency = getattr(args, 'latency', 0.0)
+    jitter = getattr(args, 'jitter', 0.0)
+    if samples < 0:
+        raise CliError(f'--delay-samples must not be negative, got {samples}')
+    for value, name in ((latency, '--latency'), (jitter, '--jitter')):
+        if not value >= 0.0 or not math.isfinite(value):
+            raise CliError(f'{name} must be a finite value >= 0, got {value}')
+    delay = CommandDelay(samples, latency, jitter, getattr(args, 'delay_seed', 0))
+    return None if delay.none else delay
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Run one closed-loop simulation and print its metrics."""
     from hydraulic_arc.core.metrics import result_metrics
@@ -68,8 +85,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = setup.scenario
     if args.duration is not None:
         scenario = scenario.replace(duration_s=args.duration)
+    delay = _command_delay(args)
     start = time.perf_counter()
-    result = simulate(scenario, setup.controller, setup.plant, setup.sensor, args.scenario)
+    result = simulate(scenario, setup.controller, setup.plant, setup.sensor, args.scenario,
+                      delay=delay)
     wall = time.perf_counter() - start
     metrics = result_metrics(result, setup.controller.command_limit_v)
     if getattr(args, 'out', None) is not None:
@@ -113,6 +132,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--json', action='store_true', help='print the metrics as one JSON object')
     p.add_argument('--out', type=pathlib.Path, default=None,
                    help='also write the run to this MCAP file (ros2 profile)')
+    p.add_argument('--delay-samples', type=int, default=0, metavar='D',
+                   help='each command reaches the valve D whole samples late (a drive that '
+                        'writes it at its next cycle: 1; default: %(default)s)')
+    p.add_argument('--latency', type=float, default=0.0, metavar='S',
+                   help='plus this constant transport latency (s), e.g. the measured DDS '
+                        'latency (default: %(default)s)')
+    p.add_argument('--jitter', type=float, default=0.0, metavar='S',
+                   help='plus an exponential jitter of this mean (s), seeded by '
+                        '--delay-seed (default: %(default)s)')
+    p.add_argument('--delay-seed', type=int, default=0, metavar='N',
+                   help='seed of the jitter (default: %(default)s)')
     p.set_defaults(func=cmd_simulate)
 
     p = verbs.add_parser('paper', help="reproduce the paper's Section 4 (figures, report)",
