@@ -35,7 +35,7 @@ PATHS = ('band', 'adaptation')
 
 
 def closed_loop_matrix(ctrl, plant, path: str = 'band', alpha: float = 1.0,
-                       gain: float = 1.0) -> np.ndarray:
+                       gain: float = 1.0, delay_s: float = 0.0) -> np.ndarray:
     """Return the one-sample transition matrix of the linearised closed loop.
 
     State: θ, θ̇, P_L, x_v (plant, (1), (2), (5)); θ̇_{k−1}, â_{k−1} (acceleration
@@ -50,6 +50,12 @@ def closed_loop_matrix(ctrl, plant, path: str = 'band', alpha: float = 1.0,
     :param path: ``'band'`` (T̂ = α·T_meas) or ``'adaptation'`` (T̂ by (18)).
     :param alpha: the band edge T̂ sits on (α_down … α_up).
     :param gain: the factor g on the controller's output.
+    :param delay_s: transport delay τ of the command to the valve (s): u_k acts from
+        t_k + τ. With τ = m·T_s + f·T_s (0 ≤ f < 1) the state grows by the m + 1 commands in
+        flight, and over [t_k, t_k+1) the plant sees u_{k−m−1} until t_k + f·T_s and u_{k−m}
+        after it, each through the exact (zero-order-hold) integral of its piece
+        (:func:`hydraulic_arc.core.simulation.closed_loop_delayed` is the simulated loop).
+        0: the matrix without delay, as before.
     """
     if path not in PATHS:
         raise ValueError(f"path must be one of {PATHS}, got '{path}'")
@@ -92,9 +98,43 @@ def closed_loop_matrix(ctrl, plant, path: str = 'band', alpha: float = 1.0,
         u = u_raw
     z = np.zeros((n, n))
     z[:4, :4] = a_d
-    z[:4, :] += np.outer(b_d, u)
     z[4], z[5], z[6], z[7] = unit[1], accel, t_hat, lead
-    return z
+    if delay_s <= 0.0:
+        z[:4, :] += np.outer(b_d, u)
+        return z
+    steps = delay_s / ts
+    m_whole = int(math.floor(steps + 1e-12))
+    f = max(steps - m_whole, 0.0)
+    late, early = _hold_pieces(a_c, b_c, ts, f)   # u_{k−m} after t_k + f·T_s; u_{k−m−1} before
+    size = n + m_whole + 1                        # q_i = u_{k−1−i}, i = 0 … m
+    zd = np.zeros((size, size))
+    zd[:n, :n] = z
+    q = n + np.arange(m_whole + 1)
+    newest = np.zeros(size)
+    newest[:n] = u
+    if m_whole == 0:
+        zd[:4, :] += np.outer(late, newest)
+    else:
+        zd[:4, q[m_whole - 1]] += late
+    zd[:4, q[m_whole]] += early
+    zd[q[0]] = newest                             # q_0 ← u_k
+    for i in range(1, m_whole + 1):
+        zd[q[i], q[i - 1]] = 1.0                  # q_i ← q_{i−1}
+    return zd
+
+
+def _hold_pieces(a_c: np.ndarray, b_c: np.ndarray, ts: float,
+                 f: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return the input vectors of a sample split at f·T_s: (after the switch, before it).
+
+    After: Γ((1 − f)·T_s); before: e^{A(1 − f)T_s}·Γ(f·T_s), Γ(h) = ∫₀ʰ e^{Aσ}dσ·b.
+    """
+    def phi(h: float) -> tuple[np.ndarray, np.ndarray]:
+        m = expm(np.block([[a_c, b_c[:, None]], [np.zeros((1, 5))]]) * h)
+        return m[:4, :4], m[:4, 4]
+    a_late, g_late = phi((1.0 - f) * ts)
+    _, g_early = phi(f * ts)
+    return g_late, a_late @ g_early
 
 
 def dominant_pole(z: np.ndarray, period_s: float) -> tuple[float, float]:
@@ -105,10 +145,13 @@ def dominant_pole(z: np.ndarray, period_s: float) -> tuple[float, float]:
 
 
 def gain_margin(ctrl, plant, path: str = 'band', alpha: float = 1.0,
-                upper: float = 50.0, iterations: int = 40) -> float:
-    """Return the largest output factor g < ``upper`` that keeps the loop stable (0: none)."""
+                upper: float = 50.0, iterations: int = 40, delay_s: float = 0.0) -> float:
+    """Return the largest output factor g < ``upper`` that keeps the loop stable (0: none).
+
+    :param delay_s: the command's transport delay (:func:`closed_loop_matrix`).
+    """
     def stable(g: float) -> bool:
-        return dominant_pole(closed_loop_matrix(ctrl, plant, path, alpha, g),
+        return dominant_pole(closed_loop_matrix(ctrl, plant, path, alpha, g, delay_s),
                              ctrl.sample_period_s)[0] < 1.0
     low, high = 0.0, upper
     if stable(high):
@@ -143,3 +186,26 @@ def margin_sweep(ctrl, plant, ratios: Sequence[float], path: str = 'band',
         rows.append({'leakage_ratio': float(r), 'gain_margin': margin,
                      'pole_modulus': modulus, 'critical_hz': critical})
     return rows
+
+
+def delay_margin(ctrl, plant, latency_s: float, delay_samples: int = 1, path: str = 'band',
+                 alpha: float = 1.0) -> dict[str, Any]:
+    """Return the gain margin with a rig's command delay beside the margin without it.
+
+    The delay is ``delay_samples``·T_s (a drive that writes the command at its next cycle:
+    1) plus ``latency_s`` (the measured DDS latency, e.g. ``bench``'s lock-step latency p50).
+
+    :return: ``delay_s``, ``gain_margin`` (with the delay), ``gain_margin_no_delay``,
+        ``pole_modulus`` (dominant pole at g = 1 with the delay: < 1 is stable) and
+        ``critical_hz`` (where the loop loses stability at g = margin).
+    """
+    delay_s = delay_samples * ctrl.sample_period_s + latency_s
+    margin = gain_margin(ctrl, plant, path, alpha, delay_s=delay_s)
+    modulus, _ = dominant_pole(closed_loop_matrix(ctrl, plant, path, alpha, 1.0, delay_s),
+                               ctrl.sample_period_s)
+    _, critical = dominant_pole(closed_loop_matrix(ctrl, plant, path, alpha,
+                                                   margin * 1.001, delay_s),
+                                ctrl.sample_period_s)
+    return {'delay_s': delay_s, 'gain_margin': margin,
+            'gain_margin_no_delay': gain_margin(ctrl, plant, path, alpha),
+            'pole_modulus': modulus, 'critical_hz': critical}
