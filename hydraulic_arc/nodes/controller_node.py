@@ -73,6 +73,10 @@ WATCHDOG_STALL_S = 0.1
 _STAMP_BE = struct.Struct('>iI')
 _STAMP_LE = struct.Struct('<iI')
 _NS = 1_000_000_000
+#: perf_counter and monotonic read one clock (Linux: CLOCK_MONOTONIC): a callback then reads
+#: it once (a clock read costs 0.7-1 µs on a virtual machine; the watchdog reads monotonic).
+_ONE_CLOCK = (time.get_clock_info('perf_counter').implementation
+              == time.get_clock_info('monotonic').implementation)
 
 
 def stamp_of(data: bytes) -> int | None:
@@ -281,10 +285,10 @@ class ControllerNode(LifecycleNode):
         arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
 
         def on_joint_state(data: bytes) -> None:
-            self._received_ns = time.perf_counter_ns()
-            now = time.monotonic()
-            stamp = stamp_of(data)
+            self._received_ns = received = time.perf_counter_ns()
+            now = received * 1e-9 if _ONE_CLOCK else time.monotonic()
             if joint:
+                stamp = stamp_of(data)
                 values = self._named_joint(data, joint)
                 if values is None:
                     self._corrupt += 1
@@ -294,11 +298,11 @@ class ControllerNode(LifecycleNode):
                     self._feed(channel, stamp, value, now, missing)
                 return
             parsed = parse_joint_state_pv(data)   # (stamp, position[0], velocity[0])
-            if parsed is None:
+            if parsed is None:                   # also for an invalid stamp: corrupt bytes
                 self._corrupt += 1
                 return
             for channel, index in arrays:
-                self._feed(channel, stamp, parsed[index + 1], now)
+                self._feed(channel, parsed[0], parsed[index + 1], now)
         return on_joint_state
 
     @staticmethod
@@ -321,12 +325,13 @@ class ControllerNode(LifecycleNode):
 
     def _pressure_callback(self, channel: int):
         def on_pressure(data: bytes) -> None:
-            self._received_ns = time.perf_counter_ns()
-            parsed = parse_fluid_pressure(data)
-            if parsed is None:
+            self._received_ns = received = time.perf_counter_ns()
+            parsed = parse_fluid_pressure(data)   # (stamp, fluid_pressure); None also for
+            if parsed is None:                    # an invalid stamp
                 self._corrupt += 1
                 return
-            self._feed(channel, stamp_of(data), parsed[1], time.monotonic())
+            self._feed(channel, parsed[0], parsed[1],
+                       received * 1e-9 if _ONE_CLOCK else time.monotonic())
         return on_pressure
 
     def _feed(self, channel: int, stamp: int | None, value, now: float,
