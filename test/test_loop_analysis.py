@@ -63,3 +63,41 @@ def test_simulated_limit_cycle_is_at_the_predicted_frequency(setup):
     f_sim = freq[np.argmax(spectrum)]
     f_lin = margin_sweep(paper_law, plant, (0.75,), 'band')[0]['critical_hz']
     assert f_sim == pytest.approx(f_lin, rel=0.2)
+
+
+def test_a_vanishing_delay_gives_the_undelayed_margin_and_delay_costs_margin(setup):
+    # The delayed matrix is continuous in the delay: 1 ns (f ≈ 5e-6 of a sample) must give
+    # the undelayed margin to 1e-5 (bisection resolution 50·2^-40 ≈ 5e-11; the rest is the
+    # 1 ns itself). Longer delays only lose margin (phase lag), strictly.
+    from hydraulic_arc.core.loop_analysis import gain_margin
+    plant, _, robust, _ = setup
+    none = gain_margin(robust, plant, 'band')
+    assert gain_margin(robust, plant, 'band', delay_s=1e-9) == pytest.approx(none, rel=1e-5)
+    margins = [gain_margin(robust, plant, 'band', delay_s=d)
+               for d in (1e-4, 2e-4, 7e-4, 1.2e-3)]
+    assert none > margins[0] > margins[1] > margins[2] > margins[3] > 0.0
+    # The commands in flight are states: one per started sample of delay, plus one.
+    n = closed_loop_matrix(robust, plant, 'band').shape[0]
+    assert closed_loop_matrix(robust, plant, 'band', delay_s=7e-4).shape[0] == n + 4
+
+
+def test_the_delayed_simulation_holds_each_command_from_its_arrival():
+    # CommandDelay(samples=1): the plant of the delayed loop must follow exactly what
+    # ActuatorSim gives for the computed commands shifted by one sample (0 V first): the
+    # same RK4 on the same held values. rtol 1e-9: t_k + T_s and (k+1)·T_s may differ in
+    # their last bit, which can split off a hold piece of ~1e-19 s.
+    from hydraulic_arc.core.setup_config import load_setup
+    from hydraulic_arc.core.simulation import ActuatorSim, CommandDelay
+    s = load_setup('p2p', 'arcv')
+    scenario = s.scenario.replace(duration_s=0.3, move_start_s=0.05)
+    run = simulate(scenario, s.controller, s.plant, s.sensor, 'p2p',
+                   delay=CommandDelay(samples=1))
+    u = run.signal('u')
+    sim = ActuatorSim(s.plant, scenario, s.sensor, s.controller.sample_period_s)
+    states = []
+    for k in range(len(u)):
+        states.append(sim.x.copy())
+        sim.advance(u[k - 1] if k else 0.0)
+    np.testing.assert_allclose(np.array(states), run.state, rtol=1e-9, atol=1e-12)
+    undelayed = simulate(scenario, s.controller, s.plant, s.sensor, 'p2p')
+    assert not np.allclose(undelayed.state, run.state)   # the delay did act
