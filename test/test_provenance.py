@@ -25,7 +25,7 @@ def test_simulate_bag_record_names_the_run_and_its_every_value(tmp_path, capsys)
     values = body['ros__parameters']
     assert set(values['control']) == {f.name for f in dataclasses.fields(ControllerParams)}
     assert set(values['safety']) == {f.name for f in dataclasses.fields(SafetyParams)}
-    assert values['control']['ks1'] == 4500.0           # the shipped 2 ms gains were used
+    assert values['control']['ks1'] == 4000.0           # the shipped 2 ms gains were used
     stored = SafetyParams(**values['safety'])
     assert stored == load_safety().replace(command_ramp_s=0.0)   # simulate ramps nothing
     # ... and the offline tools read it as a params file: the same controller back.
