@@ -64,6 +64,7 @@ def test_issue_reproductions_are_rejected(name, bad, reason):
     assert wire.parse_joint_state(_angle(), 0) is not None  # layout now cached
     assert wire.parse_joint_state(bad, 0) is None, name
     assert wire.parse_joint_state(bad, 1) is None, name
+    assert wire.parse_joint_state_pv(bad) is None, name
     with pytest.raises(WireError, match=reason):
         wire.read_joint_state(bad)
     with pytest.raises(WireError):
@@ -111,6 +112,15 @@ def _check_total(data):
     for array in (0, 1):
         got = wire.parse_joint_state(data, array)
         assert got is None or (isinstance(got[0], int) and isinstance(got[1], float))
+    pair = wire.parse_joint_state_pv(data)    # one parse, the same answers as the two
+    first, second = wire.parse_joint_state(data, 0), wire.parse_joint_state(data, 1)
+    if first is None:
+        assert pair is None
+    else:
+        assert pair[0] == first[0] and math.isnan(pair[1]) == math.isnan(first[1])
+        assert math.isnan(pair[2]) == math.isnan(second[1])
+        assert (pair[1] == first[1] or math.isnan(first[1])) and \
+            (pair[2] == second[1] or math.isnan(second[1]))
     assert wire.parse_fluid_pressure(data) is None or len(wire.parse_fluid_pressure(data)) == 2
     assert wire.parse_float64(data) is None or isinstance(wire.parse_float64(data), float)
     assert wire.header_stamp_ns(data) is None or isinstance(wire.header_stamp_ns(data), int)
@@ -178,3 +188,14 @@ def test_round_trip_against_rclpy(names, position, velocity, effort, frame, sec,
     assert (list(back.name), list(back.position), back.header.frame_id) == (names, position,
                                                                            frame)
     assert wire.decode(wire.JOINT_STATE, ours).name == names
+
+
+def test_position_and_velocity_in_one_parse():
+    # The controller's rig JointState: position and velocity of the first joint; an empty
+    # array reads NaN, as parse_joint_state says (the plausibility check rejects it).
+    both = wire.joint_state_template(['vane'], 1, 1).pack(
+        np.array([STAMP]), position=np.array([[0.5]]), velocity=np.array([[-2.0]]))[0]
+    for _ in range(2):                         # first the checked path, then the layout
+        assert wire.parse_joint_state_pv(both) == (STAMP, 0.5, -2.0)
+    stamp, position, velocity = wire.parse_joint_state_pv(_angle())
+    assert (stamp, position) == (STAMP, 0.25) and math.isnan(velocity)
