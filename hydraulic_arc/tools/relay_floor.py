@@ -236,7 +236,8 @@ def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: flo
         cpu_ns = marks['end'][0] - marks['start'][0]
         wall_s = marks['end'][1] - marks['start'][1]
         return {'cpu_us_per_sample': cpu_ns / 1e3 / report['published'],
-                'cpu_share_of_core': cpu_ns / 1e9 / wall_s, 'wall_s': wall_s, **report}
+                'cpu_share_of_core': cpu_ns / 1e9 / wall_s, 'wall_s': wall_s,
+                'answered_fraction': report['states'] / report['published'], **report}
     finally:
         for p in (driver, proc):
             if p is not None and p.poll() is None:
@@ -261,10 +262,13 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
     :param rate_hz: sample rate of the driver (wall-clock stamps).
     :param samples: measured samples per run, after ``warmup_s`` of warm-up.
     :return: ``relay_cpu_us_per_sample``, ``controller_cpu_us_per_sample`` (µs of CPU of the
-        whole process per sample, every thread), ``ratio`` (controller / relay),
+        whole process per published sample, every thread), ``ratio`` (controller / relay),
         ``controller_faulted_states`` (rows with a fault bit: must be 0 for a fair figure),
+        ``valid`` (no fault, and the driver received at least 95 % of both runs' answers:
+        on a machine too loaded for the driver to keep up the figures do not count),
         ``rate_hz``, ``samples``, and ``relay`` / ``controller`` (each run's details:
-        ``cpu_share_of_core``, ``commands`` and ``states`` received, ``wall_s``).
+        ``cpu_share_of_core``, ``commands`` and ``states`` received, ``answered_fraction``,
+        ``wall_s``).
     :raises HydraulicArcError: when a process does not start or the driver does not finish.
     """
     env = localhost_env(domain)
@@ -287,6 +291,8 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
             'controller_cpu_us_per_sample': ours['cpu_us_per_sample'],
             'ratio': ours['cpu_us_per_sample'] / floor['cpu_us_per_sample'],
             'controller_faulted_states': ours['faulted_states'],
+            'valid': (ours['faulted_states'] == 0 and floor['answered_fraction'] >= 0.95
+                      and ours['answered_fraction'] >= 0.95),
             'relay': floor, 'controller': ours}
 
 
