@@ -73,6 +73,8 @@ def process_cpu_ns(pid: int) -> int:
 # -- the relay ----------------------------------------------------------------------------
 def relay_main(args: list[str] | None = None) -> int:
     """Run the relay node: the controller's hot subscriptions and publishers, no work."""
+    from rclpy.event_handler import PublisherEventCallbacks
+    from rclpy.node import Node
     from sensor_msgs.msg import FluidPressure, JointState
     from std_msgs.msg import Float64
 
@@ -81,8 +83,6 @@ def relay_main(args: list[str] | None = None) -> int:
     from hydraulic_arc.nodes.common import (CONTROL_QOS, STATE_QOS, CdrMessage, raw_publisher,
                                             raw_subscription, run)
     from hydraulic_arc.nodes.controller_node import command_qos
-    from rclpy.event_handler import PublisherEventCallbacks
-    from rclpy.node import Node
 
     class RelayNode(Node):
         def __init__(self) -> None:
