@@ -58,7 +58,7 @@ from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, CdrMessage,
                                         changes_of, dataclass_from_node, declare_dataclass,
                                         diagnostics, load_named_scenario, parse_fluid_pressure,
-                                        parse_joint_state, period_ns, raw_publisher, run)
+                                        parse_joint_state_pv, raw_publisher, run)
 from hydraulic_arc.nodes.realtime import GcGuard, apply_realtime
 
 __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main']
@@ -77,6 +77,10 @@ DRAIN_MAX = 1000
 _STAMP_BE = struct.Struct('>iI')
 _STAMP_LE = struct.Struct('<iI')
 _NS = 1_000_000_000
+#: perf_counter and monotonic read one clock (Linux: CLOCK_MONOTONIC): a callback then reads
+#: it once (a clock read costs 0.7-1 µs on a virtual machine; the watchdog reads monotonic).
+_ONE_CLOCK = (time.get_clock_info('perf_counter').implementation
+              == time.get_clock_info('monotonic').implementation)
 
 
 def stamp_of(data: bytes) -> int | None:
@@ -312,8 +316,8 @@ class ControllerNode(LifecycleNode):
         sample is answered; the others are counted as skipped. The callbacks that the
         executor still has queued for the taken messages find nothing and return.
         """
-        self._received_ns = time.perf_counter_ns()
-        handler(data, time.monotonic())
+        self._received_ns = received = time.perf_counter_ns()
+        handler(data, received * 1e-9 if _ONE_CLOCK else time.monotonic())
         # Round robin, one message per subscription and round: the topics of one sample
         # (equal stamps) come in together, as they arrived, and the join table stays
         # small. Draining one topic whole before the next would overflow the join table
@@ -340,8 +344,8 @@ class ControllerNode(LifecycleNode):
         self._send(axis.valve_value)
         self._state_pub.publish(self._state.pack_doubles(axis.stamp_ns, axis.state.tobytes()))
         if axis.active:
-            late = (self._wall_stamps and time.time_ns() - axis.stamp_ns
-                    > period_ns(axis.control.sample_period_s))
+            late = (self._wall_stamps
+                    and time.time_ns() - axis.stamp_ns > axis.period_ns)
             axis.count_answer(time.perf_counter_ns() - self._received_ns,
                               computed_ns - self._received_ns, late)
         if axis.enabled != self._enable_sent:
@@ -352,8 +356,8 @@ class ControllerNode(LifecycleNode):
         arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
 
         def on_joint_state(data: bytes, now: float) -> None:
-            stamp = stamp_of(data)
             if joint:
+                stamp = stamp_of(data)
                 values = self._named_joint(data, joint)
                 if values is None:
                     self._corrupt += 1
@@ -362,12 +366,12 @@ class ControllerNode(LifecycleNode):
                     value, missing = values[index]
                     self._feed(channel, stamp, value, now, missing)
                 return
+            parsed = parse_joint_state_pv(data)   # (stamp, position[0], velocity[0])
+            if parsed is None:                   # also for an invalid stamp: corrupt bytes
+                self._corrupt += 1
+                return
             for channel, index in arrays:
-                parsed = parse_joint_state(data, index)
-                if parsed is None:
-                    self._corrupt += 1
-                    return
-                self._feed(channel, stamp, parsed[1], now)
+                self._feed(channel, parsed[0], parsed[index + 1], now)
         return on_joint_state
 
     @staticmethod
@@ -390,15 +394,16 @@ class ControllerNode(LifecycleNode):
 
     def _pressure_handler(self, channel: int):
         def on_pressure(data: bytes, now: float) -> None:
-            parsed = parse_fluid_pressure(data)
-            if parsed is None:
+            parsed = parse_fluid_pressure(data)   # (stamp, fluid_pressure); None also for
+            if parsed is None:                    # an invalid stamp
                 self._corrupt += 1
                 return
-            self._feed(channel, stamp_of(data), parsed[1], now)
+            self._feed(channel, parsed[0], parsed[1], now)
         return on_pressure
 
     def _feed(self, channel: int, stamp: int | None, value, now: float,
               missing: str = '') -> None:
+        """Hand one value to the axis; :meth:`_on_sensor` answers the newest sample."""
         self.axis.feed(channel, stamp, value, now, missing, defer=True)
 
     def _on_target(self, msg: Float64) -> None:
