@@ -9,6 +9,7 @@ site_dir: site
 strict: true
 exclude_docs: |
   /hooks/
+  /scripts/
 hooks:
   - docs/hooks/parameters.py
 theme:
@@ -54,10 +55,13 @@ nav:
   - Robustness:
       - Monte Carlo: montecarlo.md
       - Soak test: soak.md
-  # The real-time and speed pages of other issues join this section (realtime.md,
-  # per-sample-path.md, rig-load.md, reliability.md, benchmarks.md).
   - Real time and speed:
+      - Real-time set-up: realtime.md
+      - Rig load check: rig-load.md
+      - Per-sample path: per-sample-path.md
       - Speed: speed.md
+      - Benchmarks: benchmarks.md
+      - Test reliability: reliability.md
   - Internals:
       - Equations to code: equations.md
       - Departures from the paper: departures.md

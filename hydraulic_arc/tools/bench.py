@@ -42,9 +42,10 @@ The floors: the plant alone driven by the run's own commands (offline, and the p
 suite's steps at that rate); a no-op compiled call with ``Controller.step``'s arguments
 (the step); the two-process ping-pong (lock-step) and a ping-pong between two nodes of one
 process (composed); the raw MCAP writer (recorder); one run alone × cores (Monte Carlo);
-the batch kernel alone over tune's set (tune). The real-time latency's floor, a relay node
-that does no work, comes from ``tools/relay_floor.py`` (the rig issue) and is null here
-until it is wired in (one :data:`FIGURES` entry names it already).
+the batch kernel alone over tune's set (tune); the controller's CPU per sample at 1 kHz
+against a relay node with the same subscriptions and publishers that does no work
+(:func:`hydraulic_arc.tools.relay_floor.measure_relay_floor`, ``controller_cpu_us_per_sample``).
+The real-time latency figures are absolute: their per-sample work is floored by that relay.
 
 A figure that cannot be measured here (no rclpy, or a run that failed) is null, with the
 reason in ``notes``; nothing is ever estimated in its place. rclpy is
@@ -73,6 +74,7 @@ from hydraulic_arc.core._jit import njit
 from hydraulic_arc.core.errors import HydraulicArcError
 from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.tools.localhost_dds import localhost_dds
+from hydraulic_arc.tools.relay_floor import measure_relay_floor
 
 @dataclasses.dataclass(frozen=True)
 class Figure:
@@ -109,11 +111,15 @@ FIGURES: tuple[Figure, ...] = (
            role='= ratios.ros_lockstep_steps_per_s (kept for earlier reports)'),
     Figure('ros_composed_steps_per_s', 'steps/s', 'ros_inprocess_roundtrip_per_s', '≥ 0.5',
            lambda r: r >= 0.5),
-    Figure('ros_realtime_latency_us_p50', 'µs', 'relay_latency_us_p50',
-           higher_is_better=False),
-    Figure('ros_realtime_latency_us_p99', 'µs', 'relay_latency_us_p99',
-           higher_is_better=False),
-    Figure('ros_realtime_late_fraction', '', 'relay_late_fraction', higher_is_better=False),
+    Figure('controller_cpu_us_per_sample', 'µs', 'relay_cpu_us_per_sample', '≤ 1.5',
+           lambda r: r <= 1.5, False),
+    Figure('ros_realtime_latency_us_p50', 'µs', '', higher_is_better=False,
+           role='absolute; the per-sample work has its floor in controller_cpu_us_per_sample'),
+    Figure('ros_realtime_latency_us_p99', 'µs', '', higher_is_better=False,
+           role='absolute, as ros_realtime_latency_us_p50'),
+    Figure('ros_realtime_late_fraction', '', '', higher_is_better=False,
+           role='absolute, as ros_realtime_latency_us_p50'),
+    Figure('relay_cpu_us_per_sample', 'µs', ''),
     Figure('recorder_msgs_per_s', 'msgs/s', 'mcap_raw_msgs_per_s'),
     Figure('mcap_raw_msgs_per_s', 'msgs/s', ''),
     Figure('montecarlo_plant_runs_per_s', 'runs/s', 'single_run_x_cores_runs_per_s', '≥ 0.8',
@@ -132,9 +138,9 @@ FLOORS: dict[str, str] = {
     'noop_call_us_p99': 'the same, p99',
     'ros_roundtrip_per_s': 'a Float64 ping-pong between two processes',
     'ros_inprocess_roundtrip_per_s': 'a Float64 ping-pong between two nodes of one process',
-    'relay_latency_us_p50': 'a relay node that does no work (relay_floor, wired at merge)',
-    'relay_latency_us_p99': 'the same, p99',
-    'relay_late_fraction': 'the same, its share of late samples',
+    'relay_cpu_us_per_sample': 'a relay node with the controller\'s subscriptions and '
+                               'publishers that does no work (tools/relay_floor.py), CPU '
+                               'per sample at 1 kHz',
     'mcap_raw_msgs_per_s': 'the MCAP writer alone in a tight loop',
     'single_run_x_cores_runs_per_s': 'one run alone, times the cores',
     'tune_batch_runs_per_s': 'the batch kernel alone over the same set and substeps',
@@ -741,11 +747,27 @@ def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], N
         say('ROS demos')
         result.update(measure_demos(0.5 if quick else 2.0, 1.0 if quick else 3.0,
                                     30.0 if quick else 120.0, notes))
+        say('controller against the relay floor (1 kHz, wall stamps)')
+        try:
+            relay = measure_relay_floor(rate_hz=1000.0, samples=2000 if quick else 5000,
+                                        domain=_domain(8))
+        except (HydraulicArcError, RuntimeError) as exc:
+            notes['controller_cpu_us_per_sample'] = f'relay floor run failed: {exc}'
+        else:
+            result['relay_floor_detail'] = relay
+            if relay['valid']:
+                result['controller_cpu_us_per_sample'] = relay['controller_cpu_us_per_sample']
+                result['relay_cpu_us_per_sample'] = relay['relay_cpu_us_per_sample']
+            else:
+                notes['controller_cpu_us_per_sample'] = (
+                    'relay floor run not valid (a fault, or the driver got < 95 % of the '
+                    'answers: a machine too loaded); see details.relay_floor_detail')
         say('recorder')
         rates = (5000.0,) if quick else (5000.0, 10000.0, 15000.0, 20000.0, 30000.0)
         result.update(measure_recorder(rates, 1.0 if quick else 2.0, notes))
     else:
-        for key in ('ros_roundtrip_per_s', 'recorder_msgs_per_s') + _DEMO_KEYS:
+        for key in ('ros_roundtrip_per_s', 'recorder_msgs_per_s',
+                    'controller_cpu_us_per_sample') + _DEMO_KEYS:
             notes[key] = reason
     if result.get('ros_lockstep_steps_per_s') and result.get('ros_roundtrip_per_s'):
         result['ros_lockstep_ratio'] = (result['ros_lockstep_steps_per_s']
@@ -788,9 +810,6 @@ def assemble(result: dict[str, Any], notes: dict[str, str]) -> dict[str, Any]:
         if floor is None:
             floor_notes[f.key] = (notes.get(f.floor) or 'floor not measured here'
                                   + (' (a ROS figure)' if f.key.startswith('ros_') else ''))
-            if f.floor.startswith('relay_'):
-                floor_notes[f.key] = ('relay floor: tools/relay_floor.py (the rig issue) '
-                                      'is not wired into bench yet')
         if f.test is not None:
             ratio = ratios[f.key]
             targets[f.key] = {'target': f'{f.target} × {f.floor}',
