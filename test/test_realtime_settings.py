@@ -108,6 +108,13 @@ def test_gc_automatic_leaves_python_alone():
     assert gc.isenabled()
 
 
-def test_the_settings_table_in_docs_is_current():
+def test_the_settings_table_in_docs_is_generated():
+    """The real-time page names the table; the docs hook renders it from RealtimeOptions."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location('parameters_hook',
+                                                  ROOT / 'docs' / 'hooks' / 'parameters.py')
+    hook = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hook)
     page = (ROOT / 'docs' / 'realtime.md').read_text()
-    assert markdown_table(parameter_table(RealtimeOptions)) in page
+    assert '<!-- parameter-table: RealtimeOptions -->' in page
+    assert markdown_table(parameter_table(RealtimeOptions)) in hook.render(page)

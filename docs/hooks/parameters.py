@@ -21,6 +21,7 @@ CLASSES: Dict[str, str] = {
     'ControllerParams': 'hydraulic_arc.core.params',
     'PlantParams': 'hydraulic_arc.core.params',
     'SensorParams': 'hydraulic_arc.core.params',
+    'RealtimeOptions': 'hydraulic_arc.core.params',
     'SafetyParams': 'hydraulic_arc.core.safety',
     'ControllerNodeOptions': 'hydraulic_arc.nodes.controller_node',
     'ActuatorSimOptions': 'hydraulic_arc.nodes.actuator_sim_node',

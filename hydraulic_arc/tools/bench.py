@@ -753,6 +753,7 @@ def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], N
                                         domain=_domain(8))
         except (HydraulicArcError, RuntimeError) as exc:
             notes['controller_cpu_us_per_sample'] = f'relay floor run failed: {exc}'
+            notes['relay_cpu_us_per_sample'] = notes['controller_cpu_us_per_sample']
         else:
             result['relay_floor_detail'] = relay
             if relay['valid']:
@@ -762,12 +763,13 @@ def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], N
                 notes['controller_cpu_us_per_sample'] = (
                     'relay floor run not valid (a fault, or the driver got < 95 % of the '
                     'answers: a machine too loaded); see details.relay_floor_detail')
+                notes['relay_cpu_us_per_sample'] = notes['controller_cpu_us_per_sample']
         say('recorder')
         rates = (5000.0,) if quick else (5000.0, 10000.0, 15000.0, 20000.0, 30000.0)
         result.update(measure_recorder(rates, 1.0 if quick else 2.0, notes))
     else:
         for key in ('ros_roundtrip_per_s', 'recorder_msgs_per_s',
-                    'controller_cpu_us_per_sample') + _DEMO_KEYS:
+                    'controller_cpu_us_per_sample', 'relay_cpu_us_per_sample') + _DEMO_KEYS:
             notes[key] = reason
     if result.get('ros_lockstep_steps_per_s') and result.get('ros_roundtrip_per_s'):
         result['ros_lockstep_ratio'] = (result['ros_lockstep_steps_per_s']
