@@ -18,7 +18,8 @@ from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hydraulic_arc.tools.localhost_dds import localhost_dds, localhost_env  # noqa: E402
+from hydraulic_arc.tools.localhost_dds import (lease_domains, localhost_dds,  # noqa: E402,F401
+                                              localhost_env)
 
 
 def ros_env(domain: int) -> Dict[str, str]:
@@ -31,6 +32,54 @@ def ros_domain(domain: int) -> Iterator[None]:
     """Set localhost discovery and ``domain`` in ``os.environ`` (for rclpy in this process)."""
     with localhost_dds(domain):
         yield
+
+
+def fault_story(stamps_s: Sequence[float], faults: Sequence[int], limit: int = 6) -> str:
+    """
+    Say which fault bits were set and when: each change of the fault code in a state stream.
+
+    :param stamps_s: the stamp of each state (s).
+    :param faults: its fault code (the ``fault`` entry of controller_state).
+    :return: e.g. ``'sample 812 at 1.624 s: sensor_timeout; sample 815 at 1.630 s:
+        sensor_timeout+following_error'`` (times from the first stamp), 'no fault' if none.
+    """
+    from hydraulic_arc.core.safety import fault_names
+
+    t0 = stamps_s[0] if len(stamps_s) else 0.0
+    changes, last = [], 0
+    for i, (stamp, code) in enumerate(zip(stamps_s, faults)):
+        code = int(code)
+        if code != last:
+            changes.append(f'sample {i} at {stamp - t0:.3f} s: {fault_names(code)}')
+            last = code
+    if not changes:
+        return 'no fault'
+    more = f' (+{len(changes) - limit} more changes)' if len(changes) > limit else ''
+    return '; '.join(changes[:limit]) + more
+
+
+class FaultCode(int):
+    """A fault code that prints its bit names and the stamp of its state, so that a failed
+    ``assert fault(state) == 0`` says which bits were set and when."""
+
+    def __new__(cls, code: int, stamp_s: Optional[float] = None) -> 'FaultCode':
+        obj = super().__new__(cls, int(code))
+        obj.stamp_s = stamp_s
+        return obj
+
+    def __repr__(self) -> str:
+        from hydraulic_arc.core.safety import fault_names
+
+        at = '' if self.stamp_s is None else f' in the state stamped {self.stamp_s:.6f} s'
+        return f'{int(self)} ({fault_names(self)}{at})'
+
+    __str__ = __repr__
+
+
+def state_fault(state, index: int) -> FaultCode:
+    """Return the fault code of a controller_state message (entry ``index``) with its stamp."""
+    stamp = state.header.stamp.sec + 1e-9 * state.header.stamp.nanosec
+    return FaultCode(int(state.position[index]), stamp)
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
@@ -141,6 +190,8 @@ class Spinner:
 
     node = None
     executor = None
+    #: how many requests the latest :meth:`call` sent (1 unless an answer was lost)
+    requests_sent = 0
 
     def spin_until(self, predicate, timeout: float = 10.0, what: str = '') -> None:
         """Spin until ``predicate()`` holds; fail the test after ``timeout`` s."""
@@ -155,13 +206,83 @@ class Spinner:
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.01)
 
-    def call(self, srv_type, name: str, request, timeout: float = 20.0):
-        """Call service ``name`` and return its response (fail after ``timeout`` s)."""
+    def call(self, srv_type, name: str, request, timeout: float = 20.0,
+             retry_s: float = 2.0):
+        """
+        Call service ``name`` and return its response; fail after ``timeout`` s.
+
+        A request is sent again every ``retry_s`` s until one is answered or the deadline
+        passes: a first request can be lost while the response reader is still being matched
+        (the service looks ready, the answer never comes), as ``ros2 param`` and
+        ``ros2 service call`` cope with by waiting and retrying. Only for requests that may be
+        repeated (queries, idempotent sets and transitions); the first answer wins.
+        """
         client = self.node.create_client(srv_type, name)
         try:
-            self.spin_until(client.service_is_ready, timeout, name)
-            future = client.call_async(request)
-            self.spin_until(future.done, timeout, f'{name} response')
-            return future.result()
+            deadline = time.monotonic() + timeout
+            self.spin_until(client.service_is_ready, timeout, f'{name} to be ready')
+            sent = 0
+            while True:
+                future = client.call_async(request)
+                sent += 1
+                self.requests_sent = sent
+                resend_at = min(deadline, time.monotonic() + retry_s)
+                while not future.done() and time.monotonic() < resend_at:
+                    self.executor.spin_once(timeout_sec=0.02)
+                if future.done():
+                    return future.result()
+                client.remove_pending_request(future)
+                assert time.monotonic() < deadline, (
+                    f'{name} did not answer within {timeout:g} s ({sent} requests sent)')
         finally:
             self.node.destroy_client(client)
+
+    def change_state(self, node_name: str, transition_id: int, timeout: float = 20.0) -> bool:
+        """
+        Ask lifecycle node ``node_name`` (full name) for a transition; return its success.
+
+        Retried as :meth:`call` is, which a transition is not safe for on its own: where the
+        answer to an accepted request was lost, the repeat is refused (the node is there
+        already). So the state is read before, and a refusal after more than one request
+        counts as success when the state did change (only the lost first one can have done it).
+        """
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState, GetState
+
+        def state() -> str:
+            return self.call(GetState, f'{node_name}/get_state', GetState.Request(),
+                             timeout).current_state.label
+
+        before = state()
+        result = self.call(ChangeState, f'{node_name}/change_state',
+                           ChangeState.Request(transition=Transition(id=transition_id)),
+                           timeout)
+        if result.success or self.requests_sent == 1:
+            return result.success
+        return state() != before
+
+    def start_simulator(self, node_name: str, timeout: float = 60.0) -> None:
+        """Start actuator_sim_node ``node_name`` (full name) once it has matched its peers.
+
+        Its ``~/start`` refuses until the command publisher and a sensor subscriber have
+        matched, so it is asked again until the deadline; 'already running' (or finished)
+        after a lost answer means the lost request started it.
+        """
+        from std_srvs.srv import Trigger
+
+        deadline = time.monotonic() + timeout
+        while True:
+            result = self.call(Trigger, f'{node_name}/start', Trigger.Request(),
+                               max(deadline - time.monotonic(), 1.0))
+            if result.success or result.message in ('already running', 'already finished'):
+                return
+            assert time.monotonic() < deadline, f'{node_name} did not start: {result.message}'
+            self.spin_for(0.2)
+
+
+class TestNode(Spinner):
+    """A :class:`Spinner` on a node and executor made by the test."""
+
+    def __init__(self, node, executor) -> None:
+        self.node = node
+        self.executor = executor

@@ -6,7 +6,6 @@ domain id and stops every process it starts (:class:`ros_helpers.Processes`).
 """
 
 import math
-import os
 import pathlib
 import subprocess
 import sys
@@ -19,7 +18,7 @@ rclpy = pytest.importorskip('rclpy')
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from lifecycle_msgs.msg import Transition  # noqa: E402
-from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
+from lifecycle_msgs.srv import GetState  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
@@ -35,7 +34,7 @@ import ros_helpers  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config'
-DOMAIN = 94 + os.getpid() % 5          # 94 .. 98: apart from test_ros_nodes' 10 .. 93
+DOMAIN = ros_helpers.lease_domains(1)[0]    # claimed: no other run on this machine has it
 PERIOD_NS = 200_000
 I_U = STATE_NAMES.index('u')
 I_YD = STATE_NAMES.index('yd')
@@ -71,12 +70,13 @@ class Axis(ros_helpers.Spinner):
         self.ns_stamp = 10 ** 9
         self.resend = sensor_qos is not CONTROL_QOS
 
-    def call(self, srv_type, name: str, request, timeout: float = 20.0):
-        return super().call(srv_type, f'{self.ns}/controller_node/{name}', request, timeout)
+    def call(self, srv_type, name: str, request, timeout: float = 20.0, retry_s: float = 2.0):
+        """Call ``name`` of this axis's controller (a full name passes through as it is)."""
+        full = name if name.startswith('/') else f'{self.ns}/controller_node/{name}'
+        return super().call(srv_type, full, request, timeout, retry_s)
 
     def transition(self, transition_id: int) -> bool:
-        return self.call(ChangeState, 'change_state',
-                         ChangeState.Request(transition=Transition(id=transition_id))).success
+        return self.change_state(f'{self.ns}/controller_node', transition_id)
 
     def lifecycle_state(self) -> str:
         return self.call(GetState, 'get_state', GetState.Request()).current_state.label
@@ -158,8 +158,9 @@ def start(procs, ros, ns: str, *params: str, extra=(), **axis_kw) -> Axis:
     return Axis(*ros, f'/{ns}', **axis_kw)
 
 
-def fault(state) -> int:
-    return int(state.position[I_FAULT])
+def fault(state) -> ros_helpers.FaultCode:
+    """The state's fault code; a failed assertion on it names the bits and the stamp."""
+    return ros_helpers.state_fault(state, I_FAULT)
 
 
 def test_invalid_lifecycle_transitions_answer_false_and_the_node_keeps_running(ros, procs):

@@ -14,9 +14,9 @@ rclpy = pytest.importorskip('rclpy')
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-from ros_helpers import ros_domain  # noqa: E402
+from ros_helpers import lease_domains, ros_domain  # noqa: E402
 
-DOMAIN = 78
+DOMAIN = lease_domains(1)[0]            # claimed: no other run on this machine has it
 
 
 @pytest.fixture()

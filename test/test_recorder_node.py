@@ -1,6 +1,6 @@
 """ROS tests of recorder_node on localhost DDS (skipped without rclpy).
 
-Each test has its own ROS_DOMAIN_ID (61-64) and localhost-only discovery; every child
+Each test has its own ROS_DOMAIN_ID (``DOMAINS``, claimed by ``lease_domains``) and localhost-only discovery; every child
 process runs in its own process group, killed when the test ends (``procs`` fixture).
 """
 
@@ -15,7 +15,7 @@ pytest.importorskip('rclpy')
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-from ros_helpers import Processes, raw_round_trip  # noqa: E402
+from ros_helpers import Processes, lease_domains, raw_round_trip  # noqa: E402
 from test_recording import short_run  # noqa: E402
 
 from hydraulic_arc.tools import analysis
@@ -29,6 +29,7 @@ ALL_TOPICS = "['angle','velocity','load_pressure','valve_command','controller_st
 #: drains ~19k msg/s alone on the 2-core dev machine (60,016 messages: ~3 s); generous
 #: for a loaded machine, and the wait ends as soon as the counts are reached.
 RECORD_TIMEOUT_S = 90.0
+DOMAINS = lease_domains(5)              # claimed: no other run on this machine has them
 
 
 @pytest.fixture
@@ -72,7 +73,7 @@ def lockstep_bag(tmp_path_factory):
 
 def test_lockstep_5khz_every_sample_recorded_byte_identical(lockstep_bag, tmp_path, procs):
     src, result = lockstep_bag
-    group = procs(61)
+    group = procs(DOMAINS[0])
     rec = _start_recorder(group, tmp_path, 'live.mcap')
     _publish_until_recorded(group, src)
     code, out = group.stop(rec, signal.SIGINT)
@@ -94,7 +95,7 @@ def test_lockstep_5khz_every_sample_recorded_byte_identical(lockstep_bag, tmp_pa
 
 def test_sigkill_leaves_complete_chunks_readable(lockstep_bag, tmp_path, procs):
     src, result = lockstep_bag
-    group = procs(62)
+    group = procs(DOMAINS[1])
     rec = _start_recorder(group, tmp_path, 'killed.mcap', '-p', 'chunk_size:=65536')
     _publish_until_recorded(group, src)  # every message is in the writer now
     code, _ = group.stop(rec, signal.SIGKILL)
@@ -110,7 +111,7 @@ def test_sigkill_leaves_complete_chunks_readable(lockstep_bag, tmp_path, procs):
 def test_unwritable_folder_fails_at_start_with_one_line(tmp_path, procs):
     blocker = tmp_path / 'file'
     blocker.write_text('x')
-    group = procs(63)
+    group = procs(DOMAINS[2])
     rec = _start_recorder(group, blocker, 'x.mcap')
     code, out = group.wait(rec, 30.0)
     assert code == 1, out
@@ -152,8 +153,8 @@ def test_live_messages_are_cdr_identical_to_offline_encoder():
             recording.float64_template().pack(data=[3.75])[0],
             recording.joint_state_template(names, n_position=len(names)).pack(
                 [ns], position=[values])[0]]
-    # Localhost discovery on a domain of its own (64), in a private rclpy context.
-    assert raw_round_trip(msgs, 64, 'cdr_identity') == ours
+    # Localhost discovery on a domain of its own (DOMAINS[3]), in a private rclpy context.
+    assert raw_round_trip(msgs, DOMAINS[3], 'cdr_identity') == ours
 
 
 def test_take_queued_falls_back_to_the_executor_without_the_internal_call(monkeypatch):
@@ -177,7 +178,7 @@ def test_demo_records_a_live_lockstep_run_that_replay_reproduces(tmp_path):
     import subprocess
 
     bag = tmp_path / 'demo.mcap'
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='65')
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(DOMAINS[4]))
     proc = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'demo', '--scenario',
                            'sine_dist', '--controller', 'arcv', '--duration', '0.3',
                            '--record', str(bag), '--json'], cwd=ROOT, env=env,

@@ -5,7 +5,6 @@ The nodes run as processes on localhost DDS (a domain of this module); the value
 back through each node's GetParameters service, as ``ros2 param get`` does.
 """
 
-import os
 import pathlib
 import time
 
@@ -16,26 +15,21 @@ rclpy = pytest.importorskip('rclpy')
 from rcl_interfaces.srv import GetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
-from ros_helpers import Processes, ros_domain  # noqa: E402
+from ros_helpers import (Processes, TestNode, fault_story, lease_domains,  # noqa: E402
+                         ros_domain)
 
 from hydraulic_arc.core.params import node_params  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config'
-DOMAIN = 100 + os.getpid() % 60
+DOMAINS = lease_domains(4)              # claimed: no other run on this machine has them
+DOMAIN = DOMAINS[0]
 
 
 def _get(node, executor, service: str, names: list, timeout_s: float = 30.0) -> list:
-    client = node.create_client(GetParameters, service)
-    deadline = time.monotonic() + timeout_s
-    while not client.service_is_ready():
-        assert time.monotonic() < deadline, f'{service} never came up'
-        executor.spin_once(timeout_sec=0.05)
-    future = client.call_async(GetParameters.Request(names=names))
-    while not future.done():
-        assert time.monotonic() < deadline, f'{service} did not answer'
-        executor.spin_once(timeout_sec=0.05)
-    return future.result().values
+    """Return the values of ``names`` from a get_parameters service (retried, see Spinner)."""
+    return TestNode(node, executor).call(GetParameters, service,
+                                         GetParameters.Request(names=names), timeout_s).values
 
 
 def test_params_files_apply_in_a_namespace_and_unknown_entries_are_named(tmp_path):
@@ -102,7 +96,7 @@ def test_simulator_stands_in_for_a_1khz_driver(tmp_path):
     from hydraulic_arc.core.simulation import ActuatorSim
     from hydraulic_arc.nodes.actuator_sim_node import chamber_pressures
 
-    procs = Processes(tmp_path, DOMAIN + 1)
+    procs = Processes(tmp_path, DOMAINS[1])
     got = {'joint': [], 'load': {}, 'a': {}, 'b': {}}
     try:
         procs.start('sim', ['-m', 'hydraulic_arc.nodes.actuator_sim_node', '--ros-args',
@@ -112,7 +106,7 @@ def test_simulator_stands_in_for_a_1khz_driver(tmp_path):
                             '-p', 'joint_name:=vane', '-p', 'pressures:=both',
                             '-p', 'sensor_qos:=best_effort', '-p', 'publish_period_s:=0.001',
                             '-p', 'pressure_stamp_skew_s:=0.0003'])
-        with ros_domain(DOMAIN + 1):
+        with ros_domain(DOMAINS[1]):
             rclpy.init()
             try:
                 node = rclpy.create_node('driver_check', namespace='/drv')
@@ -181,10 +175,8 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
     """
     from diagnostic_msgs.msg import DiagnosticArray
     from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
-    from std_srvs.srv import Trigger
 
     from hydraulic_arc.bags import recording
     from hydraulic_arc.bags import rosbag_mcap as rb
@@ -196,7 +188,7 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
     duration = '0.4'
     remaps = ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states']
     common = ['--ros-args', '-r', '__ns:=/rig', '-p', 'use_sim_time:=true']
-    procs = Processes(tmp_path, DOMAIN + 2)
+    procs = Processes(tmp_path, DOMAINS[2])
     bag = tmp_path / 'rig.mcap'
     try:
         rec = procs.start('rec', ['-m', 'hydraulic_arc.nodes.recorder_node', *common, *remaps,
@@ -216,28 +208,20 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
                                   '-p', 'scenario:=p2p', '-p', f'duration_s:={duration}',
                                   '-p', 'sample_period_s:=0.001', '-p', 'autostart:=false',
                                   '-p', 'joint_states:=true', '-p', 'joint_name:=vane'])
-        with ros_domain(DOMAIN + 2):
+        with ros_domain(DOMAINS[2]):
             rclpy.init()
             try:
                 node = rclpy.create_node('rig_check')
                 executor = SingleThreadedExecutor()
                 executor.add_node(node)
 
+                spinner = TestNode(node, executor)
+
                 def call(srv, name, request, timeout_s=60.0):
-                    client = node.create_client(srv, name)
-                    deadline = time.monotonic() + timeout_s
-                    while not client.service_is_ready():
-                        assert time.monotonic() < deadline, name
-                        executor.spin_once(timeout_sec=0.05)
-                    future = client.call_async(request)
-                    while not future.done():
-                        assert time.monotonic() < deadline, name
-                        executor.spin_once(timeout_sec=0.05)
-                    return future.result()
+                    return spinner.call(srv, name, request, timeout_s)
 
                 for t in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
-                    assert call(ChangeState, '/rig/controller_node/change_state',
-                                ChangeState.Request(transition=Transition(id=t))).success
+                    assert spinner.change_state('/rig/controller_node', t, 60.0), t
                 # A run-time change, as a commissioning engineer makes one (same value, so
                 # the run still equals simulate): it must reach the bag.
                 tuned = node_params(ROOT / 'config' / 'controller.yaml',
@@ -255,11 +239,7 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
                             counts.update({kv.key: kv.value for kv in status.values})
 
                 node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
-                deadline = time.monotonic() + 60.0
-                while not call(Trigger, '/rig/actuator_sim_node/start',
-                               Trigger.Request()).success:
-                    assert time.monotonic() < deadline, 'simulator never matched'
-                    executor.spin_once(timeout_sec=0.2)
+                spinner.start_simulator('/rig/actuator_sim_node', 60.0)
                 # Stop the recorder only once it reports every sample written (its counts
                 # on /diagnostics, each second): a loaded machine may lag behind the run.
                 wanted = {'count /rig/controller_state': '400', 'count /rig/joint_states': '400'}
@@ -310,10 +290,8 @@ def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
     the pace, not the result.
     """
     from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
-    from std_srvs.srv import Trigger
 
     from hydraulic_arc.core.axis import STATE_NAMES
     from hydraulic_arc.nodes.common import STATE_QOS
@@ -321,7 +299,7 @@ def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
     i_yd, i_e, i_fault = (STATE_NAMES.index(n) for n in ('yd', 'e', 'fault'))
     remaps = ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states']
     common = ['--ros-args', '-r', '__ns:=/axis', '-p', 'use_sim_time:=true']
-    procs = Processes(tmp_path, DOMAIN + 3)
+    procs = Processes(tmp_path, DOMAINS[3])
     try:
         procs.start('ctrl', ['-m', 'hydraulic_arc.nodes.controller_node', *common, *remaps,
                              '--params-file', str(CONFIG / 'controller.yaml'),
@@ -337,7 +315,7 @@ def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
                             '-p', 'sample_period_s:=0.001', '-p', 'autostart:=false',
                             '-p', 'joint_states:=true', '-p', 'joint_name:=vane',
                             '-p', 'pressures:=chambers'])
-        with ros_domain(DOMAIN + 3):
+        with ros_domain(DOMAINS[3]):
             rclpy.init()
             try:
                 node = rclpy.create_node('rig_move_check')
@@ -356,18 +334,10 @@ def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
                         assert time.monotonic() < deadline, what
                         executor.spin_once(timeout_sec=0.02)
 
-                def call(srv, name, request):
-                    client = node.create_client(srv, name)
-                    spin_until(client.service_is_ready, name, 60.0)
-                    future = client.call_async(request)
-                    spin_until(future.done, name, 60.0)
-                    return future.result()
-
+                spinner = TestNode(node, executor)
                 for t in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
-                    assert call(ChangeState, '/axis/controller_node/change_state',
-                                ChangeState.Request(transition=Transition(id=t))).success
-                spin_until(lambda: call(Trigger, '/axis/actuator_sim_node/start',
-                                        Trigger.Request()).success, 'simulator start')
+                    assert spinner.change_state('/axis/controller_node', t, 60.0), t
+                spinner.start_simulator('/axis/actuator_sim_node', 60.0)
                 spin_until(lambda: len(states) >= 1000 and len(angles) >= 1000,
                            '1 s of samples')
                 first_second = list(angles[:1000])
@@ -387,7 +357,8 @@ def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
     assert max(first_second) - min(first_second) < 1e-4
     assert max(held) - min(held) < 1e-4
     move = states[start:end]
-    assert all(s[i_fault] == 0 for s in states[:end])
+    assert all(s[i_fault] == 0 for s in states[:end]), fault_story(
+        [k * 1e-3 for k in range(end)], [s[i_fault] for s in states[:end]])
     errors = [abs(s[i_e]) for s in move]
     assert max(errors) <= 1e-3, max(errors)
     assert abs(move[-1][i_yd] - 0.3) < 1e-9

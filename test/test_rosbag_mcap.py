@@ -1,6 +1,5 @@
 """Tests for hydraulic_arc.bags.rosbag_mcap: MCAP bags as rosbag2 (Jazzy) writes them."""
 
-import os
 import pathlib
 import sys
 import warnings
@@ -264,11 +263,11 @@ def test_cdr_matches_rclpy_serialize_message():
 
 def test_cdr_identical_to_raw_subscription_bytes():
     pytest.importorskip('rclpy')
-    from ros_helpers import raw_round_trip
+    from ros_helpers import lease_domains, raw_round_trip
 
     samples = list(zip(_sample_messages(), _rclpy_messages()))
     # No traffic leaves loopback; a domain of its own per run.
-    got = raw_round_trip([ros_msg for _, ros_msg in samples], 51 + os.getpid() % 50,
+    got = raw_round_trip([ros_msg for _, ros_msg in samples], lease_domains(1)[0],
                          'rosbag_mcap_test')
     assert None not in got
     for ((_, msg_type, as_dict), _), data in zip(samples, got):

@@ -16,8 +16,9 @@ import pytest
 
 from hydraulic_arc.bags import wire
 from hydraulic_arc.tools import soak
+from hydraulic_arc.tools.localhost_dds import lease_domains
 
-DOMAIN = 200 + os.getpid() % 30
+DOMAIN = lease_domains(1)[0]            # claimed: no other run on this machine has it
 #: A seed whose first round (every kind once) fits in 30 s.
 SEED = 1
 

@@ -54,7 +54,7 @@ import numpy as np
 
 from hydraulic_arc.core.errors import HydraulicArcError
 from hydraulic_arc.core.params import CONFIG_DIR
-from hydraulic_arc.tools.localhost_dds import localhost_dds
+from hydraulic_arc.tools.localhost_dds import lease_domains, localhost_dds
 
 #: The reported keys, in table order: (key, unit, target text, test of the value or None).
 KEYS: tuple[tuple[str, str, str, Callable[[float], bool] | None], ...] = (
@@ -76,9 +76,6 @@ KEYS: tuple[tuple[str, str, str, Callable[[float], bool] | None], ...] = (
     ('montecarlo_plant_runs_per_s', 'runs/s', '', None),
     ('tune_plant_runs_per_s', 'runs/s', '', None),
 )
-
-#: ROS_DOMAIN_IDs of the bench (80-89): the ping-pong and the demos get their own.
-DOMAIN_BASE = 80
 
 _DEMO_KEYS = ('ros_lockstep_steps_per_s', 'ros_lockstep_ratio', 'ros_composed_steps_per_s',
               'ros_realtime_latency_us_p50', 'ros_realtime_latency_us_p99',
@@ -219,7 +216,14 @@ def measure_tune(quick: bool, config_dir: pathlib.Path = CONFIG_DIR) -> dict[str
 
 
 def _domain(offset: int) -> int:
-    return DOMAIN_BASE + (os.getpid() + offset) % 10
+    """Return the bench's ``offset``-th ROS_DOMAIN_ID (0-9): the ping-pong and the demos
+    get their own, ten claimed (``lease_domains``) on first use for the bench's run."""
+    if not _DOMAINS:
+        _DOMAINS.extend(lease_domains(10))
+    return _DOMAINS[offset % 10]
+
+
+_DOMAINS: list[int] = []
 
 
 def _executor(kind: str, context: Any = None) -> Any:

@@ -40,7 +40,7 @@ from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import (CONTROLLERS, EXCITE_SCENARIOS, GAIN_SETS, SCENARIOS,
                                              RunSetup, load_setup)
 from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, disturbance_series, simulate
-from hydraulic_arc.tools.localhost_dds import apply_localhost
+from hydraulic_arc.tools.localhost_dds import apply_localhost, claim_domain, lease_domains
 
 
 @dataclasses.dataclass
@@ -87,8 +87,8 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         f'lockstep, {REALTIME_PERIOD_S * 1e3:g} ms in realtime, which is what '
                         'rclpy keeps up with on a small machine)')
     parser.add_argument('--domain-id', type=int, default=None, metavar='N',
-                        help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived '
-                        'from the process id)')
+                        help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else a free one claimed '
+                        'for the run)')
     parser.add_argument('--compose', action='store_true',
                         help='run the simulator and the controller in one process with one '
                         'executor (hydraulic_arc.nodes.composed), still over DDS topics')
@@ -145,15 +145,23 @@ EXTRA_NODES.append(recorder_command)
 
 
 def _domain_id(requested: int | None) -> int:
-    """Return the run's ROS_DOMAIN_ID: the one asked for, $ROS_DOMAIN_ID, else from the pid."""
+    """Return the run's ROS_DOMAIN_ID: the one asked for, $ROS_DOMAIN_ID, else a free one.
+
+    A free one is claimed (:func:`~hydraulic_arc.tools.localhost_dds.lease_domains`) for the
+    life of the run, so no other run on this machine gets it; one asked for is claimed too
+    where nobody holds it (a test that leased it for this child does), so that later
+    automatic leases avoid it.
+    """
     if requested is not None:
         if not 0 <= requested <= 232:
             raise ConfigError(f'--domain-id must lie in 0..232, got {requested}')
+        claim_domain(requested)
         return requested
     env = os.environ.get('ROS_DOMAIN_ID', '')
     if env.isdigit():
+        claim_domain(int(env))
         return int(env)
-    return 1 + os.getpid() % 100
+    return lease_domains(1)[0]
 
 
 def node_commands(args: argparse.Namespace, setup: RunSetup,

@@ -5,16 +5,102 @@ Anything here that starts DDS (``demo``, ``bench``, the ROS tests) sets
 traffic leaves the loopback interface and runs side by side on one machine do not meet.
 rclpy reads both at ``rclpy.init``: set them before it, in this process
 (:func:`localhost_dds`) or in a child's environment (:func:`localhost_env`).
+
+A domain id "of its own" is claimed with :func:`lease_domains`: an exclusive ``fcntl`` lock
+on one file per id under the temporary directory, held for the life of the process (the
+kernel drops it when the process ends, however it ends). Two test suites, a demo and a soak
+started side by side on one machine therefore never share a domain, where ids derived from
+the process id could meet.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
-from typing import Dict, Iterator, Mapping, Optional
+import pathlib
+import tempfile
+from typing import IO, Dict, Iterator, List, Mapping, Optional, Sequence
+
+from hydraulic_arc.core.errors import HydraulicArcError
 
 #: The two variables, in the order they are set.
 KEYS = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
+
+#: The ids :func:`lease_domains` hands out by default. 0 (every ROS tool's default) and the
+#: ids above 149 stay outside, for a rig's own fixed domain and for hand-picked runs.
+AUTO_DOMAINS = range(10, 150)
+
+#: The open lock file of every id this process holds.
+_HELD: Dict[int, IO[str]] = {}
+
+
+def lock_dir() -> pathlib.Path:
+    """Return the folder of the per-domain lock files (created on first use)."""
+    folder = pathlib.Path(tempfile.gettempdir()) / 'hydraulic_arc-dds-domains'
+    folder.mkdir(exist_ok=True)
+    return folder
+
+
+def _try_lock(domain_id: int) -> bool:
+    """Take the lock of ``domain_id`` for this process; False where another process holds it."""
+    if domain_id in _HELD:
+        return False
+    handle = open(lock_dir() / f'domain-{domain_id}.lock', 'a')
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:             # BlockingIOError: held by another process
+        handle.close()
+        return False
+    _HELD[domain_id] = handle
+    return True
+
+
+def lease_domains(count: int = 1, pool: Sequence[int] = AUTO_DOMAINS) -> List[int]:
+    """
+    Claim ``count`` ROS_DOMAIN_IDs that no other process on this machine holds.
+
+    The ids stay claimed until :func:`release_domains` or the end of the process. The search
+    starts at an offset derived from the process id, so that processes started together
+    rarely try the same locks first; the lock, not the offset, is what keeps them apart.
+
+    :param count: how many ids.
+    :param pool: the ids to choose from.
+    :return: the ids, in the order claimed.
+    :raises HydraulicArcError: where fewer than ``count`` ids of ``pool`` are free.
+    """
+    pool = list(pool)
+    got: List[int] = []
+    start = os.getpid() % max(len(pool), 1)
+    for i in range(len(pool)):
+        if len(got) == count:
+            break
+        domain_id = pool[(start + i) % len(pool)]
+        if _try_lock(domain_id):
+            got.append(domain_id)
+    if len(got) < count:
+        release_domains(got)
+        raise HydraulicArcError(
+            f'only {len(got)} of {count} ROS_DOMAIN_IDs free in {pool[0]}..{pool[-1]} '
+            f'(locks in {lock_dir()}): too many ROS runs at once on this machine')
+    return got
+
+
+def claim_domain(domain_id: int) -> bool:
+    """Claim one given id, as :func:`lease_domains` would; False where another process has it.
+
+    A run given a fixed id (``--domain-id``) claims it so that automatic leases avoid it;
+    where it is taken already the caller decides (a warning: the user chose the id).
+    """
+    return domain_id in _HELD or _try_lock(int(domain_id))
+
+
+def release_domains(domain_ids: Sequence[int]) -> None:
+    """Give back ids this process claimed (others are ignored)."""
+    for domain_id in domain_ids:
+        handle = _HELD.pop(domain_id, None)
+        if handle is not None:
+            handle.close()      # closing the file drops the lock
 
 
 def localhost_env(domain_id: int, base: Optional[Mapping[str, str]] = None,

@@ -1167,8 +1167,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=pathlib.Path, default=None, metavar='DIR',
                         help='folder of the bag soak.mcap (default: out/soak/<time>)')
     parser.add_argument('--domain-id', type=int, default=None, metavar='N',
-                        help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one derived from '
-                        'the process id)')
+                        help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else a free one claimed '
+                        'for the run)')
 
 
 def run(args: argparse.Namespace) -> int:
