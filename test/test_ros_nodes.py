@@ -1,7 +1,8 @@
 """Real ROS 2 tests: the nodes as processes on localhost DDS, driven from this process.
 
-Every test runs on ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` with domain ids this
-module claimed (``lease_domains``: no other run on the machine has them), and stops every process it starts.
+Every test runs on ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` with domain ids this module
+claimed (``lease_domains``: no other run on the machine has them), and stops every process
+it starts.
 """
 
 import json
