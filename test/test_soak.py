@@ -87,3 +87,80 @@ def test_soak_30_s_every_abuse_checked(tmp_path):
     bag = report['bag_topics']
     assert set(bag) >= {'/valve_command', '/controller_state', '/angle'}
     assert all(c['received'] > 1000 for c in bag.values()), bag
+
+
+def _stall_bag(path, stop_ns, zero_after_ns, sample_period_ns=2_000_000):
+    """A bag as the soak's recorder writes one around a stall: sensor samples every 2 ms up
+    to ``stop_ns`` (then none), commands answering each, 0 V from ``stop_ns + zero_after_ns``."""
+    from hydraulic_arc.bags import rosbag_mcap as rb
+
+    cdr = soak.sensor_messages()
+    with rb.BagWriter(path) as bag:
+        t = stop_ns - 200 * sample_period_ns
+        while t <= stop_ns + 800_000_000:
+            if t <= stop_ns:                      # the simulator publishes until SIGSTOP
+                for i, (topic, msg_type) in enumerate((
+                        ('/angle', 'sensor_msgs/msg/JointState'),
+                        ('/velocity', 'sensor_msgs/msg/JointState'),
+                        ('/load_pressure', 'sensor_msgs/msg/FluidPressure'))):
+                    bag.write_raw(topic, msg_type, cdr[topic[1:]].pack(t, 0.1),
+                                  t + 10_000 * i, t + 10_000 * i)
+            value = 0.0 if t >= stop_ns + zero_after_ns else 1.5
+            bag.write_raw('/valve_command', 'std_msgs/msg/Float64',
+                          wire.float64_template().pack(data=[value])[0],
+                          t + 50_000, t + 50_000)
+            t += sample_period_ns
+
+
+@pytest.mark.parametrize('zero_after_ms, in_time', [(200, True), (300, False)])
+def test_a_stall_is_timed_by_the_bags_publish_times(tmp_path, zero_after_ms, in_time):
+    """The stall's 0 V runs from the last complete sample the simulator published to the
+    first command of 0 V after which all are 0 V, by the bag's publish times; within
+    sensor_timeout_s (0.25 s here) + 20 ms passes, a later one fails."""
+    from hydraulic_arc.tools.soak.checks import stall_times_from_bag
+
+    stop_ns = 1_700_000_000 * 10 ** 9
+    bag = tmp_path / 'stall.mcap'
+    _stall_bag(bag, stop_ns, zero_after_ms * 1_000_000)
+    # SIGSTOP 1 us after the angle of the tick at stop_ns: that sample never completed, so
+    # the last complete one is the tick before, complete with its load_pressure (+20 us).
+    last = stop_ns - 2_000_000 + 20_000
+    event = soak.Event('stall', '0.6 s', 1.0, 'sensor_timeout', limit_s=0.27,
+                       time_to_zero_s=0.123, zero_in_time=True,
+                       wall_stop_ns=stop_ns + 1_000, wall_restore_ns=stop_ns + 10 ** 9)
+    stall_times_from_bag(bag, [event], 0.25)
+    # The first 0 V is published 50 us after a tick: the delay is exact to 1 ns.
+    zero_at = stop_ns + zero_after_ms * 1_000_000 + 50_000
+    assert event.time_to_zero_s == pytest.approx((zero_at - last) * 1e-9, abs=1e-9)
+    assert event.zero_in_time is in_time
+    assert event.live_time_to_zero_s == 0.123          # the soak's own figure is kept
+
+
+def test_a_fault_needs_evidence_of_load_to_count_as_a_load_fault():
+    """A sensor timeout after a 300 ms gap in the answered stamps is the machine's (the soak
+    says why); the same fault on a stream without a gap, or any fault outside the load
+    faults, is a failure."""
+    from hydraulic_arc.core.safety import Fault
+    from hydraulic_arc.tools.soak.checks import EventChecks
+
+    class Rows(EventChecks):
+        def __init__(self, gap_s):
+            self.node_params = {'safety.sensor_timeout_s': 0.25,
+                                'control.sample_period_s': 0.002}
+            stamps = [k * 2_000_000 for k in range(200)]
+            stamps += [stamps[-1] + int(gap_s * 1e9) + k * 2_000_000 for k in range(10)]
+            faults = [0] * 200 + [int(Fault.SENSOR_TIMEOUT)] * 10
+            self.states = [(100.0 + s * 1e-9, s, 0.0, 0.0, f) for s, f in zip(stamps, faults)]
+
+        def states_since(self, since):
+            return [r for r in self.states if r[0] >= since]
+
+    stalled, live = Rows(0.3), Rows(0.002)
+    why = stalled.load_evidence(0.0, int(Fault.SENSOR_TIMEOUT))
+    assert 'sensor_timeout after a 300 ms gap' in why
+    assert live.load_evidence(0.0, int(Fault.SENSOR_TIMEOUT)) == ''
+    assert stalled.load_evidence(0.0, int(Fault.SENSOR_TIMEOUT | Fault.STAMP_IMPLAUSIBLE)) == ''
+    event = soak.Event('unexpected', 'x', 1.0, '', detected=True, recovered=True)
+    assert not event.ok                       # no evidence of load: a failure
+    event.load_evidence = why
+    assert event.ok

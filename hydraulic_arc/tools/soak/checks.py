@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import math
+import os
 import pathlib
 import time
 from typing import Any, Callable, Sequence
 
-from hydraulic_arc.tools.soak.event import (DETECT_WAIT_S, HOLD_S, INJECTED_KINDS, LOAD_FAULTS,
+from hydraulic_arc.core.safety import Fault, fault_names
+from hydraulic_arc.tools.soak.event import (DETECT_WAIT_S, HOLD_S, INJECTED_KINDS,
+                                            LOAD_EVIDENCE, LOAD_FAULTS, LOAD_LOOKBACK_S,
                                             MAX_LOAD_RESETS, RECOVERY_S, RSS_GROWTH_LIMIT_MIB,
-                                            SOFT_LIMIT_BIT, TRACKED_S, TRANSPORT_S, Event)
+                                            SOFT_LIMIT_BIT, TRACKED_S, TRANSPORT_S, WATCHDOG_S,
+                                            Event)
 
 
 class EventChecks:
@@ -50,6 +54,41 @@ class EventChecks:
             bits |= row[4] & ~SOFT_LIMIT_BIT
         return bits
 
+    def load_evidence(self, since: float, bits: int) -> str:
+        """Return why the machine's load caused fault ``bits`` seen since ``since``; '' if not.
+
+        Only faults of :data:`~.event.LOAD_FAULTS` qualify, and each set bit needs its
+        evidence (:data:`~.event.LOAD_EVIDENCE`): a gap in the stamps of the samples the
+        controller answered, within :data:`~.event.LOAD_LOOKBACK_S` before the first
+        faulted state, of at least the bit's share of its limit. A fault on a stream without
+        such a gap is the controller's, not the machine's.
+        """
+        bits &= ~SOFT_LIMIT_BIT
+        if not bits or bits & ~LOAD_FAULTS:
+            return ''
+        rows = self.states_since(since)
+        first = next((r for r in rows if r[4] & ~SOFT_LIMIT_BIT), None)
+        if first is None:
+            return ''
+        window = [r[1] for r in self.states if first[0] - LOAD_LOOKBACK_S <= r[0] <= first[0]]
+        gaps = [(b - a) * 1e-9 for a, b in zip(window, window[1:])]
+        gap = max(gaps, default=0.0)
+        why = []
+        for name, (limit_key, share) in LOAD_EVIDENCE.items():
+            bit = int(getattr(Fault, name, 0))
+            if not bits & bit:
+                continue
+            if limit_key is None:
+                why.append(f'{name.lower()} (measured by the controller)')
+                continue
+            limit = self.node_params.get(limit_key)
+            limit = float(limit) if limit is not None else 0.05
+            if gap < share * limit:
+                return ''
+            why.append(f'{name.lower()} after a {gap * 1e3:.0f} ms gap in the answered samples '
+                       f'(>= {share:g} x {limit_key} {limit * 1e3:g} ms)')
+        return '; '.join(why) + f'; load average {os.getloadavg()[0]:.1f}'
+
     def expect_zero(self, event: Event, t0: float, bit: int,
                     restore: Callable[[], tuple[bool, str]] | None = None,
                     stamps: Sequence[int] = (), while_waiting: Callable[[], None] | None = None
@@ -67,6 +106,7 @@ class EventChecks:
             self.spin(0.02)
         self.spin(HOLD_S)
         t_restore = time.monotonic()
+        event.wall_restore_ns = time.time_ns()
         if bit:
             event.detected = seen()
             # The faulty samples themselves are answered with 0 V and the bit (each one
@@ -98,13 +138,17 @@ class EventChecks:
         seen = {'bits': 0, 'max_abs_e': 0.0, 'states': 0}
         back = False
         while True:
+            since = time.monotonic()
             back, bits = self._wait_tracking(seen)
-            if back or not bits or bits & ~(LOAD_FAULTS | SOFT_LIMIT_BIT) \
-                    or event.load_resets >= MAX_LOAD_RESETS:
+            why = self.load_evidence(since, bits) if bits else ''
+            if back or not why or event.load_resets >= MAX_LOAD_RESETS:
+                if bits and not why:
+                    event.detail += (f' fault {fault_names(bits)} on the way back without '
+                                     f'evidence of load;')
                 break
             event.load_resets += 1
             ok, message = self.reset_fault()
-            event.detail += f' load fault {bits} on the way back, reset: {message};'
+            event.detail += f' load fault {why} on the way back, reset: {message};'
         event.recovered = restored and back
         event.recovery_s = time.monotonic() - t0 if back else None
         if not back:
@@ -142,13 +186,14 @@ class EventChecks:
         self.spin(settle_s)
         bits = self.unexpected_fault(t0)
         if bits:
-            # A fault of LOAD_FAULTS only is the machine's (counted in load_resets); any
-            # other bit means the event faulted the axis.
-            if bits & ~LOAD_FAULTS:
-                event.detected = False
-            else:
+            # A fault of LOAD_FAULTS with the evidence of the load is the machine's
+            # (counted in load_resets); any other means the event faulted the axis.
+            why = self.load_evidence(t0, bits)
+            if why:
                 event.load_resets += 1
-            event.detail += f' fault bits {bits} appeared;'
+            else:
+                event.detected = False
+            event.detail += f' fault {fault_names(bits)} appeared ({why or "no load seen"});'
             self.reset_fault()
         self.check_recovery(event)
 
@@ -164,6 +209,67 @@ def read_bag_counts(path: pathlib.Path, windows: dict[str, tuple[int, int]]) -> 
             if first <= message.publish_time <= last:
                 counts[channel.topic] += 1
     return counts
+
+
+def stall_times_from_bag(path: pathlib.Path, events: list[Event], timeout_s: float) -> None:
+    """Time each stall's 0 V by the bag's publish times; set its ``time_to_zero_s``.
+
+    A stall of the simulator is a stall of the sensor stream: the delay runs from the
+    publication of the last complete sample before the SIGSTOP (the last stamp on all three
+    sensor topics; the latest of its three publish times) to the first ``valve_command`` of
+    0 V after which every command until the restore is 0 V. It must be within
+    ``safety.sensor_timeout_s`` + :data:`~.event.WATCHDOG_S` (``limit_s`` of the event),
+    with no allowance for the soak's own transport: both ends are the publishers' clocks.
+    The soak's live figure stays in ``live_time_to_zero_s``.
+    """
+    from mcap.reader import make_reader
+
+    from hydraulic_arc.bags.wire import parse_float64, parse_fluid_pressure, parse_joint_state
+
+    stalls = [e for e in events if e.kind == 'stall' and e.wall_stop_ns and e.wall_restore_ns]
+    if not stalls or not path.exists():
+        return
+    sensors = {'/angle': lambda d: parse_joint_state(d, 0),
+               '/velocity': lambda d: parse_joint_state(d, 1),
+               '/load_pressure': parse_fluid_pressure}
+    lookback = 2 * 10 ** 9
+    published: dict[str, dict[int, int]] = {t: {} for t in sensors}     # stamp -> publish
+    commands: list[tuple[int, float]] = []
+    with open(path, 'rb') as f:
+        for _, channel, message in make_reader(f).iter_messages(
+                topics=[*sensors, '/valve_command']):
+            t = message.publish_time
+            if not any(e.wall_stop_ns - lookback <= t <= e.wall_restore_ns for e in stalls):
+                continue
+            if channel.topic == '/valve_command':
+                value = parse_float64(message.data)
+                if value is not None and not (value == 0.0 and math.copysign(1.0, value) < 0):
+                    commands.append((t, value))          # -0.0: the soak's foreign commander
+            else:
+                parsed = sensors[channel.topic](message.data)
+                if parsed is not None:
+                    published[channel.topic][parsed[0]] = t
+    for event in stalls:
+        complete = [max(published[t][stamp] for t in sensors)
+                    for stamp in set.intersection(*(set(published[t]) for t in sensors))
+                    if all(published[t][stamp] <= event.wall_stop_ns for t in sensors)]
+        event.live_time_to_zero_s = event.time_to_zero_s
+        if not complete:
+            event.time_to_zero_s, event.zero_in_time = None, False
+            event.detail += ' no complete sample before the stall in the bag;'
+            continue
+        last = max(complete)
+        window = [(t, v) for t, v in commands if last < t < event.wall_restore_ns]
+        first_zero = None
+        for t, v in reversed(window):
+            if v != 0.0:
+                break
+            first_zero = t
+        event.time_to_zero_s = None if first_zero is None else (first_zero - last) * 1e-9
+        event.zero_in_time = (event.time_to_zero_s is not None
+                              and event.time_to_zero_s <= timeout_s + WATCHDOG_S)
+        event.detail += (f' by the bag: last complete sample published {last}, 0 V after '
+                         f'{event.time_to_zero_s} s (live {event.live_time_to_zero_s} s);')
 
 
 def run_checks(report: dict[str, Any], events: list[Event]) -> dict[str, dict[str, Any]]:
@@ -194,8 +300,14 @@ def run_checks(report: dict[str, Any], events: list[Event]) -> dict[str, dict[st
                                       for e in zero if not e.zero_in_time]},
         'recovered': {'ok': all(e.recovered for e in events),
                       'failed': [f'{e.kind}:{e.variant}' for e in events if not e.recovered]},
-        'no_unexpected_fault': {'ok': not unexpected,
-                                'faults': [e.variant for e in unexpected],
+        # A load fault the supervisor caught is no failure (counted, with its evidence); a
+        # fault without an injection and without evidence of load is.
+        'no_unexpected_fault': {'ok': all(e.load_evidence for e in unexpected),
+                                'faults': [f'{e.t_s:.1f} s {e.variant}' for e in unexpected
+                                           if not e.load_evidence],
+                                'load_faults': [f'{e.t_s:.1f} s {e.variant}: {e.load_evidence}'
+                                                for e in unexpected if e.load_evidence],
+                                'load_resets': sum(e.load_resets for e in events),
                                 'load_faults_only': all(e.unexpected_bits & ~LOAD_FAULTS == 0
                                                         for e in unexpected)},
         'bag_complete': {'ok': bool(bag) and not lost and report.get('recorder_caught_up',

@@ -16,8 +16,9 @@ from typing import Any, Callable
 import numpy as np
 
 from hydraulic_arc.core.errors import CliError
+from hydraulic_arc.core.safety import fault_names
 from hydraulic_arc.tools.demo import _domain_id
-from hydraulic_arc.tools.soak.checks import read_bag_counts, run_checks
+from hydraulic_arc.tools.soak.checks import read_bag_counts, run_checks, stall_times_from_bag
 from hydraulic_arc.tools.soak.event import (ACTIVATE, CONFIGURE, DEACTIVATE, RSS_PERIOD_S,
                                             SCENARIO, Event)
 from hydraulic_arc.tools.soak.harness import Soak
@@ -69,13 +70,17 @@ def run_soak(minutes: float, seed: int, domain: int, out_dir: pathlib.Path,
             soak.spin(gap)
             bits = soak.unexpected_fault(since)
             if bits:      # a fault that no injection caused: recorded, reset, recovered
-                event = Event('unexpected', f'fault bits {bits}', soak.elapsed(),
-                              'no fault between events', unexpected_bits=bits)
+                why = soak.load_evidence(since, bits)
+                # The supervisor caught it (detected); a failure unless the load explains it.
+                event = Event('unexpected', f'fault {fault_names(bits)}', soak.elapsed(),
+                              'no fault between events', detected=True, unexpected_bits=bits,
+                              load_evidence=why)
                 ok, message = soak.reset_fault()
                 event.detail = f'restore: {message}'
                 soak.check_recovery(event, ok)
                 events.append(event)
-                progress(f'{event.t_s:7.1f} s unexpected fault {bits}: {message}')
+                progress(f'{event.t_s:7.1f} s fault without an injection, {fault_names(bits)}: '
+                         f"{'load: ' + why if why else 'NO load seen: a failure'}; {message}")
             if soak.elapsed() >= next_rss:
                 value = rss_mib(controller_pid)
                 if value is not None:
@@ -95,7 +100,7 @@ def run_soak(minutes: float, seed: int, domain: int, out_dir: pathlib.Path,
         report['duration_s'] = soak.elapsed()
         stats = soak.trigger(soak.loop_stats)[1]
         report['loop_stats'] = json.loads(stats) if stats.startswith('{') else stats
-        _finish(soak, report, bag)
+        _finish(soak, report, bag, events)
         node.destroy_node()
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -138,6 +143,7 @@ def _start(soak: Soak, report: dict[str, Any], progress: Callable[[str], None]) 
         raise RuntimeError('no controller_state after the simulator started')
     for name in ('control.command_limit_v', 'safety.following_error_limit_rad',
                  'safety.sensor_timeout_s', 'safety.command_ramp_s', 'reference_mode',
+                 'safety.max_overrun_s',
                  'control.sample_period_s'):
         soak.node_params[name] = soak.param(name)
     soak.limit_v = float(soak.node_params['control.command_limit_v'])
@@ -150,8 +156,10 @@ def _start(soak: Soak, report: dict[str, Any], progress: Callable[[str], None]) 
         raise RuntimeError(f'the axis does not track at the start of the soak:{first.detail}')
 
 
-def _finish(soak: Soak, report: dict[str, Any], bag: pathlib.Path) -> None:
-    """Deactivate, stop simulator and controller, let the recorder catch up, read the bag."""
+def _finish(soak: Soak, report: dict[str, Any], bag: pathlib.Path,
+            events: list[Event]) -> None:
+    """Deactivate, stop simulator and controller, let the recorder catch up, read the bag
+    (its counts, and the stalls' 0 V timed by its publish times)."""
     report['final_deactivate'] = soak.transition(DEACTIVATE)
     soak.spin(0.3)
     windows = {t: (c[1], c[2]) for t, c in soak.received.items() if c[0]}
@@ -164,6 +172,7 @@ def _finish(soak: Soak, report: dict[str, Any], bag: pathlib.Path) -> None:
     report['child_exit_status'].update(soak.children.stop(names=['recorder_node'],
                                                           timeout_s=30.0))
     counts = read_bag_counts(bag, windows) if bag.exists() else {}
+    stall_times_from_bag(bag, events, float(soak.node_params['safety.sensor_timeout_s']))
     report['bag_topics'] = {t: {'received': want[t], 'in_bag': counts.get(t, 0)}
                             for t in want}
     report['recorder_caught_up'] = caught_up

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from hydraulic_arc.core.safety import Fault
+
 #: Scenario, control law and sample period of the soak (what ``demo --mode realtime`` runs:
 #: two processes on a 2-core machine hold 2 ms).
 SCENARIO, CONTROLLER, PERIOD_S = 'sine', 'arcv', 0.002
@@ -45,11 +47,24 @@ CONFIGURE, CLEANUP, ACTIVATE, DEACTIVATE = 1, 2, 3, 4
 #: an out-of-order sample, dropped instead of answered. Well inside safety.stamp_window_s.
 LEAD_NS = 20_000_000
 #: Fault bits of controller_state (hydraulic_arc.core.safety.Fault).
-SOFT_LIMIT_BIT = 8
-#: Faults a starved machine causes without any injection: sensor timeout (a simulator tick
-#: very late), following error (commands late), sample period mismatch (more than half of
-#: 64 simulator ticks late). Reset again on the way back, at most MAX_LOAD_RESETS times.
-LOAD_FAULTS, MAX_LOAD_RESETS = 1 | 4 | 32, 2
+SOFT_LIMIT_BIT = int(Fault.SOFT_LIMIT)
+#: Faults a starved machine causes without any injection, and the gap in the stamps of the
+#: answered samples that shows the starvation (as a multiple of the fault's own limit, a
+#: parameter of the controller, or of the sample period): sensor timeout (the simulator
+#: very late: a gap of half the timeout), overrun (the controller skipped samples: half its
+#: limit), following error (commands late: 10 sample periods within the second before),
+#: sample period mismatch (ticks late: 2 periods), sample stale (measured by the controller
+#: itself: no gap needed). Looked up by name: a bit the controller does not have is left out.
+LOAD_EVIDENCE = {'SENSOR_TIMEOUT': ('safety.sensor_timeout_s', 0.5),
+                 'OVERRUN': ('safety.max_overrun_s', 0.5),
+                 'FOLLOWING_ERROR': ('control.sample_period_s', 10.0),
+                 'SAMPLE_PERIOD_MISMATCH': ('control.sample_period_s', 2.0),
+                 'SAMPLE_STALE': (None, 0.0)}
+LOAD_FAULTS = sum(int(getattr(Fault, name, 0)) for name in LOAD_EVIDENCE)
+#: Load faults on the way back from an event are reset again, at most this often.
+MAX_LOAD_RESETS = 2
+#: How far back from a fault the soak looks for the gap that shows the load (s).
+LOAD_LOOKBACK_S = 1.0
 
 
 @dataclasses.dataclass
@@ -68,11 +83,22 @@ class Event:
     recovery_s: float | None = None
     load_resets: int = 0            #: resets of load faults on the way back (check_recovery)
     unexpected_bits: int = 0        #: kind 'unexpected': the fault bits seen
+    load_evidence: str = ''         #: kind 'unexpected': why the machine's load caused it
+    #: kind 'stall': system times (ns) of SIGSTOP and of the restore, for the bag's timing
+    wall_stop_ns: int | None = None
+    wall_restore_ns: int | None = None
+    live_time_to_zero_s: float | None = None  #: kind 'stall': as the soak received it
     detail: str = ''
 
     @property
     def ok(self) -> bool:
-        """Return True when every check of this event passed."""
+        """Return True when every check of this event passed.
+
+        A fault no injection caused (kind 'unexpected') passes only with the evidence of
+        the machine's load that caused it (:data:`LOAD_EVIDENCE`).
+        """
+        if self.kind == 'unexpected' and not self.load_evidence:
+            return False
         return (self.detected and self.recovered
                 and (self.limit_s is None or bool(self.zero_in_time)))
 

@@ -46,6 +46,7 @@ def inject_stall(soak: Soak, rng: np.random.Generator) -> Event:
     event = Event('stall', f'{stall_s:.2f} s', soak.elapsed(), 'sensor_timeout',
                   limit_s=timeout_s + WATCHDOG_S)
     t0 = time.monotonic()
+    event.wall_stop_ns = time.time_ns()     # the bag's clock: stall_times_from_bag
     soak.children.signal('actuator_sim_node', signal.SIGSTOP)
     try:
         soak.spin(stall_s)

@@ -66,8 +66,15 @@ def table(report: dict[str, Any]) -> str:
                      f"at {rss['warm_at_s']:.0f} s, {rss['end']:.1f} MiB at the end")
     unexpected = report['by_kind'].get('unexpected', {}).get('events', 0)
     resets = sum(row['load_resets'] for row in report['by_kind'].values())
-    lines.append(f'faults without an injection: {unexpected}; load faults reset again on the '
-                 f'way back: {resets}')
+    faults = report['checks'].get('no_unexpected_fault', {})
+    load = faults.get('load_faults', [])
+    lines.append(f'faults without an injection: {unexpected}, of them load faults the '
+                 f'supervisor caught (no failure): {len(load)}; load faults reset again on '
+                 f'the way back from an event: {resets}')
+    for line in load:
+        lines.append(f'  load fault at {line}')
+    for line in faults.get('faults', []):
+        lines.append(f'  FAULT WITHOUT LOAD at {line}')
     lines.append('checks: ' + ', '.join(f"{name} {'ok' if c['ok'] else 'FAILED'}"
                                         for name, c in report['checks'].items()))
     return '\n'.join(lines)
