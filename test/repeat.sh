@@ -9,8 +9,8 @@
 # PYTEST_ARGS  modules or -k expressions instead of the ROS tiers (the modules that start
 #            DDS); anything pytest takes.
 #
-# Each run writes a JUnit XML file to out/repeat/<time>/run-<i>.xml and its output to
-# run-<i>.log; the table at the end counts, per test, the runs in which it failed or
+# Each run writes a JUnit XML file to out/repeat/<time>/run-<i>.xml, its output to
+# run-<i>.log and its node logs under tmp-<i>/; the table at the end counts, per test, the runs in which it failed or
 # errored (a skip is listed apart, with its reason). The exit status is 0 when no test failed.
 # Every ROS test picks its own ROS_DOMAIN_ID (lease_domains); the variables below keep any
 # process this script starts on loopback.
@@ -62,8 +62,10 @@ echo "repeat: $runs runs of ${modules[*]}, $hogs hog processes, $(nproc) cores,"
 for i in $(seq 1 "$runs"); do
   start=$(date +%s)
   status=0
-  "$python" -m pytest -q -p no:cacheprovider --junitxml="$out/run-$i.xml" "${modules[@]}" \
-    >"$out/run-$i.log" 2>&1 || status=$?
+  # Each run's temporary folders (node logs) are kept, its bags removed after the run.
+  "$python" -m pytest -q -p no:cacheprovider --junitxml="$out/run-$i.xml" \
+    --basetemp="$out/tmp-$i" "${modules[@]}" >"$out/run-$i.log" 2>&1 || status=$?
+  find "$out/tmp-$i" -name '*.mcap' -delete 2>/dev/null || true
   echo "run $i/$runs: exit $status in $(( $(date +%s) - start )) s," \
        "load $(cut -d' ' -f1-3 /proc/loadavg)" >&2
 done

@@ -382,21 +382,26 @@ def test_realtime_demo_reports_latency_and_late_samples(tmp_path):
     assert abs(loop['controller_samples'] - loop['steps']) <= 1
 
 
-#: Faults a loaded machine can trip in a healthy real-time loop (each with the evidence it
-#: leaves): the sensor stream stalled (a gap in the answered stamps), the controller fell
-#: behind (skipped samples: a gap too) or answered an old sample (its own measurement).
-#: Looked up by name: SAMPLE_STALE and OVERRUN exist once the controller has them.
-LOAD_FAULTS = {'SENSOR_TIMEOUT': 'safety.sensor_timeout_s', 'OVERRUN': 'safety.max_overrun_s',
-               'SAMPLE_STALE': None}
+#: Faults a loaded machine can trip in a healthy real-time loop, each with the evidence it
+#: leaves (the gap in the answered stamps, as a share of the parameter named): the sensor
+#: stream stalled (half the timeout), the controller fell behind (skipped samples: half its
+#: overrun limit), a sample delivered or processed late and the next one on time (the stamps
+#: step forward by more than the steady time between them: a step of the whole window), or
+#: the controller answered an old sample (its own measurement, no gap needed). Looked up by
+#: name: SAMPLE_STALE and OVERRUN exist once the controller has them.
+LOAD_FAULTS = {'SENSOR_TIMEOUT': ('safety.sensor_timeout_s', 0.5),
+               'OVERRUN': ('safety.max_overrun_s', 0.5),
+               'STAMP_IMPLAUSIBLE': ('safety.stamp_window_s', 1.0),
+               'SAMPLE_STALE': (None, 0.0)}
 
 
 def _load_fault_evidence(bits: int, stamps: list, first: int) -> str | None:
     """
     Return why fault ``bits`` at state ``first`` came from machine load, None where they did not.
 
-    A stall or an overrun shows in the stamps of the samples the controller answered: with
-    2 ms sampling, a gap of half the fault's limit (125 ms of a 250 ms timeout) is no jitter.
-    A stale sample is the controller's own measurement of lateness and needs no more.
+    A stall, an overrun or a late sample shows in the stamps of the samples the controller
+    answered: with 2 ms sampling, a gap of half the fault's limit (125 ms of a 250 ms
+    timeout) is no jitter. A stale sample is the controller's own measurement of lateness.
     """
     from hydraulic_arc.core.safety import Fault, SafetyParams, fault_names
 
@@ -404,7 +409,7 @@ def _load_fault_evidence(bits: int, stamps: list, first: int) -> str | None:
     gaps = np.diff(stamps[:first + 1]) if first > 0 else np.zeros(1)
     at = int(np.argmax(gaps))
     why = []
-    for name, limit_key in LOAD_FAULTS.items():
+    for name, (limit_key, share) in LOAD_FAULTS.items():
         bit = getattr(Fault, name, 0)
         if not bits & bit:
             continue
@@ -412,10 +417,10 @@ def _load_fault_evidence(bits: int, stamps: list, first: int) -> str | None:
             why.append(f'{name.lower()} (measured by the controller)')
             continue
         limit = params.get(limit_key, getattr(SafetyParams(), limit_key.split('.')[1]))
-        if gaps[at] < 0.5 * limit:
-            return None                 # a timeout or overrun on a live stream: a bug
+        if gaps[at] < share * limit:
+            return None                 # such a fault on a live stream: the controller's
         why.append(f'{name.lower()} after a {gaps[at] * 1e3:.0f} ms gap in the stream at '
-                   f'sample {at} ({limit * 1e3:g} ms limit)')
+                   f'sample {at} ({limit_key} {limit * 1e3:g} ms)')
     other = bits & ~sum(int(getattr(Fault, n, 0)) for n in LOAD_FAULTS)
     if other:
         return None
@@ -461,13 +466,17 @@ def test_realtime_tracks_and_both_nodes_report(ros, procs):
     if faulted:
         first = faulted[0]
         evidence = _load_fault_evidence(faults[first], stamps, first)
+        log = [line for line in (procs.tmp_path / 'ctrl.log').read_text(errors='replace')
+               .splitlines() if 'ERROR' in line or 'fault' in line][:3]
         assert evidence is not None, (
-            f'the controller faulted in a real-time run with no load to explain it: {story}')
+            f'the controller faulted in a real-time run with no load to explain it: {story}; '
+            f'controller log: {log}')
         # A load fault is still a fault: 0 V from then on (latched).
         assert np.all(commands[first:] == 0.0), f'commands after the fault: {story}'
         end = first
         message = f'machine load tripped a fault after {stamps[first] - stamps[0]:.2f} s: ' \
-                  f'{evidence}; tracking checked on the {first} samples before it'
+                  f'{evidence}; tracking checked on the {first} samples before it; ' \
+                  f'controller log: {log}'
         warnings.warn(message)
         if stamps[max(end - 1, 0)] - stamps[0] < 1.0:
             pytest.skip(message + ' (too few to check)')

@@ -122,8 +122,15 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+#: How long the soak waits for the controller's services after starting the nodes (s).
+START_WAIT_S = 90.0
+
+
 def _start(soak: Soak, report: dict[str, Any], progress: Callable[[str], None]) -> None:
     """Configure and activate the controller, start the simulator and the motion."""
+    # The nodes import numpy, numba and rclpy first: on a loaded 2-core machine their
+    # services come up tens of seconds after the start (10 s is each call's own wait).
+    soak.spin(START_WAIT_S, soak.change.service_is_ready)
     for transition, label in ((CONFIGURE, 'configure'), (ACTIVATE, 'activate')):
         if not soak.transition(transition):
             soak.spin(0.2)
@@ -143,7 +150,7 @@ def _start(soak: Soak, report: dict[str, Any], progress: Callable[[str], None]) 
         raise RuntimeError('no controller_state after the simulator started')
     for name in ('control.command_limit_v', 'safety.following_error_limit_rad',
                  'safety.sensor_timeout_s', 'safety.command_ramp_s', 'reference_mode',
-                 'safety.max_overrun_s',
+                 'safety.max_overrun_s', 'safety.stamp_window_s',
                  'control.sample_period_s'):
         soak.node_params[name] = soak.param(name)
     soak.limit_v = float(soak.node_params['control.command_limit_v'])

@@ -53,12 +53,14 @@ SOFT_LIMIT_BIT = int(Fault.SOFT_LIMIT)
 #: parameter of the controller, or of the sample period): sensor timeout (the simulator
 #: very late: a gap of half the timeout), overrun (the controller skipped samples: half its
 #: limit), following error (commands late: 10 sample periods within the second before),
-#: sample period mismatch (ticks late: 2 periods), sample stale (measured by the controller
-#: itself: no gap needed). Looked up by name: a bit the controller does not have is left out.
+#: sample period mismatch (ticks late: 2 periods), a stamp step forward (one sample
+#: delivered late, the next on time: a step of the whole stamp window), sample stale
+#: (measured by the controller itself: no gap needed). Looked up by name: a bit the controller does not have is left out.
 LOAD_EVIDENCE = {'SENSOR_TIMEOUT': ('safety.sensor_timeout_s', 0.5),
                  'OVERRUN': ('safety.max_overrun_s', 0.5),
                  'FOLLOWING_ERROR': ('control.sample_period_s', 10.0),
                  'SAMPLE_PERIOD_MISMATCH': ('control.sample_period_s', 2.0),
+                 'STAMP_IMPLAUSIBLE': ('safety.stamp_window_s', 1.0),
                  'SAMPLE_STALE': (None, 0.0)}
 LOAD_FAULTS = sum(int(getattr(Fault, name, 0)) for name in LOAD_EVIDENCE)
 #: Load faults on the way back from an event are reset again, at most this often.
