@@ -159,7 +159,7 @@ def test_a_fault_needs_evidence_of_load_to_count_as_a_load_fault():
     why = stalled.load_evidence(0.0, int(Fault.SENSOR_TIMEOUT))
     assert 'sensor_timeout after a 300 ms gap' in why
     assert live.load_evidence(0.0, int(Fault.SENSOR_TIMEOUT)) == ''
-    assert stalled.load_evidence(0.0, int(Fault.SENSOR_TIMEOUT | Fault.STAMP_IMPLAUSIBLE)) == ''
+    assert stalled.load_evidence(0.0, int(Fault.SENSOR_TIMEOUT | Fault.SENSOR_IMPLAUSIBLE)) == ''
     event = soak.Event('unexpected', 'x', 1.0, '', detected=True, recovered=True)
     assert not event.ok                       # no evidence of load: a failure
     event.load_evidence = why

@@ -8,7 +8,7 @@ import pathlib
 import time
 from typing import Any, Callable, Sequence
 
-from hydraulic_arc.core.safety import Fault, fault_names
+from hydraulic_arc.core.safety import Fault, SafetyParams, fault_names
 from hydraulic_arc.tools.soak.event import (DETECT_WAIT_S, HOLD_S, INJECTED_KINDS,
                                             LOAD_EVIDENCE, LOAD_FAULTS, LOAD_LOOKBACK_S,
                                             MAX_LOAD_RESETS, RECOVERY_S, RSS_GROWTH_LIMIT_MIB,
@@ -70,7 +70,13 @@ class EventChecks:
         first = next((r for r in rows if r[4] & ~SOFT_LIMIT_BIT), None)
         if first is None:
             return ''
-        window = [r[1] for r in self.states if first[0] - LOAD_LOOKBACK_S <= r[0] <= first[0]]
+        # The onset: the fault may have latched before ``since`` (latched bits stay set).
+        states = list(self.states)
+        at = next(i for i in range(len(states) - 1, -1, -1) if states[i] is first)
+        while at > 0 and states[at - 1][4] & bits:
+            at -= 1
+        onset = states[at][0]
+        window = [r[1] for r in states if onset - LOAD_LOOKBACK_S <= r[0] <= onset]
         gaps = [(b - a) * 1e-9 for a, b in zip(window, window[1:])]
         gap = max(gaps, default=0.0)
         why = []
@@ -82,7 +88,11 @@ class EventChecks:
                 why.append(f'{name.lower()} (measured by the controller)')
                 continue
             limit = self.node_params.get(limit_key)
-            limit = float(limit) if limit is not None else 0.05
+            if limit is None and limit_key.startswith('safety.'):    # not asked: the default
+                limit = getattr(SafetyParams(), limit_key.split('.', 1)[1], None)
+            if limit is None:
+                return ''
+            limit = float(limit)
             if gap < share * limit:
                 return ''
             why.append(f'{name.lower()} after a {gap * 1e3:.0f} ms gap in the answered samples '
