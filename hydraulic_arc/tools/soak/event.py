@@ -55,7 +55,8 @@ SOFT_LIMIT_BIT = int(Fault.SOFT_LIMIT)
 #: limit), following error (commands late: 10 sample periods within the second before),
 #: sample period mismatch (ticks late: 2 periods), a stamp step forward (one sample
 #: delivered late, the next on time: a step of the whole stamp window), sample stale
-#: (measured by the controller itself: no gap needed). Looked up by name: a bit the controller does not have is left out.
+#: (measured by the controller itself: no gap needed). Looked up by name: a bit the
+#: controller does not have is left out.
 LOAD_EVIDENCE = {'SENSOR_TIMEOUT': ('safety.sensor_timeout_s', 0.5),
                  'OVERRUN': ('safety.max_overrun_s', 0.5),
                  'FOLLOWING_ERROR': ('control.sample_period_s', 10.0),

@@ -17,6 +17,9 @@ from hydraulic_arc.tools.soak.event import (ACTIVATE, DEACTIVATE, HISTORY, HOME_
                                             HOME_TOLERANCE_RAD)
 from hydraulic_arc.tools.soak.processes import ProcessGroups
 
+#: A query or a set that got no answer is sent again after this long (s), see Soak.call.
+RESEND_S = 2.0
+
 
 def sensor_messages() -> dict[str, Any]:
     """Return the pre-serialised sensor messages the injector fills (as the simulator's)."""
@@ -189,14 +192,27 @@ class Soak(EventChecks):
             self.children.check_alive()
             self.executor.spin_until_future_complete(future, timeout_sec=min(left, 0.02))
 
-    def call(self, client: Any, request: Any, timeout_s: float = 10.0) -> Any:
-        """Call a service and return its response; RuntimeError when it does not answer."""
+    def call(self, client: Any, request: Any, timeout_s: float = 10.0,
+             resend_s: float | None = None) -> Any:
+        """Call a service and return its response; RuntimeError when it does not answer.
+
+        :param resend_s: for a request that may be repeated (a query, setting a value),
+            send it again this often until answered: a first request can be lost while the
+            response reader is still being matched. None: sent once (a transition).
+        """
         if not self.spin(timeout_s, client.service_is_ready):
             raise RuntimeError(f'service {client.srv_name} not available')
-        future = client.call_async(request)
-        if not self.spin(timeout_s, future.done, future):
-            raise RuntimeError(f'service {client.srv_name} did not answer in {timeout_s} s')
-        return future.result()
+        end = time.monotonic() + timeout_s
+        while True:
+            future = client.call_async(request)
+            wait = end - time.monotonic() if resend_s is None else min(resend_s,
+                                                                       end - time.monotonic())
+            if self.spin(max(wait, 0.0), future.done, future):
+                return future.result()
+            if time.monotonic() >= end:
+                raise RuntimeError(f'service {client.srv_name} did not answer in '
+                                   f'{timeout_s} s')
+            client.remove_pending_request(future)
 
     def transition(self, transition_id: int) -> bool:
         request = self._msgs['ChangeState'].Request()
@@ -204,7 +220,8 @@ class Soak(EventChecks):
         return bool(self.call(self.change, request).success)
 
     def lifecycle(self) -> str:
-        return self.call(self.get_state, self._msgs['GetState'].Request()).current_state.label
+        return self.call(self.get_state, self._msgs['GetState'].Request(),
+                         resend_s=RESEND_S).current_state.label
 
     def trigger(self, client: Any) -> tuple[bool, str]:
         response = self.call(client, self._msgs['Trigger'].Request())
@@ -215,14 +232,14 @@ class Soak(EventChecks):
 
         request = self._msgs['SetParameters'].Request()
         request.parameters = [Parameter(name, value=value).to_parameter_msg()]
-        result = self.call(self.set_params, request).results[0]
+        result = self.call(self.set_params, request, resend_s=RESEND_S).results[0]
         return bool(result.successful), result.reason
 
     def param(self, name: str) -> Any:
         from rclpy.parameter import parameter_value_to_python
 
         request = self._msgs['GetParameters'].Request(names=[name])
-        values = self.call(self.get_params, request).values
+        values = self.call(self.get_params, request, resend_s=RESEND_S).values
         return parameter_value_to_python(values[0]) if values else None
 
     def start_motion(self) -> str:
