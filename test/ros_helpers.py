@@ -280,7 +280,7 @@ class Spinner:
             self.spin_for(0.2)
 
 
-class TestNode(Spinner):
+class NodeSpinner(Spinner):
     """A :class:`Spinner` on a node and executor made by the test."""
 
     def __init__(self, node, executor) -> None:

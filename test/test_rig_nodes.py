@@ -15,7 +15,7 @@ rclpy = pytest.importorskip('rclpy')
 from rcl_interfaces.srv import GetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
-from ros_helpers import (Processes, TestNode, fault_story, lease_domains,  # noqa: E402
+from ros_helpers import (Processes, NodeSpinner, fault_story, lease_domains,  # noqa: E402
                          ros_domain)
 
 from hydraulic_arc.core.params import node_params  # noqa: E402
@@ -28,7 +28,7 @@ DOMAIN = DOMAINS[0]
 
 def _get(node, executor, service: str, names: list, timeout_s: float = 30.0) -> list:
     """Return the values of ``names`` from a get_parameters service (retried, see Spinner)."""
-    return TestNode(node, executor).call(GetParameters, service,
+    return NodeSpinner(node, executor).call(GetParameters, service,
                                          GetParameters.Request(names=names), timeout_s).values
 
 
@@ -215,7 +215,7 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
                 executor = SingleThreadedExecutor()
                 executor.add_node(node)
 
-                spinner = TestNode(node, executor)
+                spinner = NodeSpinner(node, executor)
 
                 def call(srv, name, request, timeout_s=60.0):
                     return spinner.call(srv, name, request, timeout_s)
@@ -334,7 +334,7 @@ def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
                         assert time.monotonic() < deadline, what
                         executor.spin_once(timeout_sec=0.02)
 
-                spinner = TestNode(node, executor)
+                spinner = NodeSpinner(node, executor)
                 for t in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
                     assert spinner.change_state('/axis/controller_node', t, 60.0), t
                 spinner.start_simulator('/axis/actuator_sim_node', 60.0)
