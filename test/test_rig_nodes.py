@@ -15,7 +15,7 @@ rclpy = pytest.importorskip('rclpy')
 from rcl_interfaces.srv import GetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
-from ros_helpers import (Processes, NodeSpinner, fault_story, lease_domains,  # noqa: E402
+from ros_helpers import (NodeSpinner, Processes, fault_story, lease_domains,  # noqa: E402
                          ros_domain)
 
 from hydraulic_arc.core.params import node_params  # noqa: E402
