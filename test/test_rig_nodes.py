@@ -29,7 +29,8 @@ DOMAIN = DOMAINS[0]
 def _get(node, executor, service: str, names: list, timeout_s: float = 30.0) -> list:
     """Return the values of ``names`` from a get_parameters service (retried, see Spinner)."""
     return NodeSpinner(node, executor).call(GetParameters, service,
-                                         GetParameters.Request(names=names), timeout_s).values
+                                            GetParameters.Request(names=names),
+                                            timeout_s).values
 
 
 def test_params_files_apply_in_a_namespace_and_unknown_entries_are_named(tmp_path):
