@@ -234,8 +234,13 @@ class _Children:
             return ''
         return lines[-1] if lines else '(no output)'
 
-    def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
-        """Send SIGINT to every child, then SIGKILL what is left; return exit statuses."""
+    def stop(self, timeout_s: float = 30.0) -> dict[str, int]:
+        """Send SIGINT to every child, then SIGKILL what is left; return exit statuses.
+
+        The grace is long because a clean exit (rclpy shutdown, the recorder's last chunk)
+        took more than 10 s on a 2-core machine at load 16-20: the simulator was SIGKILLed
+        after it had finished, and the run failed on its exit status.
+        """
         for _, proc, _ in self.procs:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
