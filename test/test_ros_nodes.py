@@ -164,7 +164,8 @@ class Ros(Spinner):
 
     def lifecycle(self, *transitions: int) -> None:
         for t in transitions:
-            assert self.change_state('/controller_node', t), f'transition {t} refused'
+            # 60 s: the controller answered none of 6 requests in 20 s at load 15 (2 cores).
+            assert self.change_state('/controller_node', t, 60.0), f'transition {t} refused'
 
 
 def _level(status) -> int:
