@@ -484,7 +484,11 @@ def test_realtime_tracks_and_both_nodes_report(ros, procs):
     span = stamps[end - 1] - stamps[0]
     assert span > (1.5 if end == len(states) else 1.0)   # the plant ran near real time
     assert end / span > 100                    # at least 100 control steps per second
-    assert errors[:end].max() < 0.05           # tracks (offline at 2 ms: 2.1 mrad)
+    worst = int(np.argmax(errors[:end]))
+    gaps = np.diff(stamps[:worst + 1])
+    assert errors[worst] < 0.05, (             # tracks (offline at 2 ms: 2.1 mrad)
+        f'|e| {errors[worst]:.4f} rad at sample {worst} ({stamps[worst] - stamps[0]:.3f} s); '
+        f'largest stamp gap before it {gaps.max() * 1e3 if gaps.size else 0.0:.1f} ms; {story}')
     sim = ros.diag('actuator_sim_node')
     ctrl = ros.diag('controller_node')
     assert _level(sim) in (0, 1), sim.message
