@@ -13,7 +13,7 @@ from typing import Sequence
 from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import PERIOD_GAINS, load_setup
 from hydraulic_arc.tools.demo import NodeCommand, _Children, node_commands
-from hydraulic_arc.tools.soak.event import CONTROLLER, PERIOD_S, SCENARIO
+from hydraulic_arc.tools.soak.event import CONTROLLER, LEAD_NS, PERIOD_S, SCENARIO
 
 
 class ProcessGroups(_Children):
@@ -97,6 +97,11 @@ def soak_commands(bag: pathlib.Path) -> list[NodeCommand]:
             command.argv = _drop_overrides(command.argv, ('reference_mode',
                                                           'safety.command_ramp_s'))
             command.argv += ['--params-file', str(CONFIG_DIR / PERIOD_GAINS[PERIOD_S])]
+            # The injected samples are stamped LEAD_NS ahead: the simulator's next samples
+            # then lie behind them, one per period, by no fault of the stream. Count them
+            # out of max_stamps_behind, so that only a stream that runs backwards latches.
+            behind = int(LEAD_NS / (PERIOD_S * 1e9)) + 5
+            command.argv += ['-p', f'safety.max_stamps_behind:={behind}']
         elif command.name == 'actuator_sim_node':
             command.argv += ['-p', 'stop_at_end:=false']
     return commands
