@@ -3,7 +3,7 @@
 The real run starts the simulator, the controller and the recorder as processes on
 localhost DDS (a domain of this module) and lets the seeded injector abuse the controller;
 it asserts the report's checks that do not depend on the machine's speed. The delays to 0 V
-are measured figures of the report (the README, "Soak test"), not asserted here: the
+are measured figures of the report (docs/soak.md), not asserted here: the
 machine is shared.
 """
 

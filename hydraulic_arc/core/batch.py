@@ -48,7 +48,7 @@ SUMMARY_FIELDS = (
 
 #: Corner of the 4th-order Butterworth high-pass that ``oscillation_rms_last_2s_rad``
 #: applies to the true error: above the disturbances of the Monte Carlo set (≤ 9.6 Hz,
-#: passed at ≤ 5 %), below the 25–30 Hz limit cycle of README "A robust ARC(v)".
+#: passed at ≤ 5 %), below the 25–30 Hz limit cycle of docs/paper.md, "A robust ARC(v)".
 OSCILLATION_HIGHPASS_HZ = 20.0
 #: Length of the tail over which the oscillation is measured (s).
 OSCILLATION_TAIL_S = 2.0

@@ -66,7 +66,7 @@ def _acceleration(ctrl, state: np.ndarray, omega: float) -> float:
 
     â_k = â_{k−1} + β·((θ̇_k − θ̇_{k−1})/T_s − â_{k−1}), β = 1 − exp(−2π·f_c·T_s): a
     first-order low-pass at f_c on the difference quotient. Its lag is T_s/2 + 1/(2π·f_c)
-    (0.63 ms at the default 300 Hz); the README quantifies what the lag costs ARC(v).
+    (0.63 ms at the default 300 Hz); docs/paper.md quantifies what the lag costs ARC(v).
     """
     ts = ctrl.sample_period_s
     if state[S_STARTED] == 0.0:
@@ -86,7 +86,7 @@ def _valve_lead(ctrl, state: np.ndarray, u: float) -> float:
 
     An extension of the paper, whose design model assumes the ideal valve (7): with the
     first-order valve (5) in the loop, its lag and the pressure lag cost ARC(v) its margin
-    where the true leakage is below C_sl (README, "A robust ARC(v)"). Written as
+    where the true leakage is below C_sl (docs/paper.md, "A robust ARC(v)"). Written as
     τ_v/τ_f·u + (1 − τ_v/τ_f)·LP(u), LP a first-order low-pass at τ_f (exact discretisation),
     whose state starts at the first command so that the lead does not kick.
     """

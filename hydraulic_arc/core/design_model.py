@@ -60,7 +60,7 @@ def scaled_parameters(inertia_kgm2: float, damping_nms_per_rad: float,
     """Return ψ = (J̄_m, B̄_m, T̄_ed) of the paper's scaled coordinates (12)-(13).
 
     J̄_m = S_c·J_m, B̄_m = D_m + S_c·B_m, T̄_ed = S_c·T_ed with S_c = C_sl/D_m. The
-    controllers adapt the unscaled, physical ψ instead (see the README, "Departures");
+    controllers adapt the unscaled, physical ψ instead (see docs/departures.md);
     this function documents and tests the relation between the two.
     """
     s_c = leakage_m5_per_ns / displacement_m3_per_rad

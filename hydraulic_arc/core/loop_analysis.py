@@ -1,6 +1,6 @@
 """Linearised, sampled closed loop of ARC(v)/DCARC on the full-order plant: stability margin.
 
-Why ARC(v) limit-cycles where the true leakage C_tm is below the design C_sl (README,
+Why ARC(v) limit-cycles where the true leakage C_tm is below the design C_sl (docs/paper.md,
 "A robust ARC(v)"): the loop is linearised about rest (θ̇ = 0, P_L = 0, so that
 K_u = k_to·√P_s) with everything the design model (11) leaves out: the valve lag (5), the
 pressure dynamics (2) and the sampling (zero-order hold, exact discretisation). The T_ed

@@ -1,7 +1,8 @@
 """Parameters: frozen, self-validating dataclasses and their params-file YAML.
 
 Every physical parameter carries its unit in its name and in its field metadata, so one
-table serves the ROS nodes (parameter descriptors), the command line and the README.
+table serves the ROS nodes (parameter descriptors), the command line and the parameter
+reference of the docs (docs/parameters.md).
 Values come from ROS 2 params-file YAML (``/**: ros__parameters: ...``, so that a file applies
 under any namespace) in ``config/``; the offline tools read the same files as the nodes.
 """
@@ -271,7 +272,7 @@ class SensorParams(Params):
 class ControllerParams(Params):
     """Gains, bounds and the design model of the ARC(v), DCARC and PID controllers.
 
-    The adaptation runs in physical units (see the README, "Departures"):
+    The adaptation runs in physical units (see docs/departures.md):
     ψ = [J (kg·m²), B = B_m + D_m²/C_sl (N·m·s/rad), T_ed (N·m)].
     """
 
@@ -378,7 +379,7 @@ class ScenarioParams(Params):
     """One scenario of Section 4: reference trajectory, disturbance and duration."""
 
     reference: str = spec('sine', '', 'Reference kind (multisine, valve_prbs: the excitations '
-                          'of the README, "Commissioning").',
+                          'of docs/commissioning.md).',
                           choices=('sine', 'p2p', 'multisine', 'valve_prbs'))
     duration_s: float = spec(10.0, 's', 'Simulated time.', 1e-3, 1e5)
     amplitude_rad: float = spec(0.5, 'rad', 'Sine amplitude.', 0.0, 100.0)

@@ -397,7 +397,7 @@ class SafetySupervisor:
 def parameter_table(cls: type, prefix: str = '') -> list[tuple[str, str, str, str, str]]:
     """Return rows (name, unit, default, range, description) of a parameter dataclass.
 
-    The README parameter tables are generated from these rows.
+    The parameter tables of docs/parameters.md are generated from these rows.
     """
     rows = []
     for f in dataclasses.fields(cls):

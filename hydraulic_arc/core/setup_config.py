@@ -19,13 +19,13 @@ from hydraulic_arc.core.params import (CONFIG_DIR, ConfigError, ControllerParams
 from hydraulic_arc.core.safety import SafetyParams
 
 SCENARIOS = ('sine', 'sine_dist', 'fast_sine', 'fast_sine_dist', 'p2p', 'p2p_dist')
-#: The identification excitations beside the paper's six (README, "Commissioning"); the first
+#: The identification excitations beside the paper's six (docs/commissioning.md); the first
 #: is a reference any controller tracks (nodes included), the second runs open loop (simulate).
 EXCITE_SCENARIOS = ('excite', 'excite_valve')
 CONTROLLERS = ('arcv', 'dcarc', 'pid')
 GAIN_SETS = {'tuned': 'controller.yaml', 'paper': 'controller_paper_gains.yaml'}
 #: Shipped overlays of the tuned gains for other sample periods (s): only the values that
-#: differ from ``controller.yaml`` (tuned at 0.2 ms), read on top of it (the README,
+#: differ from ``controller.yaml`` (tuned at 0.2 ms), read on top of it (docs/gains.md,
 #: "Tuned gains", "Gains for other sample periods").
 PERIOD_GAINS = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
 

@@ -230,7 +230,7 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
         None or no delay: the command acts within its sample (:func:`closed_loop`).
     """
     sensor = sensor or SensorParams()
-    if scenario.reference == 'valve_prbs':  # open loop: no controller acts (README, excite)
+    if scenario.reference == 'valve_prbs':  # open loop: no controller acts (docs/commissioning.md, excite)
         return simulate_valve_excitation(scenario, plant, sensor, controller.sample_period_s,
                                          controller.command_limit_v, None, scenario_name,
                                          substeps)

@@ -278,7 +278,7 @@ def make_executor(context: Any = None):
     SingleThreadedExecutor rebuilds and scans a wait set of every entity (subscriptions,
     timers, the lifecycle and parameter services, QoS event handlers) on every wake-up:
     for a two-process lock-step loop that is the difference between ~1,000 and ~2,000+
-    steps/s (the README, "ROS 2 nodes"). Its own ``spin()`` never returns to Python, so signals
+    steps/s (docs/nodes.md). Its own ``spin()`` never returns to Python, so signals
     would not be seen: :func:`spin` runs it in slices instead.
     ``HYDRAULIC_ARC_EXECUTOR=single`` selects the SingleThreadedExecutor.
     """

@@ -545,7 +545,7 @@ def command_qos(options: ControllerNodeOptions) -> QoSProfile:
 
     A driver that requests a deadline (or a liveliness lease) no shorter than these gets a
     "requested deadline missed" (or "liveliness changed") event when the controller stops
-    commanding or dies, and should then close its valve (README, "For driver writers").
+    commanding or dies, and should then close its valve (docs/nodes.md, "For driver writers").
     """
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS.depth,
                      reliability=ReliabilityPolicy.RELIABLE,

@@ -167,7 +167,7 @@ def take_queued(sub: Any, limit: int = DRAIN_MAX) -> Iterator[Tuple[Any, Dict[st
 
     Why: rclpy's executor delivers one message per wake-up, ~0.25 ms each on the 2-core dev
     machine; taking straight from the subscription costs ~10 µs, which is what lets one
-    recorder keep up with a 5 kHz lock-step run (the README, "Recording"). It uses
+    recorder keep up with a 5 kHz lock-step run (docs/recording.md). It uses
     ``sub.handle.take_message(msg_type, raw)``, the call rclpy's own executor makes
     (``Executor._take_subscription``), which is rclpy-internal (rclpy 7.1, Jazzy). Where that
     attribute is missing or takes other arguments (another rclpy version), this yields
@@ -495,7 +495,7 @@ def main(args: Optional[List[str]] = None) -> int:
     try:
         node = RecorderNode()
         # rclpy's EventsExecutor does not deliver raw messages with message info here;
-        # the single-threaded executor does (measured rate: the README, "Recording").
+        # the single-threaded executor does (measured rate: docs/recording.md).
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()

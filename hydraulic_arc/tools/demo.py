@@ -60,7 +60,7 @@ EXTRA_NODES: list[Callable[[argparse.Namespace, RunSetup, pathlib.Path],
 LOCKSTEP_SENSOR_TIMEOUT_S = 5.0
 
 #: Default sample period of --mode realtime (s): at 0.2 ms two processes on two cores answer
-#: only a few samples in a hundred in time (the README, "ROS 2 nodes"); at 2 ms most of them.
+#: only a few samples in a hundred in time (docs/nodes.md); at 2 ms most of them.
 REALTIME_PERIOD_S = 0.002
 
 #: Relative tolerance of ``--compare`` (the core guarantees bit identity; 1e-9 is the spec).

@@ -156,7 +156,7 @@ def controller_file_text(result: dict[str, Any]) -> str:
     control = {
         'leakage_m5_per_ns': p['leakage_m5_per_ns'],
         'valve_flow_gain': p['valve_flow_gain'],
-        # The lead on u that cancels the valve lag (README, "A robust ARC(v)"): the identified
+        # The lead on u that cancels the valve lag (docs/paper.md, "A robust ARC(v)"): the identified
         # τ_v, not the data sheet's.
         'valve_lag_compensation_s': p['valve_time_constant_s'],
         'displacement_m3_per_rad': result['known']['displacement_m3_per_rad'],

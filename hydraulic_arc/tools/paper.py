@@ -241,7 +241,7 @@ def leakage_robustness(config_dir: pathlib.Path = CONFIG_DIR) -> list[dict[str, 
     return rows
 
 
-#: The robust-ARC(v) variants tried (README, "A robust ARC(v)"): (label, changes to the
+#: The robust-ARC(v) variants tried (docs/paper.md, "A robust ARC(v)"): (label, changes to the
 #: tuned controller, changes to the true plant). The tuned configuration is the chosen one.
 ROBUST_VARIANTS: tuple[tuple[str, dict[str, float], dict[str, float]], ...] = (
     ('paper law, k_s1 = 6000 (the tuned gains before the extension)',
