@@ -519,3 +519,40 @@ def test_a_stall_between_the_age_check_and_the_publish_turns_the_answer_into_zer
     assert not axis.confirm_fresh(REAL + T_NS + 200_000_000)
     assert axis.command_v == 0.0 and axis.valve_value == 0.0
     assert axis.state[I_U] == 0.0 and fault(axis) & Fault.SAMPLE_STALE
+
+
+def test_a_message_stamped_beyond_the_window_in_the_past_latches_on_arrival():
+    # An angle message stamped 1 s back (window 0.1 s, the default) that never completes a
+    # sample, because the newer simulator sample completes first: issue 16.5 wants a fault
+    # within a few samples, not the sensor timeout.
+    axis = make()
+    assert sample(axis, REAL, theta=0.001) and fault(axis) == 0
+    assert not axis.feed(ANGLE, REAL - 10 ** 9, 0.0, NOW + 1e-4)
+    assert sample(axis, REAL + T_NS, theta=0.001)
+    assert fault(axis) & Fault.STAMP_IMPLAUSIBLE and axis.command_v == 0.0
+    assert 'angle stamped' in axis.status('active')[1]
+
+
+def test_a_message_late_within_the_window_is_no_fault():
+    axis = make()
+    assert sample(axis, REAL) and sample(axis, REAL + T_NS)
+    assert not axis.feed(ANGLE, REAL - 50_000_000, 0.0, NOW)     # 50 ms back: within 0.1 s
+    assert sample(axis, REAL + 2 * T_NS) and fault(axis) == 0
+
+
+def test_a_stalled_process_latches_overrun_and_zero_past_max_overrun_s():
+    # The watchdog saw this process not run for stall_s (SIGSTOP): the newest sample after
+    # it may be fresh, so only the stall itself tells.
+    axis = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.05})
+    assert sample(axis, REAL) and sample(axis, REAL + T_NS, theta=-0.002)
+    assert axis.command_v > 0.0
+    assert not axis.process_stalled(0.049) and fault(axis) == 0
+    assert axis.process_stalled(0.2)
+    assert axis.supervisor.fault_code & Fault.OVERRUN and axis.valve_value == 0.0
+    assert 'did not run for 200 ms' in axis.status('active')[1]
+    assert sample(axis, REAL + 2 * T_NS, theta=-0.002) and axis.command_v == 0.0
+    off = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.0})
+    assert not off.process_stalled(5.0)
+    idle = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.05})
+    idle.deactivate()
+    assert not idle.process_stalled(5.0)

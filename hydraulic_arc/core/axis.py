@@ -431,9 +431,22 @@ class Axis:
                 self._fresh[c] = False
             values = [self._latest[c][1] if c in self.channels else None for c in range(5)]
             return self._complete(max(stamps), values, now_s, defer)
+        last = self._last_ns
+        if (last is not None and last - stamp_ns > self._window_ns
+                and not self.supervisor.fault_code & Fault.STAMP_IMPLAUSIBLE):
+            # Stamped further back than the window (a broken driver clock, 1970): latched on
+            # arrival, because such a message may never complete a sample (a newer sample
+            # completes first and the join drops the older incomplete one), and waiting for
+            # it would leave the fault to the sensor timeout (issue 16.5). Where it does
+            # complete a sample, that sample is answered with 0 V as before.
+            self.supervisor.latch(
+                Fault.STAMP_IMPLAUSIBLE,
+                f'stamp implausible: {CHANNEL_TOPICS[channel]} stamped {_ns_text(stamp_ns)}, '
+                f'{(last - stamp_ns) * 1e-9:.6g} s before the last sample {_ns_text(last)} '
+                f'(window {self.supervisor.params.stamp_window_s:g} s)')
         entry = self._pending.get(stamp_ns)
         if entry is None:
-            if self._last_ns is not None and stamp_ns == self._last_ns:
+            if last is not None and stamp_ns == last:
                 # A re-sent sample that was answered already: answering twice would make a
                 # lock-step simulator take the second answer for the next sample.
                 self.dropped += 1
@@ -860,6 +873,27 @@ class Axis:
                 'measured_sample_period_s': (math.nan if self.measured_period_s is None
                                              else self.measured_period_s),
                 'last_stamp_ns': self._last_ns if self._last_ns is not None else -1}
+
+    def process_stalled(self, stall_s: float) -> bool:
+        """Latch ``OVERRUN`` when this process did not run for more than ``max_overrun_s``.
+
+        The controller's own cycle stopped (SIGSTOP, a starved or swapped-out process) while
+        the driver kept publishing: the valve held the last command meanwhile. The newest
+        sample after the stall may be fresh, so neither the age check nor the skipped count
+        sees it (DDS keeps only the writer's history of what came meanwhile).
+
+        :param stall_s: how long the process did not run (the watchdog's late time).
+        :return: True when 0 V must be sent now.
+        """
+        limit_s = self.supervisor.params.max_overrun_s
+        if not self.active or limit_s <= 0.0 or stall_s <= limit_s or self.supervisor.faulted:
+            return False
+        self.overruns += 1
+        self.supervisor.latch(Fault.OVERRUN,
+                              f'overrun: the controller process did not run for '
+                              f'{stall_s * 1e3:.0f} ms (max_overrun_s {limit_s * 1e3:g} ms)')
+        self.stop()
+        return True
 
     def count_answer(self, latency_ns: int, compute_ns: int, late: bool) -> None:
         """Count one answered sample in :attr:`stats`.

@@ -444,8 +444,15 @@ class ControllerNode(LifecycleNode):
 
     def _on_watchdog(self) -> None:
         now = time.monotonic()
-        late = now - self._watchdog_at > WATCHDOG_STALL_S
+        gap_s = now - self._watchdog_at
+        late = gap_s > WATCHDOG_STALL_S
         self._watchdog_at = now
+        # Our own cycle stopped while the driver kept publishing (wall stamps: a lock-step
+        # simulator waits for us instead): an overrun, 0 V now.
+        if self._wall_stamps and self.axis.process_stalled(gap_s - WATCHDOG_PERIOD_S):
+            self._send(self.axis.valve_value)
+            self._publish_enable()
+            self.get_logger().error(self.axis.supervisor.reason)
         if late and self.axis.active:
             # This process did not run for a while (a loaded machine): the samples that
             # came meanwhile may still wait in the executor's queue behind this timer.
