@@ -886,7 +886,10 @@ class Axis:
         :return: True when 0 V must be sent now.
         """
         limit_s = self.supervisor.params.max_overrun_s
-        if not self.active or limit_s <= 0.0 or stall_s <= limit_s or self.supervisor.faulted:
+        if (not self.active or not self._cycling or limit_s <= 0.0 or stall_s <= limit_s
+                or self.supervisor.faulted):
+            # Before the first answer since (re)synchronisation there is no cycle to overrun
+            # (configure and activate block the thread before the node spins).
             return False
         self.overruns += 1
         self.supervisor.latch(Fault.OVERRUN,

@@ -137,7 +137,7 @@ class ControllerNode(LifecycleNode):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._watchdog_at = time.monotonic()
+        self._watchdog_at: float | None = None      # the last watchdog tick
         self._stalls = 0
         self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog, clock=steady)
         self.create_timer(options.diagnostics_period_s, self._publish_diagnostics,
@@ -444,9 +444,11 @@ class ControllerNode(LifecycleNode):
 
     def _on_watchdog(self) -> None:
         now = time.monotonic()
-        gap_s = now - self._watchdog_at
+        # The first tick has no previous one: with autostart, configure and activate ran in
+        # the constructor, before the executor spun, and a sample may be answered first.
+        previous, self._watchdog_at = self._watchdog_at, now
+        gap_s = now - previous if previous is not None else 0.0
         late = gap_s > WATCHDOG_STALL_S
-        self._watchdog_at = now
         # Our own cycle stopped while the driver kept publishing (wall stamps: a lock-step
         # simulator waits for us instead): an overrun, 0 V now.
         if self._wall_stamps and self.axis.process_stalled(gap_s - WATCHDOG_PERIOD_S):

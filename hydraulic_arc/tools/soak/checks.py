@@ -101,10 +101,15 @@ class EventChecks:
 
     def expect_zero(self, event: Event, t0: float, bit: int,
                     restore: Callable[[], tuple[bool, str]] | None = None,
-                    stamps: Sequence[int] = (), while_waiting: Callable[[], None] | None = None
-                    ) -> None:
+                    stamps: Sequence[int] = (), while_waiting: Callable[[], None] | None = None,
+                    require_answer: bool = True) -> None:
         """Check an event that must give 0 V: the fault bit (if any), 0 V in time, then
-        restore (default: reset the fault) and check the recovery."""
+        restore (default: reset the fault) and check the recovery.
+
+        :param require_answer: at least one of ``stamps`` must be answered (False for samples
+            stamped before the last one: the controller latches on their arrival, and the
+            join by stamp drops such a sample once a newer one completes, unanswered).
+        """
         seen = self.fault_seen(t0, bit) if bit else (lambda: False)
         # Wait for the fault well past its documented time: a late detection is measured
         # (time to 0 V), and a reset sent before it came would clear nothing.
@@ -123,7 +128,7 @@ class EventChecks:
             # that was answered; at least one must be).
             answers = {stamp: self.answer_to(stamp) for stamp in stamps}
             answered = {k: a for k, a in answers.items() if a is not None}
-            if stamps and not answered:
+            if stamps and not answered and require_answer:
                 event.detected = False
                 event.detail += f' none of stamps {list(stamps)} answered;'
             for stamp, (u, fault) in answered.items():

@@ -91,10 +91,10 @@ def inject_stamp(soak: Soak, rng: np.random.Generator) -> Event:
             return event
         answered = [0]
     else:
-        # A sample older than a newer one completed meanwhile is dropped as stale before
-        # its stamp is checked (core.axis, input assembly): one of the three messages
-        # arriving after a simulator sample loses it. A broken driver clock sends many;
-        # up to STAMP_TRIES samples (one sample period apart) until the fault shows.
+        # A sample stamped in the past latches on the arrival of its first message (core.axis,
+        # input assembly), but it may never be answered: a simulator sample completed
+        # meanwhile makes the join drop it. A broken driver clock sends many; up to
+        # STAMP_TRIES samples (one sample period apart) until the fault shows.
         answered = []
         for i in range(STAMP_TRIES):
             answered.append(stamp + i * int(PERIOD_S * 1e9))
@@ -102,7 +102,8 @@ def inject_stamp(soak: Soak, rng: np.random.Generator) -> Event:
             if soak.spin(0.05, soak.fault_seen(t0, 16)):
                 break
         event.detail = f'{len(answered)} sample(s) sent;'
-    soak.expect_zero(event, t0, 16, stamps=answered)
+    soak.expect_zero(event, t0, 16, stamps=answered,
+                     require_answer=variant not in ('past', 'epoch_1970'))
     return event
 
 
