@@ -450,8 +450,13 @@ class ControllerNode(LifecycleNode):
         gap_s = now - previous if previous is not None else 0.0
         late = gap_s > WATCHDOG_STALL_S
         # Our own cycle stopped while the driver kept publishing (wall stamps: a lock-step
-        # simulator waits for us instead): an overrun, 0 V now.
-        if self._wall_stamps and self.axis.process_stalled(gap_s - WATCHDOG_PERIOD_S):
+        # simulator waits for us instead): an overrun, 0 V now. Judged from WATCHDOG_STALL_S
+        # on (max_overrun_s where longer): a shorter hole is left to the skipped-sample count,
+        # which sees it where samples queued (a 69 ms hole on a lightly loaded test machine
+        # tripped a 50 ms watchdog judgement without any skipped sample).
+        stall_s = gap_s - WATCHDOG_PERIOD_S
+        if (self._wall_stamps and stall_s > WATCHDOG_STALL_S
+                and self.axis.process_stalled(stall_s)):
             self._send(self.axis.valve_value)
             self._publish_enable()
             self.get_logger().error(self.axis.supervisor.reason)
