@@ -381,6 +381,7 @@ class Axis:
         self._held = None
         self._skipping = 0        # samples superseded since the last answer
         self._cycling = False     # answered since the stream was synchronised
+        self.reference_started = False   # a scenario's table was built in this answer
         self.measured_period_s: float | None = None
         self._velocity_estimate: tuple[int, float, float] | None = None
 
@@ -720,6 +721,13 @@ class Axis:
                       f'the last sample {_ns_text(last)} (window {sup.params.stamp_window_s:g} s)')
             return False
         steady_ns = int((now_s - self._last_now_s) * 1e9)
+        if diff > max(steady_ns, period_ns) + window_ns and not self._cycling:
+            # No answer yet since (re)synchronisation: the first sample came late (a driver
+            # or simulator starting up, a first delivery held back) and the stream catches
+            # up. That is the start of the stream, not a clock step: start it here.
+            self._last_ns, self._last_now_s = stamp_ns, now_s
+            self._anchor = (stamp_ns, now_s)
+            return True
         if diff > max(steady_ns, period_ns) + window_ns:
             sup.latch(Fault.STAMP_IMPLAUSIBLE,
                       f'stamp implausible: {_ns_text(stamp_ns)} is {diff * 1e-9:.6g} s after the '
@@ -757,6 +765,11 @@ class Axis:
             self._table = None
             self._trajectory = Hold(theta)
             return
+        # Building a scenario's table (a point-to-point move samples ruckig point by point)
+        # holds this sample's callback for up to ~0.1 s on a slow machine: the samples
+        # skipped meanwhile and the watchdog's late tick are that start, not a lost cycle.
+        self._cycling = False
+        self.reference_started = True
         self._scenario_pending = False
         self._hold = False
         t = sample_times(self.scenario.duration_s, self.control.sample_period_s)

@@ -339,6 +339,11 @@ class ControllerNode(LifecycleNode):
                                   time.time_ns() if self._wall_stamps else None):
             return
         computed_ns = time.perf_counter_ns()
+        if axis.reference_started:
+            # The scenario's table was built in this callback (Axis._start_reference): the
+            # watchdog's next gap is that start, not a stall of the process.
+            axis.reference_started = False
+            self._watchdog_at = time.monotonic()
         if self._wall_stamps:
             axis.confirm_fresh(time.time_ns())   # stalled since the check: 0 V instead
         self._send(axis.valve_value)
