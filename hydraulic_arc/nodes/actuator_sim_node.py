@@ -290,8 +290,11 @@ class ActuatorSimNode(Node):
             self._start_ns = 0
             self._publish_sample()
         else:
+            # Real time: the first tick publishes the first sample, as a driver's first
+            # cycle does. Publishing one here, before the ticks run, would leave a lone sample
+            # and then a gap as long as the executor takes to come back to the timer
+            # (110-140 ms measured), a sample that is stale when the stream starts.
             self._start_ns = self.get_clock().now().nanoseconds
-            self._publish_sample()
             self._tick.reset()
         self.get_logger().info(f'started ({self.options.mode}, {self.steps_total} steps)')
         return True, 'started'

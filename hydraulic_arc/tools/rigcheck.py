@@ -80,17 +80,22 @@ class RigCheckError(HydraulicArcError):
 
 def node_commands(period_s: float, duration_s: float, sensor_qos: str,
                   out_dir: pathlib.Path, bag_name: str, config: pathlib.Path = CONFIG_DIR,
-                  recorder_params: Sequence[str] = ()) -> Dict[str, List[str]]:
+                  recorder_params: Sequence[str] = (),
+                  rt_priority: int = 0) -> Dict[str, List[str]]:
     """Return the argv of the driver, controller and recorder processes (rig.launch.py's).
 
     ``recorder_params`` are more ``NAME:=VALUE`` parameters of the recorder (e.g.
-    ``poll_period_s:=0.005`` to try the polled path).
+    ``poll_period_s:=0.005`` to try the polled path). ``rt_priority`` > 0 runs the driver
+    under ``chrt -f`` at that SCHED_FIFO priority (a rig driver runs at real-time priority)
+    and gives the controller ``thread_priority`` one above it (rig.launch.py's
+    ``thread_priority:=``); the recorder stays at normal priority, as on a rig.
     """
     py = [sys.executable, '-m']
     ns = ['-r', f'__ns:={NAMESPACE}']
     remaps = ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states']
     period = repr(float(period_s))
-    driver = py + ['hydraulic_arc.nodes.actuator_sim_node', '--ros-args', *ns,
+    chrt = ['chrt', '-f', str(rt_priority)] if rt_priority > 0 else []
+    driver = chrt + py + ['hydraulic_arc.nodes.actuator_sim_node', '--ros-args', *ns,
                    '--params-file', str(config / 'actuator_sim.yaml'),
                    '-p', 'mode:=realtime', '-p', 'scenario:=p2p',
                    '-p', f'duration_s:={float(duration_s)!r}', '-p', 'stop_at_end:=true',
@@ -106,6 +111,8 @@ def node_commands(period_s: float, duration_s: float, sensor_qos: str,
                        '-p', 'autostart:=false', '-p', 'reference_mode:=hold',
                        '-p', f'joint_name:={JOINT}', '-p', 'velocity_source:=angle_message',
                        '-p', f'sensor_qos:={sensor_qos}']
+    if rt_priority > 0:
+        controller += ['-p', f'thread_priority:={min(rt_priority + 1, 99)}']
     recorder = py + ['hydraulic_arc.nodes.recorder_node', '--ros-args', *ns, *remaps,
                      '-p', f'output_dir:={out_dir}', '-p', f'file_name:={bag_name}',
                      '-p', f'sample_period_s:={period}', '-p', f'sensor_qos:={sensor_qos}']
@@ -404,7 +411,7 @@ def analyse_bag(path: pathlib.Path, published: Dict[str, Optional[int]], target_
 def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: float,
               out_dir: pathlib.Path, domain_id: int,
               progress: Callable[[str], None] = lambda line: None,
-              recorder_params: Sequence[str] = ()) -> Dict[str, Any]:
+              recorder_params: Sequence[str] = (), rt_priority: int = 0) -> Dict[str, Any]:
     """Run the driver, controller and recorder; return the report (see the module doc)."""
     from hydraulic_arc.tools.localhost_dds import localhost_env
 
@@ -417,13 +424,13 @@ def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: fl
     os.environ.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                        'ROS_DOMAIN_ID': str(domain_id)})
     commands = node_commands(period_s, duration_s, sensor_qos, out_dir, bag_name,
-                             recorder_params=recorder_params)
+                             recorder_params=recorder_params, rt_priority=rt_priority)
     procs = _Processes(env, out_dir)
     report: Dict[str, Any] = {
         'rate_hz': rate_hz, 'sample_period_s': period_s, 'duration_s': duration_s,
         'sensor_qos': sensor_qos, 'bag': str(bag), 'logs': str(out_dir),
         'cpus': os.cpu_count(), 'domain_id': domain_id,
-        'recorder_params': list(recorder_params)}
+        'recorder_params': list(recorder_params), 'rt_priority': rt_priority}
     driver = None
     try:
         driver = _Driver()
@@ -525,6 +532,9 @@ def table(report: Dict[str, Any]) -> str:
     rows = [
         ('rate / duration', f"{report['rate_hz']:g} Hz, {report['duration_s']:g} s, "
                             f"sensors {report['sensor_qos']}"),
+        ('scheduling', (f"SCHED_FIFO: driver {report['rt_priority']}, controller "
+                        f"{min(report['rt_priority'] + 1, 99)}, recorder normal"
+                        if report.get('rt_priority') else 'normal (no --rt-priority)')),
         ('samples published', s['published']),
         ('samples recorded', s['recorded']),
         ('samples answered', s['answered']),
@@ -556,6 +566,16 @@ def table(report: Dict[str, Any]) -> str:
     return '\n'.join(f'{name:{width}s}  {value}' for name, value in rows)
 
 
+def _fifo_permitted(priority: int) -> bool:
+    """Return whether this process may run a child at SCHED_FIFO ``priority`` (chrt -f)."""
+    try:
+        done = subprocess.run(['chrt', '-f', str(priority), 'true'], capture_output=True,
+                              timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return done.returncode == 0
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the rigcheck options."""
     parser.add_argument('--rate', type=float, default=1000.0, metavar='HZ',
@@ -578,6 +598,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar='NAME:=VALUE',
                         help='one more recorder_node parameter (repeatable), e.g. '
                              'poll_period_s:=0.005')
+    parser.add_argument('--rt-priority', type=int, default=0, metavar='PRIO',
+                        help='run the driver at SCHED_FIFO priority PRIO (chrt -f) and the '
+                             "controller's control thread at PRIO+1 (thread_priority), as on a "
+                             'rig; needs CAP_SYS_NICE (docs/realtime.md); default 0: normal '
+                             'scheduling')
     parser.add_argument('--json', action='store_true', help='print the report as JSON')
 
 
@@ -591,6 +616,11 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f'--duration must lie in {2 * HOLD_S:g}..86400 s, got {args.duration:g}')
     if not abs(args.target) <= 1.0:
         raise CliError(f'--target must lie in -1..1 rad, got {args.target:g}')
+    if not 0 <= args.rt_priority <= 98:
+        raise CliError(f'--rt-priority must lie in 0..98, got {args.rt_priority}')
+    if args.rt_priority and not _fifo_permitted(args.rt_priority):
+        raise CliError(f'--rt-priority {args.rt_priority}: SCHED_FIFO is not permitted here '
+                       '(needs CAP_SYS_NICE or an rtprio limit: docs/realtime.md)')
     for param in args.recorder_param:
         if ':=' not in param:
             raise CliError(f'--recorder-param {param!r}: give it as NAME:=VALUE')
@@ -604,7 +634,7 @@ def run(args: argparse.Namespace) -> int:
     progress = (lambda line: print(line, file=sys.stderr, flush=True))
     try:
         report = run_check(args.rate, args.duration, args.sensor_qos, args.target, out,
-                           domain, progress, args.recorder_param)
+                           domain, progress, args.recorder_param, args.rt_priority)
     except RigCheckError as err:
         print(f'hydraulic_arc: error: rigcheck: {err} (logs in {out})', file=sys.stderr)
         return 2
