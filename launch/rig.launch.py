@@ -74,11 +74,13 @@ ARGUMENTS = (
      'records it so'),
     ('output_dir', '.', 'folder for the bag of the run (must exist)'),
     ('record', 'true', 'record the run with recorder_node'),
-    ('thread_priority', '', "SCHED_FIFO priority (1-99) of the controller's control thread; "
-     "empty: the params file's (0: off)"),
+    ('thread_priority', '', "SCHED_FIFO priority (1-99) of the controller's control thread "
+     "and its middleware threads; empty: the params file's (0: off)"),
+    ('recorder_priority', '0', 'SCHED_FIFO priority (1-99) of recorder_node, below the '
+     "controller's and the driver's (0: the normal scheduler)"),
     ('lock_memory', '', "true: the controller locks its memory (mlockall); empty: the params "
      "file's (false)"),
-    ('cpu_affinity', '', "cores for the controller's control thread, e.g. [3] or 2,3; empty: "
+    ('cpu_affinity', '', "cores for the controller's threads, e.g. [3] or 2,3; empty: "
      "the params file's (any core)"),
 )
 
@@ -104,6 +106,17 @@ def realtime_overrides(context) -> dict:
         except ValueError:
             raise RuntimeError(f"cpu_affinity: not a list of cores: {value('cpu_affinity')!r}")
     return out
+
+
+def recorder_priority(text: str) -> int:
+    """Return the recorder's thread_priority from its argument (one-line error if bad)."""
+    try:
+        priority = int(text or 0)
+    except ValueError:
+        raise RuntimeError(f'recorder_priority: not an integer: {text!r}')
+    if not 0 <= priority <= 99:
+        raise RuntimeError(f'recorder_priority: {priority} is not in 0..99')
+    return priority
 
 
 def recorder_topics(valve_type: str) -> list:
@@ -181,6 +194,7 @@ def nodes(context) -> list:
             namespace=namespace, output='screen', remappings=remaps,
             parameters=[{'output_dir': value('output_dir'), 'sample_period_s': period,
                          'sensor_qos': value('sensor_qos'),
+                         'thread_priority': recorder_priority(value('recorder_priority')),
                          'topics': recorder_topics(valve_type)}]))
     return actions
 

@@ -95,7 +95,7 @@ def test_rig_launch_at_1ms_with_one_joint_state(load):
     from hydraulic_arc.bags.recording import RECORDER_TOPICS
 
     assert rec['parameters'] == [{'output_dir': '/bags', 'sample_period_s': 0.001,
-                                  'sensor_qos': 'reliable',
+                                  'sensor_qos': 'reliable', 'thread_priority': 0,
                                   'topics': [t.replace('valve_command',
                                                        'valve_command:std_msgs/msg/Float64')
                                              for t in RECORDER_TOPICS]}]
@@ -167,3 +167,14 @@ def test_rig_launch_real_time_arguments_reach_the_controller_only_when_given(loa
         'parameters'][-1]['cpu_affinity'] == [2]
     with pytest.raises(RuntimeError, match='thread_priority: not an integer'):
         nodes(sample_period_s='0.001', thread_priority='high')
+
+
+def test_rig_launch_recorder_priority_reaches_the_recorder_and_is_checked(load):
+    declared, nodes = load('rig.launch.py')
+    assert 'recorder_priority' in declared
+    rec = nodes(sample_period_s='0.001', thread_priority='80',
+                recorder_priority='70')['recorder_node']['parameters'][0]
+    assert rec['thread_priority'] == 70
+    for bad, why in (('high', 'not an integer'), ('120', 'not in 0..99')):
+        with pytest.raises(RuntimeError, match=f'recorder_priority: .*{why}'):
+            nodes(sample_period_s='0.001', recorder_priority=bad)

@@ -199,3 +199,33 @@ def test_position_and_velocity_in_one_parse():
         assert wire.parse_joint_state_pv(both) == (STAMP, 0.5, -2.0)
     stamp, position, velocity = wire.parse_joint_state_pv(_angle())
     assert (stamp, position) == (STAMP, 0.25) and math.isnan(velocity)
+
+
+def test_a_named_joint_in_one_parse_agrees_with_the_checked_reader():
+    # A driver's JointState with three joints; the controller's joint is the second. The
+    # first call learns the layout, the second reads it; both agree with read_joint_state.
+    template = wire.joint_state_template(['base', 'vane', 'tool'], 3, 2)
+    data = template.pack(np.array([STAMP]), position=np.array([[0.1, 0.5, 0.9]]),
+                         velocity=np.array([[1.0, -2.0]]))[0]
+    fields = wire.read_joint_state(data)
+    for _ in range(2):
+        assert wire.parse_joint_state_named(data, 'vane') == (
+            STAMP, fields.arrays[0][1], fields.arrays[1][1], '')
+        # The third joint has no velocity: NaN, as parse_joint_state_pv reads an empty array.
+        stamp, position, velocity, why = wire.parse_joint_state_named(data, 'tool')
+        assert (stamp, position, why) == (STAMP, 0.9, '') and math.isnan(velocity)
+    # Another message of the same layout: new values at the remembered offsets.
+    other = template.pack(np.array([STAMP + 1000]), position=np.array([[0.2, 0.6, 1.0]]),
+                          velocity=np.array([[3.0, 4.0]]))[0]
+    assert wire.parse_joint_state_named(other, 'vane') == (STAMP + 1000, 0.6, 4.0, '')
+    # Other names (same length, so the same size): the layout does not match, checked again.
+    renamed = wire.joint_state_template(['base', 'vanE', 'tool'], 3, 2).pack(
+        np.array([STAMP]), position=np.array([[0.1, 0.5, 0.9]]),
+        velocity=np.array([[1.0, -2.0]]))[0]
+    assert len(renamed) == len(data)
+    stamp, position, velocity, why = wire.parse_joint_state_named(renamed, 'vane')
+    assert (stamp, position, velocity) == (STAMP, None, None)
+    assert why == "joint 'vane' not in the JointState names ['base', 'vanE', 'tool']"
+    # Bad bytes (an invalid nanosec, a truncated message): None, the controller counts them.
+    assert wire.parse_joint_state_named(_with(data, 8, b'\xff' * 4), 'vane') is None
+    assert wire.parse_joint_state_named(data[:40], 'vane') is None

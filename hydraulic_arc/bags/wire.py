@@ -345,6 +345,49 @@ def parse_joint_state_pv(data: bytes) -> Optional[Tuple[int, float, float]]:
     return first[0], first[1], second[1]
 
 
+_NAMED_LAYOUTS: Dict[str, _Layouts] = {}
+
+
+def parse_joint_state_named(data: bytes, joint: str
+                            ) -> Optional[Tuple[int, Optional[float], Optional[float], str]]:
+    """
+    Return (stamp ns, position, velocity, '') of the joint named ``joint`` in a raw JointState.
+
+    The rig's path (``joint_name`` set): a driver's message may carry several joints. The
+    joint's index is found once per layout (the names are among the layout's constant bytes,
+    so a message that matches has the same names and the same index); after that a message
+    costs what :func:`parse_joint_state_pv` costs, not a deserialization. A value is NaN where
+    its array is shorter than the names.
+
+    :return: None for bytes that are not a well-formed JointState (an invalid stamp
+        included); ``(stamp, None, None, why)`` when no joint has that name.
+    """
+    layouts = _NAMED_LAYOUTS.get(joint)
+    if layouts is None:
+        layouts = _NAMED_LAYOUTS[joint] = _Layouts()
+    known = layouts.match(data)
+    if known is not None:
+        stamp = _le_stamp(data)
+        if stamp is not None:
+            at_p, at_v = known
+            return (stamp, _LE_F64.unpack_from(data, at_p)[0] if at_p >= 0 else math.nan,
+                    _LE_F64.unpack_from(data, at_v)[0] if at_v >= 0 else math.nan, '')
+    try:
+        fields = read_joint_state(data)
+    except WireError:
+        return None
+    if joint not in fields.names:
+        return (fields.stamp_ns, None, None,
+                f"joint '{joint}' not in the JointState names {fields.names}")
+    i = fields.names.index(joint)
+    offsets = tuple(at + 8 * i if i < n else -1 for at, n in fields.spans[:2])
+    if data[1] == 1:
+        variable = [(4, 8)] + [(at, 8 * n) for at, n in fields.spans]
+        layouts.add(data, fields.end, variable, offsets)
+    values = [fields.arrays[k][i] if offsets[k] >= 0 else math.nan for k in (0, 1)]
+    return fields.stamp_ns, values[0], values[1], ''
+
+
 def parse_fluid_pressure(data: bytes) -> Optional[Tuple[int, float]]:
     """Return (stamp ns, fluid_pressure) of a raw FluidPressure; None for bad bytes."""
     known = _PRESSURE_LAYOUTS.match(data)

@@ -451,20 +451,22 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
 class RealtimeOptions(Params):
     """Real-time settings of controller_node, named as ros2_control's controller_manager
     names them (``thread_priority``, ``lock_memory``, ``cpu_affinity``), plus the Python
-    garbage collector. Applied once, at the first configure, to the thread that spins the
-    executor (the control thread); a setting the system does not permit is one warning
+    garbage collector. Applied once, at the first configure, to every thread of the process:
+    the thread that spins the executor (the control thread) and the middleware's threads that
+    receive the samples (they are on the control path too); a setting the system does not permit is one warning
     saying how to permit it, and the node runs without it (docs/realtime.md).
     """
 
     thread_priority: int = spec(
-        0, '', 'SCHED_FIFO priority (1-99) of the control thread; 0: the normal scheduler. '
-        'Needs CAP_SYS_NICE or an rtprio limit (limits.conf).', 0, 99, read_only=True)
+        0, '', 'SCHED_FIFO priority (1-99) of the control thread and the middleware threads '
+        'that deliver its samples; 0: the normal scheduler. Needs CAP_SYS_NICE or an rtprio '
+        'limit (limits.conf).', 0, 99, read_only=True)
     lock_memory: bool = spec(
         False, '', 'mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in the loop. Needs '
         'CAP_IPC_LOCK or a memlock limit (limits.conf).', read_only=True)
     cpu_affinity: tuple[int, ...] = spec(
-        (), '', 'CPU cores the control thread may run on (e.g. [3] with isolcpus=3); '
-        'empty: any.', 0, 4095, read_only=True)
+        (), '', 'CPU cores the control thread and the middleware threads may run on (e.g. '
+        '[3] with isolcpus=3); empty: any.', 0, 4095, read_only=True)
     python_gc: str = spec(
         'between_samples', '', 'between_samples: gc.freeze() after configure and the '
         'collector disabled while active, its collections run by the watchdog timer between '

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import json
 import math
-import struct
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -44,7 +43,6 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Bool, Float64, Float64MultiArray
 from std_srvs.srv import Trigger
@@ -59,6 +57,7 @@ from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS,
                                         changes_of, dataclass_from_node, declare_dataclass,
                                         diagnostics, load_named_scenario, parse_fluid_pressure,
                                         parse_joint_state_pv, raw_publisher, run)
+from hydraulic_arc.bags.wire import parse_joint_state_named
 from hydraulic_arc.nodes.realtime import GcGuard, apply_realtime
 
 __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main']
@@ -74,22 +73,10 @@ WATCHDOG_STALL_S = 0.1
 #: Most messages one drain takes from one sensor subscription (a bound, never reached with
 #: the keep-last 100 queues: taking is far faster than a driver publishes).
 DRAIN_MAX = 1000
-_STAMP_BE = struct.Struct('>iI')
-_STAMP_LE = struct.Struct('<iI')
-_NS = 1_000_000_000
 #: perf_counter and monotonic read one clock (Linux: CLOCK_MONOTONIC): a callback then reads
 #: it once (a clock read costs 0.7-1 µs on a virtual machine; the watchdog reads monotonic).
 _ONE_CLOCK = (time.get_clock_info('perf_counter').implementation
               == time.get_clock_info('monotonic').implementation)
-
-
-def stamp_of(data: bytes) -> int | None:
-    """Return a raw message's header stamp in ns; None when invalid (nanosec ≥ 1e9)."""
-    try:
-        sec, nanosec = (_STAMP_LE if data[1] == 1 else _STAMP_BE).unpack_from(data, 4)
-    except (struct.error, IndexError):
-        return None
-    return sec * _NS + nanosec if nanosec < _NS else None
 
 
 class ControllerNode(LifecycleNode):
@@ -362,14 +349,12 @@ class ControllerNode(LifecycleNode):
 
         def on_joint_state(data: bytes, now: float) -> None:
             if joint:
-                stamp = stamp_of(data)
-                values = self._named_joint(data, joint)
-                if values is None:
+                named = parse_joint_state_named(data, joint)   # (stamp, θ, θ̇, why missing)
+                if named is None:                 # also for an invalid stamp: corrupt bytes
                     self._corrupt += 1
                     return
                 for channel, index in arrays:
-                    value, missing = values[index]
-                    self._feed(channel, stamp, value, now, missing)
+                    self._feed(channel, named[0], named[index + 1], now, named[3])
                 return
             parsed = parse_joint_state_pv(data)   # (stamp, position[0], velocity[0])
             if parsed is None:                   # also for an invalid stamp: corrupt bytes
@@ -378,24 +363,6 @@ class ControllerNode(LifecycleNode):
             for channel, index in arrays:
                 self._feed(channel, parsed[0], parsed[index + 1], now)
         return on_joint_state
-
-    @staticmethod
-    def _named_joint(data: bytes, joint: str):
-        """Return ((θ, missing), (θ̇, missing)) of the named joint; None for bad bytes."""
-        try:
-            msg = deserialize_message(data, JointState)
-        except Exception:  # noqa: BLE001 - corrupt bytes are dropped and counted
-            return None
-        names = list(msg.name)
-        if joint not in names:
-            why = f"joint '{joint}' not in the JointState names {names}"
-            return (None, why), (None, why)
-        i = names.index(joint)
-        out = []
-        for values, what in ((msg.position, 'position'), (msg.velocity, 'velocity')):
-            out.append((values[i], '') if i < len(values)
-                       else (math.nan, ''))
-        return tuple(out)
 
     def _pressure_handler(self, channel: int):
         def on_pressure(data: bytes, now: float) -> None:

@@ -3,8 +3,12 @@
 The names follow ros2_control's controller_manager (``thread_priority``, ``lock_memory``,
 ``cpu_affinity``); the values are :class:`hydraulic_arc.core.params.RealtimeOptions`. Only
 the standard library: ``os.sched_setscheduler`` (SCHED_FIFO), ``os.sched_setaffinity`` and
-libc's ``mlockall`` through ctypes. On Linux a pid of 0 means the calling *thread*: the
-settings go to the thread that spins the executor, where every callback runs.
+libc's ``mlockall`` through ctypes. The priority and the affinity go to every thread the
+process has when they are applied (at configure): the thread that spins the executor, where
+every callback runs, and the middleware's threads, which receive the samples and hand them
+to the executor. Those are on the control path too: left at normal priority, a sample waited
+behind the recorder for milliseconds on a 2-core machine (``rigcheck --rt-priority``,
+docs/rig-load.md).
 
 A setting the system does not permit (no CAP_SYS_NICE or rtprio limit, no CAP_IPC_LOCK or
 memlock limit, a core that does not exist) is one warning that says how to permit it; the
@@ -25,6 +29,7 @@ import ctypes.util
 import errno
 import gc
 import os
+import threading
 import time
 from typing import Callable
 
@@ -43,9 +48,30 @@ MEMLOCK_HINT = ('mlockall needs CAP_IPC_LOCK or a memlock limit above the proces
                 'in a container: --ulimit memlock=-1')
 
 
+def process_threads() -> list[int]:
+    """Return the ids of this process's threads, the calling one first (Linux)."""
+    me = threading.get_native_id()
+    try:
+        others = [int(tid) for tid in os.listdir('/proc/self/task') if int(tid) != me]
+    except OSError:
+        others = []
+    return [me] + others
+
+
+def _each_thread(call: Callable[[int], None]) -> None:
+    """Call ``call(tid)`` for the calling thread (errors raised), then for the others."""
+    first, *others = process_threads()
+    call(first)
+    for tid in others:
+        try:
+            call(tid)
+        except OSError:
+            pass              # a thread that ended meanwhile
+
+
 def apply_realtime(options: RealtimeOptions, warn: Callable[[str], None],
                    info: Callable[[str], None]) -> dict:
-    """Apply the settings to the calling thread; return what took effect.
+    """Apply the settings to every thread of the process; return what took effect.
 
     :param warn: called once per setting that could not be applied, with how to permit it.
     :param info: called once with a summary of what was applied (when anything was asked).
@@ -56,7 +82,7 @@ def apply_realtime(options: RealtimeOptions, warn: Callable[[str], None],
     if options.cpu_affinity:
         cores = sorted(set(options.cpu_affinity))
         try:
-            os.sched_setaffinity(0, cores)
+            _each_thread(lambda tid: os.sched_setaffinity(tid, cores))
             done['cpu_affinity'] = sorted(os.sched_getaffinity(0))
         except OSError as exc:
             allowed = sorted(os.sched_getaffinity(0))
@@ -72,7 +98,8 @@ def apply_realtime(options: RealtimeOptions, warn: Callable[[str], None],
                  'running with pageable memory')
     if options.thread_priority > 0:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(options.thread_priority))
+            param = os.sched_param(options.thread_priority)
+            _each_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, param))
             done['thread_priority'] = options.thread_priority
         except OSError as exc:
             why = PRIORITY_HINT if exc.errno == errno.EPERM else exc.strerror

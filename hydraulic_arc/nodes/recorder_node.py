@@ -3,12 +3,14 @@
 Raw subscriptions (``raw=True``): the bag stores the CDR bytes exactly as DDS delivered
 them, through :meth:`hydraulic_arc.bags.rosbag_mcap.BagWriter.write_raw`, with each topic's
 offered QoS and type hash in its channel metadata as rosbag2 does. QoS: reliable,
-keep-last ``queue_depth`` (10000 = 2 s at 5 kHz per topic). The executor delivers each
-message and the callback takes what else is queued (:func:`take_queued`). With
-``poll_period_s`` > 0 the executor does not wait on them at all: a timer takes all that is
-queued on each (:class:`PolledGroup`), ~20 messages per wake-up at 1 kHz instead of one;
-the log time of each message is still its DDS receive time. Off by default: measured, it
-lost more messages at 5 kHz on a saturated machine (docs/rig-load.md).
+keep-last ``queue_depth`` (10000 = 2 s at 5 kHz per topic). The data path does not go
+through the executor: a thread of its own (:class:`TakeThread`) waits on the data
+subscriptions, takes all that is queued on every one of them, writes it, and sleeps
+``batch_period_s`` before it waits again (~8 messages per wake-up at 1 kHz instead of one);
+the log time of each message is still its DDS receive time. The executor keeps the timers,
+the parameter query and /diagnostics. (rclpy's executor rebuilds its wait set for every
+message: at 1 kHz that was ~190 µs of the recorder's Python thread per message, 77 % of a
+core; docs/rig-load.md.)
 
 Nothing lost: SIGINT and SIGTERM close the file (summary and index). After a SIGKILL the
 file lacks its summary; every completed chunk is still readable
@@ -50,8 +52,10 @@ import datetime
 import importlib
 import pathlib
 import shutil
+import threading
 import time
-from typing import Any, Dict, Iterator, List, Optional, Tuple
+from contextlib import ExitStack
+from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.srv import GetParameters, ListParameters
@@ -69,8 +73,9 @@ from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
 from hydraulic_arc.bags.recording import RECORDER_TOPICS as DEFAULT_TOPICS
 from hydraulic_arc.bags.wire import header_stamp_ns
-from hydraulic_arc.core.params import ConfigError, Params, spec
+from hydraulic_arc.core.params import ConfigError, Params, RealtimeOptions, spec
 from hydraulic_arc.nodes.common import dataclass_from_node, declare_dataclass, warn_undeclared
+from hydraulic_arc.nodes.realtime import apply_realtime
 
 #: Inputs whose header stamp is checked for gaps.
 STAMPED = ('angle', 'velocity', 'load_pressure', 'pressure_a', 'pressure_b',
@@ -108,12 +113,17 @@ class RecorderOptions(Params):
     controller_node: str = spec('controller_node', '', 'Node whose parameters are the bag\'s '
                                 'provenance (relative: in this namespace); empty: none.',
                                 read_only=True)
-    poll_period_s: float = spec(0.0, 's', '> 0: take what is queued on every topic this '
-                                'often, the executor not waking per message (about 2/3 of '
-                                'the CPU per message, but more messages lost in the DDS '
-                                'transport at 5 kHz on a saturated machine: '
-                                'docs/rig-load.md); 0: the executor delivers each message.',
-                                0.0, 1.0, read_only=True)
+    batch_period_s: float = spec(0.002, 's', 'After each batch the data thread sleeps this '
+                                 'long before it waits for the next message (fewer wake-ups; '
+                                 'queue_depth must hold this much; each message keeps its '
+                                 'DDS receive time); 0: it waits again at once.',
+                                 0.0, 0.1, read_only=True)
+    thread_priority: int = spec(0, '', 'SCHED_FIFO priority (1-99) of the recorder, every '
+                                'thread (its data thread and the middleware\'s); below the '
+                                'controller\'s and the driver\'s on a rig, above the rest, so '
+                                'that a busy machine does not starve it into losing messages; '
+                                '0: the normal scheduler. Needs CAP_SYS_NICE (docs/realtime.md).',
+                                0, 99, read_only=True)
 
 
 class ControllerQuery:
@@ -201,16 +211,13 @@ def take_queued(sub: Any, limit: int = DRAIN_MAX) -> Iterator[Tuple[Any, Dict[st
 
 class PolledGroup(CallbackGroup):
     """
-    Subscriptions the executor does not wait on while :attr:`polling`: the node takes their
-    messages itself, all that is queued, on a timer (:func:`take_queued`).
+    Subscriptions the executor does not wait on while :attr:`polling`: :class:`TakeThread`
+    takes their messages (:func:`take_queued`).
 
-    Why: rclpy's executor rebuilds its wait set and runs a task for every wake-up, and at
-    1 kHz the messages of 3-4 topics arrive one at a time: ~55 % of the recorder's samples
-    were there (py-spy, docs/rig-load.md). Polling every ``poll_period_s`` takes ~20
-    messages per wake-up at 1 kHz. ``CallbackGroup`` is rclpy's extension point for this: the
-    executor leaves out of its wait set every entity whose group says it cannot execute.
-    With :attr:`polling` False (take_queued does not work on this rclpy) the executor
-    delivers every message, one per wake-up, as without the group.
+    ``CallbackGroup`` is rclpy's extension point for this: the executor leaves out of its
+    wait set every entity whose group says it cannot execute. With :attr:`polling` False
+    (take_queued does not work on this rclpy) the executor delivers every message, one per
+    wake-up, as without the group.
     """
 
     def __init__(self) -> None:
@@ -225,6 +232,89 @@ class PolledGroup(CallbackGroup):
 
     def ending_execution(self, entity: Any) -> None:
         pass
+
+
+class TakeThread:
+    """
+    The recorder's data path: a thread that waits on the data subscriptions and writes all
+    that is queued on each of them, batch by batch, outside the executor.
+
+    Each round: wait (the GIL released) until a message is queued on one of them or 100 ms
+    pass, take everything queued on every subscription (:func:`take_queued`), write it under
+    ``lock`` (the executor thread flushes and reads the bag under it too), then sleep
+    ``batch_s``. The wait set is built once, not per message as rclpy's executor does; it
+    uses rclpy's own ``WaitSet`` (``rclpy.impl.implementation_singleton``, the executor's
+    call, rclpy-internal in Jazzy). A write error ends the thread with ``failed`` set (the
+    executor then stops the node); :meth:`stop` takes what is still queued, then joins.
+
+    :param context: the node's rclpy context.
+    :param pairs: (subscription, ``record(data, info)``) per data topic.
+    :param lock: held while writing.
+    :param batch_s: sleep after each batch (s).
+    :param fall_back: called once if take_queued does not work on this rclpy (the executor
+        must deliver instead).
+    """
+
+    def __init__(self, context: Any, pairs: Sequence[Tuple[Any, Callable[[bytes, Dict[str, Any]],
+                                                                         None]]],
+                 lock: threading.Lock, batch_s: float, fall_back: Callable[[], None]) -> None:
+        self._context = context
+        self._pairs = list(pairs)
+        self._lock = lock
+        self._batch_s = batch_s
+        self._fall_back = fall_back
+        self._stop = threading.Event()
+        self.failed = False
+        self.wakeups = 0
+        self._thread = threading.Thread(target=self._run, name='recorder-take', daemon=True)
+
+    def start(self) -> None:
+        """Start taking."""
+        self._thread.start()
+
+    def _take_all(self) -> bool:
+        """Write what is queued on every subscription; False when the thread must end."""
+        with self._lock:
+            for sub, record in self._pairs:
+                for data, info in take_queued(sub):
+                    record(data, info)
+        if not _take_works:
+            self._fall_back()
+            return False
+        return True
+
+    def _run(self) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        try:
+            with ExitStack() as held:
+                held.enter_context(self._context.handle)
+                handles = []
+                for sub, _ in self._pairs:
+                    held.enter_context(sub.handle)
+                    handles.append(sub.handle)
+                wait_set = _rclpy.WaitSet(len(handles), 0, 0, 0, 0, 0, self._context.handle)
+                while not self._stop.is_set():
+                    wait_set.clear_entities()
+                    for handle in handles:
+                        wait_set.add_subscription(handle)
+                    wait_set.wait(100_000_000)
+                    self.wakeups += 1
+                    if not self._take_all():
+                        return
+                    if self._batch_s > 0.0:
+                        self._stop.wait(self._batch_s)
+                self._take_all()          # what came before the stop
+        except RecorderError:
+            self.failed = True
+        except Exception:  # noqa: BLE001 - context shut down under the thread (Ctrl-C)
+            if self._context.ok():
+                raise
+
+    def stop(self) -> None:
+        """Take what is still queued and end the thread."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
 
 
 def _message_class(msg_type: str) -> Any:
@@ -273,8 +363,8 @@ class RecorderNode(Node):
         self._qos_done: Dict[str, bool] = {}
         self.failure: Optional[str] = None
         self._subs = []
-        polling = opts.poll_period_s > 0
-        self._poll_group = PolledGroup() if polling else None
+        self._lock = threading.Lock()
+        self._poll_group = PolledGroup()
         self._polled: List[Tuple[Any, Any]] = []
         for entry in topics:
             topic, _, msg_type = entry.partition(':')
@@ -322,23 +412,24 @@ class RecorderNode(Node):
         # Wakes the executor so that SIGINT/SIGTERM are handled within 0.2 s even when idle;
         # and asks the controller for its parameters until it has answered.
         self.create_timer(0.2, self._poll_provenance, clock=steady)
-        if polling:
-            self.create_timer(opts.poll_period_s, self._poll, clock=steady)
+        if opts.thread_priority > 0:
+            logger = self.get_logger()
+            apply_realtime(RealtimeOptions(thread_priority=opts.thread_priority),
+                           logger.warning, logger.info)
+        self._take = TakeThread(self.context, self._polled, self._lock, opts.batch_period_s,
+                                self._fall_back)
+        self._take.start()
         self.get_logger().info(f'recording {", ".join(self.topics)} to {self.path}')
 
-    def _poll(self) -> None:
-        """Write what is queued on every subscription (the polled path, :class:`PolledGroup`)."""
-        if self.failure is not None or self._poll_group is None:
-            return
-        for sub, record in self._polled:
-            for data, info in take_queued(sub):
-                record(data, info)
-        if not _take_works and self._poll_group.polling:
-            self._poll_group.polling = False
-            self.get_logger().warning('this rclpy has no take_message: the executor delivers '
-                                      'each message (more CPU per message)')
+    def _fall_back(self) -> None:
+        """take_queued does not work on this rclpy: the executor delivers every message."""
+        self._poll_group.polling = False
+        self.get_logger().warning('this rclpy has no take_message: the executor delivers '
+                                  'each message (more CPU per message)')
 
     def _poll_provenance(self) -> None:
+        if self._take.failed:       # a write failed in the data thread: stop the node
+            raise RecorderError(self.failure or 'writing failed')
         if self.provenance_done or self._query is None or self.failure is not None:
             return
         values = self._query.poll()
@@ -362,7 +453,8 @@ class RecorderNode(Node):
                 f'the controller runs at {float(period):g} s, the recorder counts gaps at '
                 f'{self.options.sample_period_s:g} s: pass the same sample_period_s to both')
         try:
-            self.bag.add_metadata(recording.METADATA_NAME, record)
+            with self._lock:
+                self.bag.add_metadata(recording.METADATA_NAME, record)
         except rb.BagError as err:
             self.failure = str(err)
             return
@@ -373,7 +465,8 @@ class RecorderNode(Node):
     @property
     def counts(self) -> Dict[str, int]:
         """Return the messages written per recorded topic (the bag's counts; 0 for none)."""
-        written = self.bag.counts
+        with self._lock:
+            written = dict(self.bag.counts)
         return {topic: written.get(topic, 0) for topic in self.topics}
 
     def _callback(self, topic: str, msg_type: str, stamped: bool) -> Any:
@@ -445,7 +538,8 @@ class RecorderNode(Node):
         failed_now = False
         if self.failure is None:
             try:
-                self.bag.flush()
+                with self._lock:
+                    self.bag.flush()
             except rb.BagError as err:
                 self.failure = str(err)
                 failed_now = True
@@ -466,7 +560,8 @@ class RecorderNode(Node):
             raise RecorderError(self.failure)
 
     def close(self) -> None:
-        """Close the bag (summary and index) and log the counts."""
+        """Write what is still queued, close the bag (summary and index), log the counts."""
+        self._take.stop()
         if not self.provenance_done and self.failure is None:
             self.get_logger().warning(
                 f'{self._query.fqn if self._query else "the controller"} never answered: '

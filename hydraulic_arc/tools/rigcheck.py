@@ -88,7 +88,7 @@ def node_commands(period_s: float, duration_s: float, sensor_qos: str,
     ``poll_period_s:=0.005`` to try the polled path). ``rt_priority`` > 0 runs the driver
     under ``chrt -f`` at that SCHED_FIFO priority (a rig driver runs at real-time priority)
     and gives the controller ``thread_priority`` one above it (rig.launch.py's
-    ``thread_priority:=``); the recorder stays at normal priority, as on a rig.
+    ``thread_priority:=``) and the recorder 10 below it (``recorder_priority:=``).
     """
     py = [sys.executable, '-m']
     ns = ['-r', f'__ns:={NAMESPACE}']
@@ -116,6 +116,8 @@ def node_commands(period_s: float, duration_s: float, sensor_qos: str,
     recorder = py + ['hydraulic_arc.nodes.recorder_node', '--ros-args', *ns, *remaps,
                      '-p', f'output_dir:={out_dir}', '-p', f'file_name:={bag_name}',
                      '-p', f'sample_period_s:={period}', '-p', f'sensor_qos:={sensor_qos}']
+    if rt_priority > 0:
+        recorder += ['-p', f'thread_priority:={max(rt_priority - 10, 1)}']
     for param in recorder_params:
         recorder += ['-p', param]
     return {'driver': driver, 'controller': controller, 'recorder': recorder}
@@ -533,7 +535,8 @@ def table(report: Dict[str, Any]) -> str:
         ('rate / duration', f"{report['rate_hz']:g} Hz, {report['duration_s']:g} s, "
                             f"sensors {report['sensor_qos']}"),
         ('scheduling', (f"SCHED_FIFO: driver {report['rt_priority']}, controller "
-                        f"{min(report['rt_priority'] + 1, 99)}, recorder normal"
+                        f"{min(report['rt_priority'] + 1, 99)}, recorder "
+                        f"{max(report['rt_priority'] - 10, 1)}"
                         if report.get('rt_priority') else 'normal (no --rt-priority)')),
         ('samples published', s['published']),
         ('samples recorded', s['recorded']),
