@@ -31,7 +31,7 @@ holds it until ``--duration`` has passed since the start. Then it reads the bag 
 - tracking: max |e| during the move, after it (the hold), and at the end.
 
 It measures whatever happens (faults included) and prints the table, or with ``--json``
-one JSON object. Exit status 0 when every aim held (0 faults, 0 skipped, 0 drops, age p99 ≤
+one JSON object. Exit status 0 when every aim held (0 faults, 0 drops, age p99 ≤
 :data:`AGE_P99_AIM_S`, hold error ≤ :data:`HOLD_ERROR_AIM_RAD`), 1 when the run was
 measured and an aim failed, 2 on bad input or when the run could not be measured.
 """
@@ -85,7 +85,7 @@ def node_commands(period_s: float, duration_s: float, sensor_qos: str,
     """Return the argv of the driver, controller and recorder processes (rig.launch.py's).
 
     ``recorder_params`` are more ``NAME:=VALUE`` parameters of the recorder (e.g.
-    ``poll_period_s:=0.005`` to try the polled path). ``rt_priority`` > 0 runs the driver
+    ``batch_period_s:=0.005``). ``rt_priority`` > 0 runs the driver
     under ``chrt -f`` at that SCHED_FIFO priority (a rig driver runs at real-time priority)
     and gives the controller ``thread_priority`` one above it (rig.launch.py's
     ``thread_priority:=``) and the recorder 10 below it (``recorder_priority:=``).
@@ -508,12 +508,16 @@ def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: fl
 
 
 def aims(report: Dict[str, Any]) -> Dict[str, bool]:
-    """Return each aim of issue 15 item 6 and whether it held."""
+    """Return each aim of issue 15 (item 6 and its done-when) and whether it held.
+
+    Skipped samples are reported, not an aim: answering only the newest sample skips the
+    ones a late wake-up left behind, by design (item 1); the faults say when that went on
+    too long (``sample_stale``, ``overrun``).
+    """
     p99 = report['age_s']['p99']
     hold = report['tracking']['hold_max_abs_e_rad']
     drops = [v['dropped'] for v in report['recorder'].values()]
     return {'no_fault': report['faults']['bits'] == 0,
-            'no_skipped_sample': report['samples']['skipped'] == 0,
             'no_recorder_drop': all(d == 0 for d in drops),
             f'age_p99_le_{AGE_P99_AIM_S * 1e3:g}ms': p99 is not None and p99 <= AGE_P99_AIM_S,
             f'hold_error_le_{HOLD_ERROR_AIM_RAD * 1e3:g}mrad':
@@ -541,7 +545,8 @@ def table(report: Dict[str, Any]) -> str:
         ('samples published', s['published']),
         ('samples recorded', s['recorded']),
         ('samples answered', s['answered']),
-        ('samples skipped', s['skipped']),
+        ('samples skipped', s['skipped'] if not s['published'] or s['skipped'] is None else
+         f"{s['skipped']} ({100.0 * s['skipped'] / s['published']:.2f} %)"),
         ('sample age p50/p99/max', f"{_ms(a['p50'])} / {_ms(a['p99'])} / {_ms(a['max'])}"),
         (f"answers > {a['late_limit_s'] * 1e3:g} ms late", a['late']),
         ('faults', f"{f['names']}" + (f" (first at {f['first_s']:.3f} s, "
@@ -600,7 +605,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--recorder-param', action='append', default=[],
                         metavar='NAME:=VALUE',
                         help='one more recorder_node parameter (repeatable), e.g. '
-                             'poll_period_s:=0.005')
+                             'batch_period_s:=0.005')
     parser.add_argument('--rt-priority', type=int, default=0, metavar='PRIO',
                         help='run the driver at SCHED_FIFO priority PRIO (chrt -f) and the '
                              "controller's control thread at PRIO+1 (thread_priority), as on a "
