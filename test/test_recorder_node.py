@@ -7,6 +7,7 @@ process runs in its own process group, killed when the test ends (``procs`` fixt
 import pathlib
 import signal
 import sys
+import time
 
 import pytest
 
@@ -29,7 +30,7 @@ ALL_TOPICS = "['angle','velocity','load_pressure','valve_command','controller_st
 #: drains ~19k msg/s alone on the 2-core dev machine (60,016 messages: ~3 s); generous
 #: for a loaded machine, and the wait ends as soon as the counts are reached.
 RECORD_TIMEOUT_S = 90.0
-DOMAINS = lease_domains(5)              # claimed: no other run on this machine has them
+DOMAINS = lease_domains(6)              # claimed: no other run on this machine has them
 
 
 @pytest.fixture
@@ -174,6 +175,57 @@ def test_take_queued_falls_back_to_the_executor_without_the_internal_call(monkey
     assert list(recorder_node.take_queued(OtherRclpySubscription())) == []
     # Not tried again: the executor's public path delivers every message from then on.
     assert recorder_node._take_works is False
+
+
+def test_a_write_that_fails_mid_run_stops_the_recorder_and_keeps_what_was_written(tmp_path):
+    # The data thread writes; a write error there (a full disk) must stop the node with the
+    # error (the executor raises it within its 0.2 s timer), never leave it running without
+    # recording, and what was written before is in the file.
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Float64
+
+    from ros_helpers import ros_domain
+    from hydraulic_arc.nodes import recorder_node
+
+    with ros_domain(DOMAINS[5]):
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        try:
+            rec = recorder_node.RecorderNode(context=context, parameter_overrides=[
+                Parameter('output_dir', value=str(tmp_path)),
+                Parameter('file_name', value='cut.mcap'),
+                Parameter('topics', value=['valve_command']),
+                Parameter('controller_node', value='')])
+            write = rec.bag.write_raw
+            written = []
+
+            def write_until_full(*args, **kwargs):
+                if len(written) == 50:
+                    raise rb.BagError('disk full (the test)')
+                write(*args, **kwargs)
+                written.append(args[0])
+            rec.bag.write_raw = write_until_full
+            source = Node('source', context=context)
+            pub = source.create_publisher(Float64, 'valve_command', 1000)
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(rec)
+            executor.add_node(source)
+            deadline = time.monotonic() + 30.0
+            with pytest.raises(recorder_node.RecorderError, match='disk full'):
+                while time.monotonic() < deadline:
+                    pub.publish(Float64(data=1.0))
+                    executor.spin_once(timeout_sec=0.002)
+            assert len(written) == 50 and rec._take.failed
+            rec.close()
+            executor.shutdown()
+            source.destroy_node()
+            rec.destroy_node()
+        finally:
+            rclpy.shutdown(context=context)
+    assert rb.bag_topics(tmp_path / 'cut.mcap')['/valve_command'][1] == 50
 
 
 def test_demo_records_a_live_lockstep_run_that_replay_reproduces(tmp_path):

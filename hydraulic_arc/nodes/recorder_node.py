@@ -265,6 +265,7 @@ class TakeThread:
         self._fall_back = fall_back
         self._stop = threading.Event()
         self.failed = False
+        self.error = ''
         self.wakeups = 0
         self._thread = threading.Thread(target=self._run, name='recorder-take', daemon=True)
 
@@ -304,11 +305,11 @@ class TakeThread:
                     if self._batch_s > 0.0:
                         self._stop.wait(self._batch_s)
                 self._take_all()          # what came before the stop
-        except RecorderError:
-            self.failed = True
-        except Exception:  # noqa: BLE001 - context shut down under the thread (Ctrl-C)
-            if self._context.ok():
-                raise
+        except RecorderError as err:
+            self.failed, self.error = True, str(err)
+        except Exception as exc:  # noqa: BLE001 - reported: recording must not stop silently
+            if self._context.ok():    # (after a shutdown the handles go: nothing to report)
+                self.failed, self.error = True, f'data thread: {type(exc).__name__}: {exc}'
 
     def stop(self) -> None:
         """Take what is still queued and end the thread."""
@@ -429,7 +430,7 @@ class RecorderNode(Node):
 
     def _poll_provenance(self) -> None:
         if self._take.failed:       # a write failed in the data thread: stop the node
-            raise RecorderError(self.failure or 'writing failed')
+            raise RecorderError(self.failure or self._take.error)
         if self.provenance_done or self._query is None or self.failure is not None:
             return
         values = self._query.poll()
