@@ -228,3 +228,31 @@ def test_a_stale_sample_latches_sample_stale_zero_and_reset_needs_fresh_samples(
     assert reset.success, reset.message
     assert publish(0.0)[0] == 0
     assert ctrl.poll() is None
+
+
+def test_a_late_watchdog_tick_among_answered_samples_is_no_stall_but_a_silent_process_is():
+    # The stall judgement of controller_node (_judge_hole), on its own: the process's last
+    # sign of life is the later of the watchdog's tick and the sample path. A watchdog tick
+    # 118 ms late while samples were answered every 2 ms (the soak, an idle machine) is the
+    # executor's timer, not a stall; 150 ms with neither is one: overrun latched once.
+    import types
+
+    from hydraulic_arc.nodes.controller_node import ControllerNode
+
+    stalls = []
+    node = types.SimpleNamespace(
+        _alive_at=None, _wall_stamps=True,
+        axis=types.SimpleNamespace(
+            process_stalled=lambda s: stalls.append(s) is None,
+            supervisor=types.SimpleNamespace(reason='overrun')),
+        get_logger=lambda: types.SimpleNamespace(error=lambda text: None))
+    judge = ControllerNode._judge_hole
+    assert not judge(node, 0.0)                     # the first sign of life: nothing to judge
+    for k in range(1, 60):                          # samples every 2 ms, no watchdog tick
+        assert not judge(node, 0.002 * k)
+    assert not judge(node, 0.118)                   # the late tick: 0 ms after a sample
+    assert stalls == []
+    assert judge(node, 0.118 + 0.150)               # then 150 ms of nothing
+    assert len(stalls) == 1 and abs(stalls[0] - (0.150 - 0.02)) < 1e-9
+    node._wall_stamps = False                       # lock-step: the simulator waits for us
+    assert not judge(node, 10.0) and len(stalls) == 1

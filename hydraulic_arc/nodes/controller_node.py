@@ -125,6 +125,7 @@ class ControllerNode(LifecycleNode):
                                                DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._watchdog_at: float | None = None      # the last watchdog tick
+        self._alive_at: float | None = None         # the last watchdog tick or sample
         self._stalls = 0
         self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog, clock=steady)
         self.create_timer(options.diagnostics_period_s, self._publish_diagnostics,
@@ -304,7 +305,9 @@ class ControllerNode(LifecycleNode):
         executor still has queued for the taken messages find nothing and return.
         """
         self._received_ns = received = time.perf_counter_ns()
-        handler(data, received * 1e-9 if _ONE_CLOCK else time.monotonic())
+        now = received * 1e-9 if _ONE_CLOCK else time.monotonic()
+        self._judge_hole(now)
+        handler(data, now)
         # Round robin, one message per subscription and round: the topics of one sample
         # (equal stamps) come in together, as they arrived, and the join table stays
         # small. Draining one topic whole before the next would overflow the join table
@@ -330,7 +333,7 @@ class ControllerNode(LifecycleNode):
             # The scenario's table was built in this callback (Axis._start_reference): the
             # watchdog's next gap is that start, not a stall of the process.
             axis.reference_started = False
-            self._watchdog_at = time.monotonic()
+            self._watchdog_at = self._alive_at = time.monotonic()
         if self._wall_stamps:
             axis.confirm_fresh(time.time_ns())   # stalled since the check: 0 V instead
         self._send(axis.valve_value)
@@ -414,6 +417,28 @@ class ControllerNode(LifecycleNode):
         except Exception:  # noqa: BLE001 - best effort on the way out
             pass
 
+    def _judge_hole(self, now: float) -> bool:
+        """Latch ``overrun`` when neither the watchdog nor a sample ran for too long.
+
+        A hole in this process's own cycle, by either loop callback: the watchdog (every
+        WATCHDOG_PERIOD_S) and the sample path. A watchdog tick that comes late while
+        samples were answered meanwhile is the executor's timer, not a stall of the
+        process (seen in the soak: a 118 ms late tick among answers 2 ms apart, on an idle
+        machine). Judged from WATCHDOG_STALL_S on (max_overrun_s where longer): a shorter
+        hole is left to the skipped-sample count, which sees it where samples queued.
+        Only with wall stamps: a lock-step simulator waits for us instead.
+
+        :return: True when the fault latched now (0 V must go out).
+        """
+        previous, self._alive_at = self._alive_at, now
+        if previous is None or not self._wall_stamps:
+            return False
+        stall_s = now - previous - WATCHDOG_PERIOD_S
+        if stall_s > WATCHDOG_STALL_S and self.axis.process_stalled(stall_s):
+            self.get_logger().error(self.axis.supervisor.reason)
+            return True
+        return False
+
     def _on_watchdog(self) -> None:
         now = time.monotonic()
         # The first tick has no previous one: with autostart, configure and activate ran in
@@ -421,17 +446,10 @@ class ControllerNode(LifecycleNode):
         previous, self._watchdog_at = self._watchdog_at, now
         gap_s = now - previous if previous is not None else 0.0
         late = gap_s > WATCHDOG_STALL_S
-        # Our own cycle stopped while the driver kept publishing (wall stamps: a lock-step
-        # simulator waits for us instead): an overrun, 0 V now. Judged from WATCHDOG_STALL_S
-        # on (max_overrun_s where longer): a shorter hole is left to the skipped-sample count,
-        # which sees it where samples queued (a 69 ms hole on a lightly loaded test machine
-        # tripped a 50 ms watchdog judgement without any skipped sample).
-        stall_s = gap_s - WATCHDOG_PERIOD_S
-        if (self._wall_stamps and stall_s > WATCHDOG_STALL_S
-                and self.axis.process_stalled(stall_s)):
+        # Our own cycle stopped while the driver kept publishing: an overrun, 0 V now.
+        if self._judge_hole(now):
             self._send(self.axis.valve_value)
             self._publish_enable()
-            self.get_logger().error(self.axis.supervisor.reason)
         if late and self.axis.active:
             # This process did not run for a while (a loaded machine): the samples that
             # came meanwhile may still wait in the executor's queue behind this timer.
