@@ -109,10 +109,14 @@ class Axis(ros_helpers.Spinner):
         if not wait:
             return None
         deadline = time.monotonic() + 5.0
+        resend_at = time.monotonic() + 0.3
         while len(self.states) <= n:
             assert time.monotonic() < deadline, 'timed out waiting for controller_state'
-            self.spin_for(0.3)
-            if len(self.states) <= n and self.resend:
+            # Until the answer is here, not a fixed 0.3 s per sample (that made the 250
+            # samples of the hold test take 81 s).
+            self.executor.spin_once(timeout_sec=0.01)
+            if len(self.states) <= n and self.resend and time.monotonic() > resend_at:
+                resend_at = time.monotonic() + 0.3
                 # Best effort may lose a message: send the same sample again (a sample
                 # that was answered already is not answered twice).
                 self.joint.publish(js)

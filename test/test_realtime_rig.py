@@ -237,7 +237,7 @@ def test_a_late_watchdog_tick_among_answered_samples_is_no_stall_but_a_silent_pr
     # executor's timer, not a stall; 150 ms with neither is one: overrun latched once.
     import types
 
-    from hydraulic_arc.nodes.controller_node import ControllerNode
+    from hydraulic_arc.nodes.controller_node import WATCHDOG_PERIOD_S, ControllerNode
 
     stalls = []
     node = types.SimpleNamespace(
@@ -253,6 +253,6 @@ def test_a_late_watchdog_tick_among_answered_samples_is_no_stall_but_a_silent_pr
     assert not judge(node, 0.118)                   # the late tick: 0 ms after a sample
     assert stalls == []
     assert judge(node, 0.118 + 0.150)               # then 150 ms of nothing
-    assert len(stalls) == 1 and abs(stalls[0] - (0.150 - 0.02)) < 1e-9
+    assert len(stalls) == 1 and abs(stalls[0] - (0.150 - WATCHDOG_PERIOD_S)) < 1e-9
     node._wall_stamps = False                       # lock-step: the simulator waits for us
     assert not judge(node, 10.0) and len(stalls) == 1

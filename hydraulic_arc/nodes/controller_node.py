@@ -68,7 +68,7 @@ DUPLICATE_CHECK_S = 2.0
 #: Period of the graph check for foreign publishers on the command topic (steady clock).
 GRAPH_CHECK_S = 0.5
 #: Watchdog period, and the gap between two of its ticks that means this process stalled.
-WATCHDOG_PERIOD_S = 0.02
+WATCHDOG_PERIOD_S = 0.01
 WATCHDOG_STALL_S = 0.1
 #: Most messages one drain takes from one sensor subscription (a bound, never reached with
 #: the keep-last 100 queues: taking is far faster than a driver publishes).
@@ -454,7 +454,7 @@ class ControllerNode(LifecycleNode):
             # This process did not run for a while (a loaded machine): the samples that
             # came meanwhile may still wait in the executor's queue behind this timer.
             # Judging the sensor timeout now would blame the sensors for our own stall
-            # (the cause of the flaky real-time test); decide on the next tick, 20 ms on.
+            # (the cause of the flaky real-time test); decide on the next tick, 10 ms on.
             self._stalls += 1
             return
         if self.axis.tick(now):
