@@ -36,7 +36,8 @@ modules=("$@")
 if [ ${#modules[@]} -eq 0 ]; then
   modules=(test/test_ros_nodes.py test/test_rig_nodes.py test/test_controller_abuse.py
            test/test_recorder_node.py test/test_node_params.py test/test_bench_demo.py
-           test/test_soak.py test/test_rosbag_mcap.py)
+           test/test_soak.py test/test_rosbag_mcap.py test/test_realtime_rig.py
+           test/test_rigcheck.py)
 fi
 python=.venv/bin/python
 [ -x "$python" ] || python=python3
