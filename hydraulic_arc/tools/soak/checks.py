@@ -106,9 +106,9 @@ class EventChecks:
         """Check an event that must give 0 V: the fault bit (if any), 0 V in time, then
         restore (default: reset the fault) and check the recovery.
 
-        :param require_answer: at least one of ``stamps`` must be answered (False for samples
-            stamped before the last one: the controller latches on their arrival, and the
-            join by stamp drops such a sample once a newer one completes, unanswered).
+        :param require_answer: at least one of ``stamps`` must be answered (False for
+            injected stamps: the controller latches on their arrival and answers only the
+            newest complete sample, so a newer one may supersede them, unanswered).
         """
         seen = self.fault_seen(t0, bit) if bit else (lambda: False)
         # Wait for the fault well past its documented time: a late detection is measured

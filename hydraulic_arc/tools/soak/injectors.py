@@ -102,8 +102,11 @@ def inject_stamp(soak: Soak, rng: np.random.Generator) -> Event:
             if soak.spin(0.05, soak.fault_seen(t0, 16)):
                 break
         event.detail = f'{len(answered)} sample(s) sent;'
-    soak.expect_zero(event, t0, 16, stamps=answered,
-                     require_answer=variant not in ('past', 'epoch_1970'))
+    # No stamp variant needs its own answer: the controller answers only the newest complete
+    # sample (issue 15.1), so a simulator sample taken in the same drain supersedes an injected
+    # future one (its fault latched on the way), as the join drops a past one. The fault and
+    # the 0 V are what count; an injected sample that is answered must carry both.
+    soak.expect_zero(event, t0, 16, stamps=answered, require_answer=False)
     return event
 
 
