@@ -469,7 +469,7 @@ class RealtimeOptions(Params):
         '[3] with isolcpus=3); empty: any.', 0, 4095, read_only=True)
     python_gc: str = spec(
         'between_samples', '', 'between_samples: gc.freeze() after configure and the '
-        'collector disabled while active, its collections run by the watchdog timer between '
+        'collector disabled while active, its collections run by the watchdog between '
         'samples once a generation is due; automatic: Python\'s own collector.',
         choices=('between_samples', 'automatic'), read_only=True)
 

@@ -30,8 +30,10 @@ answers with the loop's latency and late samples as JSON (:class:`LoopStats`).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -83,10 +85,12 @@ class ControllerNode(LifecycleNode):
     """Subscribe to the sensors, run the axis core, publish the valve command."""
 
     def __init__(self, **kwargs) -> None:
+        # One lock for the axis: the executor's callbacks and the watchdog thread take it.
+        self._lock = threading.RLock()
         super().__init__('controller_node', **kwargs)
         # Guard the change_state service: an invalid transition answers success: false.
         self._rclpy_change_state = self._service_change_state.callback
-        self._service_change_state.callback = self._on_change_state
+        self._service_change_state.callback = self._locked(self._on_change_state)
         declare_dataclass(self, ControllerParams, 'control.')
         declare_dataclass(self, SafetyParams, 'safety.')
         declare_dataclass(self, ControllerNodeOptions)
@@ -98,7 +102,7 @@ class ControllerNode(LifecycleNode):
         options = dataclass_from_node(self, ControllerNodeOptions)
         self.axis = Axis(dataclass_from_node(self, ControllerParams, 'control.'),
                          dataclass_from_node(self, SafetyParams, 'safety.'), options)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_on_set_parameters_callback(self._locked(self._on_set_parameters))
         self.lifecycle = 'unconfigured'
         self._sensor_subs = []
         self._drains: list = []
@@ -127,17 +131,67 @@ class ControllerNode(LifecycleNode):
         self._watchdog_at: float | None = None      # the last watchdog tick
         self._alive_at: float | None = None         # the last watchdog tick or sample
         self._stalls = 0
-        self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog, clock=steady)
-        self.create_timer(options.diagnostics_period_s, self._publish_diagnostics,
+        self.create_timer(options.diagnostics_period_s, self._locked(self._publish_diagnostics),
                           clock=steady)
-        self.create_timer(GRAPH_CHECK_S, self._check_graph, clock=steady)
-        self.create_service(Trigger, '~/reset_fault', self._on_reset_fault)
-        self.create_service(Trigger, '~/start_scenario', self._on_start_scenario)
-        self.create_service(Trigger, '~/loop_stats', self._on_loop_stats)
+        self.create_timer(GRAPH_CHECK_S, self._locked(self._check_graph), clock=steady)
+        self.create_service(Trigger, '~/reset_fault', self._locked(self._on_reset_fault))
+        self.create_service(Trigger, '~/start_scenario', self._locked(self._on_start_scenario))
+        self.create_service(Trigger, '~/loop_stats', self._locked(self._on_loop_stats))
         self._publish_enable()
         if options.autostart:
             self.trigger_configure()
             self.trigger_activate()
+        # The watchdog (sensor timeout, process stall) is a thread of its own, not an
+        # executor timer: its 0 V must not depend on the executor. In the soak an executor
+        # timer tick came 118 ms late among answered samples, and once no tick came for
+        # 676 ms while the simulator was stopped, so the sensor timeout (250 ms) was not
+        # judged until the stream came back (docs/reliability.md, seed 6).
+        self._watchdog_stop = threading.Event()
+        self._watchdog = threading.Thread(target=self._watchdog_loop,
+                                          name='controller-watchdog', daemon=True)
+        self._watchdog.start()
+
+    def _locked(self, callback):
+        """Return ``callback`` run under the axis lock (an executor callback)."""
+        @functools.wraps(callback)
+        def run(*args, **kwargs):
+            with self._lock:
+                return callback(*args, **kwargs)
+        return run
+
+    def _watchdog_loop(self) -> None:
+        """Tick :meth:`_on_watchdog` every WATCHDOG_PERIOD_S (steady clock) until stopped."""
+        next_at = time.monotonic()
+        failed = False
+        while True:
+            next_at += WATCHDOG_PERIOD_S
+            delay = next_at - time.monotonic()
+            if delay < 0.0:               # late (this process stalled): no burst of ticks
+                next_at, delay = time.monotonic(), 0.0
+            if self._watchdog_stop.wait(delay) or not self.context.ok():
+                return
+            try:
+                with self._lock:
+                    if self._watchdog_stop.is_set():
+                        return
+                    self._on_watchdog()
+            except Exception as exc:  # noqa: BLE001 - the watchdog must keep running
+                if not self.context.ok():
+                    return
+                if not failed:
+                    failed = True
+                    self.get_logger().error(f'watchdog: {type(exc).__name__}: {exc}')
+
+    def stop_watchdog(self) -> None:
+        """End the watchdog thread (before the node goes away)."""
+        self._watchdog_stop.set()
+        if self._watchdog.is_alive() and threading.current_thread() is not self._watchdog:
+            self._watchdog.join(timeout=2.0)
+
+    def destroy_node(self) -> None:
+        """Stop the watchdog thread, then destroy the node."""
+        self.stop_watchdog()
+        super().destroy_node()
 
     @property
     def options(self) -> ControllerNodeOptions:
@@ -278,7 +332,8 @@ class ControllerNode(LifecycleNode):
                        else self._joint_handler(feeds))
 
             def callback(data: bytes, handler=handler) -> None:
-                self._on_sensor(handler, data)
+                with self._lock:
+                    self._on_sensor(handler, data)
             events = SubscriptionEventCallbacks(
                 incompatible_qos=lambda event, topic=topic: self.get_logger().warning(
                     f'{topic}: a publisher offers a QoS this subscription ({opts.sensor_qos}) '
@@ -291,7 +346,7 @@ class ControllerNode(LifecycleNode):
             self._sensor_subs.append(sub)
             self._drains.append((sub, handler))
         self._sensor_subs.append(self.create_subscription(
-            Float64, 'target_angle', self._on_target, CONTROL_QOS))
+            Float64, 'target_angle', self._locked(self._on_target), CONTROL_QOS))
 
     def _on_sensor(self, handler, data: bytes) -> None:
         """One sensor message: take the backlog of every sensor, answer the newest sample.
@@ -409,9 +464,11 @@ class ControllerNode(LifecycleNode):
 
     def publish_zero(self) -> None:
         """Publish 0 V and wait briefly until the subscribers have it (shutdown path)."""
-        self.axis.deactivate()
-        self._publish_command_zero()
-        self._publish_enable()
+        self.stop_watchdog()
+        with self._lock:
+            self.axis.deactivate()
+            self._publish_command_zero()
+            self._publish_enable()
         try:
             self._command_pub.wait_for_all_acked(Duration(seconds=0.5))
         except Exception:  # noqa: BLE001 - best effort on the way out
@@ -461,7 +518,7 @@ class ControllerNode(LifecycleNode):
             self._send(self.axis.valve_value)
         if self.axis.enabled != self._enable_sent:
             self._publish_enable()
-        self._gc.collect_due()          # between samples: this timer is one of the callbacks
+        self._gc.collect_due()          # between samples: under the lock the sample path holds
 
     def _check_graph(self) -> None:
         """Latch foreign_commander while another publisher is on the command topic."""

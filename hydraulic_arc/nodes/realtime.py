@@ -16,8 +16,8 @@ node runs without it. docs/realtime.md says what to set on a rig.
 
 The collector (``python_gc: between_samples``): after configure everything built so far is
 moved out of the collector's sight (``gc.freeze()``), and while the node is active automatic
-collection is off; :meth:`GcGuard.collect_due`, called by the watchdog timer (a callback of
-the same executor thread, so never in the middle of a sample), runs the collection of the
+collection is off; :meth:`GcGuard.collect_due`, called by the watchdog (its thread holds
+the axis lock that the sample path holds, so never in the middle of a sample), runs the collection of the
 oldest generation whose count is past its threshold, as Python's own trigger would, but at
 a time of our choosing. Deactivation turns automatic collection back on.
 """

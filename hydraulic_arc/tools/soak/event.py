@@ -11,8 +11,8 @@ from hydraulic_arc.core.safety import Fault
 SCENARIO, CONTROLLER, PERIOD_S = 'sine', 'arcv', 0.002
 #: Allowance for a message to reach the soak through DDS on a loaded shared machine (s).
 TRANSPORT_S = 0.1
-#: Period of the controller's watchdog timer (controller_node), which sends the 0 V of a
-#: sensor timeout.
+#: What issue 16.5 allows after the sensor timeout for the 0 V it brings (the controller's
+#: watchdog ticks every 10 ms; controller_node.WATCHDOG_PERIOD_S).
 WATCHDOG_S = 0.02
 #: Time the controller may take to see a new publisher in the graph: its graph check period
 #: (controller_node.GRAPH_CHECK_S) plus localhost discovery.
