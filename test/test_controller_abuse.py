@@ -256,6 +256,10 @@ def test_second_commander_faults_and_names_the_node(ros, procs):
     axis.wait_ready()
     axis.sample(0.0)
     # The command publisher offers a deadline and a liveliness lease for drivers to watch.
+    # Its node's name comes with discovery, after the endpoint: wait for it (the answer to a
+    # sample can come first; the name reads _NODE_NAME_UNKNOWN_ until then).
+    axis.spin_until(lambda: [i.node_name for i in ros[0].get_publishers_info_by_topic(
+        '/foreign/valve_command')] == ['controller_node'], 10.0, 'the publisher named')
     infos = ros[0].get_publishers_info_by_topic('/foreign/valve_command')
     assert len(infos) == 1 and infos[0].node_name == 'controller_node'
     assert infos[0].qos_profile.deadline.nanoseconds == 50_000_000
