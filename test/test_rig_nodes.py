@@ -312,7 +312,11 @@ def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
                              '-p', 'safety.sensor_timeout_s:=30.0'])
         procs.start('sim', ['-m', 'hydraulic_arc.nodes.actuator_sim_node', *common,
                             '--params-file', str(CONFIG / 'actuator_sim.yaml'),
-                            '-p', 'scenario:=p2p', '-p', 'duration_s:=4.0',
+                            # Long enough for the move to start late: lock-step runs as
+                            # fast as it can, and this test node may see the first 1,000
+                            # answers well after they were sent (4 s once ran out before the
+                            # 0.3 s of settling in a clean-clone CI run).
+                            '-p', 'scenario:=p2p', '-p', 'duration_s:=12.0',
                             '-p', 'sample_period_s:=0.001', '-p', 'autostart:=false',
                             '-p', 'joint_states:=true', '-p', 'joint_name:=vane',
                             '-p', 'pressures:=chambers'])
