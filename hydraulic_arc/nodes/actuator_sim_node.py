@@ -60,7 +60,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from hydraulic_arc.bags import recording
-from hydraulic_arc.nodes.common import (BEST_EFFORT_QOS, CLOCK_QOS, CONTROL_QOS,
+from hydraulic_arc.nodes.common import (BEST_EFFORT_QOS, CLOCK_QOS, CONTROL_QOS, STATE_QOS,
                                         DIAGNOSTICS_QOS, CdrMessage, changes_of,
                                         dataclass_from_node, declare_dataclass,
                                         diagnostics,
@@ -203,7 +203,11 @@ class ActuatorSimNode(Node):
         #: pressures), on /diagnostics as ``published``: what a recorder must have recorded.
         self._published = 0
         joint = opts.joint_name
-        qos = CONTROL_QOS if opts.sensor_qos == 'reliable' else BEST_EFFORT_QOS
+        # Reliable sensors keep STATE_QOS's deep history (10,000 samples, 2 s at 5 kHz): a
+        # subscriber the machine starved for a while (the recorder, when the lock-step loop
+        # runs flat out beside other work) gets what it missed repaired from it. With the
+        # 100 of CONTROL_QOS a clean-clone CI run lost 530 of 1,500 /angle messages.
+        qos = STATE_QOS if opts.sensor_qos == 'reliable' else BEST_EFFORT_QOS
         self._angle = CdrMessage(recording.joint_state_template([joint], n_position=1),
                                  'position')
         self._velocity = CdrMessage(recording.joint_state_template([joint], n_velocity=1),
