@@ -269,6 +269,16 @@ def test_foreign_commander_latches_until_it_is_gone():
     assert axis.reset_fault(NOW + 0.0002)[0]
 
 
+def test_a_foreign_commander_named_late_by_discovery_is_named_in_the_status():
+    # DDS discovers the endpoint before the participant data that names its node.
+    axis = make()
+    sample(axis, REAL)
+    axis.foreign_commanders(['a node not yet named by discovery'])
+    axis.foreign_commanders(['/dup/controller_node'])
+    assert '/dup/controller_node' in axis.status('active')[1]
+    assert 'not yet named' not in axis.status('active')[1]
+
+
 def test_timeout_tick_gives_zero():
     axis = make()
     sample(axis, REAL, now=NOW)

@@ -205,7 +205,10 @@ class SafetySupervisor:
     def hold_cause(self, fault: Fault, cause: str) -> None:
         """Latch ``fault`` and refuse resets while ``cause`` is not empty; '' releases it."""
         if cause:
+            before = self._causes.get(fault)
             self._causes[fault] = cause
+            if before is not None and self.reason == before:
+                self.reason = cause   # the same cause, now better named (discovery is late)
             self._latch(fault, cause)
         else:
             self._causes.pop(fault, None)

@@ -131,6 +131,7 @@ class ControllerNode(LifecycleNode):
         self._watchdog_at: float | None = None      # the last watchdog tick
         self._alive_at: float | None = None         # the last watchdog tick or sample
         self._stalls = 0
+        self._foreign_seen: list[str] = []    # foreign command publishers last logged
         self.create_timer(options.diagnostics_period_s, self._locked(self._publish_diagnostics),
                           clock=steady)
         self.create_timer(GRAPH_CHECK_S, self._locked(self._check_graph), clock=steady)
@@ -529,12 +530,16 @@ class ControllerNode(LifecycleNode):
             if who == me and not mine:
                 mine = 1          # this node's own publisher
                 continue
-            others.append(f"{info.node_namespace.rstrip('/')}/{info.node_name}")
+            others.append(_endpoint_owner(info))
         had = self.axis.supervisor.faulted
         self.axis.foreign_commanders(others)
         if self.axis.supervisor.faulted and not had:
             self._publish_command_zero()
-            self.get_logger().error(self.axis.supervisor.reason)
+        if others and others != self._foreign_seen:
+            # Said again when discovery names a node it first reported without a name.
+            self.get_logger().error(
+                f"another publisher on the valve command topic: {', '.join(others)}")
+        self._foreign_seen = others
         if self.axis.enabled != self._enable_sent:
             self._publish_enable()
 
@@ -622,6 +627,18 @@ def command_qos(options: ControllerNodeOptions) -> QoSProfile:
 def publish_zero_on_exit(node: ControllerNode) -> None:
     """Exit hook of :func:`hydraulic_arc.nodes.common.run_nodes`: send 0 V, wait for acks."""
     node.publish_zero()
+
+
+def _endpoint_owner(info) -> str:
+    """Name the node of a discovered endpoint, or say that discovery has not named it yet.
+
+    DDS discovers an endpoint before the participant data that names its node; until then
+    rclpy reports ``_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_``.
+    """
+    if info.node_name == '_NODE_NAME_UNKNOWN_':
+        gid = ''.join(f'{b:02x}' for b in bytes(info.endpoint_gid)[:8])
+        return f'a node not yet named by discovery (endpoint gid {gid}…)'
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
 def main(args: list[str] | None = None) -> int:

@@ -15,6 +15,7 @@ the process id could meet.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import fcntl
 import os
@@ -101,6 +102,11 @@ def release_domains(domain_ids: Sequence[int]) -> None:
         handle = _HELD.pop(domain_id, None)
         if handle is not None:
             handle.close()      # closing the file drops the lock
+
+
+# At exit, as the kernel would: closed here, no open file is left for the interpreter to
+# warn about (a ResourceWarning per id at the end of every test run).
+atexit.register(lambda: release_domains(list(_HELD)))
 
 
 def localhost_env(domain_id: int, base: Optional[Mapping[str, str]] = None,
