@@ -256,3 +256,40 @@ def test_a_late_watchdog_tick_among_answered_samples_is_no_stall_but_a_silent_pr
     assert len(stalls) == 1 and abs(stalls[0] - (0.150 - WATCHDOG_PERIOD_S)) < 1e-9
     node._wall_stamps = False                       # lock-step: the simulator waits for us
     assert not judge(node, 10.0) and len(stalls) == 1
+
+
+def _shm_segments(pid: int) -> set:
+    """Fast DDS shared-memory segments mapped by a process."""
+    maps = pathlib.Path(f'/proc/{pid}/maps').read_text().splitlines()
+    return {line.split()[-1] for line in maps if '/dev/shm/fastrtps_' in line}
+
+
+def _udp_addresses(pid: int) -> set:
+    """Local IPv4 addresses (hex, as /proc/net/udp has them) of a process's UDP sockets."""
+    inodes = set()
+    for fd in pathlib.Path(f'/proc/{pid}/fd').iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith('socket:['):
+            inodes.add(target[8:-1])
+    rows = pathlib.Path(f'/proc/{pid}/net/udp').read_text().splitlines()[1:]
+    return {row.split()[1].split(':')[0] for row in rows if row.split()[9] in inodes}
+
+
+def test_the_controller_talks_udp_on_loopback_and_maps_no_shared_memory(rig):
+    # A process stopped while it holds a Fast DDS shared-memory port lock makes every
+    # writer to that port wait inside publish(), with the GIL: the soak saw the controller's
+    # watchdog held up for the whole 0.5 s of a simulator stop (docs/realtime.md). Under
+    # LOCALHOST the controller runs on the package's UDP-loopback profile instead.
+    procs, client = rig
+    driver = procs.start('driver', driver_argv())
+    ctrl = procs.start('ctrl', ['-m', 'hydraulic_arc.nodes.controller_node',
+                                *controller_args()])
+    client.spin_until(lambda: len(client.states) > 50, 60.0, 'the controller answering')
+    assert _shm_segments(driver.pid), 'the driver (LOCALHOST, rmw defaults) maps none'
+    assert _shm_segments(ctrl.pid) == set()
+    addresses = _udp_addresses(ctrl.pid)
+    assert addresses == {'0100007F'}, addresses          # 127.0.0.1 only
+    assert 'DDS transport: UDP only, no shared memory' in procs.output(ctrl)

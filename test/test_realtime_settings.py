@@ -118,3 +118,34 @@ def test_the_settings_table_in_docs_is_generated():
     page = (ROOT / 'docs' / 'realtime.md').read_text()
     assert '<!-- parameter-table: RealtimeOptions -->' in page
     assert markdown_table(parameter_table(RealtimeOptions)) in hook.render(page)
+
+
+def test_the_controller_keeps_off_shared_memory_unless_a_transport_was_chosen(tmp_path):
+    (tmp_path / realtime.LOOPBACK_PROFILE).write_text('<profiles/>')
+    # LOCALHOST: rmw_fastrtps would install shared memory itself; the loopback profile.
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    said = realtime.keep_off_shared_memory(env, tmp_path)
+    assert env == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
+                   'FASTRTPS_DEFAULT_PROFILES_FILE': str(tmp_path / realtime.LOOPBACK_PROFILE)}
+    assert 'SYSTEM_DEFAULT' in said
+    # Any other range (a rig's): Fast DDS's own switch.
+    for discovery in ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}, {}):
+        env = dict(discovery)
+        assert realtime.keep_off_shared_memory(env, tmp_path) == 'FASTDDS_BUILTIN_TRANSPORTS=UDPv4'
+        assert env == {**discovery, 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+    # A choice already made is left alone.
+    for chosen in ({'FASTDDS_BUILTIN_TRANSPORTS': 'DEFAULT'},
+                   {'FASTRTPS_DEFAULT_PROFILES_FILE': '/rig/profile.xml'}):
+        env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', **chosen}
+        assert realtime.keep_off_shared_memory(env, tmp_path) == ''
+        assert env == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', **chosen}
+
+
+def test_the_shipped_loopback_profile_binds_udp_to_127_0_0_1_only():
+    import xml.etree.ElementTree as ET
+    from hydraulic_arc.core.params import CONFIG_DIR
+    root = ET.parse(CONFIG_DIR / realtime.LOOPBACK_PROFILE).getroot()
+    text = {el.tag.split('}')[-1]: (el.text or '').strip() for el in root.iter()}
+    assert text['useBuiltinTransports'] == 'false' and text['type'] == 'UDPv4'
+    addresses = [el.text for el in root.iter() if el.tag.endswith('address')]
+    assert addresses and set(addresses) == {'127.0.0.1'}

@@ -60,7 +60,7 @@ from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS,
                                         diagnostics, load_named_scenario, parse_fluid_pressure,
                                         parse_joint_state_pv, raw_publisher, run)
 from hydraulic_arc.bags.wire import parse_joint_state_named
-from hydraulic_arc.nodes.realtime import GcGuard, apply_realtime
+from hydraulic_arc.nodes.realtime import GcGuard, apply_realtime, keep_off_shared_memory
 
 __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main']
 
@@ -132,6 +132,9 @@ class ControllerNode(LifecycleNode):
         self._alive_at: float | None = None         # the last watchdog tick or sample
         self._stalls = 0
         self._foreign_seen: list[str] = []    # foreign command publishers last logged
+        if _TRANSPORT_SET:
+            self.get_logger().info(f'DDS transport: UDP only, no shared memory '
+                                   f'({_TRANSPORT_SET})')
         self.create_timer(options.diagnostics_period_s, self._locked(self._publish_diagnostics),
                           clock=steady)
         self.create_timer(GRAPH_CHECK_S, self._locked(self._check_graph), clock=steady)
@@ -629,6 +632,10 @@ def publish_zero_on_exit(node: ControllerNode) -> None:
     node.publish_zero()
 
 
+#: What :func:`main` set for the DDS transport (logged once by the node).
+_TRANSPORT_SET = ''
+
+
 def _endpoint_owner(info) -> str:
     """Name the node of a discovered endpoint, or say that discovery has not named it yet.
 
@@ -642,7 +649,13 @@ def _endpoint_owner(info) -> str:
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run controller_node until Ctrl-C or SIGTERM; 0 V is the last command it sends."""
+    """Run controller_node until Ctrl-C or SIGTERM; 0 V is the last command it sends.
+
+    Its DDS participant stays off shared memory (:func:`keep_off_shared_memory`): a stopped
+    driver or recorder must not hold up the watchdog's 0 V.
+    """
+    global _TRANSPORT_SET
+    _TRANSPORT_SET = keep_off_shared_memory()
     return run(ControllerNode, args, publish_zero_on_exit)
 
 

@@ -29,15 +29,67 @@ import ctypes.util
 import errno
 import gc
 import os
+import pathlib
 import threading
 import time
-from typing import Callable
+from typing import Callable, MutableMapping
 
-from hydraulic_arc.core.params import RealtimeOptions
+from hydraulic_arc.core.params import CONFIG_DIR, RealtimeOptions
 
-__all__ = ['apply_realtime', 'GcGuard']
+__all__ = ['apply_realtime', 'GcGuard', 'TRANSPORT_ENV', 'keep_off_shared_memory']
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+
+#: Fast DDS's choice of built-in transports (read when the participant is created).
+TRANSPORT_ENV = 'FASTDDS_BUILTIN_TRANSPORTS'
+#: Fast DDS's XML profile file, and the package's profile: UDP on loopback only.
+PROFILES_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+LOOPBACK_PROFILE = 'fastdds_udp_loopback.xml'
+RANGE_ENV = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
+
+
+def keep_off_shared_memory(environ: MutableMapping[str, str] | None = None,
+                           config_dir: pathlib.Path | None = None) -> str:
+    """Give this process's DDS participant UDP only, not Fast DDS's shared memory.
+
+    Fast DDS's shared-memory transport puts a message into the reader's port under a mutex
+    shared between processes. A process stopped (SIGSTOP, Ctrl-Z, a debugger) while it
+    holds one makes every other writer to that port wait, inside ``publish()``, until it
+    runs again or the lock attempt times out (about 1 s); rclpy holds the GIL there, so
+    every thread of the writer's process waits with it, the watchdog included. Seen in the
+    soak (py-spy): the simulator stopped for 0.5 s, the controller's /diagnostics publish
+    waited in ``SharedMemManager::Port::try_push`` for a port mutex the simulator held, and
+    the 0 V of the sensor timeout (due at 250 ms) went out after 500 ms. Over UDP a
+    stopped process costs a writer nothing: the kernel drops what its socket cannot hold,
+    and reliable DDS repairs it.
+
+    Set before ``rclpy.init`` (the participant reads the environment once):
+
+    - ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``: rmw_fastrtps (Jazzy) then installs
+      shared memory and UDP itself and ignores both settings below, so the range becomes
+      ``SYSTEM_DEFAULT`` with the package's profile ``config/fastdds_udp_loopback.xml``:
+      UDP bound to 127.0.0.1, unicast discovery to 127.0.0.1 (the same reach as LOCALHOST,
+      and its peers find it as they find each other);
+    - any other range: ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``.
+
+    A choice already made, in ``FASTDDS_BUILTIN_TRANSPORTS`` or in an XML profile
+    (``FASTRTPS_DEFAULT_PROFILES_FILE``), is left alone: ``FASTDDS_BUILTIN_TRANSPORTS=DEFAULT``
+    brings shared memory back. Other RMWs ignore these variables.
+
+    :return: what was set, as ``NAME=value`` words, or '' when nothing was.
+    """
+    environ = os.environ if environ is None else environ
+    if TRANSPORT_ENV in environ or environ.get(PROFILES_ENV):
+        return ''
+    if environ.get(RANGE_ENV, '').upper() == 'LOCALHOST':
+        profile = pathlib.Path(CONFIG_DIR if config_dir is None else config_dir) / LOOPBACK_PROFILE
+        if not profile.is_file():
+            return ''
+        environ[PROFILES_ENV] = str(profile)
+        environ[RANGE_ENV] = 'SYSTEM_DEFAULT'
+        return f'{PROFILES_ENV}={profile} {RANGE_ENV}=SYSTEM_DEFAULT'
+    environ[TRANSPORT_ENV] = 'UDPv4'
+    return f'{TRANSPORT_ENV}=UDPv4'
 
 PRIORITY_HINT = ('SCHED_FIFO needs CAP_SYS_NICE or an rtprio limit: add "@realtime - rtprio '
                  '98" to /etc/security/limits.conf (or a file in limits.d), put the rig user '
