@@ -34,7 +34,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from ros_helpers import Processes, Spinner, ros_domain  # noqa: E402
 
 from hydraulic_arc.core.axis import I_FAULT, STATE_NAMES  # noqa: E402
-from hydraulic_arc.core.safety import Fault  # noqa: E402
+from hydraulic_arc.core.safety import Fault, fault_names  # noqa: E402
 from hydraulic_arc.nodes.common import STATE_QOS  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -134,9 +134,12 @@ def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_comman
                       20.0, 'a latched fault after the stall')
     client.spin_for(0.5)
     states = client.states
-    first = next(i for i, (_, s) in enumerate(states)
-                 if int(s.position[I_FAULT]) & stall_faults)
-    assert first >= answered_before - 5, 'the fault came before the stall'
+    # From the 200 clean answers on (a start-up fault before them was reset).
+    first = next(i for i in range(answered_before - 200, len(states))
+                 if int(states[i][1].position[I_FAULT]) & stall_faults)
+    assert first >= answered_before - 5, (
+        f'the fault came before the stall: answer {first} of {answered_before}, '
+        f'{fault_names(int(states[first][1].position[I_FAULT]))}')
     # Latched: every answer after the fault carries it and commands 0 V; so does the valve.
     assert all(int(s.position[I_FAULT]) & stall_faults and s.position[I_U] == 0.0
                for _, s in states[first:])
