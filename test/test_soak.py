@@ -164,3 +164,19 @@ def test_a_fault_needs_evidence_of_load_to_count_as_a_load_fault():
     assert not event.ok                       # no evidence of load: a failure
     event.load_evidence = why
     assert event.ok
+
+
+def test_a_stall_seen_late_live_is_left_to_the_bag_and_a_missed_fault_is_a_failure():
+    from hydraulic_arc.tools.soak.cli import _progress_word
+    # The soak's process can itself be held up by the stopped simulator: the live 0 V is
+    # late, the bag's publish times decide (docs/reliability.md, seed 0 at 10 minutes).
+    late = soak.Event('stall', '0.50 s', 532.3, 'sensor_timeout', limit_s=0.27, detected=True,
+                      time_to_zero_s=1.004, zero_in_time=False, recovered=True)
+    assert not late.ok
+    assert _progress_word(late) == ('0 V received 1004 ms after the stop; '
+                                    'judged by the bag at the end')
+    missed = soak.Event('stall', '0.50 s', 1.0, 'sensor_timeout', limit_s=0.27,
+                        detected=False, recovered=True, detail='no fault')
+    assert _progress_word(missed) == 'FAILED: no fault'
+    assert _progress_word(soak.Event('nan', 'x', 0.0, 'sensor_implausible', detected=True,
+                                     recovered=True)) == 'ok'

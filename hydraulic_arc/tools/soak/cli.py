@@ -27,6 +27,22 @@ from hydraulic_arc.tools.soak.processes import ProcessGroups, rss_mib, soak_comm
 from hydraulic_arc.tools.soak.report import rss_report, summarise, table
 
 
+def _progress_word(event: Event) -> str:
+    """Say how an event went, as far as the soak can tell while it runs.
+
+    A stall's 0 V is judged at the end by the bag's publish times (stall_times_from_bag):
+    the soak's own receipt can be late where the stopped simulator held up the soak's
+    process too, so a late live figure is not yet a failure.
+    """
+    if event.ok:
+        return 'ok'
+    if (event.kind == 'stall' and event.detected and event.recovered
+            and event.time_to_zero_s is not None):
+        return (f'0 V received {event.time_to_zero_s * 1e3:.0f} ms after the stop; '
+                f'judged by the bag at the end')
+    return 'FAILED: ' + event.detail
+
+
 def run_soak(minutes: float, seed: int, domain: int, out_dir: pathlib.Path,
              progress: Callable[[str], None]) -> dict[str, Any]:
     """Run the soak; return the report (see the module docstring)."""
@@ -92,7 +108,7 @@ def run_soak(minutes: float, seed: int, domain: int, out_dir: pathlib.Path,
             event = INJECTORS[kind](soak, rng)
             events.append(event)
             progress(f'{event.t_s:7.1f} s {event.kind:9s} {event.variant:40s} '
-                     f"{'ok' if event.ok else 'FAILED'}{'' if event.ok else ': ' + event.detail}")
+                     f'{_progress_word(event)}')
         value = rss_mib(controller_pid)
         if value is not None:
             rss.append((soak.elapsed(), value))
