@@ -232,12 +232,14 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
                               SetParameters.Request(parameters=[
                                   Parameter(name='control.ks1', value=value)]))
                 assert result.results[0].successful
-                counts = {}
+                counts, controller = {}, {}
 
                 def on_diagnostics(msg):
                     for status in msg.status:
                         if status.name.startswith('recorder_node'):
                             counts.update({kv.key: kv.value for kv in status.values})
+                        elif status.name == 'controller_node: axis controller':
+                            controller.update({kv.key: kv.value for kv in status.values})
 
                 node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
                 spinner.start_simulator('/rig/actuator_sim_node', 60.0)
@@ -248,6 +250,10 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
                 while any(counts.get(k) != v for k, v in wanted.items()):
                     assert time.monotonic() < deadline, f'recorder counts {counts}'
                     executor.spin_once(timeout_sec=0.1)
+                # The controller says what its writers matched (demo waits on it): the
+                # recorder on controller_state; the simulator and the recorder on the valve.
+                assert int(controller['controller_state_subscribers']) >= 1, controller
+                assert int(controller['valve_command_subscribers']) >= 2, controller
                 node.destroy_node()
             finally:
                 rclpy.try_shutdown()

@@ -559,7 +559,12 @@ class ControllerNode(LifecycleNode):
                   'corrupt_messages': self._corrupt, 'watchdog_stalls': self._stalls,
                   'sample_rate_hz': self._rate_hz,
                   'gc_collections': self._gc.collections,
-                  'gc_longest_us': self._gc.longest_ns / 1e3}
+                  'gc_longest_us': self._gc.longest_ns / 1e3,
+                  # What this node's writers matched: a subscriber that sees the publisher
+                  # may not be matched by it yet (DDS discovery runs both ways), and a
+                  # volatile topic's samples before the match never reach it.
+                  'controller_state_subscribers': self._state_pub.get_subscription_count(),
+                  'valve_command_subscribers': self._command_pub.get_subscription_count()}
         if self._realtime_in_effect is not None:
             values.update({f'rt_{k}': str(v) for k, v in self._realtime_in_effect.items()})
         self._diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),

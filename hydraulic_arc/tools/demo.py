@@ -109,6 +109,8 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
 #: Name of the recorder's status on /diagnostics, whose ``count <topic>`` values tell the
 #: demo when everything is on disk.
 RECORDER_STATUS = 'recorder_node: bag'
+#: The controller's status in /diagnostics (controller_node._publish_diagnostics).
+CONTROLLER_STATUS = 'controller_node: axis controller'
 
 
 def bag_path(args: argparse.Namespace) -> pathlib.Path | None:
@@ -450,6 +452,21 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
         executor.add_node(node)
         sub = node.create_subscription(JointState, 'controller_state', on_state, STATE_QOS,
                                        raw=True)
+        recorded: dict[str, int] = {}
+        matched: dict[str, int] = {}
+
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            for status in msg.status:
+                values = {kv.key: kv.value for kv in status.values}
+                if status.name == RECORDER_STATUS:
+                    recorded.update({key[len('count '):]: int(value)
+                                     for key, value in values.items()
+                                     if key.startswith('count ')})
+                elif status.name == CONTROLLER_STATUS:
+                    matched.update({key: int(values[key]) for key in
+                                    ('controller_state_subscribers', 'valve_command_subscribers')
+                                    if key in values})
+        node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 50)
         change = node.create_client(ChangeState, '/controller_node/change_state')
         start = node.create_client(Trigger, '/actuator_sim_node/start')
         for command in node_commands(args, setup, config):
@@ -482,18 +499,17 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
                 raise RuntimeError(f'controller_node refused to {label}')
         wait(lambda: sub.get_publisher_count() > 0, 'controller_state', 30.0)
         path = bag_path(args)
-        recorded: dict[str, int] = {}
+        readers = 1 if path is None else 2          # this node, and the recorder
         if path is not None:
             # The recorder must be listening before the first sample is published.
             wait(lambda: node.count_subscribers('/valve_command') >= 2
                  and node.count_subscribers('/controller_state') >= 2, 'the recorder', 30.0)
-
-            def on_diagnostics(msg: DiagnosticArray) -> None:
-                for status in msg.status:
-                    if status.name == RECORDER_STATUS:
-                        recorded.update({kv.key[len('count '):]: int(kv.value)
-                                         for kv in status.values if kv.key.startswith('count ')})
-            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 50)
+        # Seeing the controller's publisher is half of the match: its writer must have
+        # matched our reader too, or the first (volatile) states are never sent to us. A
+        # clean-clone test run lost them so and waited for 100 states until its timeout.
+        wait(lambda: matched.get('controller_state_subscribers', 0) >= readers,
+             'controller_node to match our controller_state subscription (its /diagnostics)',
+             30.0, Future())
         started = call(start, Trigger.Request(), 'simulator start')
         until = time.monotonic() + 30.0
         while not started.success:     # endpoints not matched yet: ask again
