@@ -261,6 +261,39 @@ class Spinner:
             return result.success
         return state() != before
 
+    def wait_controller_matched(self, states: int = 1, commands: int = 1,
+                                timeout: float = 60.0,
+                                status: str = 'controller_node: axis controller') -> dict:
+        """
+        Wait until controller_node's own writers have matched our readers; return its values.
+
+        Seeing the controller's publisher (or its 0 V of configure arriving) is not enough:
+        DDS matches both ways, and a volatile sample the writer sends before it has matched
+        a reader never reaches that reader. The controller's /diagnostics says what its
+        writers matched (``controller_state_subscribers``, ``valve_command_subscribers``).
+        Only for a domain with one controller of that name (each test's own domain).
+        """
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        latest: dict = {}
+
+        def on_diagnostics(msg) -> None:
+            for entry in msg.status:
+                if entry.name == status:
+                    latest.clear()
+                    latest.update({kv.key: kv.value for kv in entry.values})
+
+        sub = self.node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 50)
+        try:
+            self.spin_until(
+                lambda: (int(latest.get('controller_state_subscribers', 0)) >= states
+                         and int(latest.get('valve_command_subscribers', 0)) >= commands),
+                timeout, f"the controller's writers to match {states} controller_state and "
+                         f'{commands} valve_command readers (last status: {latest or "none"})')
+            return dict(latest)
+        finally:
+            self.node.destroy_subscription(sub)
+
     def start_simulator(self, node_name: str, timeout: float = 60.0) -> None:
         """Start actuator_sim_node ``node_name`` (full name) once it has matched its peers.
 

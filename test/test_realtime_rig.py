@@ -194,8 +194,11 @@ def test_a_stale_sample_latches_sample_stale_zero_and_reset_needs_fresh_samples(
     pubs = [node.create_publisher(JointState, f'{NS}/angle', 100),
             node.create_publisher(JointState, f'{NS}/velocity', 100),
             node.create_publisher(FluidPressure, f'{NS}/load_pressure', 100)]
-    client.spin_until(lambda: all(p.get_subscription_count() for p in pubs)
-                      and len(client.commands) > 0, 60.0, 'the controller subscribed')
+    client.spin_until(lambda: all(p.get_subscription_count() for p in pubs), 60.0,
+                      'the controller subscribed')
+    # Not "a command came": the one 0 V of configure is lost when it goes out before the
+    # controller's writer matched our reader (a clean-clone CI run waited 60 s for it so).
+    client.wait_controller_matched(states=1, commands=1)
     # A service answer: its executor spins (a sample sent before waits, and is old).
     client.call(Trigger, f'{NS}/controller_node/loop_stats', Trigger.Request())
 
