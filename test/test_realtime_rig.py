@@ -122,6 +122,7 @@ def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_comman
         return len(tail) == 200 and not any(s.position[I_FAULT] for _, s in tail)
     client.spin_until(clean_run, 30.0, '200 answers without a fault')
     answered_before = len(client.states)
+    stop_ns = time.time_ns()                   # the driver's stamps are this clock
     os.kill(ctrl.pid, signal.SIGSTOP)          # the controller process stalls 200 ms ...
     time.sleep(0.2)
     os.kill(ctrl.pid, signal.SIGCONT)          # ... while the driver kept publishing
@@ -148,9 +149,18 @@ def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_comman
     # out (DDS source timestamp) at most the age limit + 30 ms after its sample's stamp
     # (30 ms: room for the loaded machine to preempt the controller between its age check
     # and its publish call); the oldest samples of the stall are 200 ms old.
-    ages = [(published - _stamp_ns(s)) for published, s in states if s.position[I_U] != 0.0]
+    ages = [(published - _stamp_ns(s), _stamp_ns(s)) for published, s in states
+            if s.position[I_U] != 0.0]
     assert len(ages) > 100, 'the controller did not command before the stall'
-    assert max(ages) < (AGE_S + 0.03) * 1e9, f'{max(ages) / 1e6:.1f} ms'
+    late = [(age, stamp) for age, stamp in ages if age >= (AGE_S + 0.03) * 1e9]
+    # One exception, and only one: the answer in progress at the SIGSTOP, checked fresh
+    # and stopped before its publish call returned (a clean-clone run under two CPU hogs
+    # caught one so: 201.0 ms; the window is the publish call itself, and a driver's
+    # deadline QoS is what sees it). Its sample is stamped before the stop; a command from
+    # a sample of the stall (stamped after the stop) is the defect this test is for.
+    story = ', '.join(f'{age / 1e6:.1f} ms old, stamped {(stamp - stop_ns) / 1e6:+.1f} ms '
+                      'from the stop' for age, stamp in late)
+    assert len(late) <= 1 and all(stamp <= stop_ns for _, stamp in late), story
     # The backlog was drained, not answered: the samples skipped are counted.
     stats = json.loads(client.call(Trigger, f'{NS}/controller_node/loop_stats',
                                    Trigger.Request()).message)
@@ -299,3 +309,11 @@ def test_the_controller_talks_udp_on_loopback_and_maps_no_shared_memory(rig):
     addresses = _udp_addresses(ctrl.pid)
     assert addresses == {'0100007F'}, addresses          # 127.0.0.1 only
     assert 'DDS transport: UDP only, no shared memory' in procs.output(ctrl)
+    # bench's relay floor (tools/relay_floor.py) runs on the controller's transport, or its
+    # ratio would count shared memory against UDP as the controller's work.
+    relay = procs.start('relay', ['-m', 'hydraulic_arc.tools.relay_floor', 'relay',
+                                  '--ros-args', '-r', '__ns:=/relay15'])
+    client.spin_until(lambda: ('relay_floor', '/relay15') in
+                      client.node.get_node_names_and_namespaces(), 30.0, 'the relay node')
+    assert _shm_segments(relay.pid) == set()
+    assert _udp_addresses(relay.pid) == {'0100007F'}

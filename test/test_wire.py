@@ -155,8 +155,11 @@ def test_fuzz_mutated_messages(base, at, patch, cut):
 rclpy_serialization = pytest.importorskip('rclpy.serialization', reason='rclpy absent')
 
 
-# A ROS string is a C string: rclpy cuts it at an embedded NUL, so none is generated.
-ROS_TEXT = st.characters(blacklist_characters='\x00')
+# A ROS string is a C string of UTF-8: rclpy cuts it at an embedded NUL and cannot encode
+# a lone surrogate (a clean-clone run drew names=['\ud800']: UnicodeEncodeError in rclpy's
+# serializer, not ours), so neither is generated.
+ROS_TEXT = st.characters(blacklist_characters='\x00').filter(
+    lambda c: not '\ud800' <= c <= '\udfff')
 
 
 @settings(max_examples=60, deadline=None)

@@ -393,9 +393,13 @@ class ControllerNode(LifecycleNode):
             # watchdog's next gap is that start, not a stall of the process.
             axis.reference_started = False
             self._watchdog_at = self._alive_at = time.monotonic()
-        if self._wall_stamps:
-            axis.confirm_fresh(time.time_ns())   # stalled since the check: 0 V instead
-        self._send(axis.valve_value)
+        # The last age check sits right before the publish call, the message packed before
+        # it: a stall of this process between the two (SIGSTOP in the rig test) is what
+        # leaves a command to go out late, so the window is kept to the call itself.
+        message = self._command_message(axis.valve_value)
+        if self._wall_stamps and not axis.confirm_fresh(time.time_ns()):
+            message = self._command_message(axis.valve_value)   # stalled since: 0 V instead
+        self._command_pub.publish(message)
         self._state_pub.publish(self._state.pack_doubles(axis.stamp_ns, axis.state.tobytes()))
         if axis.active:
             late = (self._wall_stamps
@@ -451,13 +455,16 @@ class ControllerNode(LifecycleNode):
             self.get_logger().warning(message)
 
     # -- outputs -----------------------------------------------------------------------
-    def _send(self, value: float) -> None:
+    def _command_message(self, value: float):
+        """Return the valve command message for ``value`` (raw CDR, or Float64MultiArray)."""
         if not math.isfinite(value):   # never reached: the axis limits first
             value = self.axis.stop()
         if self._multi:
-            self._command_pub.publish(Float64MultiArray(data=[value]))
-        else:
-            self._command_pub.publish(self._command.pack(0, value))
+            return Float64MultiArray(data=[value])
+        return self._command.pack(0, value)
+
+    def _send(self, value: float) -> None:
+        self._command_pub.publish(self._command_message(value))
 
     def _publish_command_zero(self) -> None:
         self._send(self.axis.stop())

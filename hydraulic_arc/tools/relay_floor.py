@@ -83,6 +83,12 @@ def relay_main(args: list[str] | None = None) -> int:
     from hydraulic_arc.nodes.common import (CONTROL_QOS, STATE_QOS, CdrMessage, raw_publisher,
                                             raw_subscription, run)
     from hydraulic_arc.nodes.controller_node import command_qos
+    from hydraulic_arc.nodes.realtime import keep_off_shared_memory
+
+    # The controller's transport (controller_node.main): UDP, never shared memory. On
+    # shared memory the relay's floor would be lower than the same work on the
+    # controller's transport costs, and the ratio would count the transport as our work.
+    keep_off_shared_memory()
 
     class RelayNode(Node):
         def __init__(self) -> None:
