@@ -164,10 +164,13 @@ def _report(**figures):
 def test_bench_compare_pairs_repeats_and_knows_which_way_is_better():
     from hydraulic_arc.tools.bench import compare, compare_table
 
-    ours = [_report(offline_steps_per_s=200.0, step_us_p99=10.0, montecarlo_plant_runs_per_s=5),
-            _report(offline_steps_per_s=300.0, step_us_p99=12.0)]
-    theirs = [_report(offline_steps_per_s=100.0, step_us_p99=20.0, paper_suite_s=3.0),
-              _report(offline_steps_per_s=200.0, step_us_p99=24.0, paper_suite_s=3.1)]
+    ours = [_report(offline_steps_per_s=200.0, step_us_p99=10.0, montecarlo_plant_runs_per_s=5,
+                    recorder_msgs_per_s=5000.0),
+            _report(offline_steps_per_s=300.0, step_us_p99=12.0, recorder_msgs_per_s=5002.0)]
+    theirs = [_report(offline_steps_per_s=100.0, step_us_p99=20.0, paper_suite_s=3.0,
+                      recorder_msgs_per_s=5001.0),
+              _report(offline_steps_per_s=200.0, step_us_p99=24.0, paper_suite_s=3.1,
+                      recorder_msgs_per_s=5001.0)]
     out = compare(ours, theirs)
     offline = out['figures']['offline_steps_per_s']
     # Paired by repeat: 200/100 and 300/200; the median of two is their mean.
@@ -180,8 +183,13 @@ def test_bench_compare_pairs_repeats_and_knows_which_way_is_better():
     # One report on their side (a JSON file) pairs with each of ours.
     single = compare(ours, theirs[:1])['figures']['offline_steps_per_s']
     assert (single['ratio_min'], single['ratio_max']) == (2.0, 3.0)
+    # Ratios 0.9998 and 1.0002: the spread takes in 1, no verdict either way.
+    recorder = out['figures']['recorder_msgs_per_s']
+    assert recorder['ratio_min'] < 1.0 < recorder['ratio_max'] and recorder['ours_better'] is None
     text = compare_table(out, 'REF')
     assert 'offline_steps_per_s' in text and 'ours better' in text
+    line = next(row for row in text.splitlines() if row.startswith('recorder_msgs_per_s'))
+    assert 'no finding' in line and 'better' not in line.split('(')[0]
 
 
 def test_bench_against_a_json_file(tmp_path, capsys):

@@ -888,7 +888,8 @@ def compare(ours: list[dict[str, Any]], theirs: list[dict[str, Any]]) -> dict[st
     single report on their side (a JSON file) is paired with every one of ours.
 
     :return: ``figures``: {key: {ours, theirs (medians), ratio (median of the paired
-        ratios), ratio_min, ratio_max, repeats, ours_better}}; ``only_ours``, ``only_theirs``.
+        ratios), ratio_min, ratio_max, repeats, ours_better (None where the spread takes
+        in 1)}}; ``only_ours``, ``only_theirs``.
     """
     ours_v = [_figure_values(r) for r in ours]
     theirs_v = [_figure_values(r) for r in theirs]
@@ -910,7 +911,10 @@ def compare(ours: list[dict[str, Any]], theirs: list[dict[str, Any]]) -> dict[st
             'theirs': statistics.median(t for _, t in pairs),
             'ratio': ratio, 'ratio_min': min(ratios), 'ratio_max': max(ratios),
             'repeats': len(pairs),
-            'ours_better': (ratio > 1.0) == better[f.key] if ratio != 1.0 else None}
+            # A verdict only where every paired ratio lies on one side of 1: a spread that
+            # takes in 1 is no finding (the recorder's 5,001 vs 5,001 msgs/s read "worse").
+            'ours_better': (None if min(ratios) <= 1.0 <= max(ratios)
+                            else (ratio > 1.0) == better[f.key])}
     return {'figures': figures, 'only_ours': sorted(keys_o - keys_t),
             'only_theirs': sorted(keys_t - keys_o)}
 
@@ -924,7 +928,8 @@ def compare_table(comparison: dict[str, Any], against: str) -> str:
     for key, v in comparison['figures'].items():
         unit = by_key[key].unit
         sense = 'higher' if by_key[key].higher_is_better else 'lower'
-        verdict = {True: 'ours better', False: 'ours worse', None: 'same'}[v['ours_better']]
+        verdict = {True: 'ours better', False: 'ours worse',
+                   None: 'no finding: the spread takes in 1'}[v['ours_better']]
         lines.append(f"{key:30s} {_format(v['ours']):>12s} {_format(v['theirs']):>12s} "
                      f"{v['ratio']:11.3f} {v['ratio_min']:7.3f}–{v['ratio_max']:<7.3f} "
                      f"{v['repeats']:2d}  {verdict} ({unit or 'ratio'}, {sense} is better)")
