@@ -9,7 +9,7 @@ import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-from hydraulic_arc.core.errors import ConfigError  # noqa: E402
+from hydraulic_arc.core.errors import ConfigError, HydraulicArcError  # noqa: E402
 from hydraulic_arc.tools import demo  # noqa: E402
 from hydraulic_arc.tools.localhost_dds import (KEYS, lease_domains, localhost_dds,  # noqa: E402
                                               localhost_env)
@@ -47,13 +47,15 @@ def test_bench_calls_the_demo_loop():
     pytest.importorskip('rclpy')
     from hydraulic_arc.tools.bench import demo_loop
 
+    before = os.environ.get(KEYS[1])
+    assert before != str(DOMAIN)                  # a lease is never the environment's id
     result = demo_loop('lockstep', 0.02, DOMAIN, 120.0)
     assert isinstance(result, demo.DemoResult)
     assert result.loop['steps'] == 100           # 0.02 s at 0.2 ms, one answer per sample
     assert math.isfinite(result.steps_per_s) and result.steps_per_s > 0
     assert result.metrics['steps'] == 100 and result.failed == {}
     assert result.figure('latency_us_p50') is not None
-    assert KEYS[1] not in os.environ or os.environ[KEYS[1]] != str(DOMAIN)  # restored
+    assert os.environ.get(KEYS[1]) == before                # restored
 
 
 def test_leased_domains_are_never_shared_between_processes():
@@ -82,3 +84,16 @@ def test_leased_domains_are_never_shared_between_processes():
         holder.wait(10)
     assert lease_domains(1, pool) == [theirs]
     release_domains(pool)
+
+
+def test_a_lease_is_never_the_environments_own_domain(monkeypatch):
+    from hydraulic_arc.tools.localhost_dds import lease_domains, release_domains
+
+    monkeypatch.setenv('ROS_DOMAIN_ID', '201')
+    got = lease_domains(1, pool=[201, 202])
+    try:
+        assert got == [202]
+    finally:
+        release_domains(got)
+    with pytest.raises(HydraulicArcError, match='ROS_DOMAIN_IDs free'):
+        lease_domains(1, pool=[201])

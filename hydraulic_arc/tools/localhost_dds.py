@@ -70,7 +70,12 @@ def lease_domains(count: int = 1, pool: Sequence[int] = AUTO_DOMAINS) -> List[in
     :return: the ids, in the order claimed.
     :raises HydraulicArcError: where fewer than ``count`` ids of ``pool`` are free.
     """
-    pool = list(pool)
+    # Never the id of this process's own environment: the caller's nodes may be on it (a
+    # clean-clone run under ROS_DOMAIN_ID=42 leased 42 to a test that then could not tell
+    # its restored environment from its lease).
+    own = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    span = f'{min(pool)}..{max(pool)}' if pool else 'an empty pool'
+    pool = [d for d in pool if str(d) != own]
     got: List[int] = []
     start = os.getpid() % max(len(pool), 1)
     for i in range(len(pool)):
@@ -82,7 +87,7 @@ def lease_domains(count: int = 1, pool: Sequence[int] = AUTO_DOMAINS) -> List[in
     if len(got) < count:
         release_domains(got)
         raise HydraulicArcError(
-            f'only {len(got)} of {count} ROS_DOMAIN_IDs free in {pool[0]}..{pool[-1]} '
+            f'only {len(got)} of {count} ROS_DOMAIN_IDs free in {span} '
             f'(locks in {lock_dir()}): too many ROS runs at once on this machine')
     return got
 
