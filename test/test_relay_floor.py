@@ -3,6 +3,8 @@
 import os
 import time
 
+import pytest
+
 from hydraulic_arc.tools import relay_floor
 
 
@@ -19,3 +21,29 @@ def test_process_cpu_counts_every_thread_of_the_process():
 
 def test_the_entry_point_names_its_commands():
     assert relay_floor.main(['nothing']) == 2
+
+
+def test_rounds_alternate_the_order_and_the_figures_are_the_medians(monkeypatch):
+    # A fake run per call, in call order: the relay costs 100, 110, 120 µs in its rounds,
+    # the controller 150, 176, 150; the rounds' ratios are 1.5, 1.6, 1.25 (median 1.5).
+    costs = {'relay': iter([100.0, 110.0, 120.0]), 'controller': iter([150.0, 176.0, 150.0])}
+    order = []
+
+    def fake_run(target, rate_hz, samples, warmup_s, env, timeout_s):
+        name = 'relay' if target[-1] == 'relay' else 'controller'
+        order.append(name)
+        answered = 0.9 if (name, len(order)) == ('controller', 6) else 1.0
+        return {'cpu_us_per_sample': next(costs[name]), 'faulted_states': 0,
+                'answered_fraction': answered}
+
+    monkeypatch.setattr(relay_floor, '_measured_run', fake_run)
+    result = relay_floor.measure_relay_floor(samples=10, rounds=3)
+    assert order == ['relay', 'controller', 'controller', 'relay', 'relay', 'controller']
+    assert result['ratios'] == pytest.approx([1.5, 1.6, 1.25], rel=1e-12)
+    assert result['ratio'] == pytest.approx(1.5, rel=1e-12)
+    assert result['relay_cpu_us_per_sample'] == 110.0
+    assert result['controller_cpu_us_per_sample'] == 150.0
+    # One run of the three with 90 % of the answers: the figures do not count.
+    assert result['valid'] is False
+    with pytest.raises(relay_floor.HydraulicArcError, match='rounds must be at least 1'):
+        relay_floor.measure_relay_floor(rounds=0)

@@ -2,7 +2,7 @@
 
 What the controller costs per sample is only meaningful next to what rclpy itself costs to
 take the same messages in and put the same messages out. :func:`measure_relay_floor` runs,
-one after the other and on the same machine:
+in rounds, one after the other on the same machine:
 
 1. a driver process (:func:`driver_main`) and a **relay** process (:func:`relay_main`):
    the relay has the controller's hot subscriptions (raw ``sensor_msgs/JointState`` on
@@ -19,8 +19,8 @@ at exact multiples of the period (as a fieldbus driver stamps its cycles), and s
 to both outputs (a rig driver takes the command), so both runs carry the same traffic.
 CPU time of the measured process is the sum over its threads (``/proc/<pid>/task/*/
 schedstat``, ns; rclpy's DDS threads included) over the measured samples, taken after a
-warm-up. The machine's load affects both runs alike only when they run back to back:
-compare the ratio, not the microseconds.
+warm-up. The machine's load and speed affect both runs alike only when they run back to
+back: compare the ratio, not the microseconds, and the median of a few rounds.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import json
 import os
 import pathlib
 import signal
+import statistics
 import subprocess
 import sys
 import threading
@@ -42,6 +43,8 @@ from hydraulic_arc.tools.localhost_dds import localhost_env
 
 #: Warm-up before the measured samples (s): discovery, the kernel load, the first faults.
 WARMUP_S = 2.0
+#: Rounds of the relay and the controller measured at once; the figures are their medians.
+ROUNDS = 3
 #: The window opens only once the node under test has answered this many samples ...
 READY_ANSWERS = 200
 #: ... and the driver gives up when that has not happened this long after the warm-up (s).
@@ -257,27 +260,35 @@ def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: flo
 
 def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
                         warmup_s: float = WARMUP_S, domain: int = 164,
-                        timeout_s: float = 120.0) -> dict[str, Any]:
+                        timeout_s: float = 120.0, rounds: int = ROUNDS) -> dict[str, Any]:
     """Measure the per-sample CPU of the rclpy relay floor and of controller_node, side by side.
 
-    Runs driver + relay, then driver + controller_node (``config/controller.yaml``, and
-    ``controller_1ms.yaml`` / ``controller_2ms.yaml`` at 1 kHz / 500 Hz; ``velocity_source:
-    angle_message``, ``autostart``, hold: the law runs on every sample) on localhost DDS
-    (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, ``ROS_DOMAIN_ID`` = ``domain``).
+    Each round runs driver + relay, then driver + controller_node (``config/controller.yaml``,
+    and ``controller_1ms.yaml`` / ``controller_2ms.yaml`` at 1 kHz / 500 Hz; ``velocity_source:
+    angle_message``, ``autostart``, hold: the law runs on every sample), in the other order
+    every second round, on localhost DDS (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``,
+    ``ROS_DOMAIN_ID`` = ``domain``). A shared or virtual machine's speed drifts by ±20 % from
+    one ten-second run to the next (docs/per-sample-path.md): one pair says little, the
+    median of the rounds' ratios says what the code costs. (Measured at once instead, each
+    pair on its own domain, the four processes crowd two cores and the controller answers
+    fewer samples, which flatters its figure per sample.)
 
     :param rate_hz: sample rate of the driver (wall-clock stamps).
     :param samples: measured samples per run, after ``warmup_s`` of warm-up.
+    :param rounds: rounds of the pair; the figures are the medians over the rounds.
     :return: ``relay_cpu_us_per_sample``, ``controller_cpu_us_per_sample`` (µs of CPU of the
-        whole process per published sample, every thread), ``ratio`` (controller / relay),
-        ``controller_faulted_states`` (rows with a fault bit: must be 0 for a fair figure),
-        ``valid`` (no fault, and the driver received at least 95 % of both runs' answers:
-        on a machine too loaded for the driver to keep up the figures do not count),
-        ``rate_hz``, ``samples``, and ``relay`` / ``controller`` (each run's details:
-        ``cpu_share_of_core``, ``commands`` and ``states`` received, ``answered_fraction``,
-        ``wall_s``).
+        whole process per published sample, every thread; medians over the rounds),
+        ``ratio`` (the median of the rounds' controller / relay), ``ratios`` (each round's),
+        ``controller_faulted_states`` (rows with a fault bit, all rounds: must be 0 for a
+        fair figure), ``valid`` (no fault, and the drivers received at least 95 % of the
+        answers in every run: on a machine too loaded for the driver to keep up the figures
+        do not count), ``rate_hz``, ``samples``, ``rounds``, and ``relay`` / ``controller``
+        (each run's details, a list per round: ``cpu_share_of_core``, ``commands`` and
+        ``states`` received, ``answered_fraction``, ``wall_s``).
     :raises HydraulicArcError: when a process does not start or the driver does not finish.
     """
-    env = localhost_env(domain)
+    if rounds < 1:
+        raise HydraulicArcError(f'relay floor: rounds must be at least 1, not {rounds}')
     period_s = 1.0 / rate_hz
     params = [str(CONFIG_DIR / 'controller.yaml')]
     extra = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
@@ -290,20 +301,31 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
         controller += ['--params-file', path]
     controller += ['-p', f'control.sample_period_s:={period_s!r}', '-p', 'autostart:=true',
                    '-p', 'velocity_source:=angle_message']
-    floor = _measured_run(relay, rate_hz, samples, warmup_s, env, timeout_s)
-    ours = _measured_run(controller, rate_hz, samples, warmup_s, env, timeout_s)
-    return {'rate_hz': rate_hz, 'samples': samples,
-            'relay_cpu_us_per_sample': floor['cpu_us_per_sample'],
-            'controller_cpu_us_per_sample': ours['cpu_us_per_sample'],
-            'ratio': ours['cpu_us_per_sample'] / floor['cpu_us_per_sample'],
-            'controller_faulted_states': ours['faulted_states'],
-            'valid': (ours['faulted_states'] == 0 and floor['answered_fraction'] >= 0.95
-                      and ours['answered_fraction'] >= 0.95),
-            'relay': floor, 'controller': ours}
+    env = localhost_env(domain)
+    floors, ours = [], []
+    for i in range(rounds):
+        # ABBA: relay first in even rounds, the controller first in odd ones, so that a
+        # machine getting faster or slower over the rounds favours neither.
+        order = (('relay', relay), ('controller', controller))
+        for name, target in (order if i % 2 == 0 else order[::-1]):
+            run = _measured_run(target, rate_hz, samples, warmup_s, env, timeout_s)
+            (floors if name == 'relay' else ours).append(run)
+    ratios = [c['cpu_us_per_sample'] / f['cpu_us_per_sample'] for c, f in zip(ours, floors)]
+    faulted = sum(c['faulted_states'] for c in ours)
+    return {'rate_hz': rate_hz, 'samples': samples, 'rounds': rounds,
+            'relay_cpu_us_per_sample': statistics.median(f['cpu_us_per_sample']
+                                                         for f in floors),
+            'controller_cpu_us_per_sample': statistics.median(c['cpu_us_per_sample']
+                                                              for c in ours),
+            'ratio': statistics.median(ratios), 'ratios': ratios,
+            'controller_faulted_states': faulted,
+            'valid': faulted == 0 and all(r['answered_fraction'] >= 0.95
+                                          for r in floors + ours),
+            'relay': floors, 'controller': ours}
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``relay`` (the relay node), ``driver RATE SAMPLES WARMUP``, or ``measure [RATE]``."""
+    """``relay`` (the relay node), ``driver RATE SAMPLES WARMUP``, or ``measure [RATE [ROUNDS]]``."""
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == 'relay':
         return relay_main(argv[1:])
@@ -311,9 +333,11 @@ def main(argv: list[str] | None = None) -> int:
         return driver_main(float(argv[1]), int(argv[2]), float(argv[3]))
     if argv and argv[0] == 'measure':
         rate = float(argv[1]) if len(argv) > 1 else 1000.0
-        print(json.dumps(measure_relay_floor(rate), indent=1))
+        rounds = int(argv[2]) if len(argv) > 2 else ROUNDS
+        print(json.dumps(measure_relay_floor(rate, rounds=rounds), indent=1))
         return 0
-    print('usage: python -m hydraulic_arc.tools.relay_floor relay|driver|measure [RATE]')
+    print('usage: python -m hydraulic_arc.tools.relay_floor relay|driver|measure '
+          '[RATE [ROUNDS]]')
     return 2
 
 
