@@ -6,6 +6,7 @@ import time
 import pytest
 
 from hydraulic_arc.tools import relay_floor
+from hydraulic_arc.tools.localhost_dds import lease_domains, release_domains
 
 
 def test_process_cpu_counts_every_thread_of_the_process():
@@ -47,3 +48,19 @@ def test_rounds_alternate_the_order_and_the_figures_are_the_medians(monkeypatch)
     assert result['valid'] is False
     with pytest.raises(relay_floor.HydraulicArcError, match='rounds must be at least 1'):
         relay_floor.measure_relay_floor(rounds=0)
+
+
+def test_the_python_path_answers_every_fresh_sample_once():
+    # The node in a child process, its callbacks fed fresh samples (50 µs old) directly:
+    # each is answered once (no backlog is looked for, none is needed). The only faults a
+    # run may latch are those of this process being held up by a loaded machine (a sample
+    # stale by then, or a hole in its own cycle): they are answered too, with 0 V.
+    domain = lease_domains(1)[0]
+    try:
+        result = relay_floor.measure_python_path(300, domain=domain)
+    finally:
+        release_domains([domain])
+    assert result['answered'] == 300, result
+    assert not result['faulted'] or result['reason'].startswith(('sample stale', 'overrun')), \
+        result
+    assert 0.0 < result['python_us_per_sample'] < 10_000.0

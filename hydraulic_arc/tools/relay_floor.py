@@ -212,6 +212,76 @@ def driver_main(rate_hz: float, samples: int, warmup_s: float) -> int:
     return 0
 
 
+# -- the Python path alone ------------------------------------------------------------------
+def python_path_main(samples: int, rate_hz: float = 1000.0) -> int:
+    """Run controller_node in this process and call its sensor callbacks directly.
+
+    No executor and no driver: each sample's JointState and FluidPressure bytes (stamped
+    with the wall clock, 50 µs before they are handed over) go to the subscriptions'
+    callbacks as the executor would hand them over, and the thread's CPU time over the
+    calls is what the node's Python path costs per sample, its two publish calls included
+    (to no subscriber). Prints one JSON line: ``python_us_per_sample``, ``samples``,
+    ``answered`` (states the node counted), ``faulted`` and its ``reason``.
+    """
+    import rclpy
+
+    from hydraulic_arc.bags.wire import fluid_pressure_template, joint_state_template
+    from hydraulic_arc.nodes import controller_node
+    from hydraulic_arc.nodes.common import CdrMessage
+
+    controller_node._TRANSPORT_SET = controller_node.keep_off_shared_memory()
+    period_ns = int(round(1e9 / rate_hz))
+    rclpy.init(args=['--ros-args', *_controller_arguments(period_ns * 1e-9)])
+    node = controller_node.ControllerNode()
+    try:
+        node.stop_watchdog()             # its 100 Hz ticks are not the path measured here
+        callbacks = {sub.topic_name.rsplit('/', 1)[-1]: sub.callback
+                     for sub in node._sensor_subs}
+        on_joint, on_pressure = callbacks['angle'], callbacks['load_pressure']
+        joint = CdrMessage(joint_state_template(['vane'], n_position=1, n_velocity=1), None)
+        pressure = CdrMessage(fluid_pressure_template(), None)
+        start_ns = (time.time_ns() // period_ns + 5) * period_ns
+        warmup = 500
+        cpu_ns = 0
+        for k in range(warmup + samples):
+            stamp = start_ns + k * period_ns
+            while time.time_ns() < stamp + 50_000:
+                pass
+            joint_bytes, pressure_bytes = joint.pack(stamp), pressure.pack(stamp)
+            begin = time.thread_time_ns()
+            on_joint(joint_bytes)
+            on_pressure(pressure_bytes)
+            if k >= warmup:
+                cpu_ns += time.thread_time_ns() - begin
+        print(json.dumps({'python_us_per_sample': cpu_ns / 1e3 / samples, 'samples': samples,
+                          'answered': node.axis.samples - warmup,
+                          'faulted': node.axis.supervisor.faulted,
+                          'reason': node.axis.supervisor.reason}), flush=True)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def measure_python_path(samples: int = 3000, domain: int = 164,
+                        python_path: str | None = None) -> dict[str, Any]:
+    """Run :func:`python_path_main` in a child process; return its figures.
+
+    :param python_path: a ``PYTHONPATH`` for the child (another tree, for a side-by-side
+        comparison with ``taskset``); None: this one.
+    """
+    env = localhost_env(domain)
+    if python_path is not None:
+        env['PYTHONPATH'] = python_path
+    done = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.relay_floor',
+                           'python-path', str(samples)], env=env, capture_output=True,
+                          text=True, timeout=120.0)
+    for line in done.stdout.splitlines():
+        if line.startswith('{'):
+            return json.loads(line)
+    raise HydraulicArcError(f'the python-path run gave no figures: {done.stderr.strip()[-300:]}')
+
+
 # -- the measurement ----------------------------------------------------------------------
 def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: float,
                   env: dict[str, str], timeout_s: float) -> dict[str, Any]:
@@ -258,6 +328,17 @@ def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: flo
                     p.wait()
 
 
+def _controller_arguments(period_s: float) -> list[str]:
+    """The controller's ROS arguments: controller.yaml, the period's overlay, hold, autostart."""
+    args = ['--params-file', str(CONFIG_DIR / 'controller.yaml')]
+    extra = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
+    for value, name in extra.items():
+        if abs(period_s - value) < 1e-12:
+            args += ['--params-file', str(CONFIG_DIR / name)]
+    return args + ['-p', f'control.sample_period_s:={period_s!r}', '-p', 'autostart:=true',
+                   '-p', 'velocity_source:=angle_message']
+
+
 def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
                         warmup_s: float = WARMUP_S, domain: int = 164,
                         timeout_s: float = 120.0, rounds: int = ROUNDS) -> dict[str, Any]:
@@ -289,18 +370,9 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
     """
     if rounds < 1:
         raise HydraulicArcError(f'relay floor: rounds must be at least 1, not {rounds}')
-    period_s = 1.0 / rate_hz
-    params = [str(CONFIG_DIR / 'controller.yaml')]
-    extra = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
-    for value, name in extra.items():
-        if abs(period_s - value) < 1e-12:
-            params.append(str(CONFIG_DIR / name))
     relay = [sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'relay']
-    controller = [sys.executable, '-m', 'hydraulic_arc.nodes.controller_node', '--ros-args']
-    for path in params:
-        controller += ['--params-file', path]
-    controller += ['-p', f'control.sample_period_s:={period_s!r}', '-p', 'autostart:=true',
-                   '-p', 'velocity_source:=angle_message']
+    controller = [sys.executable, '-m', 'hydraulic_arc.nodes.controller_node', '--ros-args',
+                  *_controller_arguments(1.0 / rate_hz)]
     env = localhost_env(domain)
     floors, ours = [], []
     for i in range(rounds):
@@ -325,19 +397,21 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``relay`` (the relay node), ``driver RATE SAMPLES WARMUP``, or ``measure [RATE [ROUNDS]]``."""
+    """``relay``, ``driver RATE SAMPLES WARMUP``, ``measure [RATE [ROUNDS]]``, ``python-path [N]``."""
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == 'relay':
         return relay_main(argv[1:])
     if argv and argv[0] == 'driver':
         return driver_main(float(argv[1]), int(argv[2]), float(argv[3]))
+    if argv and argv[0] == 'python-path':
+        return python_path_main(int(argv[1]) if len(argv) > 1 else 3000)
     if argv and argv[0] == 'measure':
         rate = float(argv[1]) if len(argv) > 1 else 1000.0
         rounds = int(argv[2]) if len(argv) > 2 else ROUNDS
         print(json.dumps(measure_relay_floor(rate, rounds=rounds), indent=1))
         return 0
-    print('usage: python -m hydraulic_arc.tools.relay_floor relay|driver|measure '
-          '[RATE [ROUNDS]]')
+    print('usage: python -m hydraulic_arc.tools.relay_floor relay | driver RATE SAMPLES WARMUP'
+          ' | measure [RATE [ROUNDS]] | python-path [SAMPLES]')
     return 2
 
 
