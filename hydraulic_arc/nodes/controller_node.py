@@ -409,8 +409,6 @@ class ControllerNode(LifecycleNode):
         if axis.enabled != self._enable_sent:
             self._publish_enable()
 
-    # The handlers hand each value to Axis.feed(..., defer=True): _on_sensor answers the
-    # newest complete sample once the backlog is taken.
     def _take_backlog(self) -> None:
         """Take every message that waits on the sensor subscriptions, into the join.
 
@@ -432,6 +430,8 @@ class ControllerNode(LifecycleNode):
                     more.append((sub, take))
             waiting = more
 
+    # The handlers hand each value to Axis.feed(..., defer=True): _on_sensor answers the
+    # newest complete sample once the backlog is taken.
     def _joint_handler(self, feeds: list[tuple[int, str]]):
         joint = self.options.joint_name
         arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
