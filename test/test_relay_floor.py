@@ -55,6 +55,7 @@ def test_the_python_path_answers_every_fresh_sample_once():
     # each is answered once (no backlog is looked for, none is needed). The only faults a
     # run may latch are those of this process being held up by a loaded machine (a sample
     # stale by then, or a hole in its own cycle): they are answered too, with 0 V.
+    pytest.importorskip('rclpy')
     domain = lease_domains(1)[0]
     try:
         result = relay_floor.measure_python_path(300, domain=domain)
