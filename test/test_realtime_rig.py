@@ -120,7 +120,17 @@ def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_comman
     def clean_run() -> bool:
         tail = client.states[-200:]
         return len(tail) == 200 and not any(s.position[I_FAULT] for _, s in tail)
-    client.spin_until(clean_run, 30.0, '200 answers without a fault')
+
+    def faults_seen() -> str:
+        codes = sorted({int(s.position[I_FAULT]) for _, s in client.states[-200:]})
+        return ', '.join(fault_names(code) for code in codes)
+    try:
+        client.spin_until(clean_run, 30.0, '200 answers without a fault')
+    except AssertionError as exc:
+        # Which fault held the run off (a loaded machine's start-up, or a defect) is the
+        # first thing to know from a failure here.
+        raise AssertionError(f'{exc}; {len(client.states)} states, fault bits of the last '
+                             f'200: {faults_seen()}') from None
     answered_before = len(client.states)
     stop_ns = time.time_ns()                   # the driver's stamps are this clock
     os.kill(ctrl.pid, signal.SIGSTOP)          # the controller process stalls 200 ms ...
