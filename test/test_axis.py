@@ -415,33 +415,6 @@ def test_a_backlog_is_answered_once_with_its_newest_sample_and_the_rest_counted(
     assert axis.last_skipped == 0 and fault(axis) == 0
 
 
-def test_the_cues_that_no_backlog_can_wait_hold_only_where_none_can():
-    # assembling: one sample begun, none complete; the node does not look for a backlog.
-    axis = make()
-    deferred(axis, REAL, channels=(ANGLE,))
-    assert axis.assembling
-    deferred(axis, REAL, channels=(VELOCITY,))
-    assert axis.assembling
-    deferred(axis, REAL, channels=(PRESSURE,))                  # complete: held
-    assert not axis.assembling
-    # Fresh: stamped less than half a period ago by the wall clock (tolerance: 1 ns).
-    half = T_NS // 2
-    assert axis.newest_is_fresh(REAL) and axis.newest_is_fresh(REAL + half - 1)
-    assert not axis.newest_is_fresh(REAL + half)               # a newer one may be stamped
-    assert not axis.newest_is_fresh(REAL - 1)                  # stamped ahead: not this clock
-    assert axis.answer_newest(NOW)
-    assert not axis.newest_is_fresh(REAL) and axis.assembling  # nothing held
-    # Two samples begun (a backlog whose pressures are late): look.
-    deferred(axis, REAL + T_NS, channels=(ANGLE, VELOCITY))
-    assert axis.assembling
-    deferred(axis, REAL + 2 * T_NS, channels=(ANGLE,))
-    assert not axis.assembling
-    # The latest-value join (max_stamp_skew_s) keeps no table to judge by: always look.
-    skewed = make(options={'max_stamp_skew_s': 0.0005})
-    deferred(skewed, REAL, channels=(ANGLE,))
-    assert not skewed.assembling
-
-
 def test_skipped_samples_still_feed_the_period_check_so_skipping_is_no_period_mismatch():
     # 640 samples at T_s, only every 4th answered: the period measured is the driver's.
     axis = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.0})

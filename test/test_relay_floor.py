@@ -52,7 +52,7 @@ def test_rounds_alternate_the_order_and_the_figures_are_the_medians(monkeypatch)
 
 def test_the_python_path_answers_every_fresh_sample_once():
     # The node in a child process, its callbacks fed fresh samples (50 µs old) directly:
-    # each is answered once (no backlog is looked for, none is needed). The only faults a
+    # each is answered once (the look for a backlog finds none). The only faults a
     # run may latch are those of this process being held up by a loaded machine (a sample
     # stale by then, or a hole in its own cycle): they are answered too, with 0 V.
     pytest.importorskip('rclpy')

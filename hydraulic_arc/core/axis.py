@@ -315,8 +315,6 @@ class Axis:
         """Derive the per-sample constants from the parameters (not recomputed per sample)."""
         self.period_ns = int(round(self.control.sample_period_s * 1e9))
         self._window_ns = int(self.supervisor.params.stamp_window_s * 1e9)
-        self._load_pressure = self.options.pressure_source == 'load'
-        self._estimating = self.options.velocity_source == 'estimate'
 
     def set_params(self, control: ControllerParams | None = None,
                    safety: SafetyParams | None = None,
@@ -485,13 +483,13 @@ class Axis:
                 missing = entry[1]
                 break
         theta = _number(values[ANGLE])
-        if self._load_pressure:
+        if self.options.pressure_source == 'load':
             chambers = None
             p_l = _number(values[PRESSURE])
         else:
             chambers = (_number(values[PRESSURE_A]), _number(values[PRESSURE_B]))
             p_l = chambers[0] - chambers[1]
-        if self._estimating:
+        if self.options.velocity_source == 'estimate':
             omega = self._estimate_velocity(stamp_ns, theta)
         else:
             omega = _number(values[VELOCITY])
@@ -513,30 +511,6 @@ class Axis:
             self.skipped += 1
             self._skipping += 1
         self._held = (stamp_ok, stamp_ns, theta, omega, p_l, chambers, missing)
-
-    @property
-    def assembling(self) -> bool:
-        """True while one sample is being assembled and no complete one waits for an answer.
-
-        The node's cue that no backlog can wait: the rest of this sample is the next
-        message, and the message that completes it is where the backlog is looked for
-        (``feed(..., defer=True)``, :meth:`answer_newest`). Two or more incomplete samples,
-        a held one, or the latest-value join (``max_stamp_skew_s`` > 0) read False.
-        """
-        return self._held is None and len(self._pending) <= 1 and self._skew_ns <= 0
-
-    def newest_is_fresh(self, wall_ns: int) -> bool:
-        """True when the held sample is stamped less than half a period before ``wall_ns``.
-
-        Then no newer complete sample can wait: a driver on this host's clock (or a
-        synchronised one) stamps a sample at its cycle, one period after this one, and
-        sends it after that. A stamp ahead of ``wall_ns`` (a clock that is not shared)
-        reads False, as does an older one: the node then looks for a backlog.
-        """
-        held = self._held
-        if held is None or held[1] is None:
-            return False
-        return 0 <= wall_ns - held[1] < self.period_ns >> 1
 
     def answer_newest(self, now_s: float, wall_ns: int | None = None) -> bool:
         """Answer the newest sample held by ``feed(..., defer=True)``; False when none.

@@ -358,34 +358,34 @@ class ControllerNode(LifecycleNode):
         The executor hands over one message per callback, oldest first; after a stall of
         this process (or a burst) a queue of them waits. Answering them one by one would
         send commands computed from old samples (the 94 ms backlog of issue 15). So the
-        callback takes whatever waits on every sensor subscription (its stamps are
+        first callback takes whatever waits on every sensor subscription (its stamps are
         checked and the join by stamp completes samples), and only the newest complete
         sample is answered; the others are counted as skipped. The callbacks that the
         executor still has queued for the taken messages find nothing and return.
-
-        Two cues make the look for a backlog unnecessary, and the path per sample then
-        takes nothing itself (two empty takes less, and none of the executor's own takes of
-        a message taken here; docs/per-sample-path.md):
-
-        - the message only began a sample (:attr:`Axis.assembling`): the rest of that sample
-          is the next message, and the callback that completes it looks;
-        - the sample it completed is younger than half a period by this host's clock
-          (:meth:`Axis.newest_is_fresh`, wall stamps only): no newer complete sample can
-          have been stamped yet.
         """
         self._received_ns = received = time.perf_counter_ns()
         now = received * 1e-9 if _ONE_CLOCK else time.monotonic()
         self._judge_hole(now)
         handler(data, now)
+        # Round robin, one message per subscription and round: the topics of one sample
+        # (equal stamps) come in together, as they arrived, and the join table stays
+        # small. Draining one topic whole before the next would overflow the join table
+        # with a long backlog and make the next complete sample look like a stamp jump.
+        waiting = self._drains
+        for _ in range(DRAIN_MAX):
+            if not waiting:
+                break
+            more = []
+            for sub, take in waiting:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                if taken is not None:
+                    take(taken[0], time.monotonic())
+                    more.append((sub, take))
+            waiting = more
         axis = self.axis
-        if axis.assembling:
-            return
-        wall_ns = time.time_ns() if self._wall_stamps else None
-        if wall_ns is None or not axis.newest_is_fresh(wall_ns):
-            self._take_backlog()
-            if wall_ns is not None:
-                wall_ns = time.time_ns()
-        if not axis.answer_newest(time.monotonic(), wall_ns):
+        if not axis.answer_newest(time.monotonic(),
+                                  time.time_ns() if self._wall_stamps else None):
             return
         computed_ns = time.perf_counter_ns()
         if axis.reference_started:
@@ -409,33 +409,9 @@ class ControllerNode(LifecycleNode):
         if axis.enabled != self._enable_sent:
             self._publish_enable()
 
-    def _take_backlog(self) -> None:
-        """Take every message that waits on the sensor subscriptions, into the join.
-
-        Round robin, one message per subscription and round: the topics of one sample
-        (equal stamps) come in together, as they arrived, and the join table stays small.
-        Draining one topic whole before the next would overflow the join table with a long
-        backlog and make the next complete sample look like a stamp jump.
-        """
-        waiting = self._drains
-        for _ in range(DRAIN_MAX):
-            if not waiting:
-                break
-            more = []
-            for sub, take in waiting:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, True)
-                if taken is not None:
-                    take(taken[0], time.monotonic())
-                    more.append((sub, take))
-            waiting = more
-
-    # The handlers hand each value to Axis.feed(..., defer=True): _on_sensor answers the
-    # newest complete sample once the backlog is taken.
     def _joint_handler(self, feeds: list[tuple[int, str]]):
         joint = self.options.joint_name
         arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
-        feed = self.axis.feed
 
         def on_joint_state(data: bytes, now: float) -> None:
             if joint:
@@ -444,26 +420,29 @@ class ControllerNode(LifecycleNode):
                     self._corrupt += 1
                     return
                 for channel, index in arrays:
-                    feed(channel, named[0], named[index + 1], now, named[3], True)
+                    self._feed(channel, named[0], named[index + 1], now, named[3])
                 return
             parsed = parse_joint_state_pv(data)   # (stamp, position[0], velocity[0])
             if parsed is None:                   # also for an invalid stamp: corrupt bytes
                 self._corrupt += 1
                 return
             for channel, index in arrays:
-                feed(channel, parsed[0], parsed[index + 1], now, '', True)
+                self._feed(channel, parsed[0], parsed[index + 1], now)
         return on_joint_state
 
     def _pressure_handler(self, channel: int):
-        feed = self.axis.feed
-
         def on_pressure(data: bytes, now: float) -> None:
             parsed = parse_fluid_pressure(data)   # (stamp, fluid_pressure); None also for
             if parsed is None:                    # an invalid stamp
                 self._corrupt += 1
                 return
-            feed(channel, parsed[0], parsed[1], now, '', True)
+            self._feed(channel, parsed[0], parsed[1], now)
         return on_pressure
+
+    def _feed(self, channel: int, stamp: int | None, value, now: float,
+              missing: str = '') -> None:
+        """Hand one value to the axis; :meth:`_on_sensor` answers the newest sample."""
+        self.axis.feed(channel, stamp, value, now, missing, defer=True)
 
     def _on_target(self, msg: Float64) -> None:
         """Plan a point-to-point move from the current reference state to a new angle."""
