@@ -43,7 +43,7 @@ from hydraulic_arc.tools.localhost_dds import localhost_env
 
 #: Warm-up before the measured samples (s): discovery, the kernel load, the first faults.
 WARMUP_S = 2.0
-#: Rounds of the relay and the controller measured at once; the figures are their medians.
+#: Rounds of the relay and the controller (ABBA order); the figures are their medians.
 ROUNDS = 3
 #: The window opens only once the node under test has answered this many samples ...
 READY_ANSWERS = 200
@@ -263,19 +263,11 @@ def python_path_main(samples: int, rate_hz: float = 1000.0) -> int:
     return 0
 
 
-def measure_python_path(samples: int = 3000, domain: int = 164,
-                        python_path: str | None = None) -> dict[str, Any]:
-    """Run :func:`python_path_main` in a child process; return its figures.
-
-    :param python_path: a ``PYTHONPATH`` for the child (another tree, for a side-by-side
-        comparison with ``taskset``); None: this one.
-    """
-    env = localhost_env(domain)
-    if python_path is not None:
-        env['PYTHONPATH'] = python_path
+def measure_python_path(samples: int = 3000, domain: int = 164) -> dict[str, Any]:
+    """Run :func:`python_path_main` in a child process; return its figures."""
     done = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.relay_floor',
-                           'python-path', str(samples)], env=env, capture_output=True,
-                          text=True, timeout=120.0)
+                           'python-path', str(samples)], env=localhost_env(domain),
+                          capture_output=True, text=True, timeout=120.0)
     for line in done.stdout.splitlines():
         if line.startswith('{'):
             return json.loads(line)
