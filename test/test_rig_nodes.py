@@ -318,11 +318,14 @@ def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
                              '-p', 'safety.sensor_timeout_s:=30.0'])
         procs.start('sim', ['-m', 'hydraulic_arc.nodes.actuator_sim_node', *common,
                             '--params-file', str(CONFIG / 'actuator_sim.yaml'),
-                            # Long enough for the move to start late: lock-step runs as
-                            # fast as it can, and this test node may see the first 1,000
-                            # answers well after they were sent (4 s once ran out before the
-                            # 0.3 s of settling in a clean-clone CI run).
+                            # Run on past duration_s: lock-step runs as fast as it can,
+                            # and this test node may see the first 1,000 answers well after
+                            # they were sent (4 s once ran out before the 0.3 s of settling
+                            # in a clean-clone CI run; 12 s ran out before the target was
+                            # even sent under two CPU hogs, 2026-12-20). The processes are
+                            # stopped at the end of the test.
                             '-p', 'scenario:=p2p', '-p', 'duration_s:=12.0',
+                            '-p', 'stop_at_end:=false',
                             '-p', 'sample_period_s:=0.001', '-p', 'autostart:=false',
                             '-p', 'joint_states:=true', '-p', 'joint_name:=vane',
                             '-p', 'pressures:=chambers'])
