@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hydraulic_arc.core.axis import (ANGLE, I_FAULT, PRESSURE, PRESSURE_A, PRESSURE_B, VELOCITY,
-                                     Axis, ControllerNodeOptions, STATE_NAMES)
+                                     REFERENCE_CHUNK, Axis, ControllerNodeOptions, STATE_NAMES)
 from hydraulic_arc.core.controllers import INTERNALS
 from hydraulic_arc.core.excitation import ValveExcitation
 from hydraulic_arc.core.params import ControllerParams
@@ -566,3 +566,45 @@ def test_a_stalled_process_latches_overrun_and_zero_past_max_overrun_s():
     idle = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.05})
     idle.deactivate()
     assert not idle.process_stalled(5.0)
+
+
+@pytest.mark.parametrize('name, period', [('p2p', 0.0002), ('p2p', 0.001), ('sine_dist', 0.001),
+                                          ('excite', 0.001)])
+def test_the_reference_table_equals_scenario_reference_float_for_float(name, period):
+    # Chunked (p2p) or whole, read in order and with the jumps a skipped backlog makes: the
+    # very floats of scenario_reference, which simulate uses (lock-step demo == simulate).
+    from hydraulic_arc.core.simulation import ReferenceTable, scenario_reference
+    from hydraulic_arc.core.trajectories import sample_times, scenario_trajectory
+    scenario = load_setup(name, 'arcv', sample_period_s=period).scenario
+    theta, omega = 0.0123, -0.0456          # a moving start: Initialised (23) wraps the move
+    t = sample_times(scenario.duration_s, period)
+    whole = scenario_reference(scenario, t, theta, omega)
+    chunk = REFERENCE_CHUNK if scenario.reference == 'p2p' else None
+    table = ReferenceTable(scenario_trajectory(scenario, theta, omega, 0.0), t.size, period,
+                           chunk)
+    ks = list(range(0, 300)) + list(range(301, t.size, 7)) + [t.size - 1, 5, 0]
+    got = np.array([table.at(k) for k in ks]).T
+    np.testing.assert_array_equal(got, whole[:, ks])
+
+
+def test_a_p2p_start_at_5_khz_evaluates_one_chunk_of_its_reference_not_the_whole_move():
+    # The whole 4 s table took 37 ms at 5 kHz in the start sample's callback (past
+    # safety.max_sample_age_s, 20 ms: sample_stale); the reference is now evaluated a chunk
+    # at a time, and the answers carry the same reference as scenario_reference.
+    from hydraulic_arc.core.simulation import scenario_reference
+    from hydraulic_arc.core.trajectories import sample_times
+    setup = load_setup('p2p', 'arcv', sample_period_s=0.0002)
+    axis = Axis(setup.controller, SafetyParams().replace(command_ramp_s=0.0),
+                ControllerNodeOptions(reference_mode='scenario'), setup.scenario)
+    axis.activate()
+    period_ns = 200_000
+    n = int(round(setup.scenario.duration_s / 0.0002))
+    assert n == 20_000
+    sample(axis, REAL, theta=0.01)
+    assert axis.reference_started and axis._table.evaluated == REFERENCE_CHUNK
+    whole = scenario_reference(setup.scenario, sample_times(setup.scenario.duration_s, 0.0002),
+                               0.01, 0.0)
+    for k in range(1, 3 * REFERENCE_CHUNK + 5):
+        sample(axis, REAL + k * period_ns, theta=0.01)
+        assert (axis.state[I_YD], axis.state[I_YD1]) == (whole[0, k], whole[1, k])
+    assert axis._table.evaluated == 4 * REFERENCE_CHUNK and fault(axis) == 0

@@ -59,7 +59,7 @@ from hydraulic_arc.core.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNA
 from hydraulic_arc.core.excitation import ValveExcitation
 from hydraulic_arc.core.params import ControllerParams, Params, ScenarioParams, spec
 from hydraulic_arc.core.safety import OK, WARN, Fault, SafetyParams, SafetySupervisor, fault_names
-from hydraulic_arc.core.simulation import scenario_reference
+from hydraulic_arc.core.simulation import ReferenceTable
 from hydraulic_arc.core.trajectories import PointToPoint, Trajectory, sample_times, \
     scenario_trajectory
 
@@ -73,6 +73,10 @@ CHANNEL_TOPICS = ('angle', 'velocity', 'load_pressure', 'pressure_a', 'pressure_
 
 _PENDING_MAX = 64
 _PERIOD_BLOCK = 64
+#: Samples of a point-to-point scenario's reference evaluated at a time (ReferenceTable):
+#: about 0.1 ms on the sample that evaluates one, where the whole 4 s table took 34–68 ms at
+#: 5 kHz in the start sample's callback (docs/per-sample-path.md, "The p2p start").
+REFERENCE_CHUNK = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -388,7 +392,7 @@ class Axis:
     def _restart_reference(self) -> None:
         self._start_ns: int | None = None
         self._ramp_from_s = 0.0
-        self._table: np.ndarray | None = None
+        self._table: ReferenceTable | None = None
         self._trajectory: Trajectory | None = None
         self._scenario_pending = False
         self._excitation: ValveExcitation | None = None
@@ -765,16 +769,20 @@ class Axis:
             self._table = None
             self._trajectory = Hold(theta)
             return
-        # Building a scenario's table (a point-to-point move samples ruckig point by point)
-        # holds this sample's callback for up to ~0.1 s on a slow machine: the samples
-        # skipped meanwhile and the watchdog's late tick are that start, not a lost cycle.
+        # Building a scenario's table holds this sample's callback (a sine's whole table,
+        # a point-to-point move's first chunk): the samples skipped meanwhile and the
+        # watchdog's late tick are that start, not a lost cycle.
         self._cycling = False
         self.reference_started = True
         self._scenario_pending = False
         self._hold = False
-        t = sample_times(self.scenario.duration_s, self.control.sample_period_s)
-        self._table = scenario_reference(self.scenario, t, theta, omega)
+        period_s = self.control.sample_period_s
         self._trajectory = scenario_trajectory(self.scenario, theta, omega, 0.0)
+        # The table of scenario_reference(scenario, sample_times(duration, T_s), θ, θ̇),
+        # float for float; a p2p move's (ruckig, point by point) in chunks as k reaches them.
+        self._table = ReferenceTable(
+            self._trajectory, len(sample_times(self.scenario.duration_s, period_s)), period_s,
+            REFERENCE_CHUNK if self.scenario.reference == 'p2p' else None)
         if self.scenario.reference == 'valve_prbs':
             self._excitation = ValveExcitation(
                 self.scenario, self.control.sample_period_s, self.supervisor.params,
@@ -782,9 +790,8 @@ class Axis:
 
     def _reference(self, k: int) -> tuple[float, float, float]:
         """Return (y_d, ẏ_d, ÿ_d) at sample k: the table, else the trajectory itself."""
-        if self._table is not None and 0 <= k < self._table.shape[1]:
-            column = self._table[:, k]
-            return float(column[0]), float(column[1]), float(column[2])
+        if self._table is not None and 0 <= k < self._table.samples:
+            return self._table.at(k)
         return self._trajectory.sample(k * self.control.sample_period_s)
 
     def set_target(self, target_rad: float) -> tuple[bool, str]:

@@ -173,6 +173,59 @@ def scenario_reference(scenario: ScenarioParams, t: np.ndarray, angle_rad: float
     return np.ascontiguousarray(np.vstack(trajectory.sample_many(t)))
 
 
+class ReferenceTable:
+    """The table of :func:`scenario_reference` at k = 0 … n − 1, handed out sample by sample.
+
+    ``chunk=None`` evaluates the whole table at once, as :func:`scenario_reference` does
+    (one vectorised call: cheap for a sine or a multisine, 0.5 ms for 10 s at 1 kHz).
+    With a chunk size, the table is evaluated ``chunk`` samples at a time as k reaches
+    them: a point-to-point move samples ruckig point by point, and its whole table (the
+    4 s ``p2p`` scenario) took 7–14 ms at 1 kHz and 34–68 ms at 5 kHz on a 2-core VM, in
+    the sample callback that starts it: past ``safety.max_sample_age_s`` (20 ms).
+
+    Either way :meth:`at` returns the same floats as ``scenario_reference(scenario,
+    sample_times(duration, T_s), θ, θ̇)[:, k]``: a chunk is ``trajectory.sample_many`` at
+    the same instants k·T_s (``np.arange(begin, end) * T_s`` equals those elements of
+    ``np.arange(n) * T_s``), and the p2p path is a scalar ruckig call per point plus
+    elementwise numpy arithmetic (:class:`~hydraulic_arc.core.trajectories.Initialised`),
+    which does not depend on where a chunk begins (tested against the whole table).
+    """
+
+    def __init__(self, trajectory, samples: int, period_s: float,
+                 chunk: int | None = None) -> None:
+        self.samples = samples
+        self._trajectory = trajectory
+        self._period_s = period_s
+        self._chunk = chunk
+        self._whole = (None if chunk is not None else
+                       np.vstack(trajectory.sample_many(np.arange(samples) * period_s)))
+        self._begin = 0
+        self._rows: list[tuple[float, float, float]] = []
+        #: Points the trajectory has been sampled at so far (all of them without a chunk).
+        self.evaluated = samples if chunk is None else 0
+
+    def at(self, k: int) -> tuple[float, float, float]:
+        """Return (y_d, ẏ_d, ÿ_d) at sample ``k`` (0 ≤ k < :attr:`samples`)."""
+        i = k - self._begin
+        if not 0 <= i < len(self._rows):
+            self._load(k)
+            i = k - self._begin
+        return self._rows[i]
+
+    def _load(self, k: int) -> None:
+        size = self._chunk or 1024
+        begin = k - k % size
+        end = min(begin + size, self.samples)
+        if self._whole is not None:
+            block = self._whole[:, begin:end]
+        else:
+            block = np.vstack(self._trajectory.sample_many(np.arange(begin, end)
+                                                           * self._period_s))
+            self.evaluated += end - begin
+        self._rows = list(zip(*block.tolist()))
+        self._begin = begin
+
+
 def measured_start_reference(scenario: ScenarioParams, t: np.ndarray, sensor_kernel,
                              x0: np.ndarray, noise: np.ndarray) -> np.ndarray:
     """Return the reference table started, as (23) asks, from the *measured* initial state.

@@ -113,10 +113,11 @@ class PointToPoint(Trajectory):
         return pos[0], vel[0], acc[0]
 
     def sample_many(self, t):
+        # ruckig evaluates one instant per call; Python floats (tolist) are the same values
+        # as the array's and cost a third of numpy scalars in sample()'s arithmetic.
         t = np.asarray(t, dtype=float)
-        out = np.empty((3, t.size))
-        for i, ti in enumerate(t.ravel()):
-            out[:, i] = self.sample(ti)
+        out = np.array([self.sample(ti) for ti in t.ravel().tolist()],
+                       dtype=float).reshape(t.size, 3).T
         return out[0], out[1], out[2]
 
 
