@@ -18,6 +18,7 @@ import os
 import pathlib
 import shutil
 import signal
+import subprocess
 import sys
 import time
 
@@ -254,6 +255,32 @@ def test_a_stale_sample_latches_sample_stale_zero_and_reset_needs_fresh_samples(
     assert reset.success, reset.message
     assert publish(0.0)[0] == 0
     assert ctrl.poll() is None
+
+
+def test_only_the_message_that_completes_a_sample_takes_the_backlog_and_answers_the_newest():
+    # controller_node in a child process (test/drain_probe.py), its subscriptions swapped
+    # for queues that count takes: a message that completes no sample takes nothing (two
+    # empty takes per sample, not four), and after a 10 ms stall the callback that completes
+    # the oldest waiting sample takes all ten and answers only the newest, once.
+    from hydraulic_arc.tools.localhost_dds import release_domains
+    from ros_helpers import lease_domains, ros_env
+    domain = lease_domains(1)[0]
+    try:
+        done = subprocess.run([sys.executable, str(ROOT / 'test' / 'drain_probe.py')],
+                              env=ros_env(domain), capture_output=True, text=True,
+                              timeout=120)
+    finally:
+        release_domains([domain])
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    # A loaded machine may hold this process up past an age or overrun limit: that is
+    # answered too (0 V), and the counts below stay what they are.
+    assert not result['faulted'] or result['reason'].startswith(('sample stale', 'overrun')), \
+        result
+    assert result['steady'] == {'joint_takes': 0, 'pressure_takes': 200, 'answers': 100}
+    assert result['backlog'] == {'joint_takes': 0, 'joint_answers': 0, 'pressure_takes': 20,
+                                 'pressure_answers': 1, 'skipped': 9,
+                                 'answered_behind_newest_ns': 0, 'left_waiting': 0}
 
 
 def test_a_late_watchdog_tick_among_answered_samples_is_no_stall_but_a_silent_process_is():
