@@ -257,11 +257,13 @@ def test_a_stale_sample_latches_sample_stale_zero_and_reset_needs_fresh_samples(
     assert ctrl.poll() is None
 
 
-def test_only_the_message_that_completes_a_sample_takes_the_backlog_and_answers_the_newest():
+def test_a_backlog_is_taken_by_the_first_callback_and_only_its_newest_sample_answered():
     # controller_node in a child process (test/drain_probe.py), its subscriptions swapped
-    # for queues that count takes: a message that completes no sample takes nothing (two
-    # empty takes per sample, not four), and after a 10 ms stall the callback that completes
-    # the oldest waiting sample takes all ten and answers only the newest, once.
+    # for queues that count takes. Steady state: each callback looks once on each of the
+    # two subscriptions (four empty takes per sample) and every sample is answered once.
+    # After a 10 ms stall, the first callback takes the 18 waiting messages, answers only
+    # the newest sample, once, and counts the others skipped; the oldest sample's pressure,
+    # handed over last, is older than that answer and gets none.
     from hydraulic_arc.tools.localhost_dds import release_domains
     from ros_helpers import lease_domains, ros_env
     domain = lease_domains(1)[0]
@@ -277,9 +279,9 @@ def test_only_the_message_that_completes_a_sample_takes_the_backlog_and_answers_
     # answered too (0 V), and the counts below stay what they are.
     assert not result['faulted'] or result['reason'].startswith(('sample stale', 'overrun')), \
         result
-    assert result['steady'] == {'joint_takes': 0, 'pressure_takes': 200, 'answers': 100}
-    assert result['backlog'] == {'joint_takes': 0, 'joint_answers': 0, 'pressure_takes': 20,
-                                 'pressure_answers': 1, 'skipped': 9,
+    assert result['steady'] == {'joint_takes': 200, 'pressure_takes': 200, 'answers': 100}
+    assert result['backlog'] == {'joint_takes': 20, 'joint_answers': 1, 'pressure_takes': 2,
+                                 'pressure_answers': 0, 'skipped': 8,
                                  'answered_behind_newest_ns': 0, 'left_waiting': 0}
 
 

@@ -516,11 +516,6 @@ class Axis:
             self._skipping += 1
         self._held = (stamp_ok, stamp_ns, theta, omega, p_l, chambers, missing)
 
-    @property
-    def holding(self) -> bool:
-        """True when a complete sample waits for :meth:`answer_newest` (``defer=True``)."""
-        return self._held is not None
-
     def answer_newest(self, now_s: float, wall_ns: int | None = None) -> bool:
         """Answer the newest sample held by ``feed(..., defer=True)``; False when none.
 

@@ -358,23 +358,15 @@ class ControllerNode(LifecycleNode):
         The executor hands over one message per callback, oldest first; after a stall of
         this process (or a burst) a queue of them waits. Answering them one by one would
         send commands computed from old samples (the 94 ms backlog of issue 15). So the
-        callback whose message completes a sample takes whatever waits on every sensor
-        subscription (its stamps are checked and the join by stamp completes samples), and
-        only the newest complete sample is answered; the others are counted as skipped.
-        The callbacks that the executor still has queued for the taken messages find
-        nothing and return.
-
-        A message that completes no sample (the first topic of a sample, a dropped or
-        joinless one) is only fed: nothing can be answered before the message that completes
-        one, and that callback takes the backlog first. So the steady-state sample makes two
-        empty takes, not four (docs/per-sample-path.md, "Half the takes").
+        first callback takes whatever waits on every sensor subscription (its stamps are
+        checked and the join by stamp completes samples), and only the newest complete
+        sample is answered; the others are counted as skipped. The callbacks that the
+        executor still has queued for the taken messages find nothing and return.
         """
         self._received_ns = received = time.perf_counter_ns()
         now = received * 1e-9 if _ONE_CLOCK else time.monotonic()
         self._judge_hole(now)
         handler(data, now)
-        if not self.axis.holding:
-            return
         # Round robin, one message per subscription and round: the topics of one sample
         # (equal stamps) come in together, as they arrived, and the join table stays
         # small. Draining one topic whole before the next would overflow the join table
