@@ -262,7 +262,7 @@ class Spinner:
         return state() != before
 
     def wait_controller_matched(self, states: int = 1, commands: int = 1,
-                                timeout: float = 60.0, status: str = '') -> dict:
+                                timeout: float = 60.0, status: Optional[str] = None) -> dict:
         """
         Wait until controller_node's own writers have matched our readers; return its values.
 
@@ -271,13 +271,15 @@ class Spinner:
         a reader never reaches that reader. The controller's /diagnostics says what its
         writers matched (``controller_state_subscribers``, ``valve_command_subscribers``).
         Only for a domain with one controller of that name (each test's own domain);
-        ``status`` defaults to the one ``demo`` waits for (``demo.CONTROLLER_STATUS``).
+        ``status``: the DiagnosticStatus name to read; None: the one ``demo`` waits for
+        (``demo.CONTROLLER_STATUS``).
         """
         from diagnostic_msgs.msg import DiagnosticArray
 
         from hydraulic_arc.tools.demo import CONTROLLER_STATUS
 
-        status = status or CONTROLLER_STATUS
+        if status is None:
+            status = CONTROLLER_STATUS
 
         latest: dict = {}
 

@@ -243,10 +243,13 @@ def python_path_main(samples: int, rate_hz: float = 1000.0) -> int:
         start_ns = (time.time_ns() // period_ns + 5) * period_ns
         warmup = 500
         cpu_ns = 0
+        answered_before = 0
         for k in range(warmup + samples):
             stamp = start_ns + k * period_ns
             while time.time_ns() < stamp + 50_000:
                 pass
+            if k == warmup:
+                answered_before = node.axis.samples   # the warm-up's answers, however many
             joint_bytes, pressure_bytes = joint.pack(stamp), pressure.pack(stamp)
             begin = time.thread_time_ns()
             on_joint(joint_bytes)
@@ -254,7 +257,7 @@ def python_path_main(samples: int, rate_hz: float = 1000.0) -> int:
             if k >= warmup:
                 cpu_ns += time.thread_time_ns() - begin
         print(json.dumps({'python_us_per_sample': cpu_ns / 1e3 / samples, 'samples': samples,
-                          'answered': node.axis.samples - warmup,
+                          'answered': node.axis.samples - answered_before,
                           'faulted': node.axis.supervisor.faulted,
                           'reason': node.axis.supervisor.reason}), flush=True)
     finally:
