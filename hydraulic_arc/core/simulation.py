@@ -174,7 +174,7 @@ def scenario_reference(scenario: ScenarioParams, t: np.ndarray, angle_rad: float
 
 
 class ReferenceTable:
-    """The table of :func:`scenario_reference` at k = 0 … n − 1, handed out sample by sample.
+    """The table of :func:`scenario_reference` (started from the measured state, (23)), by sample.
 
     ``chunk=None`` evaluates the whole table at once, as :func:`scenario_reference` does
     (one vectorised call: cheap for a sine or a multisine, 0.5 ms for 10 s at 1 kHz).
