@@ -44,6 +44,19 @@ def measure(sensor, x: np.ndarray, noise: np.ndarray, k: int):
 
 
 @njit
+def _sample(kind: int, ctrl, sensor, x: np.ndarray, cstate: np.ndarray, reference: np.ndarray,
+            noise: np.ndarray, k: int, log_x: np.ndarray, log_meas: np.ndarray,
+            log_internals: np.ndarray) -> float:
+    """Sample k of the loop: log the true state, measure, run the law; return u_k."""
+    for j in range(4):
+        log_x[k, j] = x[j]
+    theta, omega, p_l = measure(sensor, x, noise, k)
+    log_meas[k, 0], log_meas[k, 1], log_meas[k, 2] = theta, omega, p_l
+    return controller_step(kind, ctrl, cstate, theta, omega, p_l, reference[0, k],
+                           reference[1, k], reference[2, k], log_internals[k])
+
+
+@njit
 def closed_loop(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
                 cstate: np.ndarray, reference: np.ndarray, noise: np.ndarray,
                 substeps: int, log_x: np.ndarray, log_meas: np.ndarray,
@@ -61,14 +74,9 @@ def closed_loop(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
     ts = ctrl.sample_period_s
     n = reference.shape[1]
     for k in range(n):
-        t = k * ts
-        for j in range(4):
-            log_x[k, j] = x[j]
-        theta, omega, p_l = measure(sensor, x, noise, k)
-        log_meas[k, 0], log_meas[k, 1], log_meas[k, 2] = theta, omega, p_l
-        u = controller_step(kind, ctrl, cstate, theta, omega, p_l, reference[0, k],
-                            reference[1, k], reference[2, k], log_internals[k])
-        rk4_hold(plant, scenario, t, x, u, ts, substeps)
+        u = _sample(kind, ctrl, sensor, x, cstate, reference, noise, k, log_x, log_meas,
+                    log_internals)
+        rk4_hold(plant, scenario, k * ts, x, u, ts, substeps)
 
 
 @njit
@@ -89,14 +97,9 @@ def closed_loop_delayed(kind: int, ctrl, plant, scenario, sensor, x: np.ndarray,
     held = 0.0
     nxt = 0
     for k in range(n):
-        t = k * ts
-        for j in range(4):
-            log_x[k, j] = x[j]
-        theta, omega, p_l = measure(sensor, x, noise, k)
-        log_meas[k, 0], log_meas[k, 1], log_meas[k, 2] = theta, omega, p_l
-        controller_step(kind, ctrl, cstate, theta, omega, p_l, reference[0, k],
-                        reference[1, k], reference[2, k], log_internals[k])
-        now = t
+        _sample(kind, ctrl, sensor, x, cstate, reference, noise, k, log_x, log_meas,
+                log_internals)
+        now = k * ts
         end = (k + 1) * ts
         while nxt <= k and apply_s[nxt] < end:
             at = max(apply_s[nxt], now)
