@@ -588,7 +588,7 @@ def test_the_reference_table_equals_scenario_reference_float_for_float(name, per
 
 
 def test_a_p2p_start_at_5_khz_evaluates_one_chunk_of_its_reference_not_the_whole_move():
-    # The whole 4 s table took 37 ms at 5 kHz in the start sample's callback (past
+    # The whole 4 s table took 34-68 ms at 5 kHz in the start sample's callback (past
     # safety.max_sample_age_s, 20 ms: sample_stale); the reference is now evaluated a chunk
     # at a time, and the answers carry the same reference as scenario_reference.
     from hydraulic_arc.core.simulation import scenario_reference

@@ -5,7 +5,6 @@ claimed (``lease_domains``: no other run on the machine has them), and stops eve
 it starts.
 """
 
-import dataclasses
 import json
 import math
 import os
@@ -310,14 +309,14 @@ def test_lockstep_equals_simulate(tmp_path):
 
 
 def test_lockstep_p2p_with_its_reference_in_chunks_equals_simulate(tmp_path):
-    """The p2p move (from 1 s) at 1 ms: the node evaluates its reference 128 samples at a
-    time (core.simulation.ReferenceTable), simulate the whole table; they agree to 1e-9."""
+    """The p2p move (from 1 s) at 1 ms: the node evaluates its reference a chunk at a time
+    (core.simulation.ReferenceTable), simulate the whole table; they agree to 1e-9."""
+    from hydraulic_arc.tools import demo
     metrics = _demo(tmp_path, '--scenario', 'p2p', '--controller', 'arcv', '--duration', '1.6',
                     '--period', '0.001', '--compare', domain=DOMAINS[1])
-    setup = load_setup('p2p', 'arcv')              # as demo --period sets it (0.2 ms gains)
-    setup = dataclasses.replace(setup, controller=setup.controller.replace(
-        sample_period_s=0.001, accel_filter_hz=min(setup.controller.accel_filter_hz, 200.0)))
-    ref = result_metrics(simulate(setup.scenario.replace(duration_s=1.6), setup.controller,
+    setup = demo._setup(demo.demo_options(scenario='p2p', controller='arcv', duration=1.6,
+                                          period=0.001))     # the demo's own set-up
+    ref = result_metrics(simulate(setup.scenario, setup.controller,
                                   setup.plant, setup.sensor, 'p2p'),
                          setup.controller.command_limit_v)
     assert metrics['equals_simulate'] is True and metrics['steps'] == ref['steps'] == 1600

@@ -194,6 +194,9 @@ class ReferenceTable:
     which does not depend on where a chunk begins (tested against the whole table).
     """
 
+    #: Rows of a whole table turned into Python floats at a time (``chunk=None``).
+    WHOLE_ROWS = 1024
+
     def __init__(self, trajectory, samples: int, period_s: float,
                  chunk: int | None = None) -> None:
         self.samples = samples
@@ -216,7 +219,7 @@ class ReferenceTable:
         return self._rows[i]
 
     def _load(self, k: int) -> None:
-        size = self._chunk or 1024
+        size = self._chunk or self.WHOLE_ROWS
         begin = k - k % size
         end = min(begin + size, self.samples)
         if self._whole is not None:
