@@ -426,6 +426,19 @@ def test_skipped_samples_still_feed_the_period_check_so_skipping_is_no_period_mi
     assert axis.measured_period_s == pytest.approx(T_NS * 1e-9, rel=1e-9)
 
 
+def test_the_measured_period_is_the_median_of_64_stamp_differences_as_numpy_gives_it():
+    # Jittered stamps (±3 % of T_s, an even count of differences: the mean of the middle
+    # two): the measured period is exactly np.median's, the value before statistics.median
+    # replaced it on the per-sample path.
+    rng = np.random.default_rng(7)
+    axis = make(safety={'command_ramp_s': 0.0, 'sample_period_tolerance': 0.5})
+    stamps = REAL + np.cumsum(T_NS + rng.integers(-6_000, 6_001, 65))
+    for stamp in stamps:
+        assert sample(axis, int(stamp), now=NOW + (int(stamp) - REAL) * 1e-9)
+    assert fault(axis) == 0
+    assert axis.measured_period_s == float(np.median(np.diff(stamps).astype(float))) * 1e-9
+
+
 def test_skipping_longer_than_max_overrun_latches_overrun_and_zero():
     # 1 kHz; 0.02 s limit: 20 samples skipped are tolerated, 21 are not.
     axis = make(safety={'command_ramp_s': 0.0, 'max_overrun_s': 0.02},

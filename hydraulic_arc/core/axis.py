@@ -52,6 +52,7 @@ from __future__ import annotations
 import array
 import dataclasses
 import math
+import statistics
 
 import numpy as np
 
@@ -311,6 +312,10 @@ class Axis:
             channels.append(VELOCITY)
         channels += [PRESSURE] if opts.pressure_source == 'load' else [PRESSURE_A, PRESSURE_B]
         self.channels = tuple(channels)
+        self._n_channels = len(channels)
+        # Per-sample branches of _complete, decided once (both options are read-only).
+        self._load_pressure = opts.pressure_source == 'load'
+        self._estimate_omega = opts.velocity_source == 'estimate'
         self._wanted = [c in self.channels for c in range(5)]
         self._skew_ns = int(round(opts.max_stamp_skew_s * 1e9))
         self._constants()
@@ -379,7 +384,7 @@ class Axis:
         self._pending: dict[int, list] = {}
         self._latest: list = [None] * 5
         self._fresh = [False] * 5
-        self._diffs = np.zeros(_PERIOD_BLOCK)
+        self._diffs = [0] * _PERIOD_BLOCK   # stamp differences (ns), ints
         self._n_diffs = 0
         self._behind = 0          # consecutive samples stamped before the last one
         self._held = None
@@ -460,7 +465,7 @@ class Axis:
         if entry[channel] is None:
             entry[5] += 1                 # channels present
         entry[channel] = entry_value
-        if entry[5] < len(self.channels):
+        if entry[5] < self._n_channels:
             if len(self._pending) > _PENDING_MAX:
                 del self._pending[min(self._pending)]
             return False
@@ -487,13 +492,13 @@ class Axis:
                 missing = entry[1]
                 break
         theta = _number(values[ANGLE])
-        if self.options.pressure_source == 'load':
+        if self._load_pressure:
             chambers = None
             p_l = _number(values[PRESSURE])
         else:
             chambers = (_number(values[PRESSURE_A]), _number(values[PRESSURE_B]))
             p_l = chambers[0] - chambers[1]
-        if self.options.velocity_source == 'estimate':
+        if self._estimate_omega:
             omega = self._estimate_velocity(stamp_ns, theta)
         else:
             omega = _number(values[VELOCITY])
@@ -746,7 +751,10 @@ class Axis:
         self._n_diffs += 1
         if self._n_diffs == _PERIOD_BLOCK:
             self._n_diffs = 0
-            measured = float(np.median(self._diffs)) * 1e-9
+            # statistics.median of the int list, not np.median: the same value (the mean
+            # of the middle two, exact for ns differences below 2**53) at a tenth of the
+            # cost, every 64th sample (np.median was 5 % of the node's Python path).
+            measured = statistics.median(self._diffs) * 1e-9
             self.measured_period_s = measured
             expected = self.control.sample_period_s
             if abs(measured - expected) > sup.params.sample_period_tolerance * expected:
