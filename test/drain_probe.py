@@ -32,16 +32,12 @@ PERIOD_NS = 1_000_000
 
 
 class Queue:
-    """Stands in for a subscription in ``_drains``: ``with sub.handle`` and its takes."""
+    """Stands in for a subscription's handle in ``_drains``: ``with handle`` and its takes."""
 
     def __init__(self, msg_type) -> None:
         self.msg_type = msg_type
         self.waiting: list[bytes] = []
         self.takes = 0
-
-    @property
-    def handle(self):
-        return self
 
     def __enter__(self):
         return self
@@ -63,8 +59,9 @@ def main() -> int:
         callbacks = {sub.topic_name.rsplit('/', 1)[-1]: sub.callback
                      for sub in node._sensor_subs}
         on_joint, on_pressure = callbacks['angle'], callbacks['load_pressure']
-        queues = [Queue(sub.msg_type) for sub, _ in node._drains]
-        node._drains = [(queue, take) for queue, (_, take) in zip(queues, node._drains)]
+        queues = [Queue(msg_type) for _, _, msg_type, _ in node._drains]
+        node._drains = [(queue, queue.take_message, msg_type, handler)
+                        for queue, (_, _, msg_type, handler) in zip(queues, node._drains)]
         joint_queue, pressure_queue = queues     # the order of _subscribe: angle first
         joint = CdrMessage(joint_state_template(['vane'], n_position=1, n_velocity=1), None)
         pressure = CdrMessage(fluid_pressure_template(), None)

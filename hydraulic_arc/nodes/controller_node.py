@@ -348,7 +348,10 @@ class ControllerNode(LifecycleNode):
                 FluidPressure if is_pressure else JointState, topic, callback, qos, raw=True,
                 event_callbacks=events)
             self._sensor_subs.append(sub)
-            self._drains.append((sub, handler))
+            # What the look of _on_sensor takes with, bound once: (the subscription's rcl
+            # handle, its take call, the message type, the handler).
+            handle = sub.handle
+            self._drains.append((handle, handle.take_message, sub.msg_type, handler))
         self._sensor_subs.append(self.create_subscription(
             Float64, 'target_angle', self._locked(self._on_target), CONTROL_QOS))
 
@@ -376,12 +379,13 @@ class ControllerNode(LifecycleNode):
             if not waiting:
                 break
             more = []
-            for sub, take in waiting:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, True)
+            for drain in waiting:
+                handle, take_message, msg_type, handle_message = drain
+                with handle:
+                    taken = take_message(msg_type, True)
                 if taken is not None:
-                    take(taken[0], time.monotonic())
-                    more.append((sub, take))
+                    handle_message(taken[0], time.monotonic())
+                    more.append(drain)
             waiting = more
         axis = self.axis
         if not axis.answer_newest(time.monotonic(),
@@ -412,6 +416,7 @@ class ControllerNode(LifecycleNode):
     def _joint_handler(self, feeds: list[tuple[int, str]]):
         joint = self.options.joint_name
         arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
+        feed = self.axis.feed       # the node's one axis; :meth:`_on_sensor` answers
 
         def on_joint_state(data: bytes, now: float) -> None:
             if joint:
@@ -420,29 +425,26 @@ class ControllerNode(LifecycleNode):
                     self._corrupt += 1
                     return
                 for channel, index in arrays:
-                    self._feed(channel, named[0], named[index + 1], now, named[3])
+                    feed(channel, named[0], named[index + 1], now, named[3], defer=True)
                 return
             parsed = parse_joint_state_pv(data)   # (stamp, position[0], velocity[0])
             if parsed is None:                   # also for an invalid stamp: corrupt bytes
                 self._corrupt += 1
                 return
             for channel, index in arrays:
-                self._feed(channel, parsed[0], parsed[index + 1], now)
+                feed(channel, parsed[0], parsed[index + 1], now, defer=True)
         return on_joint_state
 
     def _pressure_handler(self, channel: int):
+        feed = self.axis.feed
+
         def on_pressure(data: bytes, now: float) -> None:
             parsed = parse_fluid_pressure(data)   # (stamp, fluid_pressure); None also for
             if parsed is None:                    # an invalid stamp
                 self._corrupt += 1
                 return
-            self._feed(channel, parsed[0], parsed[1], now)
+            feed(channel, parsed[0], parsed[1], now, defer=True)
         return on_pressure
-
-    def _feed(self, channel: int, stamp: int | None, value, now: float,
-              missing: str = '') -> None:
-        """Hand one value to the axis; :meth:`_on_sensor` answers the newest sample."""
-        self.axis.feed(channel, stamp, value, now, missing, defer=True)
 
     def _on_target(self, msg: Float64) -> None:
         """Plan a point-to-point move from the current reference state to a new angle."""
