@@ -59,9 +59,12 @@ def test_the_python_path_answers_every_fresh_sample_once():
     domain = lease_domains(1)[0]
     try:
         result = relay_floor.measure_python_path(300, domain=domain)
+        alone = relay_floor.measure_python_path(300, domain=domain, publish=False)
     finally:
         release_domains([domain])
-    assert result['answered'] == 300, result
-    assert not result['faulted'] or result['reason'].startswith(('sample stale', 'overrun')), \
-        result
-    assert 0.0 < result['python_us_per_sample'] < 10_000.0
+    for figures in (result, alone):          # with the publish calls, and without them
+        assert figures['answered'] == 300, figures
+        assert not figures['faulted'] or figures['reason'].startswith(
+            ('sample stale', 'overrun')), figures
+        assert 0.0 < figures['python_us_min'] <= figures['python_us_p5'] < 10_000.0
+        assert figures['python_us_per_sample'] < 10_000.0

@@ -213,15 +213,21 @@ def driver_main(rate_hz: float, samples: int, warmup_s: float) -> int:
 
 
 # -- the Python path alone ------------------------------------------------------------------
-def python_path_main(samples: int, rate_hz: float = 1000.0) -> int:
+def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True) -> int:
     """Run controller_node in this process and call its sensor callbacks directly.
 
     No executor and no driver: each sample's JointState and FluidPressure bytes (stamped
     with the wall clock, 50 µs before they are handed over) go to the subscriptions'
     callbacks as the executor would hand them over, and the thread's CPU time over the
     calls is what the node's Python path costs per sample, its two publish calls included
-    (to no subscriber). Prints one JSON line: ``python_us_per_sample``, ``samples``,
-    ``answered`` (states the node counted), ``faulted`` and its ``reason``.
+    (to no subscriber). Prints one JSON line: ``python_us_per_sample`` (the mean),
+    ``python_us_min`` and ``python_us_p5`` (the fastest sample and the 5th percentile: on a
+    shared VM, whose speed drifts from one second to the next, these compare two trees run
+    at once far better than the mean, docs/per-sample-path.md), ``samples``, ``answered``
+    (states the node counted), ``faulted`` and its ``reason``.
+
+    :param publish: False: the two publish calls return at once, so only the node's own
+        Python is measured (``python-path N --no-publish``).
     """
     import rclpy
 
@@ -235,6 +241,8 @@ def python_path_main(samples: int, rate_hz: float = 1000.0) -> int:
     node = controller_node.ControllerNode()
     try:
         node.stop_watchdog()             # its 100 Hz ticks are not the path measured here
+        if not publish:
+            node._command_pub.publish = node._state_pub.publish = lambda message: None
         callbacks = {sub.topic_name.rsplit('/', 1)[-1]: sub.callback
                      for sub in node._sensor_subs}
         on_joint, on_pressure = callbacks['angle'], callbacks['load_pressure']
@@ -242,7 +250,7 @@ def python_path_main(samples: int, rate_hz: float = 1000.0) -> int:
         pressure = CdrMessage(fluid_pressure_template(), None)
         start_ns = (time.time_ns() // period_ns + 5) * period_ns
         warmup = 500
-        cpu_ns = 0
+        cpu_ns = []
         answered_before = 0
         for k in range(warmup + samples):
             stamp = start_ns + k * period_ns
@@ -255,8 +263,11 @@ def python_path_main(samples: int, rate_hz: float = 1000.0) -> int:
             on_joint(joint_bytes)
             on_pressure(pressure_bytes)
             if k >= warmup:
-                cpu_ns += time.thread_time_ns() - begin
-        print(json.dumps({'python_us_per_sample': cpu_ns / 1e3 / samples, 'samples': samples,
+                cpu_ns.append(time.thread_time_ns() - begin)
+        ordered = sorted(cpu_ns)
+        print(json.dumps({'python_us_per_sample': sum(cpu_ns) / 1e3 / samples,
+                          'python_us_min': ordered[0] / 1e3,
+                          'python_us_p5': ordered[len(ordered) // 20] / 1e3, 'samples': samples,
                           'answered': node.axis.samples - answered_before,
                           'faulted': node.axis.supervisor.faulted,
                           'reason': node.axis.supervisor.reason}), flush=True)
@@ -266,10 +277,12 @@ def python_path_main(samples: int, rate_hz: float = 1000.0) -> int:
     return 0
 
 
-def measure_python_path(samples: int = 3000, domain: int = 164) -> dict[str, Any]:
+def measure_python_path(samples: int = 3000, domain: int = 164,
+                        publish: bool = True) -> dict[str, Any]:
     """Run :func:`python_path_main` in a child process; return its figures."""
     done = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.relay_floor',
-                           'python-path', str(samples)], env=localhost_env(domain),
+                           'python-path', str(samples), *([] if publish else ['--no-publish'])],
+                          env=localhost_env(domain),
                           capture_output=True, text=True, timeout=120.0)
     for line in done.stdout.splitlines():
         if line.startswith('{'):
@@ -392,21 +405,24 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``relay``, ``driver RATE SAMPLES WARMUP``, ``measure [RATE [ROUNDS]]``, ``python-path [N]``."""
+    """``relay``, ``driver RATE SAMPLES WARMUP``, ``measure [RATE [ROUNDS]]``,
+    ``python-path [N] [--no-publish]``."""
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == 'relay':
         return relay_main(argv[1:])
     if argv and argv[0] == 'driver':
         return driver_main(float(argv[1]), int(argv[2]), float(argv[3]))
     if argv and argv[0] == 'python-path':
-        return python_path_main(int(argv[1]) if len(argv) > 1 else 3000)
+        numbers = [a for a in argv[1:] if a != '--no-publish']
+        return python_path_main(int(numbers[0]) if numbers else 3000,
+                                publish='--no-publish' not in argv)
     if argv and argv[0] == 'measure':
         rate = float(argv[1]) if len(argv) > 1 else 1000.0
         rounds = int(argv[2]) if len(argv) > 2 else ROUNDS
         print(json.dumps(measure_relay_floor(rate, rounds=rounds), indent=1))
         return 0
     print('usage: python -m hydraulic_arc.tools.relay_floor relay | driver RATE SAMPLES WARMUP'
-          ' | measure [RATE [ROUNDS]] | python-path [SAMPLES]')
+          ' | measure [RATE [ROUNDS]] | python-path [SAMPLES] [--no-publish]')
     return 2
 
 
