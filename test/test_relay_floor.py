@@ -1,6 +1,7 @@
 """The relay floor's CPU accounting (no DDS: the measurement itself is bench's)."""
 
 import os
+import sys
 import time
 
 import pytest
@@ -68,3 +69,21 @@ def test_the_python_path_answers_every_fresh_sample_once():
             ('sample stale', 'overrun')), figures
         assert 0.0 < figures['python_us_min'] <= figures['python_us_p5'] < 10_000.0
         assert figures['python_us_per_sample'] < 10_000.0
+
+
+def test_the_relay_with_the_look_answers_each_sample_at_most_once():
+    # relay --look (the look for a backlog of controller_node, nothing else) under the 1 kHz
+    # driver over real DDS: every callback takes what waits, so a sample is answered once
+    # at most (twice would be an answer per message, not per sample), and most are.
+    pytest.importorskip('rclpy')
+    from hydraulic_arc.tools.localhost_dds import localhost_env
+    domain = lease_domains(1)[0]
+    try:
+        run = relay_floor._measured_run(
+            [sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'relay', '--look'],
+            1000.0, 1000, 0.5, localhost_env(domain), 60.0)
+    finally:
+        release_domains([domain])
+    assert run['commands'] == run['states'] <= run['published'] == 1000, run
+    assert run['answered_fraction'] >= 0.5, run
+    assert run['cpu_us_per_sample'] > 0.0

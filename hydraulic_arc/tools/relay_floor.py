@@ -74,8 +74,14 @@ def process_cpu_ns(pid: int) -> int:
 
 
 # -- the relay ----------------------------------------------------------------------------
-def relay_main(args: list[str] | None = None) -> int:
-    """Run the relay node: the controller's hot subscriptions and publishers, no work."""
+def relay_main(args: list[str] | None = None, look: bool = False) -> int:
+    """Run the relay node: the controller's hot subscriptions and publishers, no work.
+
+    :param look: also make controller_node's look for a backlog (``relay --look``): every
+        callback takes what waits on both subscriptions, round robin until both are empty,
+        and answers once where a FluidPressure message was handed over or taken. What
+        that costs beyond the relay is the look's share of the controller's cost.
+    """
     from rclpy.event_handler import PublisherEventCallbacks
     from rclpy.node import Node
     from sensor_msgs.msg import FluidPressure, JointState
@@ -105,15 +111,40 @@ def relay_main(args: list[str] | None = None) -> int:
                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
             state_pub = raw_publisher(self, JointState, 'controller_state', STATE_QOS)
 
-            def on_joint(data: bytes) -> None:
-                pass
+            if not look:
+                def on_joint(data: bytes) -> None:
+                    pass
 
-            def on_pressure(data: bytes) -> None:
-                command_pub.publish(command)
-                state_pub.publish(state_bytes)
+                def on_pressure(data: bytes) -> None:
+                    command_pub.publish(command)
+                    state_pub.publish(state_bytes)
 
-            raw_subscription(self, JointState, 'angle', on_joint, CONTROL_QOS)
-            raw_subscription(self, FluidPressure, 'load_pressure', on_pressure, CONTROL_QOS)
+                raw_subscription(self, JointState, 'angle', on_joint, CONTROL_QOS)
+                raw_subscription(self, FluidPressure, 'load_pressure', on_pressure, CONTROL_QOS)
+                return
+            drains = []
+
+            def answer(pressure: bool) -> None:
+                waiting = drains
+                while waiting:                   # as ControllerNode._on_sensor takes
+                    more = []
+                    for drain in waiting:
+                        handle, take_message, msg_type, is_pressure = drain
+                        with handle:
+                            taken = take_message(msg_type, True)
+                        if taken is not None:
+                            pressure = pressure or is_pressure
+                            more.append(drain)
+                    waiting = more
+                if pressure:
+                    command_pub.publish(command)
+                    state_pub.publish(state_bytes)
+
+            for msg_type, topic, is_pressure in ((JointState, 'angle', False),
+                                                 (FluidPressure, 'load_pressure', True)):
+                sub = raw_subscription(self, msg_type, topic,
+                                       lambda data, p=is_pressure: answer(p), CONTROL_QOS)
+                drains.append((sub.handle, sub.handle.take_message, sub.msg_type, is_pressure))
 
     return run(RelayNode, args)
 
@@ -405,11 +436,11 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``relay``, ``driver RATE SAMPLES WARMUP``, ``measure [RATE [ROUNDS]]``,
+    """``relay [--look]``, ``driver RATE SAMPLES WARMUP``, ``measure [RATE [ROUNDS]]``,
     ``python-path [N] [--no-publish]``."""
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == 'relay':
-        return relay_main(argv[1:])
+        return relay_main([a for a in argv[1:] if a != '--look'], look='--look' in argv)
     if argv and argv[0] == 'driver':
         return driver_main(float(argv[1]), int(argv[2]), float(argv[3]))
     if argv and argv[0] == 'python-path':
@@ -421,8 +452,9 @@ def main(argv: list[str] | None = None) -> int:
         rounds = int(argv[2]) if len(argv) > 2 else ROUNDS
         print(json.dumps(measure_relay_floor(rate, rounds=rounds), indent=1))
         return 0
-    print('usage: python -m hydraulic_arc.tools.relay_floor relay | driver RATE SAMPLES WARMUP'
-          ' | measure [RATE [ROUNDS]] | python-path [SAMPLES] [--no-publish]')
+    print('usage: python -m hydraulic_arc.tools.relay_floor relay [--look]'
+          ' | driver RATE SAMPLES WARMUP | measure [RATE [ROUNDS]]'
+          ' | python-path [SAMPLES] [--no-publish]')
     return 2
 
 
