@@ -752,8 +752,8 @@ class Axis:
         if self._n_diffs == _PERIOD_BLOCK:
             self._n_diffs = 0
             # statistics.median of the int list, not np.median: the same value (the mean
-            # of the middle two, exact for ns differences below 2**53) at a tenth of the
-            # cost, every 64th sample (np.median was 5 % of the node's Python path).
+            # of the middle two, exact for ns differences below 2**53), 1.9 µs instead of
+            # 38.5 µs on the 2-core VM, every 64th sample (docs/per-sample-path.md).
             measured = statistics.median(self._diffs) * 1e-9
             self.measured_period_s = measured
             expected = self.control.sample_period_s

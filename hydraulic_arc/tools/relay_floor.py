@@ -126,7 +126,9 @@ def relay_main(args: list[str] | None = None, look: bool = False) -> int:
 
             def answer(pressure: bool) -> None:
                 waiting = drains
-                while waiting:                   # as ControllerNode._on_sensor takes
+                # ControllerNode._on_sensor's loop, on purpose line for line (without its
+                # feeds): what this costs beyond the relay is the look's share.
+                while waiting:
                     more = []
                     for drain in waiting:
                         handle, take_message, msg_type, is_pressure = drain
