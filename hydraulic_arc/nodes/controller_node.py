@@ -62,7 +62,8 @@ from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS,
 from hydraulic_arc.bags.wire import parse_joint_state_named
 from hydraulic_arc.nodes.realtime import GcGuard, apply_realtime, keep_off_shared_memory
 
-__all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main']
+__all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main',
+           'take_backlog']
 
 #: How long start-up looks for another node of the same name (discovery needs a moment).
 #: One discovered later still shows: its command publisher latches foreign_commander.
@@ -348,7 +349,7 @@ class ControllerNode(LifecycleNode):
                 FluidPressure if is_pressure else JointState, topic, callback, qos, raw=True,
                 event_callbacks=events)
             self._sensor_subs.append(sub)
-            # What the look of _on_sensor takes with, bound once: (the subscription's rcl
+            # What the look (take_backlog) takes with, bound once: (the subscription's rcl
             # handle, its take call, the message type, the handler).
             handle = sub.handle
             self._drains.append((handle, handle.take_message, sub.msg_type, handler))
@@ -370,23 +371,7 @@ class ControllerNode(LifecycleNode):
         now = received * 1e-9 if _ONE_CLOCK else time.monotonic()
         self._judge_hole(now)
         handler(data, now)
-        # Round robin, one message per subscription and round: the topics of one sample
-        # (equal stamps) come in together, as they arrived, and the join table stays
-        # small. Draining one topic whole before the next would overflow the join table
-        # with a long backlog and make the next complete sample look like a stamp jump.
-        waiting = self._drains
-        for _ in range(DRAIN_MAX):
-            if not waiting:
-                break
-            more = []
-            for drain in waiting:
-                handle, take_message, msg_type, handle_message = drain
-                with handle:
-                    taken = take_message(msg_type, True)
-                if taken is not None:
-                    handle_message(taken[0], time.monotonic())
-                    more.append(drain)
-            waiting = more
+        take_backlog(self._drains)
         axis = self.axis
         if not axis.answer_newest(time.monotonic(),
                                   time.time_ns() if self._wall_stamps else None):
@@ -621,6 +606,31 @@ class ControllerNode(LifecycleNode):
         except (ConfigError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
+
+
+def take_backlog(drains: list) -> None:
+    """Take what waits on every sensor subscription and hand each message to its handler.
+
+    ``drains``: per subscription (its rcl handle, the handle's ``take_message``, the message
+    type, ``handler(data, now)``). Round robin, one message per subscription and round,
+    until every queue is empty (at most :data:`DRAIN_MAX` rounds): the topics of one sample
+    (equal stamps) come in together, as they arrived, and the join table stays small.
+    Draining one topic whole before the next would overflow the join table with a long
+    backlog and make the next complete sample look like a stamp jump.
+    """
+    waiting = drains
+    for _ in range(DRAIN_MAX):
+        if not waiting:
+            break
+        more = []
+        for drain in waiting:
+            handle, take_message, msg_type, handle_message = drain
+            with handle:
+                taken = take_message(msg_type, True)
+            if taken is not None:
+                handle_message(taken[0], time.monotonic())
+                more.append(drain)
+        waiting = more
 
 
 def command_qos(options: ControllerNodeOptions) -> QoSProfile:

@@ -91,7 +91,7 @@ def relay_main(args: list[str] | None = None, look: bool = False) -> int:
     from hydraulic_arc.core.axis import ControllerNodeOptions
     from hydraulic_arc.nodes.common import (CONTROL_QOS, STATE_QOS, CdrMessage, raw_publisher,
                                             raw_subscription, run)
-    from hydraulic_arc.nodes.controller_node import command_qos
+    from hydraulic_arc.nodes.controller_node import command_qos, take_backlog
     from hydraulic_arc.nodes.realtime import keep_off_shared_memory
 
     # The controller's transport (controller_node.main): UDP, never shared memory. On
@@ -122,23 +122,18 @@ def relay_main(args: list[str] | None = None, look: bool = False) -> int:
                 raw_subscription(self, JointState, 'angle', on_joint, CONTROL_QOS)
                 raw_subscription(self, FluidPressure, 'load_pressure', on_pressure, CONTROL_QOS)
                 return
-            drains = []
+            # The controller's own look (controller_node.take_backlog); its handlers only
+            # note that a FluidPressure message was taken.
+            drains: list = []
+            pressure_taken = [False]
+
+            def on_taken(data: bytes, now: float) -> None:
+                pressure_taken[0] = True
 
             def answer(pressure: bool) -> None:
-                waiting = drains
-                # ControllerNode._on_sensor's loop, on purpose line for line (without its
-                # feeds): what this costs beyond the relay is the look's share.
-                while waiting:
-                    more = []
-                    for drain in waiting:
-                        handle, take_message, msg_type, is_pressure = drain
-                        with handle:
-                            taken = take_message(msg_type, True)
-                        if taken is not None:
-                            pressure = pressure or is_pressure
-                            more.append(drain)
-                    waiting = more
-                if pressure:
+                pressure_taken[0] = pressure
+                take_backlog(drains)
+                if pressure_taken[0]:
                     command_pub.publish(command)
                     state_pub.publish(state_bytes)
 
@@ -146,7 +141,8 @@ def relay_main(args: list[str] | None = None, look: bool = False) -> int:
                                                  (FluidPressure, 'load_pressure', True)):
                 sub = raw_subscription(self, msg_type, topic,
                                        lambda data, p=is_pressure: answer(p), CONTROL_QOS)
-                drains.append((sub.handle, sub.handle.take_message, sub.msg_type, is_pressure))
+                drains.append((sub.handle, sub.handle.take_message, sub.msg_type,
+                               on_taken if is_pressure else lambda data, now: None))
 
     return run(RelayNode, args)
 
