@@ -61,9 +61,13 @@ def test_the_python_path_answers_every_fresh_sample_once():
     try:
         result = relay_floor.measure_python_path(300, domain=domain)
         alone = relay_floor.measure_python_path(300, domain=domain, publish=False)
+        cold = relay_floor.measure_python_path(300, domain=domain, publish=False, sleep=True)
     finally:
         release_domains([domain])
-    for figures in (result, alone):          # with the publish calls, and without them
+    # With the publish calls, without them, and without them sleeping between the samples
+    # (the cold path): the same answers.
+    assert (result['sleep'], alone['sleep'], cold['sleep']) == (False, False, True)
+    for figures in (result, alone, cold):
         assert figures['answered'] == 300, figures
         assert not figures['faulted'] or figures['reason'].startswith(
             ('sample stale', 'overrun')), figures

@@ -242,7 +242,8 @@ def driver_main(rate_hz: float, samples: int, warmup_s: float) -> int:
 
 
 # -- the Python path alone ------------------------------------------------------------------
-def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True) -> int:
+def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True,
+                     sleep: bool = False) -> int:
     """Run controller_node in this process and call its sensor callbacks directly.
 
     No executor and no driver: each sample's JointState and FluidPressure bytes (stamped
@@ -252,11 +253,16 @@ def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True
     (to no subscriber). Prints one JSON line: ``python_us_per_sample`` (the mean),
     ``python_us_min`` and ``python_us_p5`` (the fastest sample and the 5th percentile: on a
     shared VM, whose speed drifts from one second to the next, these compare two trees run
-    at once far better than the mean, docs/per-sample-path.md), ``samples``, ``answered``
+    at once far better than the mean, docs/per-sample-path.md), ``python_us_p50``,
+    ``samples``, ``answered``
     (states the node counted), ``faulted`` and its ``reason``.
 
     :param publish: False: the two publish calls return at once, so only the node's own
         Python is measured (``python-path N --no-publish``).
+    :param sleep: sleep between the samples, as the running node waits in its executor,
+        instead of spinning on the clock (``python-path N --sleep``): the node's Python
+        then runs cold, its code and data fetched again after each wait, as it does under a
+        driver (docs/per-sample-path.md, "The cold path").
     """
     import rclpy
 
@@ -283,6 +289,8 @@ def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True
         answered_before = 0
         for k in range(warmup + samples):
             stamp = start_ns + k * period_ns
+            if sleep:
+                time.sleep(max(stamp + 50_000 - time.time_ns(), 0) * 1e-9)
             while time.time_ns() < stamp + 50_000:
                 pass
             if k == warmup:
@@ -296,9 +304,10 @@ def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True
         ordered = sorted(cpu_ns)
         print(json.dumps({'python_us_per_sample': sum(cpu_ns) / 1e3 / samples,
                           'python_us_min': ordered[0] / 1e3,
-                          'python_us_p5': ordered[len(ordered) // 20] / 1e3, 'samples': samples,
+                          'python_us_p5': ordered[len(ordered) // 20] / 1e3,
+                          'python_us_p50': ordered[len(ordered) // 2] / 1e3, 'samples': samples,
                           'answered': node.axis.samples - answered_before,
-                          'faulted': node.axis.supervisor.faulted,
+                          'sleep': sleep, 'faulted': node.axis.supervisor.faulted,
                           'reason': node.axis.supervisor.reason}), flush=True)
     finally:
         node.destroy_node()
@@ -307,10 +316,11 @@ def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True
 
 
 def measure_python_path(samples: int = 3000, domain: int = 164,
-                        publish: bool = True) -> dict[str, Any]:
+                        publish: bool = True, sleep: bool = False) -> dict[str, Any]:
     """Run :func:`python_path_main` in a child process; return its figures."""
     done = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.relay_floor',
-                           'python-path', str(samples), *([] if publish else ['--no-publish'])],
+                           'python-path', str(samples), *([] if publish else ['--no-publish']),
+                           *(['--sleep'] if sleep else [])],
                           env=localhost_env(domain),
                           capture_output=True, text=True, timeout=120.0)
     for line in done.stdout.splitlines():
@@ -435,16 +445,16 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
 
 def main(argv: list[str] | None = None) -> int:
     """``relay [--look]``, ``driver RATE SAMPLES WARMUP``, ``measure [RATE [ROUNDS]]``,
-    ``python-path [N] [--no-publish]``."""
+    ``python-path [N] [--no-publish] [--sleep]``."""
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == 'relay':
         return relay_main([a for a in argv[1:] if a != '--look'], look='--look' in argv)
     if argv and argv[0] == 'driver':
         return driver_main(float(argv[1]), int(argv[2]), float(argv[3]))
     if argv and argv[0] == 'python-path':
-        numbers = [a for a in argv[1:] if a != '--no-publish']
+        numbers = [a for a in argv[1:] if a not in ('--no-publish', '--sleep')]
         return python_path_main(int(numbers[0]) if numbers else 3000,
-                                publish='--no-publish' not in argv)
+                                publish='--no-publish' not in argv, sleep='--sleep' in argv)
     if argv and argv[0] == 'measure':
         rate = float(argv[1]) if len(argv) > 1 else 1000.0
         rounds = int(argv[2]) if len(argv) > 2 else ROUNDS
@@ -452,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print('usage: python -m hydraulic_arc.tools.relay_floor relay [--look]'
           ' | driver RATE SAMPLES WARMUP | measure [RATE [ROUNDS]]'
-          ' | python-path [SAMPLES] [--no-publish]')
+          ' | python-path [SAMPLES] [--no-publish] [--sleep]')
     return 2
 
 
