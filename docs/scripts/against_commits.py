@@ -1,0 +1,141 @@
+"""Per-sample cost of controller_node at other commits, side by side with the relay floor.
+
+Each TREE is a checkout (``git worktree add /tmp/base 7f68a08``); every figure of a run
+comes from that tree's own code (``PYTHONPATH=TREE``), the driver and the relay from this
+one's. Two measurements, in rounds, the trees' order rotated every round:
+
+- ``running``: the relay, then controller_node of each tree (its ``config/controller.yaml``
+  and ``controller_1ms.yaml``, hold, ``velocity_source: angle_message``), at 1 kHz under
+  ``relay_floor driver``, 5,000 samples after 2 s of warm-up, in every order of the
+  targets per round; the CPU per sample of the whole process, ``/proc/PID/task/*/schedstat``.
+  Every controller gets the same DDS transport (UDP on loopback, the package's
+  ``config/fastdds_udp_loopback.xml``; trees before 2026-12-19 did not set it themselves);
+- ``lockstep``: ``bench.demo_loop('lockstep', 2.0, ..., compose=True)`` of each tree
+  (sine_dist, arcv, 0.2 ms, simulator and controller in one process): the controller's
+  ``compute_us_p50`` and ``latency_us_p50`` and the loop's ``steps_per_s``.
+
+    .venv/bin/python docs/scripts/against_commits.py --rounds 1 --domain 194 $PWD /tmp/base
+
+Starts DDS on localhost only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, the given domain and
+the ones after it). Prints one JSON line per run, then the medians.
+"""
+
+import argparse
+import itertools
+import json
+import os
+import pathlib
+import signal
+import statistics
+import subprocess
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from hydraulic_arc.tools import relay_floor  # noqa: E402
+from hydraulic_arc.tools.localhost_dds import localhost_env  # noqa: E402
+
+LOCKSTEP = '''import json, sys
+from hydraulic_arc.tools import bench
+loop = bench.demo_loop('lockstep', 2.0, int(sys.argv[1]), 120.0, compose=True).loop
+print(json.dumps({k: loop[k] for k in ('compute_us_p50', 'latency_us_p50', 'steps_per_s')}))
+'''
+
+
+def controller(tree: str, env: dict) -> tuple[list[str], dict]:
+    args = ['--params-file', f'{tree}/config/controller.yaml', '--params-file',
+            f'{tree}/config/controller_1ms.yaml', '-p', 'control.sample_period_s:=0.001',
+            '-p', 'autostart:=true', '-p', 'velocity_source:=angle_message']
+    own = dict(env, PYTHONPATH=tree, ROS_AUTOMATIC_DISCOVERY_RANGE='SYSTEM_DEFAULT',
+               FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / 'config' / 'fastdds_udp_loopback.xml'))
+    return [sys.executable, '-m', 'hydraulic_arc.nodes.controller_node', '--ros-args', *args], own
+
+
+def cpu_per_sample(command: list[str], own_env: dict, env: dict) -> tuple[float, float]:
+    """Run ``command`` under the 1 kHz driver; return (CPU µs per sample, answered share)."""
+    proc = subprocess.Popen(command, env=own_env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(1.5)
+        driver = subprocess.Popen(
+            [sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'driver', '1000', '5000',
+             '2.0'], env=dict(env, PYTHONPATH=str(ROOT)), stdout=subprocess.PIPE, text=True)
+        marks, report = {}, None
+        for line in driver.stdout:
+            word = line.strip()
+            if word in ('start', 'end'):
+                marks[word] = relay_floor.process_cpu_ns(proc.pid)
+            elif word.startswith('{'):
+                report = json.loads(word)
+                break
+        driver.wait(timeout=30)
+        if report is None or len(marks) < 2:
+            raise SystemExit(f'the driver did not finish with {command[2:4]}')
+        return ((marks['end'] - marks['start']) / 1e3 / report['published'],
+                report['states'] / report['published'])
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('trees', nargs='+')
+    parser.add_argument('--rounds', type=int, default=1)
+    parser.add_argument('--domain', type=int, default=194)
+    parser.add_argument('--skip-running', action='store_true')
+    parser.add_argument('--skip-lockstep', action='store_true')
+    opts = parser.parse_args()
+    env = localhost_env(opts.domain)
+    trees = [str(pathlib.Path(t).resolve()) for t in opts.trees]
+    targets = {'relay': ([sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'relay'],
+                         dict(env, PYTHONPATH=str(ROOT)))}
+    targets.update({tree: controller(tree, env) for tree in trees})
+    running = {name: [] for name in targets}
+    ratios = {tree: [] for tree in trees}
+    lockstep = {tree: [] for tree in trees}
+    for r in range(opts.rounds):
+        if not opts.skip_running:
+            for order in itertools.permutations(targets):
+                got = {}
+                for name in order:
+                    got[name] = cpu_per_sample(*targets[name], env)
+                    running[name].append(got[name])
+                for tree in trees:
+                    ratios[tree].append(got[tree][0] / got['relay'][0])
+                print(json.dumps({'running': {n: [round(v, 3) for v in got[n]] for n in order}}),
+                      flush=True)
+        if not opts.skip_lockstep:
+            shift = r % len(trees)
+            for i, tree in enumerate(trees[shift:] + trees[:shift]):
+                done = subprocess.run(
+                    [sys.executable, '-c', LOCKSTEP, str(opts.domain + 1 + i)], cwd=tree,
+                    env=dict(localhost_env(opts.domain + 1 + i), PYTHONPATH=tree),
+                    capture_output=True, text=True, timeout=300)
+                figures = json.loads(done.stdout.strip().splitlines()[-1])
+                lockstep[tree].append(figures)
+                print(json.dumps({'lockstep': tree, **figures}), flush=True)
+    summary = {}
+    for name, runs in running.items():
+        if runs:
+            summary[name] = {'cpu_us_per_sample': statistics.median(c for c, _ in runs),
+                             'answered_min': min(a for _, a in runs)}
+            if name in ratios:
+                summary[name].update(ratio=statistics.median(ratios[name]),
+                                     ratio_range=[min(ratios[name]), max(ratios[name])])
+    for tree, runs in lockstep.items():
+        if runs:
+            summary.setdefault(tree, {}).update(
+                {f'lockstep_{k}': statistics.median(f[k] for f in runs) for k in runs[0]})
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
