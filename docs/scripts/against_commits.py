@@ -25,11 +25,9 @@ import itertools
 import json
 import os
 import pathlib
-import signal
 import statistics
 import subprocess
 import sys
-import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -55,33 +53,8 @@ def controller(tree: str, env: dict) -> tuple[list[str], dict]:
 
 def cpu_per_sample(command: list[str], own_env: dict, env: dict) -> tuple[float, float]:
     """Run ``command`` under the 1 kHz driver; return (CPU µs per sample, answered share)."""
-    proc = subprocess.Popen(command, env=own_env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    try:
-        time.sleep(1.5)
-        driver = subprocess.Popen(
-            [sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'driver', '1000', '5000',
-             '2.0'], env=dict(env, PYTHONPATH=str(ROOT)), stdout=subprocess.PIPE, text=True)
-        marks, report = {}, None
-        for line in driver.stdout:
-            word = line.strip()
-            if word in ('start', 'end'):
-                marks[word] = relay_floor.process_cpu_ns(proc.pid)
-            elif word.startswith('{'):
-                report = json.loads(word)
-                break
-        driver.wait(timeout=30)
-        if report is None or len(marks) < 2:
-            raise SystemExit(f'the driver did not finish with {command[2:4]}')
-        return ((marks['end'] - marks['start']) / 1e3 / report['published'],
-                report['states'] / report['published'])
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    run = relay_floor._measured_run(command, 1000.0, 5000, 2.0, env, 120.0, target_env=own_env)
+    return run['cpu_us_per_sample'], run['answered_fraction']
 
 
 def main() -> int:

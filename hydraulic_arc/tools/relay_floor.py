@@ -331,9 +331,15 @@ def measure_python_path(samples: int = 3000, domain: int = 164,
 
 # -- the measurement ----------------------------------------------------------------------
 def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: float,
-                  env: dict[str, str], timeout_s: float) -> dict[str, Any]:
-    """Start ``target``, then the driver; return the target's CPU over the window."""
-    proc = subprocess.Popen(target, env=env, stdout=subprocess.DEVNULL,
+                  env: dict[str, str], timeout_s: float,
+                  target_env: dict[str, str] | None = None) -> dict[str, Any]:
+    """Start ``target``, then the driver; return the target's CPU over the window.
+
+    :param target_env: the target's environment where it differs from the driver's
+        ``env`` (another tree on ``PYTHONPATH``: docs/scripts/against_commits.py).
+    """
+    proc = subprocess.Popen(target, env=env if target_env is None else target_env,
+                            stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     driver = None
     try:
