@@ -31,7 +31,7 @@ def test_rounds_alternate_the_order_and_the_figures_are_the_medians(monkeypatch)
     costs = {'relay': iter([100.0, 110.0, 120.0]), 'controller': iter([150.0, 176.0, 150.0])}
     order = []
 
-    def fake_run(target, rate_hz, samples, warmup_s, env, timeout_s):
+    def fake_run(target, rate_hz, samples, warmup_s, env, timeout_s, driver_prefix=()):
         name = 'relay' if target[-1] == 'relay' else 'controller'
         order.append(name)
         answered = 0.9 if (name, len(order)) == ('controller', 6) else 1.0
@@ -49,6 +49,44 @@ def test_rounds_alternate_the_order_and_the_figures_are_the_medians(monkeypatch)
     assert result['valid'] is False
     with pytest.raises(relay_floor.HydraulicArcError, match='rounds must be at least 1'):
         relay_floor.measure_relay_floor(rounds=0)
+
+
+def test_rt_priority_schedules_the_driver_and_both_targets_as_rigcheck_does(monkeypatch):
+    # --rt-priority 70, as rigcheck runs a rig: the driver under chrt -f 70, the relay under
+    # chrt -f 71 (every thread) and the controller with thread_priority 71 (its own
+    # setting); where SCHED_FIFO is not permitted, one clear error before any process.
+    calls = []
+
+    def fake_run(target, rate_hz, samples, warmup_s, env, timeout_s, driver_prefix=()):
+        calls.append((target, driver_prefix))
+        return {'cpu_us_per_sample': 100.0, 'faulted_states': 0, 'answered_fraction': 1.0}
+
+    monkeypatch.setattr(relay_floor, '_measured_run', fake_run)
+    monkeypatch.setattr(relay_floor, 'fifo_permitted', lambda priority: priority == 71)
+    result = relay_floor.measure_relay_floor(samples=10, rounds=1, rt_priority=70)
+    assert result['rt_priority'] == 70 and result['valid'] is True
+    (relay, relay_driver), (controller, controller_driver) = calls
+    assert relay[:4] == ['chrt', '-f', '71', sys.executable]
+    assert relay_floor._module(relay) == 'hydraulic_arc.tools.relay_floor'
+    assert controller[0] == sys.executable and controller[-2:] == ['-p', 'thread_priority:=71']
+    assert relay_driver == controller_driver == ('chrt', '-f', '70')
+    calls.clear()
+    assert relay_floor.measure_relay_floor(samples=10, rounds=1)['rt_priority'] == 0
+    assert [(c[0][0], c[1]) for c in calls] == [(sys.executable, ())] * 2
+    assert not any('thread_priority' in word for word in calls[1][0])
+    with pytest.raises(relay_floor.HydraulicArcError, match='priority 81 is not permitted'):
+        relay_floor.measure_relay_floor(rounds=1, rt_priority=80)
+    with pytest.raises(relay_floor.HydraulicArcError, match='must lie in 0..98'):
+        relay_floor.measure_relay_floor(rounds=1, rt_priority=99)
+
+
+def test_bench_rt_priority_is_checked_before_anything_runs(capsys):
+    from hydraulic_arc.tools import cli
+
+    assert cli.main(['bench', '--rt-priority', '99']) == 2
+    assert '--rt-priority must lie in 0..98' in capsys.readouterr().err
+    assert cli.main(['bench', '--rt-priority', '70', '--against', 'HEAD']) == 2
+    assert 'not --against' in capsys.readouterr().err
 
 
 def test_the_python_path_answers_every_fresh_sample_once():

@@ -695,7 +695,7 @@ def machine() -> dict[str, Any]:
 
 
 def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], None] | None
-              = None) -> dict[str, Any]:
+              = None, rt_priority: int = 0) -> dict[str, Any]:
     """Run every measurement; return one flat object of :data:`FIGURES` plus the rest.
 
     Besides each figure (top level, as before), the report carries ``floors`` (each
@@ -705,6 +705,9 @@ def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], N
     :param quick: fewer repeats and shorter runs (about 40 s instead of about 2 minutes).
     :param ros: measure the ROS figures (False: null, with the reason in ``notes``).
     :param progress: called with the name of each measurement as it starts.
+    :param rt_priority: > 0: the relay floor's runs are scheduled as a rig runs them
+        (:func:`hydraulic_arc.tools.relay_floor.measure_relay_floor`): the driver at
+        SCHED_FIFO ``rt_priority``, the relay and the controller at ``rt_priority`` + 1.
     """
     say = progress or (lambda text: None)
     notes: dict[str, str] = {}
@@ -755,7 +758,7 @@ def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], N
         say('controller against the relay floor (1 kHz, wall stamps)')
         try:
             relay = measure_relay_floor(rate_hz=1000.0, samples=2000 if quick else 5000,
-                                        domain=_domain(8))
+                                        domain=_domain(8), rt_priority=rt_priority)
         except (HydraulicArcError, RuntimeError) as exc:
             notes['controller_cpu_us_per_sample'] = f'relay floor run failed: {exc}'
             notes['relay_cpu_us_per_sample'] = notes['controller_cpu_us_per_sample']
@@ -767,7 +770,8 @@ def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], N
             else:
                 notes['controller_cpu_us_per_sample'] = (
                     'relay floor run not valid (a fault, or the driver got < 95 % of the '
-                    'answers: a machine too loaded); see details.relay_floor_detail')
+                    'answers: a machine too loaded); see details.relay_floor_detail' +
+                    ('' if rt_priority else '; on a small machine try --rt-priority 70'))
                 notes['relay_cpu_us_per_sample'] = notes['controller_cpu_us_per_sample']
         say('recorder')
         rates = (5000.0,) if quick else (5000.0, 10000.0, 15000.0, 20000.0, 30000.0)
@@ -784,6 +788,7 @@ def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], N
                                       'ros_roundtrip_per_s'
     report = assemble(result, notes)
     report['quick'] = quick
+    report['rt_priority'] = rt_priority
     report['machine'] = machine()
     report['bench_wall_s'] = time.perf_counter() - start
     return report
@@ -868,6 +873,9 @@ def table(report: dict[str, Any]) -> str:
     lines.append(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, numpy "
                  f"{m['numpy']}, numba {m['numba']}; load {m['load_average_1min']}; "
                  f"bench {report['bench_wall_s']:.0f} s")
+    if report.get('rt_priority'):
+        lines.append(f"relay floor: driver at SCHED_FIFO {report['rt_priority']}, relay and "
+                     f"controller at {report['rt_priority'] + 1} (--rt-priority)")
     return '\n'.join(lines)
 
 
@@ -1019,13 +1027,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'this session, interleaved, and print ours / theirs per figure')
     parser.add_argument('--repeats', type=int, default=3,
                         help='with --against: bench runs of each side (default 3)')
+    parser.add_argument('--rt-priority', type=int, default=0, metavar='PRIO',
+                        help='run the relay floor as rigcheck runs a rig: its driver at '
+                             'SCHED_FIFO PRIO (chrt -f), the relay and the controller at '
+                             'PRIO+1; needs CAP_SYS_NICE (docs/realtime.md); default 0: '
+                             'normal scheduling')
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print the table or the JSON object."""
     from hydraulic_arc.core.errors import CliError
+    from hydraulic_arc.tools.rigcheck import fifo_permitted
 
     say = (lambda text: print(f'bench: {text} …', file=sys.stderr, flush=True))
+    if not 0 <= args.rt_priority <= 98:
+        raise CliError(f'--rt-priority must lie in 0..98, got {args.rt_priority}')
+    if args.rt_priority and args.against is not None:
+        raise CliError('--rt-priority is for a plain bench run, not --against (the other '
+                       "side's bench may not have it)")
+    if args.rt_priority and not fifo_permitted(args.rt_priority + 1):
+        raise CliError(f'--rt-priority {args.rt_priority}: SCHED_FIFO is not permitted here '
+                       '(needs CAP_SYS_NICE or an rtprio limit: docs/realtime.md)')
     if args.against is not None:
         if args.repeats < 1:
             raise CliError(f'--repeats must be at least 1, got {args.repeats}')
@@ -1034,7 +1056,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(out) if args.json else compare_table(out['comparison'],
                                                                args.against))
         return 0
-    report = run_bench(quick=args.quick, ros=not args.no_ros, progress=say)
+    report = run_bench(quick=args.quick, ros=not args.no_ros, progress=say,
+                       rt_priority=args.rt_priority)
     print(json.dumps(report) if args.json else table(report))
     return 0
 

@@ -40,6 +40,7 @@ from hydraulic_arc.core.axis import STATE_NAMES
 from hydraulic_arc.core.errors import HydraulicArcError
 from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.tools.localhost_dds import localhost_env
+from hydraulic_arc.tools.rigcheck import fifo_permitted
 
 #: Warm-up before the measured samples (s): discovery, the kernel load, the first faults.
 WARMUP_S = 2.0
@@ -330,13 +331,20 @@ def measure_python_path(samples: int = 3000, domain: int = 164,
 
 
 # -- the measurement ----------------------------------------------------------------------
+def _module(target: list[str]) -> str:
+    """Name a target command by its module (the word after ``-m``)."""
+    return target[target.index('-m') + 1] if '-m' in target else target[0]
+
+
 def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: float,
                   env: dict[str, str], timeout_s: float,
-                  target_env: dict[str, str] | None = None) -> dict[str, Any]:
+                  target_env: dict[str, str] | None = None,
+                  driver_prefix: tuple[str, ...] = ()) -> dict[str, Any]:
     """Start ``target``, then the driver; return the target's CPU over the window.
 
     :param target_env: the target's environment where it differs from the driver's
         ``env`` (another tree on ``PYTHONPATH``: docs/scripts/against_commits.py).
+    :param driver_prefix: what the driver's command starts with (``chrt -f P``).
     """
     proc = subprocess.Popen(target, env=env if target_env is None else target_env,
                             stdout=subprocess.DEVNULL,
@@ -345,11 +353,12 @@ def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: flo
     try:
         time.sleep(1.0)          # the node's start-up, before the driver's stamps begin
         if proc.poll() is not None:
-            raise HydraulicArcError(f'{target[2]} exited at start-up: '
+            raise HydraulicArcError(f'{_module(target)} exited at start-up: '
                                     f'{proc.stderr.read().strip()[-300:]}')
         driver = subprocess.Popen(
-            [sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'driver', str(rate_hz),
-             str(samples), str(warmup_s)], env=env, stdout=subprocess.PIPE, text=True)
+            [*driver_prefix, sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'driver',
+             str(rate_hz), str(samples), str(warmup_s)], env=env, stdout=subprocess.PIPE,
+            text=True)
         deadline = time.monotonic() + timeout_s
         marks: dict[str, tuple[int, float]] = {}
         report = None
@@ -364,7 +373,7 @@ def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: flo
                 break
         driver.wait(timeout=10.0)
         if report is None or len(marks) < 2:
-            raise HydraulicArcError(f'the relay_floor driver did not finish ({target[2]})')
+            raise HydraulicArcError(f'the relay_floor driver did not finish ({_module(target)})')
         cpu_ns = marks['end'][0] - marks['start'][0]
         wall_s = marks['end'][1] - marks['start'][1]
         return {'cpu_us_per_sample': cpu_ns / 1e3 / report['published'],
@@ -394,7 +403,8 @@ def _controller_arguments(period_s: float) -> list[str]:
 
 def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
                         warmup_s: float = WARMUP_S, domain: int = 164,
-                        timeout_s: float = 120.0, rounds: int = ROUNDS) -> dict[str, Any]:
+                        timeout_s: float = 120.0, rounds: int = ROUNDS,
+                        rt_priority: int = 0) -> dict[str, Any]:
     """Measure the per-sample CPU of the rclpy relay floor and of controller_node, side by side.
 
     Each round runs driver + relay, then driver + controller_node (``config/controller.yaml``,
@@ -410,22 +420,41 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
     :param rate_hz: sample rate of the driver (wall-clock stamps).
     :param samples: measured samples per run, after ``warmup_s`` of warm-up.
     :param rounds: rounds of the pair; the figures are the medians over the rounds.
+    :param rt_priority: > 0: scheduled as ``rigcheck --rt-priority`` runs a rig: the driver
+        at SCHED_FIFO ``rt_priority`` (``chrt -f``), the relay (``chrt -f``, every thread)
+        and the controller (its ``thread_priority`` parameter, which reaches the threads
+        that deliver samples) at ``rt_priority`` + 1. At normal priority a 2-core machine
+        can leave the controller skipping samples, and the run does not count (``valid``).
     :return: ``relay_cpu_us_per_sample``, ``controller_cpu_us_per_sample`` (µs of CPU of the
         whole process per published sample, every thread; medians over the rounds),
         ``ratio`` (the median of the rounds' controller / relay), ``ratios`` (each round's),
         ``controller_faulted_states`` (rows with a fault bit, all rounds: must be 0 for a
         fair figure), ``valid`` (no fault, and the drivers received at least 95 % of the
         answers in every run: on a machine too loaded for the driver to keep up the figures
-        do not count), ``rate_hz``, ``samples``, ``rounds``, and ``relay`` / ``controller``
+        do not count), ``rate_hz``, ``samples``, ``rounds``, ``rt_priority``, and ``relay`` /
+        ``controller``
         (each run's details, a list per round: ``cpu_share_of_core``, ``commands`` and
         ``states`` received, ``answered_fraction``, ``wall_s``).
-    :raises HydraulicArcError: when a process does not start or the driver does not finish.
+    :raises HydraulicArcError: when a process does not start or the driver does not finish,
+        or SCHED_FIFO at ``rt_priority`` is not permitted here.
     """
     if rounds < 1:
         raise HydraulicArcError(f'relay floor: rounds must be at least 1, not {rounds}')
-    relay = [sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'relay']
-    controller = [sys.executable, '-m', 'hydraulic_arc.nodes.controller_node', '--ros-args',
-                  *_controller_arguments(1.0 / rate_hz)]
+    if not 0 <= rt_priority <= 98:
+        raise HydraulicArcError(f'relay floor: rt_priority must lie in 0..98, not {rt_priority}')
+    driver_prefix: tuple[str, ...] = ()
+    target_prefix: list[str] = []
+    if rt_priority:
+        if not fifo_permitted(rt_priority + 1):
+            raise HydraulicArcError(
+                f'relay floor: SCHED_FIFO priority {rt_priority + 1} is not permitted here '
+                '(needs CAP_SYS_NICE or an rtprio limit: docs/realtime.md)')
+        driver_prefix = ('chrt', '-f', str(rt_priority))
+        target_prefix = ['chrt', '-f', str(rt_priority + 1)]
+    relay = [*target_prefix, sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'relay']
+    controller = [sys.executable, '-m', 'hydraulic_arc.nodes.controller_node',
+                  '--ros-args', *_controller_arguments(1.0 / rate_hz),
+                  *(['-p', f'thread_priority:={rt_priority + 1}'] if rt_priority else [])]
     env = localhost_env(domain)
     floors, ours = [], []
     for i in range(rounds):
@@ -433,11 +462,12 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
         # machine getting faster or slower over the rounds favours neither.
         order = (('relay', relay), ('controller', controller))
         for name, target in (order if i % 2 == 0 else order[::-1]):
-            run = _measured_run(target, rate_hz, samples, warmup_s, env, timeout_s)
+            run = _measured_run(target, rate_hz, samples, warmup_s, env, timeout_s,
+                                driver_prefix=driver_prefix)
             (floors if name == 'relay' else ours).append(run)
     ratios = [c['cpu_us_per_sample'] / f['cpu_us_per_sample'] for c, f in zip(ours, floors)]
     faulted = sum(c['faulted_states'] for c in ours)
-    return {'rate_hz': rate_hz, 'samples': samples, 'rounds': rounds,
+    return {'rate_hz': rate_hz, 'samples': samples, 'rounds': rounds, 'rt_priority': rt_priority,
             'relay_cpu_us_per_sample': statistics.median(f['cpu_us_per_sample']
                                                          for f in floors),
             'controller_cpu_us_per_sample': statistics.median(c['cpu_us_per_sample']
@@ -450,7 +480,8 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``relay [--look]``, ``driver RATE SAMPLES WARMUP``, ``measure [RATE [ROUNDS]]``,
+    """``relay [--look]``, ``driver RATE SAMPLES WARMUP``,
+    ``measure [RATE [ROUNDS]] [--rt-priority P]``,
     ``python-path [N] [--no-publish] [--sleep]``."""
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == 'relay':
@@ -462,12 +493,19 @@ def main(argv: list[str] | None = None) -> int:
         return python_path_main(int(numbers[0]) if numbers else 3000,
                                 publish='--no-publish' not in argv, sleep='--sleep' in argv)
     if argv and argv[0] == 'measure':
-        rate = float(argv[1]) if len(argv) > 1 else 1000.0
-        rounds = int(argv[2]) if len(argv) > 2 else ROUNDS
-        print(json.dumps(measure_relay_floor(rate, rounds=rounds), indent=1))
+        words = argv[1:]
+        rt_priority = 0
+        if '--rt-priority' in words:
+            at = words.index('--rt-priority')
+            rt_priority = int(words[at + 1])
+            del words[at:at + 2]
+        rate = float(words[0]) if words else 1000.0
+        rounds = int(words[1]) if len(words) > 1 else ROUNDS
+        print(json.dumps(measure_relay_floor(rate, rounds=rounds, rt_priority=rt_priority),
+                         indent=1))
         return 0
     print('usage: python -m hydraulic_arc.tools.relay_floor relay [--look]'
-          ' | driver RATE SAMPLES WARMUP | measure [RATE [ROUNDS]]'
+          ' | driver RATE SAMPLES WARMUP | measure [RATE [ROUNDS]] [--rt-priority P]'
           ' | python-path [SAMPLES] [--no-publish] [--sleep]')
     return 2
 

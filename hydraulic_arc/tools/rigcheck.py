@@ -574,7 +574,7 @@ def table(report: Dict[str, Any]) -> str:
     return '\n'.join(f'{name:{width}s}  {value}' for name, value in rows)
 
 
-def _fifo_permitted(priority: int) -> bool:
+def fifo_permitted(priority: int) -> bool:
     """Return whether this process may run a child at SCHED_FIFO ``priority`` (chrt -f)."""
     try:
         done = subprocess.run(['chrt', '-f', str(priority), 'true'], capture_output=True,
@@ -626,7 +626,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f'--target must lie in -1..1 rad, got {args.target:g}')
     if not 0 <= args.rt_priority <= 98:
         raise CliError(f'--rt-priority must lie in 0..98, got {args.rt_priority}')
-    if args.rt_priority and not _fifo_permitted(args.rt_priority):
+    if args.rt_priority and not fifo_permitted(args.rt_priority):
         raise CliError(f'--rt-priority {args.rt_priority}: SCHED_FIFO is not permitted here '
                        '(needs CAP_SYS_NICE or an rtprio limit: docs/realtime.md)')
     for param in args.recorder_param:
