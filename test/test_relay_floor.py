@@ -21,8 +21,10 @@ def test_process_cpu_counts_every_thread_of_the_process():
     assert grown >= 40_000_000
 
 
-def test_the_entry_point_names_its_commands():
+def test_the_entry_point_names_its_commands(capsys):
     assert relay_floor.main(['nothing']) == 2
+    assert relay_floor.main(['measure', '1000', '--rt-priority']) == 2
+    assert '--rt-priority needs a priority' in capsys.readouterr().err
 
 
 def test_rounds_alternate_the_order_and_the_figures_are_the_medians(monkeypatch):

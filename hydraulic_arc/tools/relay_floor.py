@@ -255,8 +255,8 @@ def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True
     ``python_us_min`` and ``python_us_p5`` (the fastest sample and the 5th percentile: on a
     shared VM, whose speed drifts from one second to the next, these compare two trees run
     at once far better than the mean, docs/per-sample-path.md), ``python_us_p50``,
-    ``samples``, ``answered``
-    (states the node counted), ``faulted`` and its ``reason``.
+    ``samples``, ``answered`` (states the node counted), ``sleep``, ``faulted`` and its
+    ``reason``.
 
     :param publish: False: the two publish calls return at once, so only the node's own
         Python is measured (``python-path N --no-publish``).
@@ -497,6 +497,10 @@ def main(argv: list[str] | None = None) -> int:
         rt_priority = 0
         if '--rt-priority' in words:
             at = words.index('--rt-priority')
+            if at + 1 >= len(words) or not words[at + 1].isdigit():
+                print('relay_floor measure: --rt-priority needs a priority (1..98)',
+                      file=sys.stderr)
+                return 2
             rt_priority = int(words[at + 1])
             del words[at:at + 2]
         rate = float(words[0]) if words else 1000.0
