@@ -25,6 +25,9 @@ def test_the_entry_point_names_its_commands(capsys):
     assert relay_floor.main(['nothing']) == 2
     assert relay_floor.main(['measure', '1000', '--rt-priority']) == 2
     assert '--rt-priority needs a priority' in capsys.readouterr().err
+    assert relay_floor.main(['measure', '1000', '1', '--rt-priority', '99']) == 2
+    assert capsys.readouterr().err.strip() == \
+        'relay floor: rt_priority must lie in 0..98, not 99'
 
 
 def test_rounds_alternate_the_order_and_the_figures_are_the_medians(monkeypatch):

@@ -43,9 +43,7 @@ print(json.dumps({k: loop[k] for k in ('compute_us_p50', 'latency_us_p50', 'step
 
 
 def controller(tree: str, env: dict) -> tuple[list[str], dict]:
-    args = ['--params-file', f'{tree}/config/controller.yaml', '--params-file',
-            f'{tree}/config/controller_1ms.yaml', '-p', 'control.sample_period_s:=0.001',
-            '-p', 'autostart:=true', '-p', 'velocity_source:=angle_message']
+    args = relay_floor._controller_arguments(0.001, pathlib.Path(tree) / 'config')
     own = dict(env, PYTHONPATH=tree, ROS_AUTOMATIC_DISCOVERY_RANGE='SYSTEM_DEFAULT',
                FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / 'config' / 'fastdds_udp_loopback.xml'))
     return [sys.executable, '-m', 'hydraulic_arc.nodes.controller_node', '--ros-args', *args], own

@@ -390,13 +390,17 @@ def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: flo
                     p.wait()
 
 
-def _controller_arguments(period_s: float) -> list[str]:
-    """The controller's ROS arguments: controller.yaml, the period's overlay, hold, autostart."""
-    args = ['--params-file', str(CONFIG_DIR / 'controller.yaml')]
+def _controller_arguments(period_s: float, config_dir: pathlib.Path = CONFIG_DIR) -> list[str]:
+    """The controller's ROS arguments: controller.yaml, the period's overlay, hold, autostart.
+
+    :param config_dir: where the YAML files are (another tree's ``config/``:
+        docs/scripts/against_commits.py).
+    """
+    args = ['--params-file', str(config_dir / 'controller.yaml')]
     extra = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
     for value, name in extra.items():
         if abs(period_s - value) < 1e-12:
-            args += ['--params-file', str(CONFIG_DIR / name)]
+            args += ['--params-file', str(config_dir / name)]
     return args + ['-p', f'control.sample_period_s:={period_s!r}', '-p', 'autostart:=true',
                    '-p', 'velocity_source:=angle_message']
 
@@ -505,8 +509,12 @@ def main(argv: list[str] | None = None) -> int:
             del words[at:at + 2]
         rate = float(words[0]) if words else 1000.0
         rounds = int(words[1]) if len(words) > 1 else ROUNDS
-        print(json.dumps(measure_relay_floor(rate, rounds=rounds, rt_priority=rt_priority),
-                         indent=1))
+        try:
+            figures = measure_relay_floor(rate, rounds=rounds, rt_priority=rt_priority)
+        except HydraulicArcError as exc:
+            print(exc, file=sys.stderr)
+            return 2
+        print(json.dumps(figures, indent=1))
         return 0
     print('usage: python -m hydraulic_arc.tools.relay_floor relay [--look]'
           ' | driver RATE SAMPLES WARMUP | measure [RATE [ROUNDS]] [--rt-priority P]'
