@@ -70,6 +70,10 @@ def main() -> int:
         def takes() -> int:
             return sum(q.takes for q in queues)
 
+        def synced():
+            axis.sync()          # the compiled nominal path's counts back in the attributes
+            return axis
+
         start_ns = (time.time_ns() // PERIOD_NS + 5) * PERIOD_NS
         steady = {'joint_takes': 0, 'pressure_takes': 0, 'answers': 0}
         k = 0
@@ -77,30 +81,30 @@ def main() -> int:
             stamp = start_ns + k * PERIOD_NS
             while time.time_ns() < stamp + 50_000:
                 pass
-            answered, before = axis.samples, takes()
+            answered, before = synced().samples, takes()
             on_joint(joint.pack(stamp))
             steady['joint_takes'] += takes() - before
             before = takes()
             on_pressure(pressure.pack(stamp))
             steady['pressure_takes'] += takes() - before
-            steady['answers'] += axis.samples - answered
+            steady['answers'] += synced().samples - answered
         # 10 ms without a callback; then the 10 samples stamped meanwhile wait.
         stamps = [start_ns + (k + 1 + i) * PERIOD_NS for i in range(10)]
         while time.time_ns() < stamps[-1] + 50_000:
             pass
         joint_queue.waiting = [joint.pack(s) for s in stamps[1:]]
         pressure_queue.waiting = [pressure.pack(s) for s in stamps[1:]]
-        skipped, answered, before = axis.skipped, axis.samples, takes()
+        skipped, answered, before = synced().skipped, synced().samples, takes()
         on_joint(joint.pack(stamps[0]))
-        backlog = {'joint_takes': takes() - before, 'joint_answers': axis.samples - answered}
-        answered, before = axis.samples, takes()
+        backlog = {'joint_takes': takes() - before, 'joint_answers': synced().samples - answered}
+        answered, before = synced().samples, takes()
         on_pressure(pressure.pack(stamps[0]))
-        backlog.update(pressure_takes=takes() - before, pressure_answers=axis.samples - answered,
-                       skipped=axis.skipped - skipped,
-                       answered_behind_newest_ns=stamps[-1] - axis.stamp_ns,
+        backlog.update(pressure_takes=takes() - before, pressure_answers=synced().samples - answered,
+                       skipped=synced().skipped - skipped,
+                       answered_behind_newest_ns=stamps[-1] - synced().stamp_ns,
                        left_waiting=len(joint_queue.waiting) + len(pressure_queue.waiting))
         print(json.dumps({'steady': steady, 'backlog': backlog,
-                          'faulted': axis.supervisor.faulted,
+                          'faulted': synced().supervisor.faulted,
                           'reason': axis.supervisor.reason}), flush=True)
     finally:
         node.destroy_node()

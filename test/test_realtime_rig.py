@@ -105,14 +105,24 @@ def _stamp_ns(msg: JointState) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_command(rig):
+#: The rig's one JointState (angle and velocity of joint ``vane``): the set-up in which
+#: the controller answers nominal samples by its compiled path (``nominal_path``).
+ONE_JOINT_STATE = (['-p', 'joint_states:=true', '-p', 'joint_name:=vane'],
+                   ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states',
+                    '-p', 'joint_name:=vane', '-p', 'velocity_source:=angle_message'])
+
+
+@pytest.mark.parametrize('inputs', ['topics', 'one_joint_state'])
+def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_command(rig, inputs):
     procs, client = rig
-    procs.start('driver', driver_argv())
+    driver_extra, ctrl_extra = ONE_JOINT_STATE if inputs == 'one_joint_state' else ([], [])
+    procs.start('driver', driver_argv() + driver_extra)
     # 0.1 s instead of the default 0.02 s: on the shared 2-core test machine (load ~10)
     # the samples answered are up to ~60 ms old without any stall; those of the 200 ms
     # stall are older still.
     ctrl = procs.start('ctrl', ['-m', 'hydraulic_arc.nodes.controller_node',
-                                *controller_args('-p', f'safety.max_sample_age_s:={AGE_S}')])
+                                *controller_args('-p', f'safety.max_sample_age_s:={AGE_S}',
+                                                 *ctrl_extra)])
     client.spin_until(lambda: len(client.states) > 50, 60.0, 'the controller answering')
     # A start-up on a loaded machine may trip the overrun: reset it, as on a rig, and
     # have 200 answers in a row without a fault before the stall.
@@ -176,6 +186,8 @@ def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_comman
     stats = json.loads(client.call(Trigger, f'{NS}/controller_node/loop_stats',
                                    Trigger.Request()).message)
     assert stats['skipped_samples'] + stats['missing_samples'] > 0, stats
+    # With one JointState the compiled nominal path answered the samples before the stall.
+    assert (stats['compiled_answers'] > 100) == (inputs == 'one_joint_state'), stats
 
 
 @pytest.mark.skipif(shutil.which('setpriv') is None, reason='needs setpriv (util-linux)')

@@ -16,6 +16,10 @@ one's. Two measurements, in rounds, the trees' order rotated every round:
 
     .venv/bin/python docs/scripts/against_commits.py --rounds 1 --domain 194 $PWD /tmp/base
 
+A TREE written ``TREE+python`` is that tree's controller with ``nominal_path: python`` (every
+sample by the Python path, no compiled nominal path; running only). ``--rt-priority P``
+schedules the running measurement as ``relay_floor measure --rt-priority P`` does.
+
 Starts DDS on localhost only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, the given domain and
 the ones after it). Prints one JSON line per run, then the medians.
 """
@@ -42,16 +46,25 @@ print(json.dumps({k: loop[k] for k in ('compute_us_p50', 'latency_us_p50', 'step
 '''
 
 
-def controller(tree: str, env: dict) -> tuple[list[str], dict]:
+def controller(tree: str, env: dict, rt_priority: int = 0) -> tuple[list[str], dict]:
+    """The controller of TREE; TREE+python: with ``nominal_path: python`` (no compiled path)."""
+    tree, _, path = tree.partition('+')
     args = relay_floor._controller_arguments(0.001, pathlib.Path(tree) / 'config')
+    if path:
+        args += ['-p', f'nominal_path:={path}']
+    if rt_priority:
+        args += ['-p', f'thread_priority:={rt_priority + 1}']
     own = dict(env, PYTHONPATH=tree, ROS_AUTOMATIC_DISCOVERY_RANGE='SYSTEM_DEFAULT',
                FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / 'config' / 'fastdds_udp_loopback.xml'))
     return [sys.executable, '-m', 'hydraulic_arc.nodes.controller_node', '--ros-args', *args], own
 
 
-def cpu_per_sample(command: list[str], own_env: dict, env: dict) -> tuple[float, float]:
+def cpu_per_sample(command: list[str], own_env: dict, env: dict,
+                   rt_priority: int = 0) -> tuple[float, float]:
     """Run ``command`` under the 1 kHz driver; return (CPU µs per sample, answered share)."""
-    run = relay_floor._measured_run(command, 1000.0, 5000, 2.0, env, 120.0, target_env=own_env)
+    prefix = ('chrt', '-f', str(rt_priority)) if rt_priority else ()
+    run = relay_floor._measured_run(command, 1000.0, 5000, 2.0, env, 120.0, target_env=own_env,
+                                    driver_prefix=prefix)
     return run['cpu_us_per_sample'], run['answered_fraction']
 
 
@@ -62,12 +75,18 @@ def main() -> int:
     parser.add_argument('--domain', type=int, default=194)
     parser.add_argument('--skip-running', action='store_true')
     parser.add_argument('--skip-lockstep', action='store_true')
+    parser.add_argument('--rt-priority', type=int, default=0,
+                        help='as relay_floor measure --rt-priority: the driver at SCHED_FIFO '
+                        'P, the relay and the controllers at P+1')
     opts = parser.parse_args()
     env = localhost_env(opts.domain)
-    trees = [str(pathlib.Path(t).resolve()) for t in opts.trees]
-    targets = {'relay': ([sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'relay'],
-                         dict(env, PYTHONPATH=str(ROOT)))}
-    targets.update({tree: controller(tree, env) for tree in trees})
+    trees = [str(pathlib.Path(t.partition('+')[0]).resolve()) + t.partition('+')[1]
+             + t.partition('+')[2] for t in opts.trees]
+    rt = opts.rt_priority
+    relay = [*(['chrt', '-f', str(rt + 1)] if rt else []), sys.executable, '-m',
+             'hydraulic_arc.tools.relay_floor', 'relay']
+    targets = {'relay': (relay, dict(env, PYTHONPATH=str(ROOT)))}
+    targets.update({tree: controller(tree, env, rt) for tree in trees})
     running = {name: [] for name in targets}
     ratios = {tree: [] for tree in trees}
     lockstep = {tree: [] for tree in trees}
@@ -76,15 +95,16 @@ def main() -> int:
             for order in itertools.permutations(targets):
                 got = {}
                 for name in order:
-                    got[name] = cpu_per_sample(*targets[name], env)
+                    got[name] = cpu_per_sample(*targets[name], env, rt)
                     running[name].append(got[name])
                 for tree in trees:
                     ratios[tree].append(got[tree][0] / got['relay'][0])
                 print(json.dumps({'running': {n: [round(v, 3) for v in got[n]] for n in order}}),
                       flush=True)
         if not opts.skip_lockstep:
-            shift = r % len(trees)
-            for i, tree in enumerate(trees[shift:] + trees[:shift]):
+            plain = [t for t in trees if '+' not in t]    # the lock-step demo's own set-up
+            shift = r % max(len(plain), 1)
+            for i, tree in enumerate(plain[shift:] + plain[:shift]):
                 done = subprocess.run(
                     [sys.executable, '-c', LOCKSTEP, str(opts.domain + 1 + i)], cwd=tree,
                     env=dict(localhost_env(opts.domain + 1 + i), PYTHONPATH=tree),

@@ -258,12 +258,17 @@ class _Layouts:
         self._size = size
 
     def match(self, data: bytes) -> Any:
+        entry = self.entry(data)
+        return None if entry is None else entry[1]
+
+    def entry(self, data: bytes) -> Optional[Tuple[Tuple[Tuple[int, bytes], ...], Any]]:
+        """Return the first remembered (constant pieces, payload) that ``data`` matches."""
         for pieces, payload in self._entries.get(len(data), ()):
             for at, const in pieces:
                 if data[at:at + len(const)] != const:
                     break
             else:
-                return payload
+                return pieces, payload
         return None
 
     def add(self, data: bytes, end: int, variable: Sequence[Tuple[int, int]],
@@ -386,6 +391,22 @@ def parse_joint_state_named(data: bytes, joint: str
         layouts.add(data, fields.end, variable, offsets)
     values = [fields.arrays[k][i] if offsets[k] >= 0 else math.nan for k in (0, 1)]
     return fields.stamp_ns, values[0], values[1], ''
+
+
+def joint_state_layout(data: bytes, joint: str = ''
+                       ) -> Optional[Tuple[Tuple[Tuple[int, bytes], ...], Any]]:
+    """The layout :func:`parse_joint_state_pv` (``joint`` empty) or
+    :func:`parse_joint_state_named` reads ``data`` by: (constant pieces, offsets whose first
+    two are those of the joint's position and velocity, -1 where the array is too short);
+    None before a message like it passed."""
+    layouts = _NAMED_LAYOUTS.get(joint) if joint else _JOINT_LAYOUTS
+    return layouts.entry(data) if layouts is not None else None
+
+
+def fluid_pressure_layout(data: bytes) -> Optional[Tuple[Tuple[Tuple[int, bytes], ...], Any]]:
+    """The layout :func:`parse_fluid_pressure` reads ``data`` by: (constant pieces, offset of
+    fluid_pressure); None before one like it passed."""
+    return _PRESSURE_LAYOUTS.entry(data)
 
 
 def parse_fluid_pressure(data: bytes) -> Optional[Tuple[int, float]]:

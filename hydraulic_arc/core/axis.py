@@ -56,6 +56,9 @@ import statistics
 
 import numpy as np
 
+from hydraulic_arc.bags.wire import fluid_pressure_layout, joint_state_layout
+from hydraulic_arc.core import nominal
+from hydraulic_arc.core._jit import JIT
 from hydraulic_arc.core.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNALS, Controller
 from hydraulic_arc.core.excitation import ValveExcitation
 from hydraulic_arc.core.params import ControllerParams, Params, ScenarioParams, spec
@@ -143,6 +146,12 @@ class ControllerNodeOptions(Params):
                            'manager needed).', read_only=True)
     diagnostics_period_s: float = spec(0.25, 's', 'Period of the /diagnostics status.',
                                        0.01, 10.0, read_only=True)
+    nominal_path: str = spec(
+        'compiled', '', 'compiled: a sample on which every check passes is answered by one '
+        'compiled path from the bytes (velocity_source angle_message, pressure_source load, '
+        'max_stamp_skew_s 0; every other sample by the Python path, with the same result); '
+        'python: every sample by the Python path.',
+        choices=('compiled', 'python'), read_only=True)
 
 
 class LoopStats:
@@ -291,6 +300,7 @@ class Axis:
         self.stamp_ns = 0
         self.samples = 0          # complete samples assembled
         self.steps = 0            # control-law steps
+        self.nominal_answers = 0  # of them, answered by the compiled nominal path
         self.dropped = 0          # duplicate or out-of-order samples, not answered
         self.skipped = 0          # complete samples superseded by a newer one (deferred feed)
         self.overruns = 0         # answers that came after skipped samples
@@ -300,7 +310,19 @@ class Axis:
         self._held: tuple | None = None
         self.received = [0] * 5   # messages per channel
         self.latest_stamps: list[int | None] = [None] * 5
+        # The compiled nominal path's state while it runs (hydraulic_arc.core.nominal).
+        self._nominal = False
+        self._nominal_held = False    # the compiled path holds a sample (its HELD)
+        self._ni = np.zeros(nominal.N_I, dtype=np.int64)
+        self._nf = np.zeros(nominal.N_F)
+        self._ndiffs = np.zeros(_PERIOD_BLOCK, dtype=np.int64)
+        self._no_table = np.zeros((3, 0))
+        self._ntable = self._no_table
+        self._joint_layout: tuple | None = None      # (pieces, positions, values)
+        self._pressure_layout: tuple | None = None
         self._configure_channels()
+        if self.nominal_configured:
+            nominal.warm_up()       # compiled now, not in the first nominal sample's callback
         self._sync()
         self._restart_reference()
 
@@ -320,6 +342,13 @@ class Axis:
         self._skew_ns = int(round(opts.max_stamp_skew_s * 1e9))
         self._constants()
 
+    @property
+    def nominal_configured(self) -> bool:
+        """True where the compiled nominal path may answer (:meth:`feed_joint_state_bytes`)."""
+        opts = self.options
+        return (JIT and opts.nominal_path == 'compiled' and opts.velocity_source == 'angle_message'
+                and opts.pressure_source == 'load')
+
     def _constants(self) -> None:
         """Derive the per-sample constants from the parameters (not recomputed per sample)."""
         self.period_ns = int(round(self.control.sample_period_s * 1e9))
@@ -332,6 +361,7 @@ class Axis:
 
         :raises ValueError: for a control law change (not possible at run time).
         """
+        self.sync()
         if control is not None and control is not self.control:
             self.controller.set_params(control)
             self.control = control
@@ -351,6 +381,7 @@ class Axis:
     # -- lifecycle ---------------------------------------------------------------------
     def activate(self) -> None:
         """Start a fresh run: initial estimates, faults cleared, reference on next sample."""
+        self.sync()
         self.controller.reset()
         self.supervisor.arm()
         self.stats.reset()
@@ -366,6 +397,7 @@ class Axis:
 
     def stop(self) -> float:
         """Set the answer to 0 V and return the value to send."""
+        self.sync()
         self.command_v = 0.0
         self.valve_value = self.valve.stop()
         return self.valve_value
@@ -420,6 +452,7 @@ class Axis:
             are counted as skipped (their stamps still pass the stamp checks, so the
             sample-period check measures the driver's stamps, not the answered subset).
         """
+        self.sync()
         self.received[channel] += 1
         self.latest_stamps[channel] = stamp_ns
         if not self._wanted[channel]:
@@ -531,6 +564,12 @@ class Axis:
             host's clock (or a synchronised one): the sample's age is checked against
             ``safety.max_sample_age_s``; None: no age check (simulated time).
         """
+        if self._nominal:
+            if not self._nominal_held:
+                return False
+            if self._answer_nominal(now_s, wall_ns):
+                return True
+            self.sync()           # not nominal: the Python path answers it
         held = self._held
         if held is None:
             return False
@@ -565,6 +604,11 @@ class Axis:
 
         :return: True when the answer may go out as it is.
         """
+        limit = self.supervisor.params.max_sample_age_s
+        if self._nominal:
+            if self.stamp_ns <= 0 or limit <= 0.0 or (wall_ns - self.stamp_ns) * 1e-9 <= limit:
+                return True
+            self.sync()
         if self.stamp_ns <= 0 or self.supervisor.check_age((wall_ns - self.stamp_ns) * 1e-9):
             return True
         self.stop()
@@ -621,6 +665,7 @@ class Axis:
         :param wall_ns: the system time now (ns), for the age check of wall stamps
             (:meth:`answer_newest`); None: none.
         """
+        self.sync()
         stamp_ok = self._check_stamp(stamp_ns, now_s)
         if stamp_ok is None:
             self.dropped += 1
@@ -804,6 +849,7 @@ class Axis:
 
     def set_target(self, target_rad: float) -> tuple[bool, str]:
         """Plan a jerk-limited move from the current reference state to ``target_rad``."""
+        self.sync()
         limits = self.supervisor.params
         if not self.active or self._start_ns is None or self.supervisor.faulted:
             return False, 'target_angle ignored: not active and unfaulted with a sample yet'
@@ -826,6 +872,7 @@ class Axis:
 
     def start_scenario(self) -> tuple[bool, str]:
         """Start the scenario at the next usable sample from the measured state (23)."""
+        self.sync()
         if self.scenario is None:
             return False, 'no scenario configured'
         if not self.active or self.supervisor.faulted:
@@ -836,6 +883,10 @@ class Axis:
     # -- watchdog, reset, graph ---------------------------------------------------------
     def tick(self, now_s: float) -> bool:
         """Check the sensor timeout; return True when the valve must be sent 0 V now."""
+        if self._nominal:
+            if not now_s - self._nf[nominal.LAST_SAMPLE_S] > self.supervisor.params.sensor_timeout_s:
+                return False
+            self.sync()
         if self.active and self.supervisor.check_timeout(now_s):
             self.stop()
             return True
@@ -843,6 +894,7 @@ class Axis:
 
     def reset_fault(self, now_s: float) -> tuple[bool, str]:
         """Clear latched faults once their cause is gone; hold, re-synchronise, ramp again."""
+        self.sync()
         sup = self.supervisor
         had_fault = sup.faulted
         ok, message = sup.reset(now_s)
@@ -858,6 +910,7 @@ class Axis:
 
     def foreign_commanders(self, names: list[str]) -> None:
         """Latch ``FOREIGN_COMMANDER`` while other publishers on the command topic exist."""
+        self.sync()
         cause = (f"another publisher on the valve command topic: {', '.join(names)}"
                  if names else '')
         was = self.supervisor.faulted
@@ -868,6 +921,7 @@ class Axis:
     # -- status ----------------------------------------------------------------------------
     def status(self, lifecycle: str) -> tuple[int, str]:
         """Return the diagnostic level and message for this lifecycle state."""
+        self.sync()
         level, message = self.supervisor.status()
         if lifecycle != 'active':
             return ((OK, f'{lifecycle}: valve held at 0 V') if level == OK else (level, message))
@@ -877,6 +931,7 @@ class Axis:
 
     def waiting_for(self) -> str:
         """Say which needed topics have not delivered, and the stamp skew seen."""
+        self.sync()
         silent = [CHANNEL_TOPICS[c] for c in self.channels if not self.received[c]]
         stamps = [self.latest_stamps[c] for c in self.channels
                   if self.latest_stamps[c] is not None]
@@ -890,11 +945,13 @@ class Axis:
 
     def values(self) -> dict:
         """Return the key values of /diagnostics."""
+        self.sync()
         sup = self.supervisor
         return {'controller': self.control.controller, 'fault': fault_names(sup.fault_code),
                 'fault_code': sup.fault_code, 'command_v': self.command_v,
                 'valve_value': self.valve_value, 'valve_enable': self.enabled,
-                'samples': self.samples, 'steps': self.steps, 'dropped_samples': self.dropped,
+                'samples': self.samples, 'steps': self.steps,
+                'compiled_answers': self.nominal_answers, 'dropped_samples': self.dropped,
                 'skipped_samples': self.skipped, 'overruns': self.overruns,
                 'longest_overrun_samples': self.longest_overrun,
                 'reference': 'hold' if self._hold else 'moving',
@@ -913,6 +970,7 @@ class Axis:
         :param stall_s: how long the process did not run (the watchdog's late time).
         :return: True when 0 V must be sent now.
         """
+        self.sync()
         limit_s = self.supervisor.params.max_overrun_s
         if (not self.active or not self._cycling or limit_s <= 0.0 or stall_s <= limit_s
                 or self.supervisor.faulted):
@@ -932,14 +990,236 @@ class Axis:
         Skipped: the samples this answer superseded (:meth:`answer_newest`); missing: the
         rest of the gap in k since the last counted answer (never arrived complete).
         """
-        k = self.k
+        if self._nominal:
+            ints = self._ni
+            k, skipped = ints.item(nominal.K), ints.item(nominal.LAST_SKIPPED)
+            overrun = bool(ints.item(nominal.LAST_OVERRUN))
+        else:
+            k, skipped, overrun = self.k, self.last_skipped, self.last_overrun
         gap = k - self._counted_k - 1 if self._counted_k >= 0 and k >= 0 else 0
         if k >= 0:
             self._counted_k = k
-        skipped = self.last_skipped
-        self.stats.add(latency_ns, compute_ns, late, skipped, max(gap - skipped, 0),
-                       self.last_overrun)
+        self.stats.add(latency_ns, compute_ns, late, skipped, max(gap - skipped, 0), overrun)
 
+
+    # -- the compiled nominal path (hydraulic_arc.core.nominal) ---------------------------
+    def feed_joint_state_bytes(self, data: bytes, now_s: float) -> bool:
+        """Feed a raw JointState's angle and velocity by the compiled path, deferred.
+
+        For controller_node's handlers (:attr:`nominal_configured`): True when the compiled
+        path took the message; False when it did not (not configured, a state it does not
+        hold, a layout not seen yet, or any check that would not pass): then nothing has
+        changed and the caller parses and feeds it as before (``feed(..., defer=True)``).
+        """
+        if not self._nominal and not self._enter_nominal():
+            return False
+        layout = self._joint_layout
+        if layout is None or len(data) != self._ni.item(nominal.J_SIZE):
+            layout = self._learn_layout(data, True)
+            if layout is None:
+                self.sync()
+                return False
+        for _ in range(2):
+            result = nominal.feed_joint_state(np.frombuffer(data, np.uint8), layout[1], layout[2],
+                                        self._ni, self._nf, self._ndiffs,
+                                        now_s)
+            if result == nominal.DONE:
+                return True
+            if result == nominal.HELD_NOW:
+                self._nominal_held = True
+                return True
+            layout = self._relearn(data, layout, True)   # another layout of the same size
+            if layout is None:
+                break
+        self.sync()
+        return False
+
+    def feed_fluid_pressure_bytes(self, data: bytes, now_s: float) -> bool:
+        """Feed a raw FluidPressure's load pressure by the compiled path, deferred.
+
+        As :meth:`feed_joint_state_bytes`.
+        """
+        if not self._nominal and not self._enter_nominal():
+            return False
+        layout = self._pressure_layout
+        if layout is None or len(data) != self._ni.item(nominal.P_SIZE):
+            layout = self._learn_layout(data, False)
+            if layout is None:
+                self.sync()
+                return False
+        for _ in range(2):
+            result = nominal.feed_fluid_pressure(np.frombuffer(data, np.uint8), layout[1], layout[2],
+                                           self._ni, self._nf, self._ndiffs,
+                                           now_s)
+            if result == nominal.DONE:
+                return True
+            if result == nominal.HELD_NOW:
+                self._nominal_held = True
+                return True
+            layout = self._relearn(data, layout, False)
+            if layout is None:
+                break
+        self.sync()
+        return False
+
+    def _learn_layout(self, data: bytes, joint: bool) -> tuple | None:
+        """Take the layout the Python parser remembers for ``data`` (None: not seen yet)."""
+        entry = (joint_state_layout(data, self.options.joint_name) if joint
+                 else fluid_pressure_layout(data))
+        if entry is None:
+            return None
+        pieces, offsets = entry
+        ints = self._ni
+        if joint:
+            if min(offsets[:2]) < 0:     # an empty array: NaN, the Python path's case
+                return None
+            ints[nominal.J_SIZE], ints[nominal.J_POS_AT], ints[nominal.J_VEL_AT] = (
+                len(data), offsets[0], offsets[1])
+        else:
+            ints[nominal.P_SIZE], ints[nominal.P_AT] = len(data), offsets
+        layout = (pieces, *nominal.layout_arrays(pieces))
+        if joint:
+            self._joint_layout = layout
+        else:
+            self._pressure_layout = layout
+        return layout
+
+    def _relearn(self, data: bytes, layout: tuple, joint: bool) -> tuple | None:
+        """A new layout where the parser remembers another one for ``data``; else None."""
+        entry = (joint_state_layout(data, self.options.joint_name) if joint
+                 else fluid_pressure_layout(data))
+        if entry is None or entry[0] is layout[0]:
+            return None
+        return self._learn_layout(data, joint)
+
+    def _answer_nominal(self, now_s: float, wall_ns: int | None) -> bool:
+        control = self.controller
+        if nominal.answer_newest(self._ni, self._nf, self._ntable, control._kind,
+                                 control._kernel, control.state, control.internals,
+                                 self.state, now_s,
+                                 -1 if wall_ns is None else wall_ns) != nominal.DONE:
+            return False
+        floats = self._nf
+        self.command_v = floats.item(nominal.COMMAND)
+        self.valve_value = floats.item(nominal.VALVE_VALUE)
+        self.stamp_ns = self._ni.item(nominal.STAMP_NS)
+        self._nominal_held = False
+        return True
+
+    def _nominal_reference(self) -> tuple | None:
+        """(mode, table, (y_d, ẏ_d, ÿ_d), (move start, move duration)); None: Python only."""
+        table, trajectory = self._table, self._trajectory
+        if table is not None:
+            if table.whole is None:
+                return None
+            return nominal.REF_TABLE, table.whole, (0.0, 0.0, 0.0), (0.0, 0.0)
+        if type(trajectory) is Hold:
+            return nominal.REF_HOLD, self._no_table, trajectory.sample(0.0), (0.0, 0.0)
+        if type(trajectory) is PointToPoint:
+            end = trajectory.sample(trajectory.t_start + trajectory.duration_s + 1.0)
+            return (nominal.REF_AFTER_MOVE, self._no_table, end,
+                    (trajectory.t_start, trajectory.duration_s))
+        return None
+
+    def _enter_nominal(self) -> bool:
+        """Hand the state to the compiled path where it holds this state; False: it does not."""
+        sup = self.supervisor
+        if (self._skew_ns or not self.active or sup.latched or sup.active
+                or not self.nominal_configured or self._last_ns is None
+                or self._start_ns is None or self._scenario_pending
+                or self._excitation is not None or self.reference_started or self._behind
+                or len(self._pending) > 1 or sup._last_sample_s is None or sup._above
+                or sup._last_sample_stale or not sup._last_sample_plausible
+                or None in self.latest_stamps[:3]):
+            return False
+        reference = self._nominal_reference()
+        if reference is None:
+            return False
+        held = self._held
+        if held is not None and not (held[0] is True and held[5] is None and not held[6]):
+            return False
+        pend_stamp, mask, pend = 0, 0, [0.0, 0.0, 0.0]
+        for stamp, entry in self._pending.items():
+            if entry[3] is not None or entry[4] is not None:
+                return False
+            for c in (ANGLE, VELOCITY, PRESSURE):
+                if entry[c] is not None:
+                    if entry[c][1] or entry[c][0] is None:
+                        return False
+                    mask |= 1 << c
+                    pend[c] = entry[c][0]
+            pend_stamp = stamp
+        mode, table, (y, y1, y2), (move_start, move_s) = reference
+        params, control, anchor = sup.params, self.control, self._anchor
+        received, latest = self.received, self.latest_stamps
+        ints = self._ni
+        ints[:nominal.WINDOW_NS] = [
+            received[0], received[1], received[2], latest[0], latest[1], latest[2],
+            pend_stamp, mask, self._last_ns, self._n_diffs, held is not None,
+            held[1] if held else 0, self.skipped, self._skipping, self.last_skipped,
+            self._cycling, self.last_overrun, self.overruns, self.longest_overrun,
+            self.samples, self.stamp_ns, self.k, self.steps, anchor[0], self._start_ns,
+            self.measured_period_s is not None, sup._error_t_s is not None,
+            self.nominal_answers]
+        ints[nominal.WINDOW_NS], ints[nominal.PERIOD_NS] = self._window_ns, self.period_ns
+        ints[nominal.REF_MODE] = mode
+        self._nf[:] = [
+            pend[0], pend[1], pend[2], self._last_now_s, anchor[1], self.axis_time_s,
+            self.measured_period_s or 0.0, *(held[2:5] if held else (0.0, 0.0, 0.0)),
+            sup._last_sample_s, sup._error_t_s or 0.0, self.valve.last_v, self.command_v,
+            self.valve_value, control.sample_period_s, params.sample_period_tolerance,
+            params.max_overrun_s, params.max_sample_age_s, params.angle_min_rad,
+            params.angle_max_rad, params.velocity_limit_rad_s, sup.supply_pressure_pa,
+            params.following_error_limit_rad, params.command_ramp_s, self._ramp_from_s,
+            control.command_limit_v, sup.command_limit_v, params.soft_angle_min_rad,
+            params.soft_angle_max_rad, self.valve.slew_v_per_s, self.valve.offset,
+            self.valve.gain, y, y1, y2, move_start, move_s]
+        self._ndiffs[:] = self._diffs
+        self._ntable = table
+        self._nominal_held = held is not None
+        self._nominal = True
+        return True
+
+    def sync(self) -> None:
+        """Write the compiled path's state back into the attributes (it stops running).
+
+        Every method that reads or changes the state calls this first; the compiled path
+        takes the state again at the next message that it can answer.
+        """
+        if not self._nominal:
+            return
+        self._nominal = False
+        i, f = self._ni.tolist(), self._nf.tolist()
+        received, latest = self.received, self.latest_stamps
+        received[0], received[1], received[2] = i[:3]
+        latest[0], latest[1], latest[2] = i[3:6]
+        mask = i[nominal.PEND_MASK]
+        self._pending = {} if not mask else {i[nominal.PEND_STAMP]: [
+            (f[nominal.PEND_THETA], '') if mask & 1 else None,
+            (f[nominal.PEND_OMEGA], '') if mask & 2 else None,
+            (f[nominal.PEND_P], '') if mask & 4 else None, None, None, bin(mask).count('1')]}
+        self._last_ns, self._last_now_s = i[nominal.LAST_NS], f[nominal.LAST_NOW]
+        self._diffs = self._ndiffs.tolist()
+        self._n_diffs = i[nominal.N_DIFFS]
+        if i[nominal.HAS_MEASURED]:
+            self.measured_period_s = f[nominal.MEASURED]
+        self.axis_time_s = f[nominal.AXIS_TIME]
+        self._held = ((True, i[nominal.HELD_STAMP], f[nominal.HELD_THETA],
+                       f[nominal.HELD_OMEGA], f[nominal.HELD_P], None, '')
+                      if i[nominal.HELD] else None)
+        self.skipped, self._skipping = i[nominal.SKIPPED], i[nominal.SKIPPING]
+        self.last_skipped = i[nominal.LAST_SKIPPED]
+        self._cycling = bool(i[nominal.CYCLING])
+        self.last_overrun = bool(i[nominal.LAST_OVERRUN])
+        self.overruns, self.longest_overrun = i[nominal.OVERRUNS], i[nominal.LONGEST]
+        self.samples, self.k, self.steps = i[nominal.SAMPLES], i[nominal.K], i[nominal.STEPS]
+        self.nominal_answers = i[nominal.ANSWERED]
+        sup = self.supervisor
+        sup._last_sample_s = f[nominal.LAST_SAMPLE_S]
+        if i[nominal.HAS_ERROR_T]:
+            sup._error_t_s = f[nominal.ERROR_T]
+        self.valve.last_v = f[nominal.VALVE_LAST]
+        self._ntable = self._no_table
 
 def _number(entry: tuple | None) -> float:
     if entry is None or entry[0] is None:

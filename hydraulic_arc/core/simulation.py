@@ -210,6 +210,11 @@ class ReferenceTable:
         #: Points the trajectory has been sampled at so far (all of them without a chunk).
         self.evaluated = samples if chunk is None else 0
 
+    @property
+    def whole(self) -> np.ndarray | None:
+        """The whole table, rows y_d, ẏ_d, ÿ_d (``chunk=None``); None for a chunked one."""
+        return self._whole
+
     def at(self, k: int) -> tuple[float, float, float]:
         """Return (y_d, ẏ_d, ÿ_d) at sample ``k`` (0 ≤ k < :attr:`samples`)."""
         i = k - self._begin

@@ -50,7 +50,7 @@ from std_msgs.msg import Bool, Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from hydraulic_arc.bags import recording
-from hydraulic_arc.core.axis import (CHANNEL_TOPICS, PRESSURE, PRESSURE_A, PRESSURE_B,
+from hydraulic_arc.core.axis import (ANGLE, CHANNEL_TOPICS, PRESSURE, PRESSURE_A, PRESSURE_B,
                                      STATE_NAMES, VELOCITY, Axis, ControllerNodeOptions,
                                      LoopStats)
 from hydraulic_arc.core.params import ConfigError, ControllerParams, RealtimeOptions
@@ -161,6 +161,7 @@ class ControllerNode(LifecycleNode):
         @functools.wraps(callback)
         def run(*args, **kwargs):
             with self._lock:
+                self.axis.sync()      # the compiled path's state back into the axis first
                 return callback(*args, **kwargs)
         return run
 
@@ -402,8 +403,15 @@ class ControllerNode(LifecycleNode):
         joint = self.options.joint_name
         arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
         feed = self.axis.feed       # the node's one axis; :meth:`_on_sensor` answers
+        # The compiled nominal path first (Axis.feed_joint_state_bytes): it takes the bytes
+        # of a nominal sample's message and hands any other back untouched, to the parse.
+        compiled = (self.axis.feed_joint_state_bytes
+                    if self.axis.nominal_configured and arrays == [(ANGLE, 0), (VELOCITY, 1)]
+                    else None)
 
         def on_joint_state(data: bytes, now: float) -> None:
+            if compiled is not None and compiled(data, now):
+                return
             if joint:
                 named = parse_joint_state_named(data, joint)   # (stamp, θ, θ̇, why missing)
                 if named is None:                 # also for an invalid stamp: corrupt bytes
@@ -422,8 +430,12 @@ class ControllerNode(LifecycleNode):
 
     def _pressure_handler(self, channel: int):
         feed = self.axis.feed
+        compiled = (self.axis.feed_fluid_pressure_bytes
+                    if self.axis.nominal_configured and channel == PRESSURE else None)
 
         def on_pressure(data: bytes, now: float) -> None:
+            if compiled is not None and compiled(data, now):
+                return
             parsed = parse_fluid_pressure(data)   # (stamp, fluid_pressure); None also for
             if parsed is None:                    # an invalid stamp
                 self._corrupt += 1
@@ -584,9 +596,11 @@ class ControllerNode(LifecycleNode):
 
     def _on_loop_stats(self, request: Trigger.Request,
                        response: Trigger.Response) -> Trigger.Response:
-        """Answer with :meth:`LoopStats.summary` as JSON (since the last activation)."""
+        """Answer with :meth:`LoopStats.summary` as JSON (since the last activation), and
+        ``compiled_answers``: the answers of the compiled nominal path since start-up."""
         response.success = True
-        response.message = json.dumps(self.axis.stats.summary(self._wall_stamps))
+        response.message = json.dumps({**self.axis.stats.summary(self._wall_stamps),
+                                       'compiled_answers': self.axis.nominal_answers})
         return response
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
