@@ -238,6 +238,8 @@ def run_stream(seed: int, steps: int, period_s: float, scenario_name: str = 'sin
             stamp += 50 * NS                       # a clock step
         elif kind < 0.003 * scale:
             stamp -= 50 * NS                       # a stamp far back (a driver's 1970)
+        elif kind < 0.004 * scale:                 # a jump just past the stamp window
+            stamp += int(safety.stamp_window_s * NS) + 2 * period_ns
         elif kind < 0.01 * scale:
             stamp -= rng.choice([1, 2, 3]) * period_ns   # late or out of order
         elif kind < 0.012 * scale:

@@ -90,6 +90,7 @@ def main() -> int:
     running = {name: [] for name in targets}
     ratios = {tree: [] for tree in trees}
     lockstep = {tree: [] for tree in trees}
+    paired: dict[str, list[float]] = {}
     for r in range(opts.rounds):
         if not opts.skip_running:
             for order in itertools.permutations(targets):
@@ -99,6 +100,10 @@ def main() -> int:
                     running[name].append(got[name])
                 for tree in trees:
                     ratios[tree].append(got[tree][0] / got['relay'][0])
+                    base = tree.partition('+')[0]
+                    if tree != base and base in got:      # TREE / TREE+python, this order
+                        paired.setdefault(f'{base} / {tree}', []).append(
+                            got[base][0] / got[tree][0])
                 print(json.dumps({'running': {n: [round(v, 3) for v in got[n]] for n in order}}),
                       flush=True)
         if not opts.skip_lockstep:
@@ -124,6 +129,10 @@ def main() -> int:
         if runs:
             summary.setdefault(tree, {}).update(
                 {f'lockstep_{k}': statistics.median(f[k] for f in runs) for k in runs[0]})
+    for name, values in paired.items():
+        summary[name] = {'median': statistics.median(values),
+                         'range': [min(values), max(values)],
+                         'below_1': sum(v < 1.0 for v in values), 'orders': len(values)}
     print(json.dumps(summary, indent=1))
     return 0
 
