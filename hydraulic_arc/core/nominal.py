@@ -28,8 +28,10 @@ The contract with the Python path, which stays the one that decides every other 
   ``round`` is ``np.rint`` (both round half to even), the median of the stamp differences
   is the mean of the middle two as :func:`statistics.median` computes it.
 
-Equations: the law is :func:`hydraulic_arc.core.controllers.controller_step` itself (eqs.
-(9)–(22) of the paper, see its docstring), called on the same state row.
+Equations: the law is :func:`hydraulic_arc.core.controllers.controller_step` itself
+(e, p of (21); the adaptive term (24) with the projection (16)–(18) and the varying bound
+(39); the robust terms (25), (29)–(30); see ``controllers._arc_step``), called on the same
+state row; the reference is the table of (23) the Python path built.
 """
 
 from __future__ import annotations
