@@ -64,12 +64,9 @@ def _stamp(b: np.ndarray, at: int) -> int:
 
 
 @njit(cache=False)
-def sample(kind, ctrl, cstate, jb, pb, at, bounds, out_cmd, out_state, internals):
-    """One nominal sample: 0 when answered, > 0 where the real path would take over."""
-    stamp = _stamp(jb, at[0])
-    if _stamp(pb, at[3]) != stamp:
-        return 1
-    theta, omega, p_l = _f64(jb, at[1]), _f64(jb, at[2]), _f64(pb, at[4])
+def _law_and_outputs(kind, ctrl, cstate, theta, omega, p_l, bounds, at, out_cmd, out_state,
+                     internals):
+    """Plausibility, the law on a hold reference, the limit, both outputs' bytes."""
     if not (abs(theta) < bounds[0] and abs(omega) < bounds[1] and abs(p_l) < bounds[2]):
         return 2
     u = controllers.controller_step(kind, ctrl[0], cstate, theta, omega, p_l, 0.0, 0.0, 0.0,
@@ -80,6 +77,16 @@ def sample(kind, ctrl, cstate, jb, pb, at, bounds, out_cmd, out_state, internals
     for i in range(internals.size):
         state[i] = internals[i]
     return 0
+
+
+@njit(cache=False)
+def sample(kind, ctrl, cstate, jb, pb, at, bounds, out_cmd, out_state, internals):
+    """One nominal sample: 0 when answered, > 0 where the real path would take over."""
+    stamp = _stamp(jb, at[0])
+    if _stamp(pb, at[3]) != stamp:
+        return 1
+    return _law_and_outputs(kind, ctrl, cstate, _f64(jb, at[1]), _f64(jb, at[2]),
+                            _f64(pb, at[4]), bounds, at, out_cmd, out_state, internals)
 
 
 @njit(cache=False)
@@ -110,17 +117,8 @@ def answer(kind, ctrl, cstate, stamps, values, bounds, at, out_cmd, out_state, i
     if stamp <= stamps[2] or stamps[1] != stamp:
         return 1
     stamps[2] = stamp
-    theta, omega, p_l = values[0], values[1], values[2]
-    if not (abs(theta) < bounds[0] and abs(omega) < bounds[1] and abs(p_l) < bounds[2]):
-        return 2
-    u = controllers.controller_step(kind, ctrl[0], cstate, theta, omega, p_l, 0.0, 0.0, 0.0,
-                                    internals)
-    u = min(max(u, -bounds[3]), bounds[3])
-    out_cmd[at[5]:at[5] + 8].view(np.float64)[0] = u
-    state = out_state[at[6]:at[6] + 8 * internals.size].view(np.float64)
-    for i in range(internals.size):
-        state[i] = internals[i]
-    return 0
+    return _law_and_outputs(kind, ctrl, cstate, values[0], values[1], values[2], bounds, at,
+                            out_cmd, out_state, internals)
 
 
 def _layouts():

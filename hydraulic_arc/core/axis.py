@@ -1011,52 +1011,35 @@ class Axis:
         hold, a layout not seen yet, or any check that would not pass): then nothing has
         changed and the caller parses and feeds it as before (``feed(..., defer=True)``).
         """
-        if not self._nominal and not self._enter_nominal():
-            return False
-        layout = self._joint_layout
-        if layout is None or len(data) != self._ni.item(nominal.J_SIZE):
-            layout = self._learn_layout(data, True)
-            if layout is None:
-                self.sync()
-                return False
-        for _ in range(2):
-            result = nominal.feed_joint_state(np.frombuffer(data, np.uint8), layout[1], layout[2],
-                                        self._ni, self._nf, self._ndiffs,
-                                        now_s)
-            if result == nominal.DONE:
-                return True
-            if result == nominal.HELD_NOW:
-                self._nominal_held = True
-                return True
-            layout = self._relearn(data, layout, True)   # another layout of the same size
-            if layout is None:
-                break
-        self.sync()
-        return False
+        return self._feed_bytes(data, now_s, True)
 
     def feed_fluid_pressure_bytes(self, data: bytes, now_s: float) -> bool:
         """Feed a raw FluidPressure's load pressure by the compiled path, deferred.
 
         As :meth:`feed_joint_state_bytes`.
         """
+        return self._feed_bytes(data, now_s, False)
+
+    def _feed_bytes(self, data: bytes, now_s: float, joint: bool) -> bool:
         if not self._nominal and not self._enter_nominal():
             return False
-        layout = self._pressure_layout
-        if layout is None or len(data) != self._ni.item(nominal.P_SIZE):
-            layout = self._learn_layout(data, False)
+        layout = self._joint_layout if joint else self._pressure_layout
+        size = self._ni.item(nominal.J_SIZE if joint else nominal.P_SIZE)
+        if layout is None or len(data) != size:
+            layout = self._learn_layout(data, joint)
             if layout is None:
                 self.sync()
                 return False
+        kernel = nominal.feed_joint_state if joint else nominal.feed_fluid_pressure
         for _ in range(2):
-            result = nominal.feed_fluid_pressure(np.frombuffer(data, np.uint8), layout[1], layout[2],
-                                           self._ni, self._nf, self._ndiffs,
-                                           now_s)
+            result = kernel(np.frombuffer(data, np.uint8), layout[1], layout[2], self._ni,
+                            self._nf, self._ndiffs, now_s)
             if result == nominal.DONE:
                 return True
             if result == nominal.HELD_NOW:
                 self._nominal_held = True
                 return True
-            layout = self._relearn(data, layout, False)
+            layout = self._relearn(data, layout, joint)   # another layout of the same size
             if layout is None:
                 break
         self.sync()
