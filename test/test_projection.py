@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 from hydraulic_arc.core.params import ControllerParams
 from hydraulic_arc.core.projection import adapt, projected_rate, varying_disturbance_bounds
@@ -20,10 +20,14 @@ def test_p1_p2_estimate_stays_in_bounds(estimate, rate, low, width):
 @settings(deadline=None)
 @given(estimate=st.floats(-1, 1), true=st.floats(-1, 1), tau=finite,
        gamma=st.floats(1e-3, 1e6))
+@example(estimate=0.0, true=-1.0, tau=-5e-324, gamma=0.5)
 def test_p3_projection_never_adds_energy(estimate, true, tau, gamma):
-    # (P3): ψ̃ᵀ(Γ⁻¹·Proj(Γτ) − τ) ≤ 0 for a true ψ inside the bounds [-1, 1].
+    # (P3): ψ̃ᵀ(Γ⁻¹·Proj(Γτ) − τ) ≤ 0 for a true ψ inside the bounds [-1, 1]. The tolerance:
+    # the rounding of Γτ and of Proj/Γ (relative), and for a subnormal τ the underflow of Γτ
+    # to 0 (absolute: hypothesis found τ = -5e-324, Γ = 0.5, where Γτ is -0.0 and the
+    # product is 5e-324, in a CI run of the 3.12 tier at 55d5029).
     proj = projected_rate(estimate, gamma * tau, -1.0, 1.0)
-    assert (estimate - true) * (proj / gamma - tau) <= 1e-12 * abs(tau)
+    assert (estimate - true) * (proj / gamma - tau) <= 1e-12 * abs(tau) + 1e-300
 
 
 def test_projection_cases_of_16():
