@@ -37,9 +37,10 @@ NS = 1_000_000_000
 WALL0 = 1_765_000_000 * NS
 NOW0 = 5000.0
 #: Attributes that are the compiled path's own bookkeeping, or objects compared apart.
-OWN = {'_nominal', '_nominal_held', 'nominal_answers', '_ni', '_nf', '_ndiffs', '_ntable', '_no_table', '_joint_layout',
-       '_pressure_layout', 'options', 'controller', 'supervisor', 'valve', 'stats', 'state',
-       '_table', '_trajectory', '_excitation', 'scenario', 'control'}
+OWN = {'_nominal', '_nominal_held', 'nominal_answers', '_ni', '_nf', '_ndiffs', '_ntable',
+       '_no_table', '_joint_layout', '_pressure_layout', 'options', 'controller', 'supervisor',
+       'valve', 'stats', 'state', '_table', '_trajectory', '_excitation', 'scenario',
+       'control'}
 
 
 def same(a, b, where='') -> None:

@@ -27,7 +27,6 @@ the ones after it). Prints one JSON line per run, then the medians.
 import argparse
 import itertools
 import json
-import os
 import pathlib
 import statistics
 import subprocess
@@ -80,8 +79,10 @@ def main() -> int:
                         'P, the relay and the controllers at P+1')
     opts = parser.parse_args()
     env = localhost_env(opts.domain)
-    trees = [str(pathlib.Path(t.partition('+')[0]).resolve()) + t.partition('+')[1]
-             + t.partition('+')[2] for t in opts.trees]
+    trees = []
+    for tree in opts.trees:
+        base, plus, path = tree.partition('+')
+        trees.append(f'{pathlib.Path(base).resolve()}{plus}{path}')
     rt = opts.rt_priority
     relay = [*(['chrt', '-f', str(rt + 1)] if rt else []), sys.executable, '-m',
              'hydraulic_arc.tools.relay_floor', 'relay']

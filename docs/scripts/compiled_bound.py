@@ -43,11 +43,11 @@ from numba import njit
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
 
-from hydraulic_arc.bags.wire import (CdrMessage, float64_template, fluid_pressure_template,
-                                     joint_state_template)
-from hydraulic_arc.core import controllers
-from hydraulic_arc.core.axis import STATE_NAMES
-from hydraulic_arc.core.setup_config import load_setup
+from hydraulic_arc.bags.wire import (CdrMessage, float64_template,  # noqa: E402
+                                     fluid_pressure_template, joint_state_template)
+from hydraulic_arc.core import controllers  # noqa: E402
+from hydraulic_arc.core.axis import STATE_NAMES  # noqa: E402
+from hydraulic_arc.core.setup_config import load_setup  # noqa: E402
 
 NS = 1_000_000_000
 

@@ -604,8 +604,8 @@ class Axis:
 
         :return: True when the answer may go out as it is.
         """
-        limit = self.supervisor.params.max_sample_age_s
         if self._nominal:
+            limit = self.supervisor.params.max_sample_age_s
             if self.stamp_ns <= 0 or limit <= 0.0 or (wall_ns - self.stamp_ns) * 1e-9 <= limit:
                 return True
             self.sync()
@@ -884,7 +884,8 @@ class Axis:
     def tick(self, now_s: float) -> bool:
         """Check the sensor timeout; return True when the valve must be sent 0 V now."""
         if self._nominal:
-            if not now_s - self._nf[nominal.LAST_SAMPLE_S] > self.supervisor.params.sensor_timeout_s:
+            age_s = now_s - self._nf.item(nominal.LAST_SAMPLE_S)
+            if not age_s > self.supervisor.params.sensor_timeout_s:
                 return False
             self.sync()
         if self.active and self.supervisor.check_timeout(now_s):
@@ -1001,7 +1002,6 @@ class Axis:
             self._counted_k = k
         self.stats.add(latency_ns, compute_ns, late, skipped, max(gap - skipped, 0), overrun)
 
-
     # -- the compiled nominal path (hydraulic_arc.core.nominal) ---------------------------
     def feed_joint_state_bytes(self, data: bytes, now_s: float) -> bool:
         """Feed a raw JointState's angle and velocity by the compiled path, deferred.
@@ -1039,17 +1039,23 @@ class Axis:
             if result == nominal.HELD_NOW:
                 self._nominal_held = True
                 return True
-            layout = self._relearn(data, layout, joint)   # another layout of the same size
+            # Another layout of the same size, where the parser remembers one for the data.
+            layout = self._learn_layout(data, joint, unless=layout[0])
             if layout is None:
                 break
         self.sync()
         return False
 
-    def _learn_layout(self, data: bytes, joint: bool) -> tuple | None:
-        """Take the layout the Python parser remembers for ``data`` (None: not seen yet)."""
+    def _learn_layout(self, data: bytes, joint: bool, unless: tuple | None = None
+                      ) -> tuple | None:
+        """Take the layout the Python parser remembers for ``data``.
+
+        :param unless: the constant pieces of the layout in use: None is returned for it too.
+        :return: (pieces, positions, values); None where the parser has not seen one yet.
+        """
         entry = (joint_state_layout(data, self.options.joint_name) if joint
                  else fluid_pressure_layout(data))
-        if entry is None:
+        if entry is None or entry[0] is unless:
             return None
         pieces, offsets = entry
         ints = self._ni
@@ -1066,14 +1072,6 @@ class Axis:
         else:
             self._pressure_layout = layout
         return layout
-
-    def _relearn(self, data: bytes, layout: tuple, joint: bool) -> tuple | None:
-        """A new layout where the parser remembers another one for ``data``; else None."""
-        entry = (joint_state_layout(data, self.options.joint_name) if joint
-                 else fluid_pressure_layout(data))
-        if entry is None or entry[0] is layout[0]:
-            return None
-        return self._learn_layout(data, joint)
 
     def _answer_nominal(self, now_s: float, wall_ns: int | None) -> bool:
         control = self.controller
@@ -1203,6 +1201,7 @@ class Axis:
             sup._error_t_s = f[nominal.ERROR_T]
         self.valve.last_v = f[nominal.VALVE_LAST]
         self._ntable = self._no_table
+
 
 def _number(entry: tuple | None) -> float:
     if entry is None or entry[0] is None:

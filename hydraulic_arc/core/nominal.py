@@ -1,12 +1,12 @@
-"""The compiled nominal path: controller_node's per-sample work on a sample where every check passes.
+"""The compiled nominal path: controller_node's per-sample work where every check passes.
 
 :class:`hydraulic_arc.core.axis.Axis` answers every sample in Python. On a rig
 (``velocity_source: angle_message``, ``pressure_source: load``, equal stamps; the first
-joint of the JointState or the one ``joint_name`` names) almost every sample is *nominal*: its two messages have the
-layout seen before, a stamp that advances by about T_s, plausible values, an error within
-the limit, a command inside the soft limits. Such a sample costs the node's Python about
-107 µs per sample cold on a 2-core VM (docs/per-sample-path.md); these kernels do the very
-same arithmetic compiled, from the messages' bytes to the answer.
+joint of the JointState or the one ``joint_name`` names) almost every sample is *nominal*:
+its two messages have the layout seen before, a stamp that advances by about T_s,
+plausible values, an error within the limit, a command inside the soft limits. Such a
+sample cost the node's Python about 107 µs cold on a 2-core VM (docs/per-sample-path.md);
+these kernels do the very same arithmetic compiled, from the messages' bytes to the answer.
 
 The contract with the Python path, which stays the one that decides every other case:
 
