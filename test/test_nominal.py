@@ -113,6 +113,8 @@ class Side:
         self.axis = Axis(control, safety, options.replace(
             nominal_path='compiled' if compiled else 'python'), scenario)
         self.compiled = compiled and self.axis.nominal_configured
+        if self.compiled:
+            self.axis.prepare_nominal()       # as controller_node does when it subscribes
         self.corrupt = 0
         self.taken = 0
 
@@ -177,8 +179,8 @@ def run_stream(seed: int, steps: int, period_s: float, scenario_name: str = 'sin
     safety = SafetyParams().replace(command_ramp_s=0.05, max_sample_age_s=0.02,
                                     max_overrun_s=0.05, following_error_delay_s=0.0,
                                     **(safety_changes or {}))
-    options = ControllerNodeOptions().replace(velocity_source='angle_message',
-                                              **(option_changes or {}))
+    options = ControllerNodeOptions().replace(**{'velocity_source': 'angle_message',
+                                                 **(option_changes or {})})
     sides = [Side(c, setup.controller, safety, options, setup.scenario) for c in (False, True)]
     messages = Messages()
     period_ns = int(round(period_s * NS))
@@ -339,6 +341,19 @@ def test_a_named_joint_alike(seed):
     _, _, calls = run_stream(30 + seed, 1500, 0.001, faults=0.5,
                              option_changes={'joint_name': 'other'})
     assert calls['joint missing'] > 0
+
+
+@pytest.mark.parametrize('seed', range(2))
+def test_velocity_source_topic_on_one_joint_state_alike(seed):
+    """rig.launch.py's set-up: ``velocity_source: topic`` with ``angle`` and ``velocity``
+    remapped to one JointState; the node then hands that JointState to the compiled path
+    as with ``angle_message``, and the answers and state are the Python path's."""
+    sides, answers, _ = run_stream(40 + seed, 3000, 0.001, faults=0.5,
+                                   option_changes={'velocity_source': 'topic',
+                                                   'joint_name': 'vane' if seed else ''})
+    assert sides[1].axis.options.velocity_source == 'topic'
+    assert sides[1].taken > 0.4 * 6000 and answers > 2000
+    assert sides[1].axis.nominal_answers > 0.2 * answers
 
 
 def test_the_valve_adapter_and_its_slew_limit_alike():

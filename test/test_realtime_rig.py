@@ -105,17 +105,25 @@ def _stamp_ns(msg: JointState) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-#: The rig's one JointState (angle and velocity of joint ``vane``): the set-up in which
-#: the controller answers nominal samples by its compiled path (``nominal_path``).
-ONE_JOINT_STATE = (['-p', 'joint_states:=true', '-p', 'joint_name:=vane'],
-                   ['-r', 'angle:=joint_states', '-r', 'velocity:=joint_states',
-                    '-p', 'joint_name:=vane', '-p', 'velocity_source:=angle_message'])
+#: The rig's one JointState (angle and velocity of joint ``vane``), the set-ups in which
+#: the controller answers nominal samples by its compiled path (``nominal_path``): as
+#: rig.launch.py starts it (``angle`` and ``velocity`` remapped to the one topic), and with
+#: ``velocity_source: angle_message``. The driver's side, then the controller's.
+ONE_JOINT_STATE = ['-p', 'joint_states:=true', '-p', 'joint_name:=vane']
+INPUTS = {
+    'topics': ([], []),
+    'one_joint_state': (ONE_JOINT_STATE, ['-r', 'angle:=joint_states',
+                                          '-r', 'velocity:=joint_states',
+                                          '-p', 'joint_name:=vane']),
+    'angle_message': (ONE_JOINT_STATE, ['-r', 'angle:=joint_states', '-p', 'joint_name:=vane',
+                                        '-p', 'velocity_source:=angle_message']),
+}
 
 
-@pytest.mark.parametrize('inputs', ['topics', 'one_joint_state'])
+@pytest.mark.parametrize('inputs', list(INPUTS))
 def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_command(rig, inputs):
     procs, client = rig
-    driver_extra, ctrl_extra = ONE_JOINT_STATE if inputs == 'one_joint_state' else ([], [])
+    driver_extra, ctrl_extra = INPUTS[inputs]
     procs.start('driver', driver_argv() + driver_extra)
     # 0.1 s instead of the default 0.02 s: on the shared 2-core test machine (load ~10)
     # the samples answered are up to ~60 ms old without any stall; those of the 200 ms
@@ -187,7 +195,7 @@ def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_comman
                                    Trigger.Request()).message)
     assert stats['skipped_samples'] + stats['missing_samples'] > 0, stats
     # With one JointState the compiled nominal path answered the samples before the stall.
-    assert (stats['compiled_answers'] > 100) == (inputs == 'one_joint_state'), stats
+    assert (stats['compiled_answers'] > 100) == (inputs != 'topics'), stats
 
 
 @pytest.mark.skipif(shutil.which('setpriv') is None, reason='needs setpriv (util-linux)')
@@ -269,13 +277,15 @@ def test_a_stale_sample_latches_sample_stale_zero_and_reset_needs_fresh_samples(
     assert ctrl.poll() is None
 
 
-def test_a_backlog_is_taken_by_the_first_callback_and_only_its_newest_sample_answered():
+def test_a_backlog_is_taken_by_the_completing_callback_and_only_its_newest_sample_answered():
     # controller_node in a child process (test/drain_probe.py), its subscriptions swapped
-    # for queues that count takes. Steady state: each callback looks once on each of the
-    # two subscriptions (four empty takes per sample) and every sample is answered once.
-    # After a 10 ms stall, the first callback takes the 18 waiting messages, answers only
-    # the newest sample, once, and counts the others skipped; the oldest sample's pressure,
-    # handed over last, is older than that answer and gets none.
+    # for queues that count takes. Steady state: the callback whose message completes the
+    # sample (the FluidPressure, sent second) looks once on each of the two subscriptions
+    # (two empty takes per sample), the other does not look, and every sample is answered
+    # once. After a 10 ms stall the oldest JointState's callback completes nothing and
+    # looks for nothing; the oldest FluidPressure's completes the oldest sample, takes the
+    # 18 waiting messages, answers only the newest sample, once, and counts the 9 complete
+    # samples before it skipped.
     from hydraulic_arc.tools.localhost_dds import release_domains
     from ros_helpers import lease_domains, ros_env
     domain = lease_domains(1)[0]
@@ -291,9 +301,9 @@ def test_a_backlog_is_taken_by_the_first_callback_and_only_its_newest_sample_ans
     # answered too (0 V), and the counts below stay what they are.
     assert not result['faulted'] or result['reason'].startswith(('sample stale', 'overrun')), \
         result
-    assert result['steady'] == {'joint_takes': 200, 'pressure_takes': 200, 'answers': 100}
-    assert result['backlog'] == {'joint_takes': 20, 'joint_answers': 1, 'pressure_takes': 2,
-                                 'pressure_answers': 0, 'skipped': 8,
+    assert result['steady'] == {'joint_takes': 0, 'pressure_takes': 200, 'answers': 100}
+    assert result['backlog'] == {'joint_takes': 0, 'joint_answers': 0, 'pressure_takes': 20,
+                                 'pressure_answers': 1, 'skipped': 9,
                                  'answered_behind_newest_ns': 0, 'left_waiting': 0}
 
 

@@ -120,8 +120,9 @@ def test_the_python_path_answers_every_fresh_sample_once():
 
 def test_the_relay_with_the_look_answers_each_sample_at_most_once():
     # relay --look (the look for a backlog of controller_node, nothing else) under the 1 kHz
-    # driver over real DDS: every callback takes what waits, so a sample is answered once
-    # at most (twice would be an answer per message, not per sample), and most are.
+    # driver over real DDS: the completing (FluidPressure) callback takes what waits, so a
+    # sample is answered once at most (twice would be an answer per message, not per
+    # sample), and most are.
     pytest.importorskip('rclpy')
     from hydraulic_arc.tools.localhost_dds import localhost_env
     domain = lease_domains(1)[0]

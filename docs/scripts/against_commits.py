@@ -17,7 +17,8 @@ one's. Two measurements, in rounds, the trees' order rotated every round:
     .venv/bin/python docs/scripts/against_commits.py --rounds 1 --domain 194 $PWD /tmp/base
 
 A TREE written ``TREE+python`` is that tree's controller with ``nominal_path: python`` (every
-sample by the Python path, no compiled nominal path; running only). ``--rt-priority P``
+sample by the Python path, no compiled nominal path; running only). The summary pairs the
+runs of one order: TREE / TREE+python, and the first TREE / each other TREE. ``--rt-priority P``
 schedules the running measurement as ``relay_floor measure --rt-priority P`` does.
 
 Starts DDS on localhost only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, the given domain and
@@ -105,6 +106,9 @@ def main() -> int:
                     if tree != base and base in got:      # TREE / TREE+python, this order
                         paired.setdefault(f'{base} / {tree}', []).append(
                             got[base][0] / got[tree][0])
+                    elif tree != trees[0]:                # the first TREE / each other one
+                        paired.setdefault(f'{trees[0]} / {tree}', []).append(
+                            got[trees[0]][0] / got[tree][0])
                 print(json.dumps({'running': {n: [round(v, 3) for v in got[n]] for n in order}}),
                       flush=True)
         if not opts.skip_lockstep:

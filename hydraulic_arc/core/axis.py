@@ -148,9 +148,11 @@ class ControllerNodeOptions(Params):
                                        0.01, 10.0, read_only=True)
     nominal_path: str = spec(
         'compiled', '', 'compiled: a sample on which every check passes is answered by one '
-        'compiled path from the bytes (velocity_source angle_message, pressure_source load, '
-        'max_stamp_skew_s 0; every other sample by the Python path, with the same result); '
-        'python: every sample by the Python path.',
+        'compiled path from the bytes (one JointState with angle and velocity: '
+        'velocity_source angle_message, or topic with angle and velocity remapped to one '
+        'topic as rig.launch.py does; pressure_source load; max_stamp_skew_s 0; every other '
+        'sample by the Python path, with the same result); python: every sample by the '
+        'Python path.',
         choices=('compiled', 'python'), read_only=True)
 
 
@@ -321,8 +323,6 @@ class Axis:
         self._joint_layout: tuple | None = None      # (pieces, positions, values)
         self._pressure_layout: tuple | None = None
         self._configure_channels()
-        if self.nominal_configured:
-            nominal.warm_up()       # compiled now, not in the first nominal sample's callback
         self._sync()
         self._restart_reference()
 
@@ -344,10 +344,27 @@ class Axis:
 
     @property
     def nominal_configured(self) -> bool:
-        """True where the compiled nominal path may answer (:meth:`feed_joint_state_bytes`)."""
+        """True where the compiled nominal path may answer (:meth:`feed_joint_state_bytes`).
+
+        The options allow it (``nominal_path: compiled``, a measured velocity, the load
+        pressure); the caller uses it only where one JointState carries both the angle and
+        the velocity (``velocity_source: angle_message``, or ``topic`` with ``angle`` and
+        ``velocity`` remapped to one topic, as rig.launch.py does), and calls
+        :meth:`prepare_nominal` first.
+        """
         opts = self.options
-        return (JIT and opts.nominal_path == 'compiled' and opts.velocity_source == 'angle_message'
+        return (JIT and opts.nominal_path == 'compiled' and opts.velocity_source != 'estimate'
                 and opts.pressure_source == 'load')
+
+    def prepare_nominal(self) -> None:
+        """Compile the nominal path's kernels now (or load them from numba's cache).
+
+        A first call inside a sample's callback would compile them there (14 s on a first
+        run, 0.6 s from the cache) and make that sample stale; controller_node calls this
+        when it subscribes, before any sample.
+        """
+        if self.nominal_configured:
+            nominal.warm_up()
 
     def _constants(self) -> None:
         """Derive the per-sample constants from the parameters (not recomputed per sample)."""
@@ -553,6 +570,11 @@ class Axis:
             self.skipped += 1
             self._skipping += 1
         self._held = (stamp_ok, stamp_ns, theta, omega, p_l, chambers, missing)
+
+    @property
+    def holds_sample(self) -> bool:
+        """A sample completed by ``feed(..., defer=True)`` waits for :meth:`answer_newest`."""
+        return self._nominal_held if self._nominal else self._held is not None
 
     def answer_newest(self, now_s: float, wall_ns: int | None = None) -> bool:
         """Answer the newest sample held by ``feed(..., defer=True)``; False when none.

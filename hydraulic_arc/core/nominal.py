@@ -1,8 +1,10 @@
 """The compiled nominal path: controller_node's per-sample work where every check passes.
 
-:class:`hydraulic_arc.core.axis.Axis` answers every sample in Python. On a rig
-(``velocity_source: angle_message``, ``pressure_source: load``, equal stamps; the first
-joint of the JointState or the one ``joint_name`` names) almost every sample is *nominal*:
+:class:`hydraulic_arc.core.axis.Axis` answers every sample in Python. On a rig (one
+JointState with the angle and the velocity: ``velocity_source: angle_message``, or ``topic``
+with ``angle`` and ``velocity`` remapped to one topic as rig.launch.py does;
+``pressure_source: load``, equal stamps; the first joint of the JointState or the one
+``joint_name`` names) almost every sample is *nominal*:
 its two messages have the layout seen before, a stamp that advances by about T_s,
 plausible values, an error within the limit, a command inside the soft limits. Such a
 sample cost the node's Python about 107 µs cold on a 2-core VM (docs/per-sample-path.md);

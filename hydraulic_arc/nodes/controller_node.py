@@ -327,6 +327,13 @@ class ControllerNode(LifecycleNode):
             topics.setdefault(topic, []).append((channel, array))
         if opts.velocity_source == 'angle_message':
             topics[self.resolve_topic_name('angle')].append((VELOCITY, 'velocity'))
+        # The compiled nominal path where one JointState carries the angle and the velocity
+        # (velocity_source angle_message, or angle and velocity remapped to one topic, as
+        # rig.launch.py does) and the load pressure comes on its own topic.
+        compiled = (self.axis.nominal_configured
+                    and [(ANGLE, 'position'), (VELOCITY, 'velocity')] in topics.values())
+        if compiled:
+            self.axis.prepare_nominal()
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS.depth,
                          reliability=(ReliabilityPolicy.BEST_EFFORT
                                       if opts.sensor_qos == 'best_effort'
@@ -334,8 +341,8 @@ class ControllerNode(LifecycleNode):
                          durability=DurabilityPolicy.VOLATILE)
         for topic, feeds in topics.items():
             is_pressure = feeds[0][0] in (PRESSURE, PRESSURE_A, PRESSURE_B)
-            handler = (self._pressure_handler(feeds[0][0]) if is_pressure
-                       else self._joint_handler(feeds))
+            handler = (self._pressure_handler(feeds[0][0], compiled) if is_pressure
+                       else self._joint_handler(feeds, compiled))
 
             def callback(data: bytes, handler=handler) -> None:
                 with self._lock:
@@ -367,13 +374,20 @@ class ControllerNode(LifecycleNode):
         checked and the join by stamp completes samples), and only the newest complete
         sample is answered; the others are counted as skipped. The callbacks that the
         executor still has queued for the taken messages find nothing and return.
+
+        The look is made by the callback whose message completed a sample (one per sample,
+        two empty takes, where a look in every callback made four): a callback whose
+        message completes none has nothing to answer, and the executor hands the next
+        waiting message over right after it, whose callback completes the sample and looks.
         """
         self._received_ns = received = time.perf_counter_ns()
         now = received * 1e-9 if _ONE_CLOCK else time.monotonic()
         self._judge_hole(now)
         handler(data, now)
-        take_backlog(self._drains)
         axis = self.axis
+        if not axis.holds_sample:
+            return
+        take_backlog(self._drains)
         if not axis.answer_newest(time.monotonic(),
                                   time.time_ns() if self._wall_stamps else None):
             return
@@ -399,15 +413,14 @@ class ControllerNode(LifecycleNode):
         if axis.enabled != self._enable_sent:
             self._publish_enable()
 
-    def _joint_handler(self, feeds: list[tuple[int, str]]):
+    def _joint_handler(self, feeds: list[tuple[int, str]], nominal_path: bool):
         joint = self.options.joint_name
         arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
         feed = self.axis.feed       # the node's one axis; :meth:`_on_sensor` answers
         # The compiled nominal path first (Axis.feed_joint_state_bytes): it takes the bytes
         # of a nominal sample's message and hands any other back untouched, to the parse.
         compiled = (self.axis.feed_joint_state_bytes
-                    if self.axis.nominal_configured and arrays == [(ANGLE, 0), (VELOCITY, 1)]
-                    else None)
+                    if nominal_path and arrays == [(ANGLE, 0), (VELOCITY, 1)] else None)
 
         def on_joint_state(data: bytes, now: float) -> None:
             if compiled is not None and compiled(data, now):
@@ -428,10 +441,10 @@ class ControllerNode(LifecycleNode):
                 feed(channel, parsed[0], parsed[index + 1], now, defer=True)
         return on_joint_state
 
-    def _pressure_handler(self, channel: int):
+    def _pressure_handler(self, channel: int, nominal_path: bool):
         feed = self.axis.feed
         compiled = (self.axis.feed_fluid_pressure_bytes
-                    if self.axis.nominal_configured and channel == PRESSURE else None)
+                    if nominal_path and channel == PRESSURE else None)
 
         def on_pressure(data: bytes, now: float) -> None:
             if compiled is not None and compiled(data, now):

@@ -78,10 +78,12 @@ def process_cpu_ns(pid: int) -> int:
 def relay_main(args: list[str] | None = None, look: bool = False) -> int:
     """Run the relay node: the controller's hot subscriptions and publishers, no work.
 
-    :param look: also make controller_node's look for a backlog (``relay --look``): every
-        callback takes what waits on both subscriptions, round robin until both are empty,
-        and answers once where a FluidPressure message was handed over or taken. What
-        that costs beyond the relay is the look's share of the controller's cost.
+    :param look: also make controller_node's look for a backlog (``relay --look``): the
+        callback that would complete a sample (a FluidPressure's: the driver sends it
+        second; the relay does not join) takes what waits on both subscriptions, round
+        robin until both are empty, and answers once, as controller_node's completing
+        callback does. What that costs beyond the relay is the look's share of the
+        controller's cost.
     """
     from rclpy.event_handler import PublisherEventCallbacks
     from rclpy.node import Node
@@ -123,27 +125,23 @@ def relay_main(args: list[str] | None = None, look: bool = False) -> int:
                 raw_subscription(self, JointState, 'angle', on_joint, CONTROL_QOS)
                 raw_subscription(self, FluidPressure, 'load_pressure', on_pressure, CONTROL_QOS)
                 return
-            # The controller's own look (controller_node.take_backlog); its handlers only
-            # note that a FluidPressure message was taken.
+            # The controller's own look (controller_node.take_backlog), in the callback of
+            # the message that completes the sample; what it takes is dropped.
             drains: list = []
-            pressure_taken = [False]
 
-            def on_taken(data: bytes, now: float) -> None:
-                pressure_taken[0] = True
+            def on_joint_look(data: bytes) -> None:
+                pass
 
-            def answer(pressure: bool) -> None:
-                pressure_taken[0] = pressure
+            def on_pressure_look(data: bytes) -> None:
                 take_backlog(drains)
-                if pressure_taken[0]:
-                    command_pub.publish(command)
-                    state_pub.publish(state_bytes)
+                command_pub.publish(command)
+                state_pub.publish(state_bytes)
 
-            for msg_type, topic, is_pressure in ((JointState, 'angle', False),
-                                                 (FluidPressure, 'load_pressure', True)):
-                sub = raw_subscription(self, msg_type, topic,
-                                       lambda data, p=is_pressure: answer(p), CONTROL_QOS)
+            for msg_type, topic, callback in ((JointState, 'angle', on_joint_look),
+                                              (FluidPressure, 'load_pressure', on_pressure_look)):
+                sub = raw_subscription(self, msg_type, topic, callback, CONTROL_QOS)
                 drains.append((sub.handle, sub.handle.take_message, sub.msg_type,
-                               on_taken if is_pressure else lambda data, now: None))
+                               lambda data, now: None))
 
     return run(RelayNode, args)
 

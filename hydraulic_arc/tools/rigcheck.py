@@ -109,7 +109,7 @@ def node_commands(period_s: float, duration_s: float, sensor_qos: str,
     controller = py + ['hydraulic_arc.nodes.controller_node', '--ros-args', *ns, *remaps,
                        *params, '-p', f'control.sample_period_s:={period}',
                        '-p', 'autostart:=false', '-p', 'reference_mode:=hold',
-                       '-p', f'joint_name:={JOINT}', '-p', 'velocity_source:=angle_message',
+                       '-p', f'joint_name:={JOINT}',
                        '-p', f'sensor_qos:={sensor_qos}']
     if rt_priority > 0:
         controller += ['-p', f'thread_priority:={min(rt_priority + 1, 99)}']
