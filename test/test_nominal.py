@@ -38,7 +38,7 @@ WALL0 = 1_765_000_000 * NS
 NOW0 = 5000.0
 #: Attributes that are the compiled path's own bookkeeping, or objects compared apart.
 OWN = {'_nominal', '_nominal_held', 'nominal_answers', '_ni', '_nf', '_ndiffs', '_ntable',
-       '_no_table', '_joint_layout', '_pressure_layout', 'options', 'controller', 'supervisor',
+       '_no_table', '_layouts', 'options', 'controller', 'supervisor',
        'valve', 'stats', 'state', '_table', '_trajectory', '_excitation', 'scenario',
        'control'}
 
@@ -87,6 +87,12 @@ class Messages:
         self.joint = joint_state_template(['vane'], n_position=1, n_velocity=1)
         self.wide = joint_state_template(['other', 'vane'], n_position=2, n_velocity=2)
         self.pressure = fluid_pressure_template()
+        # velocity_source topic on two topics: an angle JointState and a velocity one, as
+        # actuator_sim_node sends them (one array each).
+        self.angle = {False: joint_state_template(['vane'], n_position=1),
+                      True: joint_state_template(['other', 'vane'], n_position=2)}
+        self.velocity = {False: joint_state_template(['vane'], n_velocity=1),
+                         True: joint_state_template(['other', 'vane'], n_velocity=2)}
 
     @staticmethod
     def _pack(template, stamp_ns, values: dict, nanosec=None) -> bytes:
@@ -105,39 +111,57 @@ class Messages:
     def fluid_pressure(self, stamp_ns, p_l, nanosec=None) -> bytes:
         return self._pack(self.pressure, stamp_ns, {'fluid_pressure': p_l}, nanosec)
 
+    def angle_only(self, stamp_ns, theta, wide=False, nanosec=None) -> bytes:
+        return self._pack(self.angle[wide], stamp_ns, {'position': theta}, nanosec)
+
+    def velocity_only(self, stamp_ns, omega, wide=False, nanosec=None) -> bytes:
+        return self._pack(self.velocity[wide], stamp_ns, {'velocity': omega}, nanosec)
+
 
 class Side:
     """One axis fed as controller_node feeds it (``_joint_handler``, ``_pressure_handler``)."""
 
-    def __init__(self, compiled: bool, control, safety, options, scenario) -> None:
+    def __init__(self, compiled: bool, control, safety, options, scenario,
+                 two_topics: bool = False) -> None:
         self.axis = Axis(control, safety, options.replace(
             nominal_path='compiled' if compiled else 'python'), scenario)
         self.compiled = compiled and self.axis.nominal_configured
-        if self.compiled:
-            self.axis.prepare_nominal()       # as controller_node does when it subscribes
+        # two_topics: velocity_source topic, the angle and the velocity on a JointState each.
+        self.channels = [(ANGLE, 0)] if two_topics else [(ANGLE, 0), (VELOCITY, 1)]
+        if self.compiled:                     # as controller_node does when it subscribes
+            self.axis.prepare_nominal(velocity_in_joint_state=not two_topics)
         self.corrupt = 0
         self.taken = 0
 
     def joint(self, data: bytes, now: float) -> None:
-        axis = self.axis
-        if self.compiled and axis.feed_joint_state_bytes(data, now):
+        if self.compiled and self.axis.feed_joint_state_bytes(data, now):
             self.taken += 1
             return
+        self._parse_and_feed(data, now, self.channels)
+
+    def velocity(self, data: bytes, now: float) -> None:
+        if self.compiled and self.axis.feed_velocity_bytes(data, now):
+            self.taken += 1
+            return
+        self._parse_and_feed(data, now, [(VELOCITY, 1)])
+
+    def _parse_and_feed(self, data: bytes, now: float, channels) -> None:
+        axis = self.axis
         joint = axis.options.joint_name
         if joint:
             named = parse_joint_state_named(data, joint)
             if named is None:
                 self.corrupt += 1
                 return
-            axis.feed(ANGLE, named[0], named[1], now, named[3], defer=True)
-            axis.feed(VELOCITY, named[0], named[2], now, named[3], defer=True)
+            for channel, index in channels:
+                axis.feed(channel, named[0], named[index + 1], now, named[3], defer=True)
             return
         parsed = parse_joint_state_pv(data)
         if parsed is None:
             self.corrupt += 1
             return
-        axis.feed(ANGLE, parsed[0], parsed[1], now, defer=True)
-        axis.feed(VELOCITY, parsed[0], parsed[2], now, defer=True)
+        for channel, index in channels:
+            axis.feed(channel, parsed[0], parsed[index + 1], now, defer=True)
 
     def pressure(self, data: bytes, now: float) -> None:
         if self.compiled and self.axis.feed_fluid_pressure_bytes(data, now):
@@ -165,12 +189,15 @@ class Side:
 
 def run_stream(seed: int, steps: int, period_s: float, scenario_name: str = 'sine_dist',
                faults: float = 1.0, jitter_ns: int = 0, script: dict | None = None,
-               safety_changes: dict | None = None, option_changes: dict | None = None):
+               safety_changes: dict | None = None, option_changes: dict | None = None,
+               two_topics: bool = False):
     """Feed one random stream to both sides; return (sides, answers, calls).
 
     :param faults: scales the rate of every event but the nominal sample (0: none).
     :param jitter_ns: stamps off their period by up to this (a driver without a fieldbus).
     :param script: step → (method, args) called on both axes at that step.
+    :param two_topics: ``velocity_source: topic`` with the angle and the velocity on a
+        JointState topic each (three messages per sample).
     """
     rng = random.Random(seed)
     script = script or {}
@@ -181,7 +208,10 @@ def run_stream(seed: int, steps: int, period_s: float, scenario_name: str = 'sin
                                     **(safety_changes or {}))
     options = ControllerNodeOptions().replace(**{'velocity_source': 'angle_message',
                                                  **(option_changes or {})})
-    sides = [Side(c, setup.controller, safety, options, setup.scenario) for c in (False, True)]
+    if two_topics:
+        options = options.replace(velocity_source='topic')
+    sides = [Side(c, setup.controller, safety, options, setup.scenario, two_topics)
+             for c in (False, True)]
     messages = Messages()
     period_ns = int(round(period_s * NS))
     k, now, wall = 0, NOW0, WALL0
@@ -269,12 +299,21 @@ def run_stream(seed: int, steps: int, period_s: float, scenario_name: str = 'sin
         p_l = rng.uniform(-1e5, 1e5) if rng.random() > 0.002 * scale else 1e12
         wide = rng.random() < 0.005 * scale
         nanosec = NS + 5 if rng.random() < 0.002 * scale else None
-        joint = messages.joint_state(stamp, angle, omega, wide, nanosec)
+        joint = (messages.angle_only(stamp, angle, wide, nanosec) if two_topics
+                 else messages.joint_state(stamp, angle, omega, wide, nanosec))
         pressure = messages.fluid_pressure(stamp, p_l)
         if rng.random() < 0.002 * scale:
             joint = joint[:20]                     # not a JointState
         order = [('joint', joint), ('pressure', pressure)]
-        if rng.random() < 0.3:
+        if two_topics:
+            velocity = messages.velocity_only(stamp, omega, rng.random() < 0.005 * scale,
+                                              NS + 5 if rng.random() < 0.002 * scale else None)
+            if rng.random() < 0.002 * scale:
+                velocity = velocity[:20]           # not a JointState
+            order.insert(1, ('velocity', velocity))
+            if rng.random() < 0.3:
+                rng.shuffle(order)
+        elif rng.random() < 0.3:
             order.reverse()
         drop = rng.random()
         if drop < 0.005 * scale:
@@ -353,6 +392,19 @@ def test_velocity_source_topic_on_one_joint_state_alike(seed):
                                                    'joint_name': 'vane' if seed else ''})
     assert sides[1].axis.options.velocity_source == 'topic'
     assert sides[1].taken > 0.4 * 6000 and answers > 2000
+    assert sides[1].axis.nominal_answers > 0.2 * answers
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_angle_and_velocity_on_two_topics_alike(seed):
+    """``velocity_source: topic`` with the angle and the velocity on a JointState topic each
+    (the lock-step simulator's set-up: three messages per sample, in any order), with and
+    without ``joint_name``."""
+    sides, answers, _ = run_stream(50 + seed, 3000, 0.001 if seed % 2 else 0.0002,
+                                   faults=1.0 if seed < 2 else 0.3, two_topics=True,
+                                   option_changes={'joint_name': 'vane' if seed % 2 else ''})
+    assert sides[1].axis.options.velocity_source == 'topic'
+    assert sides[1].taken > 0.3 * 9000 and answers > 1500
     assert sides[1].axis.nominal_answers > 0.2 * answers
 
 

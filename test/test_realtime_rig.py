@@ -105,13 +105,15 @@ def _stamp_ns(msg: JointState) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-#: The rig's one JointState (angle and velocity of joint ``vane``), the set-ups in which
-#: the controller answers nominal samples by its compiled path (``nominal_path``): as
-#: rig.launch.py starts it (``angle`` and ``velocity`` remapped to the one topic), and with
-#: ``velocity_source: angle_message``. The driver's side, then the controller's.
+#: The input set-ups, the driver's side and the controller's. The controller answers
+#: nominal samples by its compiled path (``nominal_path``) in all but ``python``: the angle,
+#: the velocity and the pressure on three topics (the simulator's), the rig's one JointState
+#: (angle and velocity of joint ``vane``) as rig.launch.py starts it (``angle`` and
+#: ``velocity`` remapped to the one topic), and with ``velocity_source: angle_message``.
 ONE_JOINT_STATE = ['-p', 'joint_states:=true', '-p', 'joint_name:=vane']
 INPUTS = {
     'topics': ([], []),
+    'python': ([], ['-p', 'nominal_path:=python']),
     'one_joint_state': (ONE_JOINT_STATE, ['-r', 'angle:=joint_states',
                                           '-r', 'velocity:=joint_states',
                                           '-p', 'joint_name:=vane']),
@@ -194,8 +196,9 @@ def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_comman
     stats = json.loads(client.call(Trigger, f'{NS}/controller_node/loop_stats',
                                    Trigger.Request()).message)
     assert stats['skipped_samples'] + stats['missing_samples'] > 0, stats
-    # With one JointState the compiled nominal path answered the samples before the stall.
-    assert (stats['compiled_answers'] > 100) == (inputs != 'topics'), stats
+    # The compiled nominal path answered the samples before the stall (none with python).
+    assert (stats['compiled_answers'] > 100) == (inputs != 'python'), stats
+    assert inputs != 'python' or stats['compiled_answers'] == 0, stats
 
 
 @pytest.mark.skipif(shutil.which('setpriv') is None, reason='needs setpriv (util-linux)')

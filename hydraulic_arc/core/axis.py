@@ -77,6 +77,11 @@ CHANNEL_TOPICS = ('angle', 'velocity', 'load_pressure', 'pressure_a', 'pressure_
 
 _PENDING_MAX = 64
 _PERIOD_BLOCK = 64
+#: The compiled path's message kinds: a JointState of the angle (and the velocity), one of
+#: the velocity topic, a FluidPressure; each one's layout size index and feed kernel.
+_JOINT, _VELOCITY_TOPIC, _PRESSURE = 0, 1, 2
+_LAYOUT_SIZE = (nominal.J_SIZE, nominal.V_SIZE, nominal.P_SIZE)
+_FEED_KERNELS = (nominal.feed_joint_state, nominal.feed_velocity, nominal.feed_fluid_pressure)
 #: Samples of a point-to-point scenario's reference evaluated at a time (ReferenceTable):
 #: about 0.1 ms on the sample that evaluates one, where the whole 4 s table took 34–68 ms at
 #: 5 kHz in the start sample's callback (docs/per-sample-path.md, "The p2p start").
@@ -148,11 +153,10 @@ class ControllerNodeOptions(Params):
                                        0.01, 10.0, read_only=True)
     nominal_path: str = spec(
         'compiled', '', 'compiled: a sample on which every check passes is answered by one '
-        'compiled path from the bytes (one JointState with angle and velocity: '
-        'velocity_source angle_message, or topic with angle and velocity remapped to one '
-        'topic as rig.launch.py does; pressure_source load; max_stamp_skew_s 0; every other '
-        'sample by the Python path, with the same result); python: every sample by the '
-        'Python path.',
+        'compiled path from the bytes (velocity_source angle_message or topic: the angle and '
+        'the velocity in one JointState, as rig.launch.py remaps them, or on a JointState '
+        'topic each; pressure_source load; max_stamp_skew_s 0; every other sample by the '
+        'Python path, with the same result); python: every sample by the Python path.',
         choices=('compiled', 'python'), read_only=True)
 
 
@@ -320,8 +324,9 @@ class Axis:
         self._ndiffs = np.zeros(_PERIOD_BLOCK, dtype=np.int64)
         self._no_table = np.zeros((3, 0))
         self._ntable = self._no_table
-        self._joint_layout: tuple | None = None      # (pieces, positions, values)
-        self._pressure_layout: tuple | None = None
+        # Per message kind (_JOINT, _VELOCITY_TOPIC, _PRESSURE): (pieces, positions, values).
+        self._layouts: list[tuple | None] = [None, None, None]
+        self._ni[nominal.J_BITS] = nominal.JOINT_BITS
         self._configure_channels()
         self._sync()
         self._restart_reference()
@@ -347,22 +352,30 @@ class Axis:
         """True where the compiled nominal path may answer (:meth:`feed_joint_state_bytes`).
 
         The options allow it (``nominal_path: compiled``, a measured velocity, the load
-        pressure); the caller uses it only where one JointState carries both the angle and
-        the velocity (``velocity_source: angle_message``, or ``topic`` with ``angle`` and
-        ``velocity`` remapped to one topic, as rig.launch.py does), and calls
-        :meth:`prepare_nominal` first.
+        pressure); controller_node uses it where the angle and the velocity come in one
+        JointState (``velocity_source: angle_message``, or ``topic`` with ``angle`` and
+        ``velocity`` remapped to one topic, as rig.launch.py does) or on a JointState topic
+        each (``topic``), and calls :meth:`prepare_nominal` first.
         """
         opts = self.options
         return (JIT and opts.nominal_path == 'compiled' and opts.velocity_source != 'estimate'
                 and opts.pressure_source == 'load')
 
-    def prepare_nominal(self) -> None:
+    def prepare_nominal(self, velocity_in_joint_state: bool = True) -> None:
         """Compile the nominal path's kernels now (or load them from numba's cache).
 
         A first call inside a sample's callback would compile them there (14 s on a first
         run, 0.6 s from the cache) and make that sample stale; controller_node calls this
         when it subscribes, before any sample.
+
+        :param velocity_in_joint_state: True: :meth:`feed_joint_state_bytes` takes the angle
+            and the velocity of one JointState; False: the angle only, and the velocity
+            comes by :meth:`feed_velocity_bytes` (``velocity_source: topic`` on two topics).
         """
+        self.sync()
+        self._ni[nominal.J_BITS] = (nominal.JOINT_BITS if velocity_in_joint_state
+                                    else nominal.ANGLE_BIT)
+        self._layouts[_JOINT] = None
         if self.nominal_configured:
             nominal.warm_up()
 
@@ -1032,27 +1045,34 @@ class Axis:
         path took the message; False when it did not (not configured, a state it does not
         hold, a layout not seen yet, or any check that would not pass): then nothing has
         changed and the caller parses and feeds it as before (``feed(..., defer=True)``).
+        After ``prepare_nominal(velocity_in_joint_state=False)``: the angle only.
         """
-        return self._feed_bytes(data, now_s, True)
+        return self._feed_bytes(data, now_s, _JOINT)
+
+    def feed_velocity_bytes(self, data: bytes, now_s: float) -> bool:
+        """Feed a raw JointState of the velocity topic (its velocity) by the compiled path.
+
+        ``velocity_source: topic`` on a topic of its own; as :meth:`feed_joint_state_bytes`.
+        """
+        return self._feed_bytes(data, now_s, _VELOCITY_TOPIC)
 
     def feed_fluid_pressure_bytes(self, data: bytes, now_s: float) -> bool:
         """Feed a raw FluidPressure's load pressure by the compiled path, deferred.
 
         As :meth:`feed_joint_state_bytes`.
         """
-        return self._feed_bytes(data, now_s, False)
+        return self._feed_bytes(data, now_s, _PRESSURE)
 
-    def _feed_bytes(self, data: bytes, now_s: float, joint: bool) -> bool:
+    def _feed_bytes(self, data: bytes, now_s: float, kind: int) -> bool:
         if not self._nominal and not self._enter_nominal():
             return False
-        layout = self._joint_layout if joint else self._pressure_layout
-        size = self._ni.item(nominal.J_SIZE if joint else nominal.P_SIZE)
-        if layout is None or len(data) != size:
-            layout = self._learn_layout(data, joint)
+        layout = self._layouts[kind]
+        if layout is None or len(data) != self._ni.item(_LAYOUT_SIZE[kind]):
+            layout = self._learn_layout(data, kind)
             if layout is None:
                 self.sync()
                 return False
-        kernel = nominal.feed_joint_state if joint else nominal.feed_fluid_pressure
+        kernel = _FEED_KERNELS[kind]
         for _ in range(2):
             result = kernel(np.frombuffer(data, np.uint8), layout[1], layout[2], self._ni,
                             self._nf, self._ndiffs, now_s)
@@ -1062,37 +1082,39 @@ class Axis:
                 self._nominal_held = True
                 return True
             # Another layout of the same size, where the parser remembers one for the data.
-            layout = self._learn_layout(data, joint, unless=layout[0])
+            layout = self._learn_layout(data, kind, unless=layout[0])
             if layout is None:
                 break
         self.sync()
         return False
 
-    def _learn_layout(self, data: bytes, joint: bool, unless: tuple | None = None
+    def _learn_layout(self, data: bytes, kind: int, unless: tuple | None = None
                       ) -> tuple | None:
         """Take the layout the Python parser remembers for ``data``.
 
         :param unless: the constant pieces of the layout in use: None is returned for it too.
         :return: (pieces, positions, values); None where the parser has not seen one yet.
         """
-        entry = (joint_state_layout(data, self.options.joint_name) if joint
-                 else fluid_pressure_layout(data))
+        entry = (fluid_pressure_layout(data) if kind == _PRESSURE
+                 else joint_state_layout(data, self.options.joint_name))
         if entry is None or entry[0] is unless:
             return None
         pieces, offsets = entry
         ints = self._ni
-        if joint:
-            if min(offsets[:2]) < 0:     # an empty array: NaN, the Python path's case
+        if kind == _PRESSURE:
+            ints[nominal.P_SIZE], ints[nominal.P_AT] = len(data), offsets
+        elif kind == _VELOCITY_TOPIC:
+            if offsets[1] < 0:           # no velocity: NaN, the Python path's case
+                return None
+            ints[nominal.V_SIZE], ints[nominal.V_AT] = len(data), offsets[1]
+        else:
+            both = ints[nominal.J_BITS] == nominal.JOINT_BITS
+            if offsets[0] < 0 or (both and offsets[1] < 0):   # the same
                 return None
             ints[nominal.J_SIZE], ints[nominal.J_POS_AT], ints[nominal.J_VEL_AT] = (
                 len(data), offsets[0], offsets[1])
-        else:
-            ints[nominal.P_SIZE], ints[nominal.P_AT] = len(data), offsets
         layout = (pieces, *nominal.layout_arrays(pieces))
-        if joint:
-            self._joint_layout = layout
-        else:
-            self._pressure_layout = layout
+        self._layouts[kind] = layout
         return layout
 
     def _answer_nominal(self, now_s: float, wall_ns: int | None) -> bool:

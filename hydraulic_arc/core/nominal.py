@@ -1,11 +1,11 @@
 """The compiled nominal path: controller_node's per-sample work where every check passes.
 
-:class:`hydraulic_arc.core.axis.Axis` answers every sample in Python. On a rig (one
-JointState with the angle and the velocity: ``velocity_source: angle_message``, or ``topic``
-with ``angle`` and ``velocity`` remapped to one topic as rig.launch.py does;
-``pressure_source: load``, equal stamps; the first joint of the JointState or the one
-``joint_name`` names) almost every sample is *nominal*:
-its two messages have the layout seen before, a stamp that advances by about T_s,
+:class:`hydraulic_arc.core.axis.Axis` answers every sample in Python. On a rig (the angle
+and the velocity in one JointState: ``velocity_source: angle_message``, or ``topic`` with
+``angle`` and ``velocity`` remapped to one topic as rig.launch.py does; or on a JointState
+topic each, as the simulator sends them; ``pressure_source: load``, equal stamps; the first
+joint of a JointState or the one ``joint_name`` names) almost every sample is *nominal*:
+its messages have the layouts seen before, a stamp that advances by about T_s,
 plausible values, an error within the limit, a command inside the soft limits. Such a
 sample cost the node's Python about 107 µs cold on a 2-core VM (docs/per-sample-path.md);
 these kernels do the very same arithmetic compiled, from the messages' bytes to the answer.
@@ -54,8 +54,11 @@ PERIOD_BLOCK = 64
  PEND_STAMP, PEND_MASK, LAST_NS, N_DIFFS, HELD, HELD_STAMP, SKIPPED, SKIPPING, LAST_SKIPPED,
  CYCLING, LAST_OVERRUN, OVERRUNS, LONGEST, SAMPLES, STAMP_NS, K, STEPS, ANCHOR_NS, START_NS,
  HAS_MEASURED, HAS_ERROR_T, ANSWERED,
- # parameters (read only here)
- WINDOW_NS, PERIOD_NS, REF_MODE, J_SIZE, J_POS_AT, J_VEL_AT, P_SIZE, P_AT, N_I) = range(37)
+ # parameters (read only here); J_BITS: the channels of the joint message (JOINT_BITS: the
+ # angle and the velocity of one JointState; ANGLE_BIT: the angle, the velocity on a topic
+ # of its own, V_SIZE and V_AT)
+ WINDOW_NS, PERIOD_NS, REF_MODE, J_SIZE, J_POS_AT, J_VEL_AT, P_SIZE, P_AT, J_BITS, V_SIZE,
+ V_AT, N_I) = range(40)
 
 # -- the float state (F) --------------------------------------------------------------------
 (PEND_THETA, PEND_OMEGA, PEND_P, LAST_NOW, ANCHOR_S, AXIS_TIME, MEASURED, HELD_THETA,
@@ -66,7 +69,8 @@ PERIOD_BLOCK = 64
  GAIN, REF_Y, REF_Y1, REF_Y2, P2P_START, P2P_DURATION, N_F) = range(39)
 
 #: Channel bits of the join (ANGLE, VELOCITY, PRESSURE of hydraulic_arc.core.axis).
-JOINT_BITS, PRESSURE_BIT, ALL_BITS = 0b011, 0b100, 0b111
+ANGLE_BIT, VELOCITY_BIT, PRESSURE_BIT = 0b001, 0b010, 0b100
+JOINT_BITS, ALL_BITS = ANGLE_BIT | VELOCITY_BIT, 0b111
 
 #: REF_MODE: the reference of the sample, as Axis._reference gives it.
 REF_HOLD, REF_TABLE, REF_AFTER_MOVE = 0, 1, 2
@@ -170,12 +174,13 @@ def _feed(ints, floats, diffs, stamp, bits, theta, omega, p_l, now):
         return BAIL                    # a re-sent sample: dropped (Python)
     if mask & bits:
         return BAIL                    # the same channel twice
-    joint = bits == JOINT_BITS
     if mask | bits == ALL_BITS:
-        if joint:
+        if not bits & ANGLE_BIT:
+            theta = floats[PEND_THETA]
+        if not bits & VELOCITY_BIT:
+            omega = floats[PEND_OMEGA]
+        if not bits & PRESSURE_BIT:
             p_l = floats[PEND_P]
-        else:
-            theta, omega = floats[PEND_THETA], floats[PEND_OMEGA]
         if _hold_newest(ints, floats, diffs, stamp, theta, omega, p_l, now) != DONE:
             return BAIL
         ints[PEND_MASK] = 0
@@ -184,16 +189,19 @@ def _feed(ints, floats, diffs, stamp, bits, theta, omega, p_l, now):
         result = DONE
         ints[PEND_STAMP] = stamp
         ints[PEND_MASK] = mask | bits
-        if joint:
-            floats[PEND_THETA], floats[PEND_OMEGA] = theta, omega
-        else:
+        if bits & ANGLE_BIT:
+            floats[PEND_THETA] = theta
+        if bits & VELOCITY_BIT:
+            floats[PEND_OMEGA] = omega
+        if bits & PRESSURE_BIT:
             floats[PEND_P] = p_l
-    if joint:
+    if bits & ANGLE_BIT:
         ints[RECV_ANGLE] += 1
-        ints[RECV_VELOCITY] += 1
         ints[LATEST_ANGLE] = stamp
+    if bits & VELOCITY_BIT:
+        ints[RECV_VELOCITY] += 1
         ints[LATEST_VELOCITY] = stamp
-    else:
+    if bits & PRESSURE_BIT:
         ints[RECV_PRESSURE] += 1
         ints[LATEST_PRESSURE] = stamp
     return result
@@ -201,12 +209,24 @@ def _feed(ints, floats, diffs, stamp, bits, theta, omega, p_l, now):
 
 @njit
 def feed_joint_state(b, pos, val, ints, floats, diffs, now):
-    """A raw JointState (angle and velocity of its first joint): DONE or HELD_NOW, or BAIL
-    untouched."""
+    """A raw JointState (the angle, and the velocity where J_BITS has it, of its joint): DONE
+    or HELD_NOW, or BAIL untouched."""
     if not _layout_ok(b, ints[J_SIZE], pos, val):
         return BAIL
-    return _feed(ints, floats, diffs, _stamp(b), JOINT_BITS, _f64(b, ints[J_POS_AT]),
-                 _f64(b, ints[J_VEL_AT]), 0.0, now)
+    bits = ints[J_BITS]
+    omega = _f64(b, ints[J_VEL_AT]) if bits & VELOCITY_BIT else 0.0
+    return _feed(ints, floats, diffs, _stamp(b), bits, _f64(b, ints[J_POS_AT]), omega, 0.0,
+                 now)
+
+
+@njit
+def feed_velocity(b, pos, val, ints, floats, diffs, now):
+    """A raw JointState of the velocity topic (the velocity of its joint): DONE or HELD_NOW,
+    or BAIL untouched."""
+    if not _layout_ok(b, ints[V_SIZE], pos, val):
+        return BAIL
+    return _feed(ints, floats, diffs, _stamp(b), VELOCITY_BIT, 0.0, _f64(b, ints[V_AT]), 0.0,
+                 now)
 
 
 @njit
@@ -317,12 +337,13 @@ def warm_up() -> None:
 
     law = Controller(ControllerParams())
     ints, floats = np.zeros(N_I, dtype=np.int64), np.zeros(N_F)
-    ints[J_SIZE] = ints[P_SIZE] = -1                 # no layout: both feeds return BAIL
+    ints[J_SIZE] = ints[P_SIZE] = ints[V_SIZE] = -1   # no layout: the feeds return BAIL
     # Typed as the Axis calls them: read-only bytes (np.frombuffer), C-contiguous arrays.
     data, none = np.frombuffer(bytes(16), np.uint8), np.zeros(0, dtype=np.int64)
     diffs = np.zeros(PERIOD_BLOCK, dtype=np.int64)
     feed_joint_state(data, none, none.astype(np.uint8), ints, floats, diffs, 0.0)
     feed_fluid_pressure(data, none, none.astype(np.uint8), ints, floats, diffs, 0.0)
+    feed_velocity(data, none, none.astype(np.uint8), ints, floats, diffs, 0.0)
     state = np.zeros(len(INTERNALS) + 1)
     ints[HELD] = 1                                  # a held sample, answered once
     floats[ANGLE_MAX] = floats[VELOCITY_LIMIT] = floats[SUPPLY] = 1.0
@@ -340,5 +361,5 @@ def layout_arrays(pieces) -> tuple[np.ndarray, np.ndarray]:
     return np.array(positions, dtype=np.int64), np.array(values, dtype=np.uint8)
 
 
-__all__ = ['DONE', 'BAIL', 'NOTHING', 'HELD_NOW', 'feed_joint_state', 'feed_fluid_pressure',
-           'answer_newest', 'layout_arrays']
+__all__ = ['DONE', 'BAIL', 'NOTHING', 'HELD_NOW', 'feed_joint_state', 'feed_velocity',
+           'feed_fluid_pressure', 'answer_newest', 'layout_arrays']

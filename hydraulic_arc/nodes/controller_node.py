@@ -329,11 +329,14 @@ class ControllerNode(LifecycleNode):
             topics[self.resolve_topic_name('angle')].append((VELOCITY, 'velocity'))
         # The compiled nominal path where one JointState carries the angle and the velocity
         # (velocity_source angle_message, or angle and velocity remapped to one topic, as
-        # rig.launch.py does) and the load pressure comes on its own topic.
-        compiled = (self.axis.nominal_configured
-                    and [(ANGLE, 'position'), (VELOCITY, 'velocity')] in topics.values())
+        # rig.launch.py does), or each has a JointState topic of its own; the load pressure
+        # comes on a topic of its own.
+        feeds_of = sorted(topics.values())
+        one = [[(ANGLE, 'position'), (VELOCITY, 'velocity')], [(PRESSURE, 'position')]]
+        two = [[(ANGLE, 'position')], [(VELOCITY, 'velocity')], [(PRESSURE, 'position')]]
+        compiled = self.axis.nominal_configured and feeds_of in (one, two)
         if compiled:
-            self.axis.prepare_nominal()
+            self.axis.prepare_nominal(velocity_in_joint_state=feeds_of == one)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS.depth,
                          reliability=(ReliabilityPolicy.BEST_EFFORT
                                       if opts.sensor_qos == 'best_effort'
@@ -419,8 +422,10 @@ class ControllerNode(LifecycleNode):
         feed = self.axis.feed       # the node's one axis; :meth:`_on_sensor` answers
         # The compiled nominal path first (Axis.feed_joint_state_bytes): it takes the bytes
         # of a nominal sample's message and hands any other back untouched, to the parse.
-        compiled = (self.axis.feed_joint_state_bytes
-                    if nominal_path and arrays == [(ANGLE, 0), (VELOCITY, 1)] else None)
+        compiled = None
+        if nominal_path:
+            compiled = (self.axis.feed_velocity_bytes if arrays == [(VELOCITY, 1)]
+                        else self.axis.feed_joint_state_bytes)
 
         def on_joint_state(data: bytes, now: float) -> None:
             if compiled is not None and compiled(data, now):
