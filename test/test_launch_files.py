@@ -178,3 +178,24 @@ def test_rig_launch_recorder_priority_reaches_the_recorder_and_is_checked(load):
     for bad, why in (('high', 'not an integer'), ('120', 'not in 0..99')):
         with pytest.raises(RuntimeError, match=f'recorder_priority: .*{why}'):
             nodes(sample_period_s='0.001', recorder_priority=bad)
+
+
+def test_rigcheck_starts_the_controller_with_the_parameters_rig_launch_gives(load, tmp_path):
+    # rigcheck stands for a run through rig.launch.py: its controller must get the launch
+    # file's remappings and no option the launch file does not set (until 2026-12-21 it set
+    # velocity_source:=angle_message, which rig.launch.py does not, and so measured a path
+    # the rig's own launch never took).
+    from hydraulic_arc.tools import rigcheck
+
+    _, nodes = load('rig.launch.py')
+    ctrl = nodes(sample_period_s='0.001', joint_states='joint_states',
+                 pressure='load_pressure', command='valve_command')['controller_node']
+    argv = rigcheck.node_commands(0.001, 10.0, 'reliable', tmp_path, 'x')['controller']
+    remaps = {a.split(':=')[0]: a.split(':=')[1]
+              for flag, a in zip(argv, argv[1:]) if flag == '-r' and not a.startswith('__')}
+    assert remaps == {k: v for k, v in ctrl['remappings'] if k != v}   # others: the names
+    given = {a.split(':=')[0] for flag, a in zip(argv, argv[1:]) if flag == '-p'}
+    overrides = ctrl['parameters'][-1]
+    # What rigcheck sets beyond the launch file's overrides: the joint's name (a rig's
+    # params file names it) and the sensors' QoS (a launch argument, default reliable).
+    assert given - set(overrides) == {'joint_name', 'sensor_qos'}, given - set(overrides)
