@@ -12,7 +12,10 @@ one JSON line:
   those 10 ms wait; the executor hands over the oldest JointState first, then the oldest
   FluidPressure: the takes and answers of each of the two callbacks, the samples skipped,
   and the answered sample's stamp against the newest one's;
-- ``faulted`` and ``reason``.
+- ``arrival``: then a JointState stamped 10 s before the newest sample, which completes no
+  sample and latches ``stamp_implausible`` on arrival: the commands (volts) and
+  ``valve_enable`` values that its own callback published;
+- ``faulted`` and ``reason``, before that message.
 """
 
 import json
@@ -23,7 +26,8 @@ sys.path.insert(0, __file__.rsplit('/', 2)[0])
 
 import rclpy  # noqa: E402
 
-from hydraulic_arc.bags.wire import fluid_pressure_template, joint_state_template  # noqa: E402
+from hydraulic_arc.bags.wire import (fluid_pressure_template, joint_state_template,  # noqa: E402
+                                     parse_float64)
 from hydraulic_arc.nodes import controller_node  # noqa: E402
 from hydraulic_arc.nodes.common import CdrMessage  # noqa: E402
 from hydraulic_arc.tools.relay_floor import _controller_arguments  # noqa: E402
@@ -103,9 +107,16 @@ def main() -> int:
                        skipped=synced().skipped - skipped,
                        answered_behind_newest_ns=stamps[-1] - synced().stamp_ns,
                        left_waiting=len(joint_queue.waiting) + len(pressure_queue.waiting))
-        print(json.dumps({'steady': steady, 'backlog': backlog,
-                          'faulted': synced().supervisor.faulted,
-                          'reason': axis.supervisor.reason}), flush=True)
+        faulted, reason = synced().supervisor.faulted, axis.supervisor.reason
+        # A message stamped far back: stamp_implausible on arrival, no sample to answer.
+        sent, enables = [], []
+        node._command_pub.publish = lambda message: sent.append(parse_float64(message))
+        node._enable_pub.publish = lambda message: enables.append(message.data)
+        on_joint(joint.pack(stamps[-1] - 10_000_000_000))
+        arrival = {'commands': sent, 'enables': enables,
+                   'latched': synced().supervisor.reason}
+        print(json.dumps({'steady': steady, 'backlog': backlog, 'arrival': arrival,
+                          'faulted': faulted, 'reason': reason}), flush=True)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -288,7 +288,7 @@ def test_a_backlog_is_taken_by_the_completing_callback_and_only_its_newest_sampl
     # once. After a 10 ms stall the oldest JointState's callback completes nothing and
     # looks for nothing; the oldest FluidPressure's completes the oldest sample, takes the
     # 18 waiting messages, answers only the newest sample, once, and counts the 9 complete
-    # samples before it skipped.
+    # samples before it skipped. Then a message that latches a fault but completes nothing.
     from hydraulic_arc.tools.localhost_dds import release_domains
     from ros_helpers import lease_domains, ros_env
     domain = lease_domains(1)[0]
@@ -308,6 +308,13 @@ def test_a_backlog_is_taken_by_the_completing_callback_and_only_its_newest_sampl
     assert result['backlog'] == {'joint_takes': 0, 'joint_answers': 0, 'pressure_takes': 20,
                                  'pressure_answers': 1, 'skipped': 9,
                                  'answered_behind_newest_ns': 0, 'left_waiting': 0}
+    # A message that latches a fault on arrival (stamped 10 s back) and completes no sample:
+    # its own callback sends 0 V and drops valve_enable, not the next answer (where a loaded
+    # machine latched a fault before, 0 V and the enable went out then).
+    arrival = result['arrival']
+    if not result['faulted']:
+        assert arrival['latched'].startswith('stamp implausible'), arrival
+        assert arrival['commands'] == [0.0] and arrival['enables'] == [False], arrival
 
 
 def test_a_late_watchdog_tick_among_answered_samples_is_no_stall_but_a_silent_process_is():

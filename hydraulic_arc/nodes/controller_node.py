@@ -385,10 +385,15 @@ class ControllerNode(LifecycleNode):
         """
         self._received_ns = received = time.perf_counter_ns()
         now = received * 1e-9 if _ONE_CLOCK else time.monotonic()
-        self._judge_hole(now)
+        stalled = self._judge_hole(now)
         handler(data, now)
         axis = self.axis
         if not axis.holds_sample:
+            # A fault latched here (a hole in this process's cycle, a stamp far back on
+            # arrival) with no sample to answer: 0 V now, not at the next answer.
+            if stalled or (self._enable_sent and not axis.enabled):
+                self._publish_command_zero()
+                self._publish_enable()
             return
         take_backlog(self._drains)
         if not axis.answer_newest(time.monotonic(),
