@@ -103,7 +103,8 @@ def main() -> int:
         backlog = {'joint_takes': takes() - before, 'joint_answers': synced().samples - answered}
         answered, before = synced().samples, takes()
         on_pressure(pressure.pack(stamps[0]))
-        backlog.update(pressure_takes=takes() - before, pressure_answers=synced().samples - answered,
+        backlog.update(pressure_takes=takes() - before,
+                       pressure_answers=synced().samples - answered,
                        skipped=synced().skipped - skipped,
                        answered_behind_newest_ns=stamps[-1] - synced().stamp_ns,
                        left_waiting=len(joint_queue.waiting) + len(pressure_queue.waiting))
