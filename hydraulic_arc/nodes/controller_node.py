@@ -453,8 +453,7 @@ class ControllerNode(LifecycleNode):
 
     def _pressure_handler(self, channel: int, nominal_path: bool):
         feed = self.axis.feed
-        compiled = (self.axis.feed_fluid_pressure_bytes
-                    if nominal_path and channel == PRESSURE else None)
+        compiled = self.axis.feed_fluid_pressure_bytes if nominal_path else None
 
         def on_pressure(data: bytes, now: float) -> None:
             if compiled is not None and compiled(data, now):

@@ -114,31 +114,25 @@ def relay_main(args: list[str] | None = None, look: bool = False) -> int:
                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
             state_pub = raw_publisher(self, JointState, 'controller_state', STATE_QOS)
 
-            if not look:
-                def on_joint(data: bytes) -> None:
-                    pass
+            drains: list = []      # what the look takes from (relay --look); dropped
 
-                def on_pressure(data: bytes) -> None:
-                    command_pub.publish(command)
-                    state_pub.publish(state_bytes)
-
-                raw_subscription(self, JointState, 'angle', on_joint, CONTROL_QOS)
-                raw_subscription(self, FluidPressure, 'load_pressure', on_pressure, CONTROL_QOS)
-                return
-            # The controller's own look (controller_node.take_backlog), in the callback of
-            # the message that completes the sample; what it takes is dropped.
-            drains: list = []
-
-            def on_joint_look(data: bytes) -> None:
+            def on_joint(data: bytes) -> None:
                 pass
 
+            def on_pressure(data: bytes) -> None:
+                command_pub.publish(command)
+                state_pub.publish(state_bytes)
+
             def on_pressure_look(data: bytes) -> None:
+                # The controller's own look (controller_node.take_backlog), in the callback
+                # of the message that completes the sample.
                 take_backlog(drains)
                 command_pub.publish(command)
                 state_pub.publish(state_bytes)
 
-            for msg_type, topic, callback in ((JointState, 'angle', on_joint_look),
-                                              (FluidPressure, 'load_pressure', on_pressure_look)):
+            for msg_type, topic, callback in (
+                    (JointState, 'angle', on_joint),
+                    (FluidPressure, 'load_pressure', on_pressure_look if look else on_pressure)):
                 sub = raw_subscription(self, msg_type, topic, callback, CONTROL_QOS)
                 drains.append((sub.handle, sub.handle.take_message, sub.msg_type,
                                lambda data, now: None))
