@@ -223,8 +223,8 @@ def test_bench_ros_roundtrip_floor():
 def test_shared_sine_table_with_in_kernel_correction_equals_per_run_tables(setup_for):
     """The kernel's (23) correction on one shared table gives the per-run tables' floats.
 
-    Before, every noisy run had its own numpy table (scenario_reference from its measured
-    first sample); now a sine shares one base table and the kernel adds each run's δ. Both
+    A noisy run may have its own numpy table (scenario_reference from its measured first
+    sample), or a sine may share one base table to which the kernel adds each run's δ. Both
     are run here through the same kernel on the same noisy runs: summaries and final states
     must be identical, bit for bit (the kernel repeats Initialised.sample_many's operations
     in its order; no tolerance).

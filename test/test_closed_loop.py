@@ -1,7 +1,7 @@
 """Short closed-loop runs that check the paper's Section 4 claims, with tolerances.
 
 The runs are shortened (3 s) to keep CI fast; the full-length figures are in the paper
-report. Two kinds of check: the issue's aims, and the figures measured on these very 3 s
+report. Two kinds of check: the fixed aims, and the figures measured on these very 3 s
 runs (:data:`MEASURED`, tuned gains with the robust-ARC(v) extension) with a tolerance of
 at most 3× (errors may grow at most 3×, ratios shrink at most 3×): a change that loses
 the performance fails here, not only one that loses the claim.
@@ -144,7 +144,7 @@ def test_projection_keeps_estimate_in_band_and_the_test_bites():
     assert removed['inside_projection_bounds'] < 0.5
 
 
-def test_error_targets_of_the_issue(metrics):
+def test_error_targets(metrics):
     assert metrics['sine', 'arcv']['max_abs_error_after_1s_rad'] <= 1e-4
     assert metrics['sine_dist', 'arcv']['max_abs_error_after_1s_rad'] <= 2e-3
 

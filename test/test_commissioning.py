@@ -52,7 +52,7 @@ def test_identify_json_and_files(rig, capsys):
     assert set(result['parameters']) == set(idf.IDENTIFIED)
     assert set(result['standard_errors']) == set(idf.IDENTIFIED)
     for key, true in RIG.items():
-        # The aim: within 5 % of the truth from one 10 s bag (measured: < 0.6 %).
+        # The aim: within 5 % of the truth from one 10 s bag.
         assert result['parameters'][key] == pytest.approx(true, rel=0.05), key
         # The estimate lies within 5 standard errors of the truth (the SE is not useless).
         assert abs(result['parameters'][key] - true) < 5 * result['standard_errors'][key] \

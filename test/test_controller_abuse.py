@@ -216,8 +216,8 @@ def test_hold_on_activation_enable_and_target_move(ros, procs):
     axis.sample(math.nan)
     axis.spin_until(lambda: axis.enable and not axis.enable[-1], 10.0, 'valve_enable false')
     # A target while faulted is refused with a warning, after the accepted one was logged
-    # at info: rclpy 7.1 raised "Logger severity cannot be changed between calls" when one
-    # line logged at both severities, and the node died (seen in the soak).
+    # at info: rclpy 7.1 raises "Logger severity cannot be changed between calls" when one
+    # line is logged at both severities, and the node dies of it.
     proc = procs._started[0][0]
     pub.publish(Float64(data=0.1))
     axis.spin_until(lambda: 'target_angle ignored' in procs.output(proc), 10.0,
@@ -291,7 +291,7 @@ def test_second_node_of_the_same_name_refuses_to_start(ros, procs):
     code, text = procs.wait(second, 30.0)
     assert 'Traceback' not in text
     if code is None:
-        # Issue 12.8: "refuses to start (or faults)". Where discovery of the first outlasts
+        # A second controller refuses to start, or faults. Where discovery of the first outlasts
         # the second's start-up look (a loaded machine), the second comes up and each sees
         # the other's command publisher: a latched foreign_commander fault (0 V) naming it.
         assert 'another publisher on the valve command topic: /dup/controller_node' in text

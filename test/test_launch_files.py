@@ -182,9 +182,9 @@ def test_rig_launch_recorder_priority_reaches_the_recorder_and_is_checked(load):
 
 def test_rigcheck_starts_the_controller_with_the_parameters_rig_launch_gives(load, tmp_path):
     # rigcheck stands for a run through rig.launch.py: its controller must get the launch
-    # file's remappings and no option the launch file does not set (until 2026-12-21 it set
-    # velocity_source:=angle_message, which rig.launch.py does not, and so measured a path
-    # the rig's own launch never took).
+    # file's remappings and no option the launch file does not set (an option such as
+    # velocity_source:=angle_message, which rig.launch.py does not set, would measure a path
+    # the rig's own launch never takes).
     from hydraulic_arc.tools import rigcheck
 
     _, nodes = load('rig.launch.py')

@@ -108,7 +108,7 @@ def test_old_node_keyed_file_is_still_read_with_a_deprecation_warning(tmp_path):
 
 
 def test_shipped_files_are_keyed_for_any_namespace():
-    # ROS 2 applies 'controller_node:' only to a node without namespace (issue 8, item 1).
+    # ROS 2 applies 'controller_node:' only to a node without namespace.
     for path in CONFIG.glob('*.yaml'):
         assert list(read_params_file(path)) == ['/**'], path
 

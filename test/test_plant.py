@@ -77,7 +77,7 @@ def test_integrator_matches_solve_ivp(plant_params):
 
 
 def test_disturbance_is_not_held_per_sample(plant_params):
-    # Holding T_ed per sample would shift θ by ~1e-4 rad (the figure): evaluating it
+    # Holding T_ed per sample would shift θ by ~1e-4 rad: evaluating it
     # at stage times must differ clearly from a held version.
     k = plant_params.kernel()
     scen = ScenarioParams(disturbance_amplitude_nm=800.0).kernel()

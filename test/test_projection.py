@@ -24,8 +24,7 @@ def test_p1_p2_estimate_stays_in_bounds(estimate, rate, low, width):
 def test_p3_projection_never_adds_energy(estimate, true, tau, gamma):
     # (P3): ψ̃ᵀ(Γ⁻¹·Proj(Γτ) − τ) ≤ 0 for a true ψ inside the bounds [-1, 1]. The tolerance:
     # the rounding of Γτ and of Proj/Γ (relative), and for a subnormal τ the underflow of Γτ
-    # to 0 (absolute: hypothesis found τ = -5e-324, Γ = 0.5, where Γτ is -0.0 and the
-    # product is 5e-324, in a CI run of the 3.12 tier at 55d5029).
+    # to 0 (absolute: at τ = -5e-324, Γ = 0.5, Γτ is -0.0 and the product is 5e-324).
     proj = projected_rate(estimate, gamma * tau, -1.0, 1.0)
     assert (estimate - true) * (proj / gamma - tau) <= 1e-12 * abs(tau) + 1e-300
 

@@ -133,8 +133,8 @@ def test_the_relay_with_the_look_answers_each_sample_at_most_once():
     finally:
         release_domains([domain])
     # A command and its state travel on two topics: at each edge of the driver's counting
-    # window one may be counted and the other not (a clean-clone CI run at 55d5029 counted
-    # 771 commands and 772 states). Answering per message instead would double the counts.
+    # window one may be counted and the other not, so the two counts may differ slightly.
+    # Answering per message instead would double the counts.
     assert run['published'] == 1000 and abs(run['commands'] - run['states']) <= 2, run
     assert max(run['commands'], run['states']) <= run['published'] + 1, run
     assert run['answered_fraction'] >= 0.5, run

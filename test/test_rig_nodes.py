@@ -1,6 +1,7 @@
 """Real ROS 2 tests of the rig path: params files under a namespace, the simulator as a driver.
 
-Issue 8, item 2: files keyed ``controller_node:`` were silently ignored under ``/axis``.
+Files keyed ``controller_node:`` would be silently ignored under ``/axis``; the shipped ones
+are keyed ``/**``.
 The nodes run as processes on localhost DDS (a domain of this module); the values are read
 back through each node's GetParameters service, as ``ros2 param get`` does.
 """
@@ -287,7 +288,7 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
 
 
 def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
-    """Issue 8's rig test: the simulator as a 1 kHz driver (one JointState ``vane``, chamber
+    """The rig test: the simulator as a 1 kHz driver (one JointState ``vane``, chamber
     pressures), the controller as rig.launch.py starts it (namespace, controller.yaml + the
     1 ms gains, reference_mode hold, pressure_source chambers, the command ramp on).
 
@@ -320,10 +321,9 @@ def test_rig_holds_on_activation_then_tracks_a_target_move_at_1khz(tmp_path):
                             '--params-file', str(CONFIG / 'actuator_sim.yaml'),
                             # Run on past duration_s: lock-step runs as fast as it can,
                             # and this test node may see the first 1,000 answers well after
-                            # they were sent (4 s once ran out before the 0.3 s of settling
-                            # in a clean-clone CI run; 12 s ran out before the target was
-                            # even sent under two CPU hogs, 2026-12-20). The processes are
-                            # stopped at the end of the test.
+                            # they were sent, on a loaded machine later than any duration
+                            # the run could be given. The processes are stopped at the end
+                            # of the test.
                             '-p', 'scenario:=p2p', '-p', 'duration_s:=12.0',
                             '-p', 'stop_at_end:=false',
                             '-p', 'sample_period_s:=0.001', '-p', 'autostart:=false',

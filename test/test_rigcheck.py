@@ -47,7 +47,7 @@ def test_rigcheck_report_agrees_with_its_bag(rigcheck_run):
     s = report['samples']
     # The driver cannot publish more than one sample per period (+ the one at its start);
     # a loaded machine can make it publish fewer (its timer catches up whole samples), but
-    # not under half in 5 s on two cores.
+    # not under half in 5 s.
     assert 0.5 * RATE_HZ * DURATION_S <= s['published'] <= RATE_HZ * DURATION_S + 1
     assert s['answered'] + s['skipped'] == s['published']
     assert 0 <= s['answered'] <= s['recorded'] <= s['published']

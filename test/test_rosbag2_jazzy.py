@@ -276,7 +276,7 @@ def test_channel_metadata_keeps_the_string_form(tmp_path):
 
 
 def test_transcription_rejects_what_jazzy_rejects(tmp_path):
-    """The checks above can fail: the two defects of issue 11 are refused here, as by Jazzy."""
+    """The checks above can fail: a wrapped metadata map and QoS profiles as text are refused."""
     path = tmp_path / 'run.mcap'
     _write(path)
     info = yaml.safe_load(_record(path)[0]['serialized_metadata'])

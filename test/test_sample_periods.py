@@ -1,4 +1,4 @@
-"""Gains for other sample periods (issue 8, item 3): the shipped overlays, measured offline.
+"""Gains for other sample periods: the shipped overlays, measured offline.
 
 Each figure is from :func:`simulate` on the full-order plant (valve lag, pressure
 dynamics), the same runs as the README table "Gains for other sample periods".
@@ -15,9 +15,9 @@ from hydraulic_arc.core.loop_analysis import delay_margin
 from hydraulic_arc.core.simulation import CommandDelay, simulate
 
 #: A rig's command transport: the drive writes the command at its next cycle (one sample),
-#: plus a DDS latency of 0.5 ms (the two-process lock-step latency p50 measured on the
-#: 2-core CI machine: 0.50-0.58 ms) and an exponential jitter of mean 0.2 ms (p99 ≈ 1.4 ms,
-#: the measured lock-step latency p99 1.3-1.8 ms).
+#: plus a DDS latency of 0.5 ms (of the order of the two-process lock-step latency p50 that
+#: ``bench`` reports) and an exponential jitter of mean 0.2 ms (p99 ≈ 1.4 ms, of the order
+#: of the lock-step latency p99).
 RIG_DELAY = CommandDelay(samples=1, latency_s=5e-4, jitter_s=2e-4, seed=0)
 
 
@@ -49,7 +49,7 @@ def test_paper_gain_set_is_not_overlaid():
 
 
 def test_target_move_at_1ms_tracks_within_1_mrad():
-    # The issue's target: a 0.3 rad move with the shipped 1 ms gains, max |e| <= 1 mrad.
+    # The target: a 0.3 rad move with the shipped 1 ms gains, max |e| <= 1 mrad.
     # Measured 0.30 mrad; 1 mrad leaves room for the ARC(v) law changing underneath.
     params, m = _run('p2p', 0.001, move_distance_rad=0.3)
     assert params.sample_period_s == 0.001
@@ -68,10 +68,10 @@ def test_disturbed_sine_at_slower_periods_has_no_chatter(period, bound):
 
 @pytest.mark.parametrize('period, bound', [(0.0002, 0.5e-3), (0.001, 1.0e-3), (0.002, 1.5e-3)])
 def test_shipped_gains_track_a_move_with_the_rig_delay_and_settle(period, bound):
-    # Issue 15.5: the 0.3 rad move with one sample + DDS latency + jitter of command delay.
+    # The 0.3 rad move with one sample + DDS latency + jitter of command delay.
     # Measured max |e|: 0.26, 0.46, 0.94 mrad (0.22, 0.30, 0.54 without the delay). After
-    # the move (it ends by 1.3 s) the loop must settle: the 2 ms gains of before (ks1 4500)
-    # kept a limit cycle of 0.26 V peak to peak and 0.045 mrad here; the shipped ones
+    # the move (it ends by 1.3 s) the loop must settle: 2 ms gains with ks1 4500 keep a
+    # limit cycle of 0.26 V peak to peak and 0.045 mrad here; the shipped ones
     # settle to below 1e-4 V. Bound 0.01 V: far below that cycle, far above round-off.
     setup = load_setup('p2p', 'arcv', sample_period_s=period)
     run = simulate(setup.scenario.replace(move_distance_rad=0.3, duration_s=6.0),

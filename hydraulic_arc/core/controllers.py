@@ -227,8 +227,8 @@ def controller_step_record(kind: int, ctrl: np.ndarray, state: np.ndarray, theta
     """Run :func:`controller_step` with the parameters as a one-record array.
 
     The per-sample entry of the node (:class:`Controller`): numba types a call's arguments
-    on every call, and a named tuple of 32 floats costs it about 10 µs a call where a
-    record array costs a fraction of one. The law is the same compiled code, reading the
+    on every call, and a named tuple of 32 floats costs it many times what a record array
+    costs. The law is the same compiled code, reading the
     same float64 fields, so the result is bit for bit that of :func:`controller_step`.
 
     :param ctrl: :func:`kernel_record` of the parameters.

@@ -180,11 +180,11 @@ class ReferenceTable:
     """The table of :func:`scenario_reference` (started from the measured state, (23)), by sample.
 
     ``chunk=None`` evaluates the whole table at once, as :func:`scenario_reference` does
-    (one vectorised call: cheap for a sine or a multisine, 0.5 ms for 10 s at 1 kHz).
+    (one vectorised call: cheap for a sine or a multisine).
     With a chunk size, the table is evaluated ``chunk`` samples at a time as k reaches
     them: a point-to-point move samples ruckig point by point, and its whole table (the
-    4 s ``p2p`` scenario) took 7–14 ms at 1 kHz and 34–68 ms at 5 kHz on a 2-core VM, in
-    the sample callback that starts it: past ``safety.max_sample_age_s`` (20 ms).
+    4 s ``p2p`` scenario) costs milliseconds at 1 kHz and tens of them at 5 kHz, in the
+    sample callback that starts it: past ``safety.max_sample_age_s`` (20 ms).
 
     Either way :meth:`at` returns the same floats as ``scenario_reference(scenario,
     sample_times(duration, T_s), θ, θ̇)[:, k]``: a chunk is ``trajectory.sample_many`` at

@@ -115,7 +115,7 @@ class PointToPoint(Trajectory):
     def sample_many(self, t):
         # ruckig evaluates one instant per call; Python floats (tolist) are the same values
         # as the array's, and sample()'s arithmetic on them is cheaper than on numpy
-        # scalars: 0.95-0.98 µs a point against 1.52-1.54 (4,000 points, 2-core VM).
+        # scalars.
         t = np.asarray(t, dtype=float)
         out = np.array([self.sample(ti) for ti in t.ravel().tolist()],
                        dtype=float).reshape(t.size, 3).T

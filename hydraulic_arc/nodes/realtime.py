@@ -6,8 +6,8 @@ the standard library: ``os.sched_setscheduler`` (SCHED_FIFO), ``os.sched_setaffi
 libc's ``mlockall`` through ctypes. The priority and the affinity go to every thread the
 process has when they are applied (at configure): the thread that spins the executor, where
 every callback runs, and the middleware's threads, which receive the samples and hand them
-to the executor. Those are on the control path too: left at normal priority, a sample waited
-behind the recorder for milliseconds on a 2-core machine (``rigcheck --rt-priority``,
+to the executor. Those are on the control path too: left at normal priority, a sample can
+wait behind the recorder for milliseconds on a loaded machine (``rigcheck --rt-priority``,
 docs/rig-load.md).
 
 A setting the system does not permit (no CAP_SYS_NICE or rtprio limit, no CAP_IPC_LOCK or
@@ -17,9 +17,9 @@ node runs without it. docs/realtime.md says what to set on a rig.
 The collector (``python_gc: between_samples``): after configure everything built so far is
 moved out of the collector's sight (``gc.freeze()``), and while the node is active automatic
 collection is off; :meth:`GcGuard.collect_due`, called by the watchdog (its thread holds
-the axis lock that the sample path holds, so never in the middle of a sample), runs the collection of the
-oldest generation whose count is past its threshold, as Python's own trigger would, but at
-a time of our choosing. Deactivation turns automatic collection back on.
+the axis lock that the sample path holds, so never in the middle of a sample), runs the
+collection of the oldest generation whose count is past its threshold, as Python's own
+trigger would, but at a time of our choosing. Deactivation turns automatic collection back on.
 """
 
 from __future__ import annotations
@@ -56,10 +56,10 @@ def keep_off_shared_memory(environ: MutableMapping[str, str] | None = None,
     shared between processes. A process stopped (SIGSTOP, Ctrl-Z, a debugger) while it
     holds one makes every other writer to that port wait, inside ``publish()``, until it
     runs again or the lock attempt times out (about 1 s); rclpy holds the GIL there, so
-    every thread of the writer's process waits with it, the watchdog included. Seen in the
-    soak (py-spy): the simulator stopped for 0.5 s, the controller's /diagnostics publish
-    waited in ``SharedMemManager::Port::try_push`` for a port mutex the simulator held, and
-    the 0 V of the sensor timeout (due at 250 ms) went out after 500 ms. Over UDP a
+    every thread of the writer's process waits with it, the watchdog included: with the
+    simulator stopped, the controller's /diagnostics publish can wait in
+    ``SharedMemManager::Port::try_push`` for a port mutex the simulator holds, and the 0 V
+    of the sensor timeout goes out long after it is due. Over UDP a
     stopped process costs a writer nothing: the kernel drops what its socket cannot hold,
     and reliable DDS repairs it.
 

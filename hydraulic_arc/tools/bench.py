@@ -920,7 +920,7 @@ def compare(ours: list[dict[str, Any]], theirs: list[dict[str, Any]]) -> dict[st
             'ratio': ratio, 'ratio_min': min(ratios), 'ratio_max': max(ratios),
             'repeats': len(pairs),
             # A verdict only where every paired ratio lies on one side of 1: a spread that
-            # takes in 1 is no finding (the recorder's 5,001 vs 5,001 msgs/s read "worse").
+            # takes in 1 is no finding (two equal medians must not read "worse").
             'ours_better': (None if min(ratios) <= 1.0 <= max(ratios)
                             else (ratio > 1.0) == better[f.key])}
     return {'figures': figures, 'only_ours': sorted(keys_o - keys_t),

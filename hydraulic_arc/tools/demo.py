@@ -59,8 +59,8 @@ EXTRA_NODES: list[Callable[[argparse.Namespace, RunSetup, pathlib.Path],
 #: Sensor timeout of the controller in lock-step runs (s of wall clock).
 LOCKSTEP_SENSOR_TIMEOUT_S = 5.0
 
-#: Default sample period of --mode realtime (s): at 0.2 ms two processes on two cores answer
-#: only a few samples in a hundred in time (docs/nodes.md); at 2 ms most of them.
+#: Default sample period of --mode realtime (s): at 0.2 ms two processes on a small machine
+#: answer only a few samples in a hundred in time (docs/nodes.md); at 2 ms most of them.
 REALTIME_PERIOD_S = 0.002
 
 #: Relative tolerance of ``--compare`` (the core guarantees bit identity; 1e-9 is the spec).
@@ -240,8 +240,8 @@ class _Children:
         """Send SIGINT to every child, then SIGKILL what is left; return exit statuses.
 
         The grace is long because a clean exit (rclpy shutdown, the recorder's last chunk)
-        took more than 10 s on a 2-core machine at load 16-20: the simulator was SIGKILLed
-        after it had finished, and the run failed on its exit status.
+        can take many seconds on a heavily loaded machine: a child SIGKILLed after it had
+        finished would fail the run on its exit status.
         """
         for _, proc, _ in self.procs:
             if proc.poll() is None:
@@ -505,8 +505,8 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
             wait(lambda: node.count_subscribers('/valve_command') >= 2
                  and node.count_subscribers('/controller_state') >= 2, 'the recorder', 30.0)
         # Seeing the controller's publisher is half of the match: its writer must have
-        # matched our reader too, or the first (volatile) states are never sent to us. A
-        # clean-clone test run lost them so and waited for 100 states until its timeout.
+        # matched our reader too, or the first (volatile) states are never sent to us and
+        # the wait for them runs into its timeout.
         wait(lambda: matched.get('controller_state_subscribers', 0) >= readers,
              'controller_node to match our controller_state subscription (its /diagnostics)',
              30.0, Future())

@@ -70,9 +70,8 @@ def lease_domains(count: int = 1, pool: Sequence[int] = AUTO_DOMAINS) -> List[in
     :return: the ids, in the order claimed.
     :raises HydraulicArcError: where fewer than ``count`` ids of ``pool`` are free.
     """
-    # Never the id of this process's own environment: the caller's nodes may be on it (a
-    # clean-clone run under ROS_DOMAIN_ID=42 leased 42 to a test that then could not tell
-    # its restored environment from its lease).
+    # Never the id of this process's own environment: the caller's nodes may be on it, and
+    # a test leased its own id could not tell its restored environment from its lease.
     own = os.environ.get('ROS_DOMAIN_ID', '').strip()
     span = f'{min(pool)}..{max(pool)}' if pool else 'an empty pool'
     pool = [d for d in pool if str(d) != own]

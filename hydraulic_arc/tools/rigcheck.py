@@ -59,10 +59,10 @@ NAMESPACE = '/axis'
 JOINT = 'vane'
 #: Hold before the move (s): the controller's hold on activation is part of the check.
 HOLD_S = 1.0
-#: Aims (issue 15, item 6): sample age p99 and the error while holding the target.
+#: Aims: sample age p99 and the error while holding the target.
 AGE_P99_AIM_S = 0.002
 HOLD_ERROR_AIM_RAD = 0.002
-#: An answer this late counts as "late" in the report (issue 15: the 20 ms of the rig run).
+#: An answer this late counts as "late" in the report (s).
 LATE_S = 0.020
 DRIVER_STATUS = 'actuator_sim_node: simulated axis'
 RECORDER_STATUS = 'recorder_node: bag'
@@ -508,10 +508,10 @@ def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: fl
 
 
 def aims(report: Dict[str, Any]) -> Dict[str, bool]:
-    """Return each aim of issue 15 (item 6 and its done-when) and whether it held.
+    """Return each aim of the rig check and whether it held.
 
     Skipped samples are reported, not an aim: answering only the newest sample skips the
-    ones a late wake-up left behind, by design (item 1); the faults say when that went on
+    ones a late wake-up left behind, by design; the faults say when that went on
     too long (``sample_stale``, ``overrun``).
     """
     p99 = report['age_s']['p99']

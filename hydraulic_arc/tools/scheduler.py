@@ -33,8 +33,8 @@ class DaskClient:
                               'or use --scheduler none') from None
         if scheduler is None:
             # In-process: one worker thread, whose numba kernel uses every core. The
-            # dashboard on a free port: None does not switch it off (distributed 2026.11
-            # still starts it on 8787, and warns when another cluster holds that port).
+            # dashboard on a free port: None does not switch it off (distributed starts it
+            # on 8787, and warns when another cluster holds that port).
             self.cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                         dashboard_address=':0')
             self.client = Client(self.cluster)

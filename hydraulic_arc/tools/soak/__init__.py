@@ -6,7 +6,7 @@
 their own (:func:`hydraulic_arc.tools.demo.node_commands`; each in its own process group on
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the soak's ``ROS_DOMAIN_ID``, all killed on
 exit and on Ctrl-C). Between stretches of clean tracking of random length it injects, at
-random, the abuses of issue 12 (:data:`INJECTORS`, one function each; numpy
+random, the abuses below (:data:`INJECTORS`, one function each; numpy
 ``Generator(seed)`` draws the kind, the variant and the times; every kind comes once in a
 shuffled first round, then at random; the run goes on past M minutes until that first
 round is through):

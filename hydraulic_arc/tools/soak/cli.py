@@ -144,7 +144,7 @@ START_WAIT_S = 90.0
 
 def _start(soak: Soak, report: dict[str, Any], progress: Callable[[str], None]) -> None:
     """Configure and activate the controller, start the simulator and the motion."""
-    # The nodes import numpy, numba and rclpy first: on a loaded 2-core machine their
+    # The nodes import numpy, numba and rclpy first: on a small, loaded machine their
     # services come up tens of seconds after the start (10 s is each call's own wait).
     soak.spin(START_WAIT_S, soak.change.service_is_ready)
     for transition, label in ((CONFIGURE, 'configure'), (ACTIVATE, 'activate')):

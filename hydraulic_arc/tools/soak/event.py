@@ -7,12 +7,12 @@ import dataclasses
 from hydraulic_arc.core.safety import Fault
 
 #: Scenario, control law and sample period of the soak (what ``demo --mode realtime`` runs:
-#: two processes on a 2-core machine hold 2 ms).
+#: two processes on a small machine hold 2 ms).
 SCENARIO, CONTROLLER, PERIOD_S = 'sine', 'arcv', 0.002
 #: Allowance for a message to reach the soak through DDS on a loaded shared machine (s).
 TRANSPORT_S = 0.1
-#: What issue 16.5 allows after the sensor timeout for the 0 V it brings (the controller's
-#: watchdog ticks every 10 ms; controller_node.WATCHDOG_PERIOD_S).
+#: Time allowed after the sensor timeout for the 0 V it brings (the controller's watchdog
+#: ticks every 10 ms; controller_node.WATCHDOG_PERIOD_S).
 WATCHDOG_S = 0.02
 #: Time the controller may take to see a new publisher in the graph: its graph check period
 #: (controller_node.GRAPH_CHECK_S) plus localhost discovery.

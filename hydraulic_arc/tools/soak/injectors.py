@@ -1,4 +1,4 @@
-"""The soak's injectors, one function per abuse of issue 12, and the schedule that draws them.
+"""The soak's injectors, one function per abuse, and the schedule that draws them.
 
 Each injector takes the harness and the run's numpy Generator, injects its abuse, runs the
 checks of its event (``soak.expect_zero`` / ``soak.expect_no_fault``) and returns the
@@ -103,7 +103,7 @@ def inject_stamp(soak: Soak, rng: np.random.Generator) -> Event:
                 break
         event.detail = f'{len(answered)} sample(s) sent;'
     # No stamp variant needs its own answer: the controller answers only the newest complete
-    # sample (issue 15.1), so a simulator sample taken in the same drain supersedes an injected
+    # sample, so a simulator sample taken in the same drain supersedes an injected
     # future one (its fault latched on the way), as the join drops a past one. The fault and
     # the 0 V are what count; an injected sample that is answered must carry both.
     soak.expect_zero(event, t0, 16, stamps=answered, require_answer=False)
