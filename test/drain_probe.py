@@ -26,10 +26,9 @@ sys.path.insert(0, __file__.rsplit('/', 2)[0])
 
 import rclpy  # noqa: E402
 
-from hydraulic_arc.bags.wire import (fluid_pressure_template, joint_state_template,  # noqa: E402
-                                     parse_float64)
+from hydraulic_arc.bags.wire import (CdrMessage, fluid_pressure_template,  # noqa: E402
+                                     joint_state_template, parse_float64)
 from hydraulic_arc.nodes import controller_node  # noqa: E402
-from hydraulic_arc.nodes.common import CdrMessage  # noqa: E402
 from hydraulic_arc.tools.relay_floor import _controller_arguments  # noqa: E402
 
 PERIOD_NS = 1_000_000
@@ -74,10 +73,6 @@ def main() -> int:
         def takes() -> int:
             return sum(q.takes for q in queues)
 
-        def synced():
-            axis.sync()          # the compiled nominal path's counts back in the attributes
-            return axis
-
         start_ns = (time.time_ns() // PERIOD_NS + 5) * PERIOD_NS
         steady = {'joint_takes': 0, 'pressure_takes': 0, 'answers': 0}
         k = 0
@@ -85,37 +80,37 @@ def main() -> int:
             stamp = start_ns + k * PERIOD_NS
             while time.time_ns() < stamp + 50_000:
                 pass
-            answered, before = synced().samples, takes()
+            answered, before = axis.samples, takes()
             on_joint(joint.pack(stamp))
             steady['joint_takes'] += takes() - before
             before = takes()
             on_pressure(pressure.pack(stamp))
             steady['pressure_takes'] += takes() - before
-            steady['answers'] += synced().samples - answered
+            steady['answers'] += axis.samples - answered
         # 10 ms without a callback; then the 10 samples stamped meanwhile wait.
         stamps = [start_ns + (k + 1 + i) * PERIOD_NS for i in range(10)]
         while time.time_ns() < stamps[-1] + 50_000:
             pass
         joint_queue.waiting = [joint.pack(s) for s in stamps[1:]]
         pressure_queue.waiting = [pressure.pack(s) for s in stamps[1:]]
-        skipped, answered, before = synced().skipped, synced().samples, takes()
+        skipped, answered, before = axis.skipped, axis.samples, takes()
         on_joint(joint.pack(stamps[0]))
-        backlog = {'joint_takes': takes() - before, 'joint_answers': synced().samples - answered}
-        answered, before = synced().samples, takes()
+        backlog = {'joint_takes': takes() - before, 'joint_answers': axis.samples - answered}
+        answered, before = axis.samples, takes()
         on_pressure(pressure.pack(stamps[0]))
         backlog.update(pressure_takes=takes() - before,
-                       pressure_answers=synced().samples - answered,
-                       skipped=synced().skipped - skipped,
-                       answered_behind_newest_ns=stamps[-1] - synced().stamp_ns,
+                       pressure_answers=axis.samples - answered,
+                       skipped=axis.skipped - skipped,
+                       answered_behind_newest_ns=stamps[-1] - axis.stamp_ns,
                        left_waiting=len(joint_queue.waiting) + len(pressure_queue.waiting))
-        faulted, reason = synced().supervisor.faulted, axis.supervisor.reason
+        faulted, reason = axis.supervisor.faulted, axis.supervisor.reason
         # A message stamped far back: stamp_implausible on arrival, no sample to answer.
         sent, enables = [], []
         node._command_pub.publish = lambda message: sent.append(parse_float64(message))
         node._enable_pub.publish = lambda message: enables.append(message.data)
         on_joint(joint.pack(stamps[-1] - 10_000_000_000))
         arrival = {'commands': sent, 'enables': enables,
-                   'latched': synced().supervisor.reason}
+                   'latched': axis.supervisor.reason}
         print(json.dumps({'steady': steady, 'backlog': backlog, 'arrival': arrival,
                           'faulted': faulted, 'reason': reason}), flush=True)
     finally:

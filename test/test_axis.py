@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hydraulic_arc.core.axis import (ANGLE, I_FAULT, PRESSURE, PRESSURE_A, PRESSURE_B, VELOCITY,
-                                     REFERENCE_CHUNK, Axis, ControllerNodeOptions, STATE_NAMES)
+                                     REFERENCE_CHUNK, Axis, AxisOptions, STATE_NAMES)
 from hydraulic_arc.core.controllers import INTERNALS
 from hydraulic_arc.core.excitation import ValveExcitation
 from hydraulic_arc.core.params import ControllerParams
@@ -25,7 +25,7 @@ REAL = 1_765_000_000 * 10 ** 9                 # a wall-clock stamp (2025)
 def make(options=None, safety=None, scenario=None, **control) -> Axis:
     axis = Axis(ControllerParams().replace(**control),
                 SafetyParams().replace(**(safety or {'command_ramp_s': 0.0})),
-                ControllerNodeOptions().replace(**(options or {})), scenario)
+                AxisOptions().replace(**(options or {})), scenario)
     axis.activate()
     return axis
 
@@ -233,7 +233,7 @@ def test_velocity_estimate_needs_no_velocity_topic(kind):
         axis.feed(ANGLE, REAL + i * T_NS, 0.5 * i * 2e-4, NOW + i * 2e-4)
         axis.feed(PRESSURE, REAL + i * T_NS, 0.0, NOW + i * 2e-4)
     # A 0.5 rad/s ramp: both settle on 0.5 rad/s (the tracking loop is type 2: no lag left).
-    assert axis._velocity_estimate[2] == pytest.approx(0.5, rel=1e-6)
+    assert axis.velocity.omega_rad_s == pytest.approx(0.5, rel=1e-6)
 
 
 def test_a_missing_joint_latches_and_refuses_the_reset():
@@ -293,7 +293,7 @@ def excite_valve_axis(controller='pid', **scenario):
     setup = load_setup('excite_valve', controller, 'tuned')
     setup = dataclasses.replace(setup, scenario=setup.scenario.replace(**scenario))
     axis = Axis(setup.controller, SafetyParams(),
-                ControllerNodeOptions(reference_mode='scenario'), setup.scenario)
+                AxisOptions(reference_mode='scenario'), setup.scenario)
     axis.activate()
     sim = ActuatorSim(setup.plant, setup.scenario, setup.sensor,
                       setup.controller.sample_period_s)
@@ -492,9 +492,9 @@ def test_without_wall_time_there_is_no_age_check_and_zero_turns_it_off():
 def test_deferred_answers_equal_immediate_answers_without_a_backlog():
     # The same stream answered sample by sample both ways: identical commands and states.
     setup = load_setup('sine_dist', 'arcv')
-    a = Axis(setup.controller, SafetyParams(), ControllerNodeOptions(
+    a = Axis(setup.controller, SafetyParams(), AxisOptions(
         reference_mode='scenario'), setup.scenario)
-    b = Axis(setup.controller, SafetyParams(), ControllerNodeOptions(
+    b = Axis(setup.controller, SafetyParams(), AxisOptions(
         reference_mode='scenario'), setup.scenario)
     a.activate()
     b.activate()
@@ -608,16 +608,16 @@ def test_a_p2p_start_at_5_khz_evaluates_one_chunk_of_its_reference_not_the_whole
     from hydraulic_arc.core.trajectories import sample_times
     setup = load_setup('p2p', 'arcv', sample_period_s=0.0002)
     axis = Axis(setup.controller, SafetyParams().replace(command_ramp_s=0.0),
-                ControllerNodeOptions(reference_mode='scenario'), setup.scenario)
+                AxisOptions(reference_mode='scenario'), setup.scenario)
     axis.activate()
     period_ns = 200_000
     n = int(round(setup.scenario.duration_s / 0.0002))
     assert n == 20_000
     sample(axis, REAL, theta=0.01)
-    assert axis.reference_started and axis._table.evaluated == REFERENCE_CHUNK
+    assert axis.reference_started and axis.reference.table.evaluated == REFERENCE_CHUNK
     whole = scenario_reference(setup.scenario, sample_times(setup.scenario.duration_s, 0.0002),
                                0.01, 0.0)
     for k in range(1, 3 * REFERENCE_CHUNK + 5):
         sample(axis, REAL + k * period_ns, theta=0.01)
         assert (axis.state[I_YD], axis.state[I_YD1]) == (whole[0, k], whole[1, k])
-    assert axis._table.evaluated == 4 * REFERENCE_CHUNK and fault(axis) == 0
+    assert axis.reference.table.evaluated == 4 * REFERENCE_CHUNK and fault(axis) == 0

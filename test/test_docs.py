@@ -8,6 +8,7 @@ pages) runs in .ci/run.
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import pathlib
 import re
@@ -40,7 +41,7 @@ def _readme_command(comment: str) -> str:
 
 
 def test_readme_is_short():
-    """Issue 18: a README a newcomer reads in five minutes (control_toolbox's is ~100 lines)."""
+    """A README a newcomer reads in five minutes (control_toolbox's is ~100 lines)."""
     assert len(README.splitlines()) <= 250
 
 
@@ -116,3 +117,35 @@ def test_no_parameter_table_is_written_by_hand():
             assert not line.startswith('| parameter | unit | default | range |'), page.name
     with pytest.raises(hook.ParameterTableError, match='unknown class'):
         hook.render('<!-- parameter-table: NoSuchParams -->')
+
+
+def _layout_section(title: str) -> str:
+    page = (DOCS / 'layout.md').read_text(encoding='utf-8')
+    return page.split(f'## {title}\n', 1)[1].split('\n## ', 1)[0]
+
+
+def test_the_layout_page_names_every_module_and_no_other():
+    named = re.findall(r'^\| `([\w/]+\.py)` \|', _layout_section('Who owns what'), re.MULTILINE)
+    package = ROOT / 'hydraulic_arc'
+    # The faces of the package and of its tiers hold no code of their own; a subpackage's
+    # (tools/soak) does.
+    modules = sorted(str(p.relative_to(package)) for p in package.rglob('*.py')
+                     if len(p.relative_to(package).parts) > 1
+                     and not (p.name == '__init__.py' and p.parent.parent == package))
+    assert len(named) == len(set(named)), 'a module is named twice'
+    assert sorted(named) == modules
+
+
+def test_every_hop_of_the_path_exists():
+    """The path of one sample names real functions; a renamed one fails here."""
+    hops = re.findall(r'`(hydraulic_arc[\w.]*):([\w.]+)`', _layout_section('The path'))
+    assert len(hops) >= 9, hops
+    steps = re.findall(r'^(\d+)\. ', _layout_section('The path'), re.MULTILINE)
+    assert len(steps) < 10, 'the path of one sample takes ten hops or more'
+    for module_name, qualname in hops:
+        if module_name.startswith('hydraulic_arc.nodes'):
+            pytest.importorskip('rclpy')
+        target = importlib.import_module(module_name)
+        for part in qualname.split('.'):
+            target = getattr(target, part)
+        assert callable(target), f'{module_name}:{qualname}'

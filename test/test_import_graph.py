@@ -125,3 +125,39 @@ def test_the_walk_passes_a_tree():
     sources = {'p.a': 'import p.b\nfrom p import c\n', 'p.b': 'def f():\n    import p.c\n',
                'p.c': 'import numpy\n', 'p': ''}
     assert find_cycle(import_graph(sources)) is None
+
+
+#: The tiers, lowest first: a module may import its own tier and those below it, never one
+#: above (the package's face, ``hydraulic_arc/__init__.py``, sits below them all).
+TIERS = ('hydraulic_arc', 'hydraulic_arc.core', 'hydraulic_arc.bags', 'hydraulic_arc.nodes',
+         'hydraulic_arc.tools', 'hydraulic_arc.__main__')
+
+
+def tier_of(module: str) -> int:
+    """Return the index in :data:`TIERS` of the tier a module belongs to."""
+    best = 0
+    for i, tier in enumerate(TIERS):
+        if module == tier or module.startswith(tier + '.'):
+            best = i
+    return best
+
+
+def upward_imports(graph: Dict[str, Set[str]]) -> List[str]:
+    """Return every import from a lower tier to a higher one, as 'a -> b'."""
+    return sorted(f'{a} -> {b}' for a, targets in graph.items() for b in targets
+                  if tier_of(b) > tier_of(a))
+
+
+def test_no_import_runs_up_the_tiers():
+    graph = import_graph(module_sources())
+    assert tier_of('hydraulic_arc.tools.soak.harness') == TIERS.index('hydraulic_arc.tools')
+    assert upward_imports(graph) == []
+
+
+def test_the_tier_walk_finds_an_upward_import():
+    """The check can fail: a core module importing a bags module is reported."""
+    sources = {'hydraulic_arc.core.axis': 'from hydraulic_arc.bags.wire import parse\n',
+               'hydraulic_arc.bags.wire': 'import hydraulic_arc.core.axis\n',
+               'hydraulic_arc.core': '', 'hydraulic_arc.bags': ''}
+    assert upward_imports(import_graph(sources)) == [
+        'hydraulic_arc.core.axis -> hydraulic_arc.bags.wire']

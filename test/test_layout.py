@@ -34,8 +34,14 @@ print('ok')
 
 
 def _modules(tier: str) -> list[str]:
-    return sorted(f'hydraulic_arc.{tier}.{p.stem}' for p in (PACKAGE / tier).glob('*.py')
-                  if p.stem != '__init__')
+    """Every module of a tier, its subpackages' included (``tools.soak.harness``)."""
+    modules = []
+    for path in sorted((PACKAGE / tier).rglob('*.py')):
+        parts = path.relative_to(PACKAGE.parent).with_suffix('').parts
+        if parts[-1] == '__init__':
+            parts = parts[:-1]
+        modules.append('.'.join(parts))
+    return modules
 
 
 def _import_blocked(modules: list[str], blocked: set[str]) -> subprocess.CompletedProcess:

@@ -105,15 +105,13 @@ def _stamp_ns(msg: JointState) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-#: The input set-ups, the driver's side and the controller's. The controller answers
-#: nominal samples by its compiled path (``nominal_path``) in all but ``python``: the angle,
-#: the velocity and the pressure on three topics (the simulator's), the rig's one JointState
-#: (angle and velocity of joint ``vane``) as rig.launch.py starts it (``angle`` and
-#: ``velocity`` remapped to the one topic), and with ``velocity_source: angle_message``.
+#: The input set-ups, the driver's side and the controller's: the angle, the velocity and the
+#: pressure on three topics (the simulator's), the rig's one JointState (angle and velocity
+#: of joint ``vane``) as rig.launch.py starts it (``angle`` and ``velocity`` remapped to the
+#: one topic), and with ``velocity_source: angle_message``.
 ONE_JOINT_STATE = ['-p', 'joint_states:=true', '-p', 'joint_name:=vane']
 INPUTS = {
     'topics': ([], []),
-    'python': ([], ['-p', 'nominal_path:=python']),
     'one_joint_state': (ONE_JOINT_STATE, ['-r', 'angle:=joint_states',
                                           '-r', 'velocity:=joint_states',
                                           '-p', 'joint_name:=vane']),
@@ -196,9 +194,6 @@ def test_a_stalled_controller_ends_in_zero_and_sample_stale_never_a_stale_comman
     stats = json.loads(client.call(Trigger, f'{NS}/controller_node/loop_stats',
                                    Trigger.Request()).message)
     assert stats['skipped_samples'] + stats['missing_samples'] > 0, stats
-    # The compiled nominal path answered the samples before the stall (none with python).
-    assert (stats['compiled_answers'] > 100) == (inputs != 'python'), stats
-    assert inputs != 'python' or stats['compiled_answers'] == 0, stats
 
 
 @pytest.mark.skipif(shutil.which('setpriv') is None, reason='needs setpriv (util-linux)')
@@ -315,34 +310,6 @@ def test_a_backlog_is_taken_by_the_completing_callback_and_only_its_newest_sampl
     if not result['faulted']:
         assert arrival['latched'].startswith('stamp implausible'), arrival
         assert arrival['commands'] == [0.0] and arrival['enables'] == [False], arrival
-
-
-def test_a_late_watchdog_tick_among_answered_samples_is_no_stall_but_a_silent_process_is():
-    # The stall judgement of controller_node (_judge_hole), on its own: the process's last
-    # sign of life is the later of the watchdog's tick and the sample path. A watchdog tick
-    # 118 ms late while samples were answered every 2 ms (the soak, an idle machine) is the
-    # executor's timer, not a stall; 150 ms with neither is one: overrun latched once.
-    import types
-
-    from hydraulic_arc.nodes.controller_node import WATCHDOG_PERIOD_S, ControllerNode
-
-    stalls = []
-    node = types.SimpleNamespace(
-        _alive_at=None, _wall_stamps=True,
-        axis=types.SimpleNamespace(
-            process_stalled=lambda s: stalls.append(s) is None,
-            supervisor=types.SimpleNamespace(reason='overrun')),
-        get_logger=lambda: types.SimpleNamespace(error=lambda text: None))
-    judge = ControllerNode._judge_hole
-    assert not judge(node, 0.0)                     # the first sign of life: nothing to judge
-    for k in range(1, 60):                          # samples every 2 ms, no watchdog tick
-        assert not judge(node, 0.002 * k)
-    assert not judge(node, 0.118)                   # the late tick: 0 ms after a sample
-    assert stalls == []
-    assert judge(node, 0.118 + 0.150)               # then 150 ms of nothing
-    assert len(stalls) == 1 and abs(stalls[0] - (0.150 - WATCHDOG_PERIOD_S)) < 1e-9
-    node._wall_stamps = False                       # lock-step: the simulator waits for us
-    assert not judge(node, 10.0) and len(stalls) == 1
 
 
 def _shm_segments(pid: int) -> set:

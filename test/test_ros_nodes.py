@@ -40,10 +40,9 @@ from hydraulic_arc.core.controllers import INTERNALS  # noqa: E402
 from hydraulic_arc.core.metrics import result_metrics  # noqa: E402
 from hydraulic_arc.core.params import node_params  # noqa: E402
 from hydraulic_arc.core.safety import fault_names  # noqa: E402
+from hydraulic_arc.bags.wire import CdrMessage, SensorParser, parse_float64  # noqa: E402
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS,  # noqa: E402
-                                        STATE_QOS, CdrMessage, ns_to_stamp,
-                                        parse_float64, parse_fluid_pressure,
-                                        parse_joint_state, stamp_to_ns)
+                                        STATE_QOS, ns_to_stamp, stamp_to_ns)
 from hydraulic_arc.core.setup_config import load_setup  # noqa: E402
 from hydraulic_arc.core.simulation import simulate  # noqa: E402
 
@@ -165,7 +164,7 @@ class Ros(Spinner):
 
     def lifecycle(self, *transitions: int) -> None:
         for t in transitions:
-            # 60 s: the controller answered none of 6 requests in 20 s at load 15 (2 cores).
+            # 60 s: on a heavily loaded machine 20 s is not enough for one transition.
             assert self.change_state('/controller_node', t, 60.0), f'transition {t} refused'
 
 
@@ -233,21 +232,23 @@ def test_parse_joint_state_reads_any_layout(names, position, velocity, frame):
     msg.header.frame_id = frame
     # serialize_message may leave padding uninitialised; the numbers are what is read.
     data = bytes(serialize_message(msg))
+    parser = SensorParser()
     for array, values in ((0, position), (1, velocity)):
-        ns, value = parse_joint_state(data, array)
+        ns, value = parser.joint_array(data, array)
         assert ns == 12 * 10 ** 9 + 345
         if values:
             assert value == values[0]          # exact: the same eight bytes
         else:
             assert math.isnan(value)           # empty: the sample is implausible
-    assert parse_joint_state(data[:10], 0) is None
+    assert parser.joint_array(data[:10], 0) is None
 
 
 def test_parse_fluid_pressure_and_float64():
     msg = FluidPressure(fluid_pressure=-2.5e6, variance=3.0)
     msg.header.stamp = ns_to_stamp(7 * 10 ** 9 + 1)
     msg.header.frame_id = 'p'
-    assert parse_fluid_pressure(bytes(serialize_message(msg))) == (7 * 10 ** 9 + 1, -2.5e6)
+    assert SensorParser().fluid_pressure(bytes(serialize_message(msg))) == (7 * 10 ** 9 + 1,
+                                                                             -2.5e6)
     assert parse_float64(bytes(serialize_message(Float64(data=-3.25)))) == -3.25
     assert parse_float64(b'\x00\x01') is None
 

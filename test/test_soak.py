@@ -1,4 +1,4 @@
-"""The soak verb (issue 12, "A long run with faults"): its pure parts, and a 30 s real run.
+"""The soak verb: its pure parts, and a 30 s real run.
 
 The real run starts the simulator, the controller and the recorder as processes on
 localhost DDS (a domain of this module) and lets the seeded injector abuse the controller;
@@ -38,20 +38,20 @@ def test_schedule_gives_every_kind_in_the_first_round_and_repeats_with_the_seed(
 def test_corrupt_messages_are_rejected_by_the_wire_parsers_and_the_originals_are_not():
     cdr = soak.sensor_messages()
     # The untouched messages parse: the corruption, not the template, makes them invalid.
-    assert wire.parse_joint_state(cdr['angle'].pack(123, 0.5), 0) == (123, 0.5)
-    assert wire.parse_fluid_pressure(cdr['load_pressure'].pack(123, 1e5)) == (123, 1e5)
+    assert wire.SensorParser().joint_array(cdr['angle'].pack(123, 0.5), 0) == (123, 0.5)
+    assert wire.SensorParser().fluid_pressure(cdr['load_pressure'].pack(123, 1e5)) == (123, 1e5)
     rng = np.random.default_rng(7)
     variants = set()
     for _ in range(40):
         for topic, variant, data in soak.corrupt_messages(rng, cdr):
             variants.add(variant)
-            parse = (wire.parse_joint_state(data, 0) if topic == 'angle'
-                     else wire.parse_fluid_pressure(data))
+            parse = (wire.SensorParser().joint_array(data, 0) if topic == 'angle'
+                     else wire.SensorParser().fluid_pressure(data))
             assert parse is None, (topic, variant, data.hex())
             # Padded to a multiple of 4 by a transport, it must still be invalid.
             padded = data + bytes(-len(data) % 4)
-            parse = (wire.parse_joint_state(padded, 0) if topic == 'angle'
-                     else wire.parse_fluid_pressure(padded))
+            parse = (wire.SensorParser().joint_array(padded, 0) if topic == 'angle'
+                     else wire.SensorParser().fluid_pressure(padded))
             assert parse is None, (topic, variant, padded.hex())
     assert variants == {'truncated', 'huge_count', 'encapsulation_0x03', 'first_byte_0x7f'}
 
@@ -75,7 +75,7 @@ def test_soak_30_s_every_abuse_checked(tmp_path):
     report = json.loads(report_path.read_text())
     checks = report['checks']
     failed = {name: c for name, c in checks.items() if not c['ok']}
-    # Every kind of issue 12 was injected at least once with this seed.
+    # Every kind of abuse was injected at least once with this seed.
     assert checks['every_kind_injected']['ok'], checks['every_kind_injected']
     for name in ('no_bad_output', 'detected', 'zero_v_held', 'recovered', 'bag_complete',
                  'memory_flat', 'clean_exit'):
@@ -169,7 +169,7 @@ def test_a_fault_needs_evidence_of_load_to_count_as_a_load_fault():
 def test_a_stall_seen_late_live_is_left_to_the_bag_and_a_missed_fault_is_a_failure():
     from hydraulic_arc.tools.soak.cli import _progress_word
     # The soak's process can itself be held up by the stopped simulator: the live 0 V is
-    # late, the bag's publish times decide (docs/reliability.md, seed 0 at 10 minutes).
+    # late, the bag's publish times decide (docs/reliability.md).
     late = soak.Event('stall', '0.50 s', 532.3, 'sensor_timeout', limit_s=0.27, detected=True,
                       time_to_zero_s=1.004, zero_in_time=False, recovered=True)
     assert not late.ok

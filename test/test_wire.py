@@ -24,6 +24,22 @@ NS = 1_000_000_000
 STAMP = 12 * NS + 345
 
 
+#: The parser under test; it keeps the layouts it has seen, as the controller's does.
+PARSER = wire.SensorParser()
+_NAMED: dict = {}
+
+
+def _pv(data):
+    """(stamp, position[0], velocity[0]) of the first joint; None for bad bytes."""
+    parsed = PARSER.joint_state(data)
+    return None if parsed is None else parsed[:3]
+
+
+def _named(data, joint):
+    """The named joint's (stamp, position, velocity, why missing), one parser per joint."""
+    return _NAMED.setdefault(joint, wire.SensorParser(joint)).joint_state(data)
+
+
 def _angle(position=0.25):
     """Return the 68 bytes of the issue: the sensor JointState plus rmw's 8 stale bytes."""
     template = wire.joint_state_template(['axis'], n_position=1)
@@ -39,7 +55,7 @@ def test_layout_of_the_reproduction():
     assert len(data) == 68
     assert struct.unpack_from('<I', data, POSITION_COUNT_AT)[0] == 1
     assert struct.unpack_from('<d', data, POSITION_0_END - 8)[0] == 0.25
-    assert wire.parse_joint_state(data, 0) == (STAMP, 0.25)
+    assert PARSER.joint_array(data, 0) == (STAMP, 0.25)
 
 
 def _with(data, at, raw):
@@ -61,10 +77,10 @@ def _with(data, at, raw):
 ])
 def test_issue_reproductions_are_rejected(name, bad, reason):
     # The parser the controller uses says None, whether or not it has seen the layout.
-    assert wire.parse_joint_state(_angle(), 0) is not None  # layout now cached
-    assert wire.parse_joint_state(bad, 0) is None, name
-    assert wire.parse_joint_state(bad, 1) is None, name
-    assert wire.parse_joint_state_pv(bad) is None, name
+    assert PARSER.joint_array(_angle(), 0) is not None  # layout now cached
+    assert PARSER.joint_array(bad, 0) is None, name
+    assert PARSER.joint_array(bad, 1) is None, name
+    assert _pv(bad) is None, name
     with pytest.raises(WireError, match=reason):
         wire.read_joint_state(bad)
     with pytest.raises(WireError):
@@ -75,10 +91,10 @@ def test_fluid_pressure_and_float64_checks():
     template = wire.fluid_pressure_template('p')
     good = template.pack(np.array([STAMP]), fluid_pressure=np.array([-2.5e6]),
                          variance=np.array([0.0]))[0]
-    assert wire.parse_fluid_pressure(good) == (STAMP, -2.5e6)
-    assert wire.parse_fluid_pressure(good[:-9]) is None          # variance cut
-    assert wire.parse_fluid_pressure(_with(good, 1, b'\x03')) is None
-    assert wire.parse_fluid_pressure(_with(good, 8, b'\x00\xca\x9a\x3b')) is None  # 1e9 ns
+    assert PARSER.fluid_pressure(good) == (STAMP, -2.5e6)
+    assert PARSER.fluid_pressure(good[:-9]) is None          # variance cut
+    assert PARSER.fluid_pressure(_with(good, 1, b'\x03')) is None
+    assert PARSER.fluid_pressure(_with(good, 8, b'\x00\xca\x9a\x3b')) is None  # 1e9 ns
     command = wire.float64_template().pack(data=np.array([3.75]))[0]
     assert wire.parse_float64(command) == 3.75
     assert wire.parse_float64(command[:11]) is None
@@ -92,7 +108,7 @@ def test_big_endian_is_read():
     data = (b'\x00\x00\x00\x00' + struct.pack('>iI', 7, 9) + struct.pack('>I', 3) + frame
             + b'\x00' + struct.pack('>dd', -1.0e5, 4.0))  # 1 pad byte: 8-align after 4
     assert wire.read_fluid_pressure(data) == (7 * NS + 9, 'ab', -1.0e5, 4.0)
-    assert wire.parse_fluid_pressure(data) == (7 * NS + 9, -1.0e5)
+    assert PARSER.fluid_pressure(data) == (7 * NS + 9, -1.0e5)
 
 
 def test_wire_error_is_a_package_error():
@@ -110,10 +126,10 @@ VALID = [_angle(), wire.fluid_pressure_template().pack(
 def _check_total(data):
     """Every parser returns or says None; every reader returns or raises WireError."""
     for array in (0, 1):
-        got = wire.parse_joint_state(data, array)
+        got = PARSER.joint_array(data, array)
         assert got is None or (isinstance(got[0], int) and isinstance(got[1], float))
-    pair = wire.parse_joint_state_pv(data)    # one parse, the same answers as the two
-    first, second = wire.parse_joint_state(data, 0), wire.parse_joint_state(data, 1)
+    pair = _pv(data)    # one parse, the same answers as the two
+    first, second = PARSER.joint_array(data, 0), PARSER.joint_array(data, 1)
     if first is None:
         assert pair is None
     else:
@@ -121,7 +137,7 @@ def _check_total(data):
         assert math.isnan(pair[2]) == math.isnan(second[1])
         assert (pair[1] == first[1] or math.isnan(first[1])) and \
             (pair[2] == second[1] or math.isnan(second[1]))
-    assert wire.parse_fluid_pressure(data) is None or len(wire.parse_fluid_pressure(data)) == 2
+    assert PARSER.fluid_pressure(data) is None or len(PARSER.fluid_pressure(data)) == 2
     assert wire.parse_float64(data) is None or isinstance(wire.parse_float64(data), float)
     assert wire.header_stamp_ns(data) is None or isinstance(wire.header_stamp_ns(data), int)
     for read in (wire.read_joint_state, wire.read_fluid_pressure, wire.read_float64):
@@ -152,9 +168,6 @@ def test_fuzz_mutated_messages(base, at, patch, cut):
     _check_total(data[:cut])
 
 
-rclpy_serialization = pytest.importorskip('rclpy.serialization', reason='rclpy absent')
-
-
 # A ROS string is a C string of UTF-8: rclpy cuts it at an embedded NUL and cannot encode
 # a lone surrogate (a clean-clone run drew names=['\ud800']: UnicodeEncodeError in rclpy's
 # serializer, not ours), so neither is generated.
@@ -168,6 +181,7 @@ ROS_TEXT = st.characters(blacklist_characters='\x00').filter(
        st.text(ROS_TEXT, max_size=8), st.integers(-2 ** 31, 2 ** 31 - 1),
        st.integers(0, NS - 1))
 def test_round_trip_against_rclpy(names, position, velocity, effort, frame, sec, nanosec):
+    pytest.importorskip('rclpy.serialization', reason='rclpy absent')
     from builtin_interfaces.msg import Time
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
@@ -181,7 +195,7 @@ def test_round_trip_against_rclpy(names, position, velocity, effort, frame, sec,
                                                                 names)
     assert [list(a) for a in fields.arrays] == [position, velocity, effort]
     for array, values in ((0, position), (1, velocity)):
-        stamp, value = wire.parse_joint_state(data, array)
+        stamp, value = PARSER.joint_array(data, array)
         assert stamp == sec * NS + nanosec
         assert value == values[0] if values else math.isnan(value)
     plain = {'header': {'stamp': {'sec': sec, 'nanosec': nanosec}, 'frame_id': frame},
@@ -199,8 +213,8 @@ def test_position_and_velocity_in_one_parse():
     both = wire.joint_state_template(['vane'], 1, 1).pack(
         np.array([STAMP]), position=np.array([[0.5]]), velocity=np.array([[-2.0]]))[0]
     for _ in range(2):                         # first the checked path, then the layout
-        assert wire.parse_joint_state_pv(both) == (STAMP, 0.5, -2.0)
-    stamp, position, velocity = wire.parse_joint_state_pv(_angle())
+        assert _pv(both) == (STAMP, 0.5, -2.0)
+    stamp, position, velocity = _pv(_angle())
     assert (stamp, position) == (STAMP, 0.25) and math.isnan(velocity)
 
 
@@ -212,23 +226,23 @@ def test_a_named_joint_in_one_parse_agrees_with_the_checked_reader():
                          velocity=np.array([[1.0, -2.0]]))[0]
     fields = wire.read_joint_state(data)
     for _ in range(2):
-        assert wire.parse_joint_state_named(data, 'vane') == (
+        assert _named(data, 'vane') == (
             STAMP, fields.arrays[0][1], fields.arrays[1][1], '')
         # The third joint has no velocity: NaN, as parse_joint_state_pv reads an empty array.
-        stamp, position, velocity, why = wire.parse_joint_state_named(data, 'tool')
+        stamp, position, velocity, why = _named(data, 'tool')
         assert (stamp, position, why) == (STAMP, 0.9, '') and math.isnan(velocity)
     # Another message of the same layout: new values at the remembered offsets.
     other = template.pack(np.array([STAMP + 1000]), position=np.array([[0.2, 0.6, 1.0]]),
                           velocity=np.array([[3.0, 4.0]]))[0]
-    assert wire.parse_joint_state_named(other, 'vane') == (STAMP + 1000, 0.6, 4.0, '')
+    assert _named(other, 'vane') == (STAMP + 1000, 0.6, 4.0, '')
     # Other names (same length, so the same size): the layout does not match, checked again.
     renamed = wire.joint_state_template(['base', 'vanE', 'tool'], 3, 2).pack(
         np.array([STAMP]), position=np.array([[0.1, 0.5, 0.9]]),
         velocity=np.array([[1.0, -2.0]]))[0]
     assert len(renamed) == len(data)
-    stamp, position, velocity, why = wire.parse_joint_state_named(renamed, 'vane')
+    stamp, position, velocity, why = _named(renamed, 'vane')
     assert (stamp, position, velocity) == (STAMP, None, None)
     assert why == "joint 'vane' not in the JointState names ['base', 'vanE', 'tool']"
     # Bad bytes (an invalid nanosec, a truncated message): None, the controller counts them.
-    assert wire.parse_joint_state_named(_with(data, 8, b'\xff' * 4), 'vane') is None
-    assert wire.parse_joint_state_named(data[:40], 'vane') is None
+    assert _named(_with(data, 8, b'\xff' * 4), 'vane') is None
+    assert _named(data[:40], 'vane') is None

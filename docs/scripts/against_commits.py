@@ -16,8 +16,9 @@ one's. Two measurements, in rounds, the trees' order rotated every round:
 
     .venv/bin/python docs/scripts/against_commits.py --rounds 1 --domain 194 $PWD /tmp/base
 
-A TREE written ``TREE+python`` is that tree's controller with ``nominal_path: python`` (every
-sample by the Python path, no compiled nominal path; running only). The summary pairs the
+A TREE written ``TREE+python`` is that tree's controller with ``nominal_path: python``: for a
+tree from before the per-sample step was written once, which still had a compiled nominal
+path beside the Python one (running only). The summary pairs the
 runs of one order: TREE / TREE+python, and the first TREE / each other TREE. ``--rt-priority P``
 schedules the running measurement as ``relay_floor measure --rt-priority P`` does.
 
@@ -47,7 +48,7 @@ print(json.dumps({k: loop[k] for k in ('compute_us_p50', 'latency_us_p50', 'step
 
 
 def controller(tree: str, env: dict, rt_priority: int = 0) -> tuple[list[str], dict]:
-    """The controller of TREE; TREE+python: with ``nominal_path: python`` (no compiled path)."""
+    """The controller of TREE; TREE+python: with ``nominal_path: python`` (an older tree)."""
     tree, _, path = tree.partition('+')
     args = relay_floor._controller_arguments(0.001, pathlib.Path(tree) / 'config')
     if path:

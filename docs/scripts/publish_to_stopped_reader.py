@@ -18,8 +18,7 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from hydraulic_arc.core.axis import ControllerNodeOptions
-from hydraulic_arc.nodes.controller_node import command_qos
+from hydraulic_arc.nodes.controller_node import ControllerNodeOptions, command_qos
 
 SUBSCRIBER = """
 import rclpy

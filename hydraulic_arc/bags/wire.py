@@ -10,9 +10,10 @@ What lives here, and nowhere else:
 * **templates and packing**: :class:`CdrTemplate` lays out a message of fixed layout once
   and packs many (numpy, offline bags); :class:`CdrMessage` packs one at a time (the nodes'
   hot topics). Each template checks its bytes against the generic encoder when built;
-* **parsing**: ``parse_*`` read the few numbers a node needs from a raw subscription's bytes
-  and return None for bytes that are not a well-formed message (the caller drops and counts
-  it); ``decode_*`` turn a topic's messages into arrays (vectorised for one layout);
+* **parsing**: :class:`SensorParser` (and :func:`parse_float64`) read the few numbers a node
+  needs from a raw subscription's bytes and return None for bytes that are not a
+  well-formed message (the caller drops and counts it); ``decode_*`` turn a topic's
+  messages into arrays (vectorised for one layout);
 * **the slow path**: :func:`encode` and :func:`decode`, any message type through
   mcap_ros2. Decoding uses its public ``DecoderFactory``; encoding needs its private
   ``_dynamic.serialize_dynamic`` (mcap-ros2-support has no public encoder), imported in
@@ -289,140 +290,93 @@ class _Layouts:
             entries.append((tuple(pieces), payload))
 
 
+#: The header stamp (int32 sec, uint32 nanosec) right after the 4-byte CDR encapsulation
+#: header of a little-endian message that begins with a std_msgs/Header.
+STAMP_AT = 4
 _LE_STAMP = struct.Struct('<iI')
 _LE_F64 = struct.Struct('<d')
-_JOINT_LAYOUTS = _Layouts()
-_PRESSURE_LAYOUTS = _Layouts()
 
 
 def _le_stamp(data: bytes) -> Optional[int]:
-    sec, nanosec = _LE_STAMP.unpack_from(data, 4)
+    sec, nanosec = _LE_STAMP.unpack_from(data, STAMP_AT)
     return sec * _NS + nanosec if nanosec < _NS else None
 
 
-def parse_joint_state(data: bytes, array: int) -> Optional[Tuple[int, float]]:
+def _f64_at(data: bytes, at: int) -> float:
+    return _LE_F64.unpack_from(data, at)[0] if at >= 0 else math.nan
+
+
+class SensorParser:
+    """Read the few numbers a controller needs out of raw sensor messages, fast.
+
+    Each message kind keeps the layouts it has seen (:class:`_Layouts`): a message that
+    matches one byte for byte is read at the remembered offsets; any other goes through
+    the full check (:func:`read_joint_state`, :func:`read_fluid_pressure`) and teaches its
+    layout. One parser per reader: the layouts belong to it.
+
+    :param joint: the joint read from JointState messages; empty: the first entry.
     """
-    Return (stamp ns, first element) of a raw JointState's position (0) or velocity (1).
 
-    The element is NaN when that array is empty (the controller's plausibility check then
-    rejects the sample). Every field is checked (see :func:`read_joint_state`).
+    def __init__(self, joint: str = '') -> None:
+        self.joint = joint
+        self._joints = _Layouts()
+        self._pressures = _Layouts()
 
-    :return: None for bytes that are not a well-formed JointState.
-    """
-    known = _JOINT_LAYOUTS.match(data)
-    if known is not None:
-        stamp = _le_stamp(data)
-        if stamp is not None:
-            at = known[array]
-            return stamp, (_LE_F64.unpack_from(data, at)[0] if at >= 0 else math.nan)
-    try:
-        fields = read_joint_state(data)
-    except WireError:
-        return None
-    values = fields.arrays[array]
-    if data[1] == 1:
-        variable = [(4, 8)] + [(at, 8 * n) for at, n in fields.spans]
-        _JOINT_LAYOUTS.add(data, fields.end, variable,
-                           tuple(at if n else -1 for at, n in fields.spans))
-    return fields.stamp_ns, values[0] if values else math.nan
+    def joint_state(self, data: bytes
+                    ) -> Optional[Tuple[int, Optional[float], Optional[float], str]]:
+        """Return (stamp ns, position, velocity, '') of the parser's joint in a JointState.
 
+        A value is NaN where its array is shorter than the names (the controller's
+        plausibility check then rejects the sample). The joint's index is found once per
+        layout (the names are among the layout's constant bytes, so a message that matches
+        has the same names and the same index).
 
-def parse_joint_state_pv(data: bytes) -> Optional[Tuple[int, float, float]]:
-    """
-    Return (stamp ns, position[0], velocity[0]) of a raw JointState in one parse.
+        :return: None for bytes that are not a well-formed JointState (an invalid stamp
+            included); ``(stamp, None, None, why)`` when no joint has that name.
+        """
+        known = self._joints.match(data)
+        if known is not None:
+            stamp = _le_stamp(data)
+            if stamp is not None:
+                return stamp, _f64_at(data, known[0]), _f64_at(data, known[1]), ''
+        try:
+            fields = read_joint_state(data)
+        except WireError:
+            return None
+        joint = self.joint
+        if joint and joint not in fields.names:
+            return (fields.stamp_ns, None, None,
+                    f"joint '{joint}' not in the JointState names {fields.names}")
+        i = fields.names.index(joint) if joint else 0
+        offsets = tuple(at + 8 * i if i < n else -1 for at, n in fields.spans[:2])
+        if data[1] == 1:
+            variable = [(STAMP_AT, 8)] + [(at, 8 * n) for at, n in fields.spans]
+            self._joints.add(data, fields.end, variable, offsets)
+        values = [fields.arrays[k][i] if offsets[k] >= 0 else math.nan for k in (0, 1)]
+        return fields.stamp_ns, values[0], values[1], ''
 
-    :func:`parse_joint_state` for both arrays at once (the controller's angle and velocity
-    from one message); NaN for an empty array.
+    def joint_array(self, data: bytes, array: int) -> Optional[Tuple[int, float]]:
+        """Return (stamp ns, the joint's position (``array`` 0) or velocity (1)); None for
+        bad bytes or a joint that is not there."""
+        parsed = self.joint_state(data)
+        if parsed is None or parsed[3]:
+            return None
+        return parsed[0], parsed[1 + array]
 
-    :return: None for bytes that are not a well-formed JointState.
-    """
-    known = _JOINT_LAYOUTS.match(data)
-    if known is not None:
-        stamp = _le_stamp(data)
-        if stamp is not None:
-            at_p, at_v = known[0], known[1]
-            return (stamp, _LE_F64.unpack_from(data, at_p)[0] if at_p >= 0 else math.nan,
-                    _LE_F64.unpack_from(data, at_v)[0] if at_v >= 0 else math.nan)
-    first = parse_joint_state(data, 0)     # the checked path; it learns the layout
-    if first is None:
-        return None
-    second = parse_joint_state(data, 1)
-    return first[0], first[1], second[1]
-
-
-_NAMED_LAYOUTS: Dict[str, _Layouts] = {}
-
-
-def parse_joint_state_named(data: bytes, joint: str
-                            ) -> Optional[Tuple[int, Optional[float], Optional[float], str]]:
-    """
-    Return (stamp ns, position, velocity, '') of the joint named ``joint`` in a raw JointState.
-
-    The rig's path (``joint_name`` set): a driver's message may carry several joints. The
-    joint's index is found once per layout (the names are among the layout's constant bytes,
-    so a message that matches has the same names and the same index); after that a message
-    costs what :func:`parse_joint_state_pv` costs, not a deserialization. A value is NaN where
-    its array is shorter than the names.
-
-    :return: None for bytes that are not a well-formed JointState (an invalid stamp
-        included); ``(stamp, None, None, why)`` when no joint has that name.
-    """
-    layouts = _NAMED_LAYOUTS.get(joint)
-    if layouts is None:
-        layouts = _NAMED_LAYOUTS[joint] = _Layouts()
-    known = layouts.match(data)
-    if known is not None:
-        stamp = _le_stamp(data)
-        if stamp is not None:
-            at_p, at_v = known
-            return (stamp, _LE_F64.unpack_from(data, at_p)[0] if at_p >= 0 else math.nan,
-                    _LE_F64.unpack_from(data, at_v)[0] if at_v >= 0 else math.nan, '')
-    try:
-        fields = read_joint_state(data)
-    except WireError:
-        return None
-    if joint not in fields.names:
-        return (fields.stamp_ns, None, None,
-                f"joint '{joint}' not in the JointState names {fields.names}")
-    i = fields.names.index(joint)
-    offsets = tuple(at + 8 * i if i < n else -1 for at, n in fields.spans[:2])
-    if data[1] == 1:
-        variable = [(4, 8)] + [(at, 8 * n) for at, n in fields.spans]
-        layouts.add(data, fields.end, variable, offsets)
-    values = [fields.arrays[k][i] if offsets[k] >= 0 else math.nan for k in (0, 1)]
-    return fields.stamp_ns, values[0], values[1], ''
-
-
-def joint_state_layout(data: bytes, joint: str = ''
-                       ) -> Optional[Tuple[Tuple[Tuple[int, bytes], ...], Any]]:
-    """The layout :func:`parse_joint_state_pv` (``joint`` empty) or
-    :func:`parse_joint_state_named` reads ``data`` by: (constant pieces, offsets whose first
-    two are those of the joint's position and velocity, -1 where the array is too short);
-    None before a message like it passed."""
-    layouts = _NAMED_LAYOUTS.get(joint) if joint else _JOINT_LAYOUTS
-    return layouts.entry(data) if layouts is not None else None
-
-
-def fluid_pressure_layout(data: bytes) -> Optional[Tuple[Tuple[Tuple[int, bytes], ...], Any]]:
-    """The layout :func:`parse_fluid_pressure` reads ``data`` by: (constant pieces, offset of
-    fluid_pressure); None before one like it passed."""
-    return _PRESSURE_LAYOUTS.entry(data)
-
-
-def parse_fluid_pressure(data: bytes) -> Optional[Tuple[int, float]]:
-    """Return (stamp ns, fluid_pressure) of a raw FluidPressure; None for bad bytes."""
-    known = _PRESSURE_LAYOUTS.match(data)
-    if known is not None:
-        stamp = _le_stamp(data)
-        if stamp is not None:
-            return stamp, _LE_F64.unpack_from(data, known)[0]
-    try:
-        stamp, _, pressure, _, at = _read_fluid_pressure(data)
-    except WireError:
-        return None
-    if data[1] == 1:
-        _PRESSURE_LAYOUTS.add(data, at + 16, [(4, 8), (at, 16)], at)
-    return stamp, pressure
+    def fluid_pressure(self, data: bytes) -> Optional[Tuple[int, float]]:
+        """Return (stamp ns, fluid_pressure) of a raw FluidPressure; None for bad bytes."""
+        known = self._pressures.match(data)
+        if known is not None:
+            stamp = _le_stamp(data)
+            if stamp is not None:
+                return stamp, _LE_F64.unpack_from(data, known)[0]
+        try:
+            stamp, _, pressure, _, at = _read_fluid_pressure(data)
+        except WireError:
+            return None
+        if data[1] == 1:
+            self._pressures.add(data, at + 16, [(STAMP_AT, 8), (at, 16)], at)
+        return stamp, pressure
 
 
 def parse_float64(data: bytes) -> Optional[float]:
@@ -627,7 +581,6 @@ def _joint_state_template(names: Tuple[str, ...], n_position: int, n_velocity: i
     return CdrTemplate(JOINT_STATE, layout, example)
 
 
-_STAMP_INTO = struct.Struct('<iI')
 
 
 class CdrMessage:
@@ -654,7 +607,7 @@ class CdrMessage:
     def pack(self, stamp_ns: int, *values: float) -> bytes:
         """Return the message with this stamp (ignored without a header) and values."""
         if self._stamp_at >= 0:
-            _STAMP_INTO.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, _NS))
+            _LE_STAMP.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, _NS))
         self._values.pack_into(self._buf, self._at, *values)
         return bytes(self._buf)
 
@@ -666,7 +619,7 @@ class CdrMessage:
         if len(doubles) != 8 * self.count:
             raise ValueError(f'{len(doubles)} bytes for {self.count} float64 values')
         if self._stamp_at >= 0:
-            _STAMP_INTO.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, _NS))
+            _LE_STAMP.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, _NS))
         self._buf[self._at:self._at + 8 * self.count] = doubles
         return bytes(self._buf)
 

@@ -24,7 +24,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
 
 #: Modules whose functions are compiled (or inlined into compiled functions).
 KERNEL_MODULES = ('_jit', 'plant', 'design_model', 'projection', 'controllers',
-                  'simulation', 'batch', 'identification', 'nominal')
+                  'simulation', 'batch', 'identification')
 
 
 def _source_hash() -> str:

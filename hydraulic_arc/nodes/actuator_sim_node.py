@@ -19,7 +19,7 @@ The sensors and /clock are published as pre-serialised CDR (:class:`~hydraulic_a
 common.CdrMessage`: the bytes a normal publisher would send) and the command is read from
 the raw bytes: the conversions of Python messages were most of the node's time per step.
 
-Standing in for a rig driver (issue 8, item 9), every option off by default:
+Standing in for a rig driver, every option off by default:
 
 - ``joint_states``: one ``sensor_msgs/JointState`` on ``joint_states`` with position and
   velocity (joint ``joint_name``, e.g. ``vane``) instead of ``angle`` and ``velocity``;
@@ -35,7 +35,7 @@ Standing in for a rig driver (issue 8, item 9), every option off by default:
 - ``sensor_qos``: ``reliable`` or ``best_effort`` (SensorDataQoS-like, as most drivers);
 - ``publish_period_s``: publish (and, in lock-step, take one command) every this long,
   while the plant is integrated at ``sample_period_s`` with the command held: e.g. a 1 kHz
-  driver over a plant stepped at 0.2 ms. 0: every plant step (today's behaviour).
+  driver over a plant stepped at 0.2 ms. 0: every plant step (the default).
 
 Stepping starts on the ``~/start`` service (std_srvs/Trigger), or by itself with
 ``autostart``; either only once a ``valve_command`` publisher and a subscriber of each
@@ -60,12 +60,11 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from hydraulic_arc.bags import recording
+from hydraulic_arc.bags.wire import CdrMessage, parse_float64
 from hydraulic_arc.nodes.common import (BEST_EFFORT_QOS, CLOCK_QOS, CONTROL_QOS, STATE_QOS,
-                                        DIAGNOSTICS_QOS, CdrMessage, changes_of,
-                                        dataclass_from_node, declare_dataclass,
-                                        diagnostics,
-                                        load_named_scenario, parse_float64, period_ns,
-                                        raw_publisher, raw_subscription, run)
+                                        DIAGNOSTICS_QOS, changes_of, dataclass_from_node,
+                                        declare_dataclass, diagnostics, load_named_scenario,
+                                        period_ns, raw_publisher, raw_subscription, run)
 from hydraulic_arc.core.params import ConfigError, Params, PlantParams, SensorParams, spec
 from hydraulic_arc.core.safety import OK, WARN
 from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, ActuatorSim
@@ -205,8 +204,8 @@ class ActuatorSimNode(Node):
         joint = opts.joint_name
         # Reliable sensors keep STATE_QOS's deep history (10,000 samples, 2 s at 5 kHz): a
         # subscriber the machine starved for a while (the recorder, when the lock-step loop
-        # runs flat out beside other work) gets what it missed repaired from it. With the
-        # 100 of CONTROL_QOS a clean-clone CI run lost 530 of 1,500 /angle messages.
+        # runs flat out beside other work) gets what it missed repaired from it. The 100 of
+        # CONTROL_QOS is too shallow for that: a starved recorder loses messages for good.
         qos = STATE_QOS if opts.sensor_qos == 'reliable' else BEST_EFFORT_QOS
         self._angle = CdrMessage(recording.joint_state_template([joint], n_position=1),
                                  'position')
@@ -297,7 +296,7 @@ class ActuatorSimNode(Node):
             # Real time: the first tick publishes the first sample, as a driver's first
             # cycle does. Publishing one here, before the ticks run, would leave a lone sample
             # and then a gap as long as the executor takes to come back to the timer
-            # (110-140 ms measured), a sample that is stale when the stream starts.
+            # (a hundred milliseconds or more), a sample that is stale when the stream starts.
             self._start_ns = self.get_clock().now().nanoseconds
             self._tick.reset()
         self.get_logger().info(f'started ({self.options.mode}, {self.steps_total} steps)')

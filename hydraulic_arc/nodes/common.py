@@ -1,16 +1,13 @@
-"""Helpers the nodes share: parameters from dataclass metadata, QoS, time, wire, spin.
+"""Helpers the nodes share: parameters from dataclass metadata, QoS, time, spin.
 
 Nothing here holds control logic; it converts between the pure core (float seconds,
 frozen dataclasses) and ROS (nanosecond stamps, parameter descriptors, messages).
 
 The hot topics (sensors, valve command, controller state, /clock) go over the wire as
-pre-serialised CDR: :class:`CdrMessage` fills the bytes of :mod:`hydraulic_arc.bags.wire`'s
-templates (checked byte for byte against the generic encoder when built), and the
-``parse_*`` functions (also wire's) read the few numbers a node needs out of a raw
-subscription's bytes, checking every length and header field (None for malformed bytes).
-A normal subscriber sees exactly the message a normal publisher would have sent; what it
-saves is rclpy's conversion of a Python message to C and back, about half of a publish and
-most of a take.
+pre-serialised CDR, which :mod:`hydraulic_arc.bags.wire` owns: :func:`raw_publisher` and
+:func:`raw_subscription` carry its bytes. A normal subscriber sees exactly the message a
+normal publisher would have sent; what it saves is rclpy's conversion of a Python message
+to C and back, about half of a publish and most of a take.
 """
 
 from __future__ import annotations
@@ -36,7 +33,6 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from hydraulic_arc.bags import wire
 from hydraulic_arc.core.errors import ConfigError, HydraulicArcError
 from hydraulic_arc.core.params import CONFIG_DIR, INTS, STRINGS, ScenarioParams
 from hydraulic_arc.core.setup_config import load_scenario
@@ -83,13 +79,6 @@ def period_ns(period_s: float) -> int:
     return int(round(period_s * 1e9))
 
 
-# -- wire: pre-serialised CDR out, a few numbers in -----------------------------------------
-# hydraulic_arc.bags.wire owns the format: these names are the nodes' view of it.
-CdrMessage = wire.CdrMessage
-parse_joint_state = wire.parse_joint_state
-parse_joint_state_pv = wire.parse_joint_state_pv
-parse_fluid_pressure = wire.parse_fluid_pressure
-parse_float64 = wire.parse_float64
 _NO_PUB_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 _NO_SUB_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 

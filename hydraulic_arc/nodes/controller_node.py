@@ -14,22 +14,23 @@ Lifecycle states (rclpy.lifecycle):
 - ``deactivate`` (and ``shutdown``, Ctrl-C, SIGTERM) publish 0 V.
 
 A transition that is not valid in the current state (deactivate while inactive, configure
-while active) is answered ``success: false`` and the node keeps running, whatever rclpy
-does with it (rclpy 7.1 raises "Transition is not registered" and the node died).
+while active) is answered ``success: false`` and the node keeps running.
 
-The node is wiring only: per sample it hands the sensor values to
-:class:`hydraulic_arc.core.axis.Axis` (input assembly, stamps, reference, control law,
-safety, valve adapter) and publishes the answer. It also watches the graph: another
-publisher on its command topic latches ``foreign_commander``, and a second node of the same
-name refuses to start.
+The node is wiring only, as control_toolbox's ``PidROS`` is around ``Pid``: it binds the
+parameters, topics, services, the watchdog thread and the executor to
+:class:`hydraulic_arc.core.axis.Axis` (what is done with a sample) and
+:class:`hydraulic_arc.core.cycle.Watchdog` (the sensor timeout and the stalls of this
+process). It also watches the graph: another publisher on its command topic latches
+``foreign_commander``, and a second node of the same name refuses to start.
 
 The sensors are read from raw CDR bytes and the command and ``controller_state`` go out
-pre-serialised (:mod:`hydraulic_arc.nodes.common`); ``~/loop_stats`` (std_srvs/Trigger)
+pre-serialised (:mod:`hydraulic_arc.bags.wire`); ``~/loop_stats`` (std_srvs/Trigger)
 answers with the loop's latency and late samples as JSON (:class:`LoopStats`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -49,17 +50,16 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Bool, Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
-from hydraulic_arc.bags import recording
-from hydraulic_arc.core.axis import (ANGLE, CHANNEL_TOPICS, PRESSURE, PRESSURE_A, PRESSURE_B,
-                                     STATE_NAMES, VELOCITY, Axis, ControllerNodeOptions,
+from hydraulic_arc.bags import wire
+from hydraulic_arc.core.axis import (ANGLE, CHANNEL_TOPICS, PRESSURE, PRESSURE_A,
+                                     PRESSURE_B, STATE_NAMES, VELOCITY, Axis, AxisOptions,
                                      LoopStats)
-from hydraulic_arc.core.params import ConfigError, ControllerParams, RealtimeOptions
+from hydraulic_arc.core.cycle import WATCHDOG_PERIOD_S, Watchdog
+from hydraulic_arc.core.params import ConfigError, ControllerParams, RealtimeOptions, spec
 from hydraulic_arc.core.safety import SafetyParams
-from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, CdrMessage,
-                                        changes_of, dataclass_from_node, declare_dataclass,
-                                        diagnostics, load_named_scenario, parse_fluid_pressure,
-                                        parse_joint_state_pv, raw_publisher, run)
-from hydraulic_arc.bags.wire import parse_joint_state_named
+from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, changes_of,
+                                        dataclass_from_node, declare_dataclass, diagnostics,
+                                        load_named_scenario, raw_publisher, run)
 from hydraulic_arc.nodes.realtime import GcGuard, apply_realtime, keep_off_shared_memory
 
 __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main',
@@ -70,16 +70,45 @@ __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES'
 DUPLICATE_CHECK_S = 2.0
 #: Period of the graph check for foreign publishers on the command topic (steady clock).
 GRAPH_CHECK_S = 0.5
-#: Watchdog period, and the gap between two of its ticks that means this process stalled.
-WATCHDOG_PERIOD_S = 0.01
-WATCHDOG_STALL_S = 0.1
-#: Most messages one drain takes from one sensor subscription (a bound, never reached with
+#: Most messages one look takes from one sensor subscription (a bound, never reached with
 #: the keep-last 100 queues: taking is far faster than a driver publishes).
 DRAIN_MAX = 1000
 #: perf_counter and monotonic read one clock (Linux: CLOCK_MONOTONIC): a callback then reads
-#: it once (a clock read costs 0.7-1 µs on a virtual machine; the watchdog reads monotonic).
+#: it once.
 _ONE_CLOCK = (time.get_clock_info('perf_counter').implementation
               == time.get_clock_info('monotonic').implementation)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerNodeOptions(AxisOptions):
+    """Top-level parameters of controller_node (besides ``control.*`` and ``safety.*``):
+    the axis options, then what only the node uses."""
+
+    scenario: str = spec('sine', '', 'Scenario of scenarios.yaml run by start_scenario (and '
+                         'on activation with reference_mode scenario).', read_only=True)
+    scenarios_file: str = spec('', '', 'The scenarios.yaml to read; empty: the package one.',
+                               read_only=True)
+    duration_s: float = spec(
+        0.0, 's', 'Length of the precomputed reference table, 0: the scenario duration; '
+        'past it the trajectory is evaluated sample by sample.', 0.0, 1e5, read_only=True)
+    joint_name: str = spec('', '', 'Joint read from the JointState messages; empty: the '
+                           'first entry. A message without it latches joint_missing.',
+                           read_only=True)
+    sensor_qos: str = spec('reliable', '', 'Reliability of the sensor subscriptions.',
+                           choices=('reliable', 'best_effort'), read_only=True)
+    valve_message: str = spec('float64', '', 'valve_command type: std_msgs Float64, or '
+                              'Float64MultiArray (forward_command_controller).',
+                              choices=('float64', 'float64_multi_array'), read_only=True)
+    command_deadline_s: float = spec(
+        0.05, 's', 'Deadline QoS the command publisher offers; 0: none.', 0.0, 10.0,
+        read_only=True)
+    command_liveliness_s: float = spec(
+        0.5, 's', 'Liveliness lease the command publisher offers; 0: none.', 0.0, 60.0,
+        read_only=True)
+    autostart: bool = spec(False, '', 'Configure and activate at start-up (no lifecycle '
+                           'manager needed).', read_only=True)
+    diagnostics_period_s: float = spec(0.25, 's', 'Period of the /diagnostics status.',
+                                       0.01, 10.0, read_only=True)
 
 
 class ControllerNode(LifecycleNode):
@@ -89,9 +118,7 @@ class ControllerNode(LifecycleNode):
         # One lock for the axis: the executor's callbacks and the watchdog thread take it.
         self._lock = threading.RLock()
         super().__init__('controller_node', **kwargs)
-        # Guard the change_state service: an invalid transition answers success: false.
-        self._rclpy_change_state = self._service_change_state.callback
-        self._service_change_state.callback = self._locked(self._on_change_state)
+        self._guard_change_state()
         declare_dataclass(self, ControllerParams, 'control.')
         declare_dataclass(self, SafetyParams, 'safety.')
         declare_dataclass(self, ControllerNodeOptions)
@@ -103,39 +130,37 @@ class ControllerNode(LifecycleNode):
         options = dataclass_from_node(self, ControllerNodeOptions)
         self.axis = Axis(dataclass_from_node(self, ControllerParams, 'control.'),
                          dataclass_from_node(self, SafetyParams, 'safety.'), options)
+        self._wall_stamps = not self.get_parameter('use_sim_time').value
+        self.cycle = Watchdog(self.axis, self._wall_stamps, time.monotonic)
         self.add_on_set_parameters_callback(self._locked(self._on_set_parameters))
         self.lifecycle = 'unconfigured'
         self._sensor_subs = []
         self._drains: list = []
-        self._command = CdrMessage(recording.float64_template(), 'data')
-        self._state = CdrMessage(recording.joint_state_template(
+        self._command = wire.CdrMessage(wire.float64_template(), 'data')
+        self._state = wire.CdrMessage(wire.joint_state_template(
             STATE_NAMES, n_position=len(STATE_NAMES)), 'position')
-        self._received_ns = 0
-        self._wall_stamps = not self.get_parameter('use_sim_time').value
+        self._parser = wire.SensorParser(options.joint_name)
         self._corrupt = 0
         self._enable_sent: bool | None = None
         self._rate_mark = (time.monotonic(), 0)
         self._rate_hz = 0.0
         self._command_topic = self.resolve_topic_name('valve_command')
-        self._command_pub = self.create_publisher(
-            Float64MultiArray if options.valve_message == 'float64_multi_array' else Float64,
-            'valve_command', command_qos(options),
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
         self._multi = options.valve_message == 'float64_multi_array'
+        self._command_pub = self.create_publisher(
+            Float64MultiArray if self._multi else Float64, 'valve_command',
+            command_qos(options),
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
         self._state_pub = raw_publisher(self, JointState, 'controller_state', STATE_QOS)
         self._enable_pub = self.create_publisher(Bool, 'valve_enable', QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                DIAGNOSTICS_QOS)
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._watchdog_at: float | None = None      # the last watchdog tick
-        self._alive_at: float | None = None         # the last watchdog tick or sample
-        self._stalls = 0
         self._foreign_seen: list[str] = []    # foreign command publishers last logged
         if _TRANSPORT_SET:
             self.get_logger().info(f'DDS transport: UDP only, no shared memory '
                                    f'({_TRANSPORT_SET})')
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(options.diagnostics_period_s, self._locked(self._publish_diagnostics),
                           clock=steady)
         self.create_timer(GRAPH_CHECK_S, self._locked(self._check_graph), clock=steady)
@@ -146,11 +171,8 @@ class ControllerNode(LifecycleNode):
         if options.autostart:
             self.trigger_configure()
             self.trigger_activate()
-        # The watchdog (sensor timeout, process stall) is a thread of its own, not an
-        # executor timer: its 0 V must not depend on the executor. In the soak an executor
-        # timer tick came 118 ms late among answered samples, and once no tick came for
-        # 676 ms while the simulator was stopped, so the sensor timeout (250 ms) was not
-        # judged until the stream came back (docs/reliability.md, seed 6).
+        # The watchdog is a thread of its own, not an executor timer: its 0 V must not
+        # depend on the executor, which can hold a timer back behind a burst of samples.
         self._watchdog_stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watchdog_loop,
                                           name='controller-watchdog', daemon=True)
@@ -159,14 +181,28 @@ class ControllerNode(LifecycleNode):
     def _locked(self, callback):
         """Return ``callback`` run under the axis lock (an executor callback)."""
         @functools.wraps(callback)
-        def run(*args, **kwargs):
+        def locked(*args, **kwargs):
             with self._lock:
-                self.axis.sync()      # the compiled path's state back into the axis first
                 return callback(*args, **kwargs)
-        return run
+        return locked
+
+    def _guard_change_state(self) -> None:
+        """Answer an invalid lifecycle transition ``success: false`` instead of dying.
+
+        rclpy's LifecycleNode lets the RCLError of a transition that is not valid from the
+        current state escape its ``change_state`` service callback, which ends the node's
+        spin, and it offers no hook to check a request first: so the callback of that
+        service (found through the public ``services`` list) is wrapped.
+        """
+        for service in self.services:
+            if service.srv_type is ChangeState and service.srv_name.endswith('/change_state'):
+                self._rclpy_change_state = service.callback
+                service.callback = self._locked(self._on_change_state)
+                return
+        raise RuntimeError('rclpy LifecycleNode without a change_state service')
 
     def _watchdog_loop(self) -> None:
-        """Tick :meth:`_on_watchdog` every WATCHDOG_PERIOD_S (steady clock) until stopped."""
+        """Tick the watchdog every WATCHDOG_PERIOD_S (steady clock) until stopped."""
         next_at = time.monotonic()
         failed = False
         while True:
@@ -187,6 +223,19 @@ class ControllerNode(LifecycleNode):
                 if not failed:
                     failed = True
                     self.get_logger().error(f'watchdog: {type(exc).__name__}: {exc}')
+
+    def _on_watchdog(self) -> None:
+        tick = self.cycle.tick()
+        if tick.stalled:
+            self.get_logger().error(self.axis.supervisor.reason)
+        if tick.send_zero:
+            self._send(self.axis.valve_value)
+            self._publish_enable()
+        if tick.late:
+            return
+        if self.axis.enabled != self._enable_sent:
+            self._publish_enable()
+        self._gc.collect_due()          # between samples: under the lock the sample path holds
 
     def stop_watchdog(self) -> None:
         """End the watchdog thread (before the node goes away)."""
@@ -251,8 +300,8 @@ class ControllerNode(LifecycleNode):
         except ConfigError as exc:
             self.get_logger().error(str(exc))
             return TransitionCallbackReturn.FAILURE
-        # Compile (or load) the kernel now: a first step that takes 100 ms would trip the
-        # sensor timeout.
+        # Compile (or load) the law's kernel now: a first step that takes 100 ms would trip
+        # the sensor timeout.
         self.axis.controller.reset()
         self.axis.controller.step(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._subscribe()
@@ -280,10 +329,7 @@ class ControllerNode(LifecycleNode):
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Hold the valve at 0 V."""
         self.lifecycle = 'inactive'
-        self.axis.deactivate()
-        self._publish_command_zero()
-        self._publish_enable()
-        self._gc.deactivated()
+        self._stop_and_publish()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -299,53 +345,42 @@ class ControllerNode(LifecycleNode):
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Publish 0 V before the node goes."""
         self.lifecycle = 'finalized'
-        self.axis.deactivate()
-        self._publish_command_zero()
-        self._publish_enable()
-        self._gc.deactivated()
+        self._stop_and_publish()
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Publish 0 V; the node returns to unconfigured."""
+        self.lifecycle = 'unconfigured'
+        self._stop_and_publish()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _stop_and_publish(self) -> None:
         self.axis.deactivate()
         self._publish_command_zero()
-        self.lifecycle = 'unconfigured'
         self._publish_enable()
         self._gc.deactivated()
-        return TransitionCallbackReturn.SUCCESS
 
     # -- sensors -----------------------------------------------------------------------
     def _subscribe(self) -> None:
         """Subscribe once per resolved topic; each subscription feeds its channels."""
         opts = self.options
-        topics: dict[str, list[tuple[int, str]]] = {}
+        topics: dict[str, list[int]] = {}
         for channel in self.axis.channels:
             if channel == VELOCITY and opts.velocity_source == 'angle_message':
                 continue
             topic = self.resolve_topic_name(CHANNEL_TOPICS[channel])
-            array = 'velocity' if channel == VELOCITY else 'position'
-            topics.setdefault(topic, []).append((channel, array))
+            topics.setdefault(topic, []).append(channel)
         if opts.velocity_source == 'angle_message':
-            topics[self.resolve_topic_name('angle')].append((VELOCITY, 'velocity'))
-        # The compiled nominal path where one JointState carries the angle and the velocity
-        # (velocity_source angle_message, or angle and velocity remapped to one topic, as
-        # rig.launch.py does), or each has a JointState topic of its own; the load pressure
-        # comes on a topic of its own.
-        feeds_of = sorted(topics.values())
-        one = [[(ANGLE, 'position'), (VELOCITY, 'velocity')], [(PRESSURE, 'position')]]
-        two = [[(ANGLE, 'position')], [(VELOCITY, 'velocity')], [(PRESSURE, 'position')]]
-        compiled = self.axis.nominal_configured and feeds_of in (one, two)
-        if compiled:
-            self.axis.prepare_nominal(velocity_in_joint_state=feeds_of == one)
+            topics[self.resolve_topic_name('angle')].append(VELOCITY)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS.depth,
                          reliability=(ReliabilityPolicy.BEST_EFFORT
                                       if opts.sensor_qos == 'best_effort'
                                       else ReliabilityPolicy.RELIABLE),
                          durability=DurabilityPolicy.VOLATILE)
-        for topic, feeds in topics.items():
-            is_pressure = feeds[0][0] in (PRESSURE, PRESSURE_A, PRESSURE_B)
-            handler = (self._pressure_handler(feeds[0][0], compiled) if is_pressure
-                       else self._joint_handler(feeds, compiled))
+        for topic, channels in topics.items():
+            is_pressure = channels[0] in (PRESSURE, PRESSURE_A, PRESSURE_B)
+            handler = (self._pressure_handler(channels[0]) if is_pressure
+                       else self._joint_handler(channels))
 
             def callback(data: bytes, handler=handler) -> None:
                 with self._lock:
@@ -360,32 +395,30 @@ class ControllerNode(LifecycleNode):
                 FluidPressure if is_pressure else JointState, topic, callback, qos, raw=True,
                 event_callbacks=events)
             self._sensor_subs.append(sub)
-            # What the look (take_backlog) takes with, bound once: (the subscription's rcl
-            # handle, its take call, the message type, the handler).
+            # What take_backlog takes with, bound once: (the subscription's rcl handle, its
+            # take call, the message type, the handler).
             handle = sub.handle
             self._drains.append((handle, handle.take_message, sub.msg_type, handler))
         self._sensor_subs.append(self.create_subscription(
             Float64, 'target_angle', self._locked(self._on_target), CONTROL_QOS))
 
     def _on_sensor(self, handler, data: bytes) -> None:
-        """One sensor message: take the backlog of every sensor, answer the newest sample.
+        """One sensor message: feed it; answer the newest sample of the backlog it completes.
 
         The executor hands over one message per callback, oldest first; after a stall of
-        this process (or a burst) a queue of them waits. Answering them one by one would
-        send commands computed from old samples (the 94 ms backlog of issue 15). So the
-        first callback takes whatever waits on every sensor subscription (its stamps are
-        checked and the join by stamp completes samples), and only the newest complete
-        sample is answered; the others are counted as skipped. The callbacks that the
-        executor still has queued for the taken messages find nothing and return.
-
-        The look is made by the callback whose message completed a sample (one per sample,
-        two empty takes, where a look in every callback made four): a callback whose
-        message completes none has nothing to answer, and the executor hands the next
-        waiting message over right after it, whose callback completes the sample and looks.
+        this process (or a burst) a queue of them waits. The callback whose message
+        completes a sample takes whatever waits on every sensor subscription (its stamps
+        are judged and the join completes samples), and the axis answers only the newest
+        complete sample (:meth:`Axis.answer_newest`); the callbacks that the executor still
+        has queued for the taken messages find nothing and return. A callback whose
+        message completes no sample only feeds it: the executor hands the next waiting
+        message over right after.
         """
-        self._received_ns = received = time.perf_counter_ns()
-        now = received * 1e-9 if _ONE_CLOCK else time.monotonic()
-        stalled = self._judge_hole(now)
+        received_ns = time.perf_counter_ns()
+        now = received_ns * 1e-9 if _ONE_CLOCK else time.monotonic()
+        stalled = self.cycle.judge_hole(now)
+        if stalled:
+            self.get_logger().error(self.axis.supervisor.reason)
         handler(data, now)
         axis = self.axis
         if not axis.holds_sample:
@@ -401,65 +434,49 @@ class ControllerNode(LifecycleNode):
             return
         computed_ns = time.perf_counter_ns()
         if axis.reference_started:
-            # The scenario's table was built in this callback (Axis._start_reference): the
-            # watchdog's next gap is that start, not a stall of the process.
+            # The scenario's table was built in this callback: the watchdog's next gap is
+            # that start, not a stall of the process.
             axis.reference_started = False
-            self._watchdog_at = self._alive_at = time.monotonic()
+            self.cycle.restart()
         # The last age check sits right before the publish call, the message packed before
-        # it: a stall of this process between the two (SIGSTOP in the rig test) is what
-        # leaves a command to go out late, so the window is kept to the call itself.
+        # it: a stall of this process between the two is what would let a command go out
+        # late, so the window is kept to the call itself.
         message = self._command_message(axis.valve_value)
         if self._wall_stamps and not axis.confirm_fresh(time.time_ns()):
             message = self._command_message(axis.valve_value)   # stalled since: 0 V instead
         self._command_pub.publish(message)
         self._state_pub.publish(self._state.pack_doubles(axis.stamp_ns, axis.state.tobytes()))
         if axis.active:
-            late = (self._wall_stamps
-                    and time.time_ns() - axis.stamp_ns > axis.period_ns)
-            axis.count_answer(time.perf_counter_ns() - self._received_ns,
-                              computed_ns - self._received_ns, late)
+            late = self._wall_stamps and time.time_ns() - axis.stamp_ns > axis.period_ns
+            axis.count_answer(time.perf_counter_ns() - received_ns,
+                              computed_ns - received_ns, late)
         if axis.enabled != self._enable_sent:
             self._publish_enable()
 
-    def _joint_handler(self, feeds: list[tuple[int, str]], nominal_path: bool):
-        joint = self.options.joint_name
-        arrays = [(channel, 0 if name == 'position' else 1) for channel, name in feeds]
-        feed = self.axis.feed       # the node's one axis; :meth:`_on_sensor` answers
-        # The compiled nominal path first (Axis.feed_joint_state_bytes): it takes the bytes
-        # of a nominal sample's message and hands any other back untouched, to the parse.
-        compiled = None
-        if nominal_path:
-            compiled = (self.axis.feed_velocity_bytes if arrays == [(VELOCITY, 1)]
-                        else self.axis.feed_joint_state_bytes)
+    def _joint_handler(self, channels: list[int]):
+        """The handler of a JointState topic that carries ``channels`` (angle, velocity)."""
+        parse = self._parser.joint_state
+        feed = self.axis.feed_message
+        angle, velocity = ANGLE in channels, VELOCITY in channels
 
         def on_joint_state(data: bytes, now: float) -> None:
-            if compiled is not None and compiled(data, now):
-                return
-            if joint:
-                named = parse_joint_state_named(data, joint)   # (stamp, θ, θ̇, why missing)
-                if named is None:                 # also for an invalid stamp: corrupt bytes
-                    self._corrupt += 1
-                    return
-                for channel, index in arrays:
-                    feed(channel, named[0], named[index + 1], now, named[3], defer=True)
-                return
-            parsed = parse_joint_state_pv(data)   # (stamp, position[0], velocity[0])
-            if parsed is None:                   # also for an invalid stamp: corrupt bytes
+            parsed = parse(data)      # (stamp, θ, θ̇, why the joint is missing)
+            if parsed is None:        # also for an invalid stamp: corrupt bytes
                 self._corrupt += 1
                 return
-            for channel, index in arrays:
-                feed(channel, parsed[0], parsed[index + 1], now, defer=True)
+            stamp, theta, omega, missing = parsed
+            values = (((ANGLE, theta), (VELOCITY, omega)) if angle and velocity
+                      else ((ANGLE, theta),) if angle else ((VELOCITY, omega),))
+            feed(stamp, values, now, missing, defer=True)
         return on_joint_state
 
-    def _pressure_handler(self, channel: int, nominal_path: bool):
+    def _pressure_handler(self, channel: int):
+        parse = self._parser.fluid_pressure
         feed = self.axis.feed
-        compiled = self.axis.feed_fluid_pressure_bytes if nominal_path else None
 
         def on_pressure(data: bytes, now: float) -> None:
-            if compiled is not None and compiled(data, now):
-                return
-            parsed = parse_fluid_pressure(data)   # (stamp, fluid_pressure); None also for
-            if parsed is None:                    # an invalid stamp
+            parsed = parse(data)      # (stamp, fluid_pressure); None also for an invalid
+            if parsed is None:        # stamp
                 self._corrupt += 1
                 return
             feed(channel, parsed[0], parsed[1], now, defer=True)
@@ -468,8 +485,7 @@ class ControllerNode(LifecycleNode):
     def _on_target(self, msg: Float64) -> None:
         """Plan a point-to-point move from the current reference state to a new angle."""
         ok, message = self.axis.set_target(msg.data)
-        # One call site per severity: rclpy raises (and the node dies) when one line logs
-        # at two severities ("Logger severity cannot be changed between calls").
+        # One call site per severity: rclpy raises when one line logs at two severities.
         if ok:
             self.get_logger().info(message)
         else:
@@ -506,52 +522,6 @@ class ControllerNode(LifecycleNode):
         except Exception:  # noqa: BLE001 - best effort on the way out
             pass
 
-    def _judge_hole(self, now: float) -> bool:
-        """Latch ``overrun`` when neither the watchdog nor a sample ran for too long.
-
-        A hole in this process's own cycle, by either loop callback: the watchdog (every
-        WATCHDOG_PERIOD_S) and the sample path. A watchdog tick that comes late while
-        samples were answered meanwhile is the executor's timer, not a stall of the
-        process (seen in the soak: a 118 ms late tick among answers 2 ms apart, on an idle
-        machine). Judged from WATCHDOG_STALL_S on (max_overrun_s where longer): a shorter
-        hole is left to the skipped-sample count, which sees it where samples queued.
-        Only with wall stamps: a lock-step simulator waits for us instead.
-
-        :return: True when the fault latched now (0 V must go out).
-        """
-        previous, self._alive_at = self._alive_at, now
-        if previous is None or not self._wall_stamps:
-            return False
-        stall_s = now - previous - WATCHDOG_PERIOD_S
-        if stall_s > WATCHDOG_STALL_S and self.axis.process_stalled(stall_s):
-            self.get_logger().error(self.axis.supervisor.reason)
-            return True
-        return False
-
-    def _on_watchdog(self) -> None:
-        now = time.monotonic()
-        # The first tick has no previous one: with autostart, configure and activate ran in
-        # the constructor, before the executor spun, and a sample may be answered first.
-        previous, self._watchdog_at = self._watchdog_at, now
-        gap_s = now - previous if previous is not None else 0.0
-        late = gap_s > WATCHDOG_STALL_S
-        # Our own cycle stopped while the driver kept publishing: an overrun, 0 V now.
-        if self._judge_hole(now):
-            self._send(self.axis.valve_value)
-            self._publish_enable()
-        if late and self.axis.active:
-            # This process did not run for a while (a loaded machine): the samples that
-            # came meanwhile may still wait in the executor's queue behind this timer.
-            # Judging the sensor timeout now would blame the sensors for our own stall
-            # (the cause of the flaky real-time test); decide on the next tick, 10 ms on.
-            self._stalls += 1
-            return
-        if self.axis.tick(now):
-            self._send(self.axis.valve_value)
-        if self.axis.enabled != self._enable_sent:
-            self._publish_enable()
-        self._gc.collect_due()          # between samples: under the lock the sample path holds
-
     def _check_graph(self) -> None:
         """Latch foreign_commander while another publisher is on the command topic."""
         me = (self.get_name(), self.get_namespace().rstrip('/'))
@@ -584,7 +554,7 @@ class ControllerNode(LifecycleNode):
         level, message = self.axis.status(self.lifecycle)
         values = {'lifecycle': self.lifecycle, 'scenario': self.options.scenario,
                   'reference_mode': self.options.reference_mode, **self.axis.values(),
-                  'corrupt_messages': self._corrupt, 'watchdog_stalls': self._stalls,
+                  'corrupt_messages': self._corrupt, 'watchdog_stalls': self.cycle.stalls,
                   'sample_rate_hz': self._rate_hz,
                   'gc_collections': self._gc.collections,
                   'gc_longest_us': self._gc.longest_ns / 1e3,
@@ -618,11 +588,9 @@ class ControllerNode(LifecycleNode):
 
     def _on_loop_stats(self, request: Trigger.Request,
                        response: Trigger.Response) -> Trigger.Response:
-        """Answer with :meth:`LoopStats.summary` as JSON (since the last activation), and
-        ``compiled_answers``: the answers of the compiled nominal path since start-up."""
+        """Answer with :meth:`LoopStats.summary` as JSON (since the last activation)."""
         response.success = True
-        response.message = json.dumps({**self.axis.stats.summary(self._wall_stamps),
-                                       'compiled_answers': self.axis.nominal_answers})
+        response.message = json.dumps(self.axis.stats.summary(self._wall_stamps))
         return response
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:

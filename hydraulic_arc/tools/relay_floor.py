@@ -91,10 +91,11 @@ def relay_main(args: list[str] | None = None, look: bool = False) -> int:
     from std_msgs.msg import Float64
 
     from hydraulic_arc.bags import recording
-    from hydraulic_arc.core.axis import ControllerNodeOptions
-    from hydraulic_arc.nodes.common import (CONTROL_QOS, STATE_QOS, CdrMessage, raw_publisher,
+    from hydraulic_arc.bags.wire import CdrMessage
+    from hydraulic_arc.nodes.common import (CONTROL_QOS, STATE_QOS, raw_publisher,
                                             raw_subscription, run)
-    from hydraulic_arc.nodes.controller_node import command_qos, take_backlog
+    from hydraulic_arc.nodes.controller_node import (ControllerNodeOptions, command_qos,
+                                                     take_backlog)
     from hydraulic_arc.nodes.realtime import keep_off_shared_memory
 
     # The controller's transport (controller_node.main): UDP, never shared memory. On
@@ -154,9 +155,9 @@ def driver_main(rate_hz: float, samples: int, warmup_s: float) -> int:
     from sensor_msgs.msg import FluidPressure, JointState
     from std_msgs.msg import Float64
 
-    from hydraulic_arc.bags.wire import (WireError, fluid_pressure_template,
+    from hydraulic_arc.bags.wire import (CdrMessage, WireError, fluid_pressure_template,
                                          joint_state_template, read_joint_state)
-    from hydraulic_arc.nodes.common import (CONTROL_QOS, STATE_QOS, CdrMessage, raw_publisher,
+    from hydraulic_arc.nodes.common import (CONTROL_QOS, STATE_QOS, raw_publisher,
                                             raw_subscription)
 
     rclpy.init()
@@ -236,7 +237,7 @@ def driver_main(rate_hz: float, samples: int, warmup_s: float) -> int:
 
 # -- the Python path alone ------------------------------------------------------------------
 def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True,
-                     sleep: bool = False, nominal_path: str = 'compiled') -> int:
+                     sleep: bool = False) -> int:
     """Run controller_node in this process and call its sensor callbacks directly.
 
     No executor and no driver: each sample's JointState and FluidPressure bytes (stamped
@@ -256,20 +257,15 @@ def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True
         instead of spinning on the clock (``python-path N --sleep``): the node's Python
         then runs cold, its code and data fetched again after each wait, as it does under a
         driver (docs/per-sample-path.md, "The cold path").
-    :param nominal_path: the controller's ``nominal_path`` (``python-path N --python-path``:
-        every sample by the Python path; docs/per-sample-path.md, "The compiled nominal
-        path").
     """
     import rclpy
 
-    from hydraulic_arc.bags.wire import fluid_pressure_template, joint_state_template
+    from hydraulic_arc.bags.wire import CdrMessage, fluid_pressure_template, joint_state_template
     from hydraulic_arc.nodes import controller_node
-    from hydraulic_arc.nodes.common import CdrMessage
 
     controller_node._TRANSPORT_SET = controller_node.keep_off_shared_memory()
     period_ns = int(round(1e9 / rate_hz))
-    rclpy.init(args=['--ros-args', *_controller_arguments(period_ns * 1e-9),
-                     '-p', f'nominal_path:={nominal_path}'])
+    rclpy.init(args=['--ros-args', *_controller_arguments(period_ns * 1e-9)])
     node = controller_node.ControllerNode()
     try:
         node.stop_watchdog()             # its 100 Hz ticks are not the path measured here
@@ -291,7 +287,6 @@ def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True
             while time.time_ns() < stamp + 50_000:
                 pass
             if k == warmup:
-                node.axis.sync()                      # the compiled path's count, too
                 answered_before = node.axis.samples   # the warm-up's answers, however many
             joint_bytes, pressure_bytes = joint.pack(stamp), pressure.pack(stamp)
             begin = time.thread_time_ns()
@@ -300,7 +295,6 @@ def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True
             if k >= warmup:
                 cpu_ns.append(time.thread_time_ns() - begin)
         ordered = sorted(cpu_ns)
-        node.axis.sync()
         print(json.dumps({'python_us_per_sample': sum(cpu_ns) / 1e3 / samples,
                           'python_us_min': ordered[0] / 1e3,
                           'python_us_p5': ordered[len(ordered) // 20] / 1e3,
@@ -484,19 +478,17 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
 def main(argv: list[str] | None = None) -> int:
     """``relay [--look]``, ``driver RATE SAMPLES WARMUP``,
     ``measure [RATE [ROUNDS]] [--rt-priority P]``,
-    ``python-path [N] [--no-publish] [--sleep] [--python-path]``."""
+    ``python-path [N] [--no-publish] [--sleep]``."""
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == 'relay':
         return relay_main([a for a in argv[1:] if a != '--look'], look='--look' in argv)
     if argv and argv[0] == 'driver':
         return driver_main(float(argv[1]), int(argv[2]), float(argv[3]))
     if argv and argv[0] == 'python-path':
-        flags = ('--no-publish', '--sleep', '--python-path')
+        flags = ('--no-publish', '--sleep')
         numbers = [a for a in argv[1:] if a not in flags]
         return python_path_main(int(numbers[0]) if numbers else 3000,
-                                publish='--no-publish' not in argv, sleep='--sleep' in argv,
-                                nominal_path='python' if '--python-path' in argv
-                                else 'compiled')
+                                publish='--no-publish' not in argv, sleep='--sleep' in argv)
     if argv and argv[0] == 'measure':
         words = argv[1:]
         rt_priority = 0
@@ -519,7 +511,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print('usage: python -m hydraulic_arc.tools.relay_floor relay [--look]'
           ' | driver RATE SAMPLES WARMUP | measure [RATE [ROUNDS]] [--rt-priority P]'
-          ' | python-path [SAMPLES] [--no-publish] [--sleep] [--python-path]')
+          ' | python-path [SAMPLES] [--no-publish] [--sleep]')
     return 2
 
 

@@ -39,7 +39,7 @@ import numpy as np
 from hydraulic_arc.tools import analysis
 from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
-from hydraulic_arc.core.axis import I_FAULT, Axis, ControllerNodeOptions
+from hydraulic_arc.core.axis import I_FAULT, Axis, AxisOptions
 from hydraulic_arc.core.controllers import INTERNALS
 from hydraulic_arc.core.params import CONFIG_DIR, ConfigError, ControllerParams
 from hydraulic_arc.core.safety import LATCHING, SafetyParams
@@ -178,7 +178,7 @@ def replay_run(run: analysis.RunData, params: ControllerParams,
             source = 'axis core (hold)'
     if safety is None:
         safety = SafetyParams().replace(command_ramp_s=0.0)
-    axis = Axis(params, safety, ControllerNodeOptions())
+    axis = Axis(params, safety, AxisOptions())
     axis.activate()
     out = np.empty((n, len(INTERNALS)))
     fault = np.zeros(n)

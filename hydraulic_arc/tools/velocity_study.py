@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from hydraulic_arc.core.axis import ANGLE, PRESSURE, VELOCITY, Axis, ControllerNodeOptions
+from hydraulic_arc.core.axis import ANGLE, PRESSURE, VELOCITY, Axis, AxisOptions
 from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.core.setup_config import load_setup
 from hydraulic_arc.core.simulation import ActuatorSim
@@ -31,7 +31,7 @@ def run_case(scenario: str, counts: int, source: str, cutoff_hz: float,
     sensor = setup.sensor.replace(encoder_resolution_rad=2 * math.pi / counts)
     scen = setup.scenario.replace(duration_s=duration_s)
     sim = ActuatorSim(setup.plant, scen, sensor, period_s)
-    options = ControllerNodeOptions(reference_mode='scenario', velocity_source=source,
+    options = AxisOptions(reference_mode='scenario', velocity_source=source,
                                     velocity_filter=estimator, velocity_filter_hz=cutoff_hz)
     limits = SafetyParams(command_ramp_s=0.0, following_error_limit_rad=1e3,
                           sample_period_tolerance=10.0, stamp_window_s=3600.0)

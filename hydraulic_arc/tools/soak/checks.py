@@ -239,14 +239,15 @@ def stall_times_from_bag(path: pathlib.Path, events: list[Event], timeout_s: flo
     """
     from mcap.reader import make_reader
 
-    from hydraulic_arc.bags.wire import parse_float64, parse_fluid_pressure, parse_joint_state
+    from hydraulic_arc.bags.wire import SensorParser, parse_float64
 
     stalls = [e for e in events if e.kind == 'stall' and e.wall_stop_ns and e.wall_restore_ns]
     if not stalls or not path.exists():
         return
-    sensors = {'/angle': lambda d: parse_joint_state(d, 0),
-               '/velocity': lambda d: parse_joint_state(d, 1),
-               '/load_pressure': parse_fluid_pressure}
+    parser = SensorParser()
+    sensors = {'/angle': lambda d: parser.joint_array(d, 0),
+               '/velocity': lambda d: parser.joint_array(d, 1),
+               '/load_pressure': parser.fluid_pressure}
     lookback = 2 * 10 ** 9
     published: dict[str, dict[int, int]] = {t: {} for t in sensors}     # stamp -> publish
     commands: list[tuple[int, float]] = []
