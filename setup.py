@@ -29,7 +29,7 @@ setup(
                       'mcap-ros2-support>=0.5,<0.7',
                       # tune: the optimiser and the distributed engine (README, Commissioning)
                       'optuna>=3.4', 'dask>=2023.9', 'distributed>=2023.9'],
-    extras_require={'test': ['pytest>=7', 'hypothesis>=6']},
+    extras_require={'test': ['pytest>=7', 'hypothesis>=6', 'rosbags>=0.10']},
     zip_safe=True,
     entry_points={
         'console_scripts': [

@@ -1,8 +1,9 @@
 """Test helper: publish a bag's messages in order at full speed, like a lock-step run.
 
 Usage: python bag_publisher.py BAG [--wait-subscribers N] [--subscriber-timeout S]
-[--until-recorded S] [--linger S]. Publishes each message's CDR bytes as recorded (no
-pacing: the lock-step loop never waits on a clock).
+[--until-recorded S] [--linger S] [--paced]. Publishes each message's CDR bytes as recorded (no
+pacing: the lock-step loop never waits on a clock); ``--paced`` publishes each message at its
+log time after the first, as a driver at the bag's rate does (a sleep until each sample's time).
 
 ``--until-recorded S`` keeps the publisher (and so its reliable writers, which still hold
 unacknowledged samples) alive until ``recorder_node`` reports on ``/diagnostics`` that it
@@ -34,6 +35,7 @@ def main() -> int:
     parser.add_argument('--subscriber-timeout', type=float, default=60.0)
     parser.add_argument('--until-recorded', type=float, default=0.0, metavar='S')
     parser.add_argument('--linger', type=float, default=1.0)
+    parser.add_argument('--paced', action='store_true')
     args = parser.parse_args()
     raw = analysis.load_raw(args.bag)
     order = []
@@ -58,7 +60,12 @@ def main() -> int:
             time.sleep(0.05)
         time.sleep(0.5)
         start = time.perf_counter()
-        for _, topic, data in order:
+        first = order[0][0] if order else 0
+        for log, topic, data in order:
+            if args.paced:
+                delay = start + (log - first) * 1e-9 - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
             pubs[topic].publish(data)
         wall = time.perf_counter() - start
         print(f'published {len(order)} messages in {wall:.3f} s '

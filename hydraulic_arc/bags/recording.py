@@ -304,12 +304,15 @@ def bag_metadata(path: 'os.PathLike[str] | str') -> Dict[str, Dict[str, str]]:
     """
     Return the MCAP Metadata records of a bag by name (``hydraulic_arc``, ``rosbag2``, ...).
 
-    :param path: an ``.mcap`` file or a rosbag2 bag folder; a truncated file is scanned.
+    :param path: an ``.mcap`` file or a rosbag2 bag folder (its files in the order of
+        ``metadata.yaml``; the last record of each name wins); a truncated file is scanned.
     """
     found: Dict[str, Dict[str, str]] = {}
+    # The last record of a name wins, across a split recording's files too: the recorder
+    # writes the complete provenance once the controller has answered, and each later file
+    # starts with it.
     for file_path in rb.bag_files(path):
-        for name, data in _metadata_of_file(file_path).items():
-            found.setdefault(name, data)
+        found.update(_metadata_of_file(file_path))
     return found
 
 

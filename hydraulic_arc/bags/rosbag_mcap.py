@@ -435,6 +435,15 @@ class BagWriter:
         """Return the number of messages written so far per resolved topic (a copy)."""
         return dict(self._counts)
 
+    @property
+    def file_size(self) -> int:
+        """Return the bytes in the file so far: what rosbag2's ``get_bagfile_size`` reads.
+
+        The mcap writer hands the file whole chunks, so this grows at chunk boundaries (and
+        at :meth:`flush`), as the data sink of rosbag2_storage_mcap does.
+        """
+        return self._file.tell()
+
     def _io_error(self, err: OSError) -> BagError:
         return BagError(f'cannot write to bag {self.path}: {err.strerror or err}')
 
@@ -646,12 +655,18 @@ class BagWriter:
             'ros_distro': ROS_DISTRO,
         }
 
-    def close(self) -> None:
-        """Write the ``rosbag2`` metadata record, summary and index, and close the file."""
+    def close(self, info: Optional[Dict[str, Any]] = None) -> None:
+        """
+        Write the ``rosbag2`` metadata record, summary and index, and close the file.
+
+        :param info: the rosbag2 metadata to store in the record; None: this file's own
+            (:meth:`metadata`). A split recording passes the whole bag's, as rosbag2's
+            ``update_metadata`` does on each split.
+        """
         if self._closed:
             return
         self._closed = True
-        info = self.metadata()
+        info = self.metadata() if info is None else info
         try:
             # MCAPStorage::update_metadata: the record holds the BagMetadata node itself;
             # Jazzy's reader decodes it directly, so a wrapper key would be rejected.
@@ -673,6 +688,14 @@ class BagWriter:
 # ---------------------------------------------------------------------------------------------
 # Reading
 
+def _split_order(path: pathlib.Path) -> Tuple[str, int, str]:
+    """Sort key of a bag folder's files: ``NAME_<index>.mcap`` by index, others by name."""
+    stem, _, index = path.stem.rpartition('_')
+    if stem and index.isdigit():
+        return stem, int(index), path.name
+    return path.stem, -1, path.name
+
+
 def bag_files(path: 'os.PathLike[str] | str') -> List[pathlib.Path]:
     """
     Return the MCAP files of a bag: the file itself, or those a bag folder lists.
@@ -688,7 +711,9 @@ def bag_files(path: 'os.PathLike[str] | str') -> List[pathlib.Path]:
     if not path.is_dir():
         raise BagError(f'no bag at {path}')
     if not meta_file.is_file():
-        found = sorted(path.glob('*.mcap'))
+        # A split recording whose writer was killed has no metadata.yaml yet (rosbag2 writes
+        # it on close): its files in split order, NAME_2 before NAME_10.
+        found = sorted(path.glob('*.mcap'), key=_split_order)
         if found:
             return found
         raise BagError(f'{path} is a folder without metadata.yaml or .mcap files')

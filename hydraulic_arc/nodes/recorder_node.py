@@ -66,12 +66,16 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
 import yaml
 
 from hydraulic_arc import __version__
 from hydraulic_arc.bags import recording
 from hydraulic_arc.bags import rosbag_mcap as rb
 from hydraulic_arc.bags.recording import RECORDER_TOPICS as DEFAULT_TOPICS
+from hydraulic_arc.bags.ring import Record, RingBuffer
+from hydraulic_arc.bags.split import SplitBagWriter, check_split_options
+from hydraulic_arc.bags.trace import FaultWatch, TraceWriter, free_path
 from hydraulic_arc.bags.wire import header_stamp_ns
 from hydraulic_arc.core.params import ConfigError, Params, RealtimeOptions, spec
 from hydraulic_arc.nodes.common import dataclass_from_node, declare_dataclass, warn_undeclared
@@ -124,6 +128,49 @@ class RecorderOptions(Params):
                                 'that a busy machine does not starve it into losing messages; '
                                 '0: the normal scheduler. Needs CAP_SYS_NICE (docs/realtime.md).',
                                 0, 99, read_only=True)
+    max_bag_size: int = spec(0, 'B', 'Split the recording into a new file once the current '
+                             'one holds this many bytes (rosbag2\'s rule: at a chunk '
+                             'boundary; at least 1024, the MCAP storage\'s minimum); 0: no '
+                             'split by size. A split recording is a rosbag2 folder.',
+                             0, None, read_only=True)
+    max_bag_duration: int = spec(0, 's', 'Split the recording into a new file once a message '
+                                 'comes more than this long after the current file\'s first '
+                                 '(rosbag2\'s rule); 0: no split by duration.',
+                                 0, None, read_only=True)
+    snapshot_duration_s: float = spec(0.0, 's', 'Snapshot mode when > 0: keep the last this '
+                                      'many seconds of every topic in memory and write no bag '
+                                      'until ~/snapshot is called; 0: record to the bag.',
+                                      0.0, 3600.0, read_only=True)
+    buffer_max_bytes: int = spec(256 * 2 ** 20, 'B', 'Most memory the ring buffer of snapshot '
+                                 'mode and fault traces holds (each message counts its CDR '
+                                 'bytes + 192); the oldest messages go first when it is '
+                                 'full.', 1 << 20, None, read_only=True)
+    trace_on_fault: bool = spec(False, '', 'On each newly latched fault in controller_state, '
+                                'write a trace bag of trace_before_s before and trace_after_s '
+                                'after it beside the run\'s bags (rig.launch.py: true).',
+                                read_only=True)
+    trace_before_s: float = spec(5.0, 's', 'Log time a fault trace holds before the first '
+                                 'fault.', 0.0, 600.0, read_only=True)
+    trace_after_s: float = spec(1.0, 's', 'Log time a fault trace holds after the last fault '
+                                'it covers.', 0.0, 600.0, read_only=True)
+
+    def validate(self) -> None:
+        try:
+            check_split_options(self.max_bag_size, self.max_bag_duration)
+        except rb.BagError as err:
+            raise ConfigError(str(err)) from None
+        if self.snapshot_duration_s > 0 and (self.max_bag_size or self.max_bag_duration):
+            raise ConfigError('snapshot_duration_s > 0 writes no recording to split: give '
+                              'max_bag_size and max_bag_duration 0 with it')
+
+    @property
+    def ring_duration_s(self) -> float:
+        """Return the log time the ring buffer keeps (s); 0: no ring buffer."""
+        keep = self.snapshot_duration_s
+        if self.trace_on_fault:
+            # + 1 s: a trace is cut once its last second has arrived, a little later.
+            keep = max(keep, self.trace_before_s + self.trace_after_s + 1.0)
+        return keep
 
 
 class ControllerQuery:
@@ -253,12 +300,16 @@ class TakeThread:
     :param batch_s: sleep after each batch (s).
     :param fall_back: called once if take_queued does not work on this rclpy (the executor
         must deliver instead).
+    :param after_round: called after each round's writes, outside ``lock`` (the ring
+        buffer takes the round there).
     """
 
     def __init__(self, context: Any, pairs: Sequence[Tuple[Any, Callable[[bytes, Dict[str, Any]],
                                                                          None]]],
-                 lock: threading.Lock, batch_s: float, fall_back: Callable[[], None]) -> None:
+                 lock: threading.Lock, batch_s: float, fall_back: Callable[[], None],
+                 after_round: Callable[[], None] = lambda: None) -> None:
         self._context = context
+        self._after_round = after_round
         self._pairs = list(pairs)
         self._lock = lock
         self._batch_s = batch_s
@@ -279,6 +330,7 @@ class TakeThread:
             for sub, record in self._pairs:
                 for data, info in take_queued(sub):
                     record(data, info)
+        self._after_round()
         if not _take_works:
             self._fall_back()
             return False
@@ -334,9 +386,12 @@ class RecorderNode(Node):
         except ConfigError as err:
             raise RecorderError(str(err)) from None
         warn_undeclared(self)
-        folder = pathlib.Path(opts.output_dir).expanduser()
+        self.folder = folder = pathlib.Path(opts.output_dir).expanduser()
+        split = bool(opts.max_bag_size or opts.max_bag_duration)
         name = opts.file_name or datetime.datetime.now().strftime(
             'hydraulic_arc_%Y%m%d_%H%M%S.mcap')
+        if split and name.endswith('.mcap'):
+            name = name[:-len('.mcap')]     # a split recording is a folder NAME/NAME_i.mcap
         self.path = folder / name
         if not folder.is_dir():
             raise RecorderError(f'output_dir {folder} is not a folder')
@@ -344,14 +399,38 @@ class RecorderNode(Node):
         if free_mb < opts.min_free_mb:
             raise RecorderError(f'only {free_mb:.0f} MiB free in {folder} '
                                 f'(min_free_mb {opts.min_free_mb})')
-        if self.path.exists():
-            raise RecorderError(f'{self.path} exists: not overwriting it')
-        try:
-            self.bag = rb.BagWriter(self.path, chunk_size=opts.chunk_size,
-                                    compression=opts.compression,
-                                    namespace=self.get_namespace())
-        except rb.BagError as err:
-            raise RecorderError(str(err)) from None
+        self.snapshot_mode = opts.snapshot_duration_s > 0
+        #: the recording (None in snapshot mode: nothing is written until ~/snapshot)
+        self.bag: Any = None
+        if not self.snapshot_mode:
+            if self.path.exists():
+                raise RecorderError(f'{self.path} exists: not overwriting it')
+            try:
+                if split or not name.endswith('.mcap'):
+                    self.bag = SplitBagWriter(self.path, opts.max_bag_size,
+                                              opts.max_bag_duration, opts.chunk_size,
+                                              opts.compression, self.get_namespace())
+                else:
+                    self.bag = rb.BagWriter(self.path, chunk_size=opts.chunk_size,
+                                            compression=opts.compression,
+                                            namespace=self.get_namespace())
+            except rb.BagError as err:
+                raise RecorderError(str(err)) from None
+        #: messages received per topic (what the bag holds when there is one)
+        self._received: Dict[str, int] = {}
+        #: (offered QoS YAML, type hash) per topic, for the bags cut from the ring buffer
+        self._topic_info: Dict[str, Tuple[Optional[str], Optional[str]]] = {}
+        self.ring: Optional[RingBuffer] = None
+        self._round: List[Record] = []
+        if opts.ring_duration_s > 0:
+            self.ring = RingBuffer(opts.ring_duration_s, opts.buffer_max_bytes)
+        self._fault_watch: Optional[FaultWatch] = None
+        self.traces: Optional[TraceWriter] = None
+        if opts.trace_on_fault:
+            self._fault_watch = FaultWatch()
+            self.traces = TraceWriter(self.ring, folder, opts.trace_before_s,
+                                      opts.trace_after_s, self._write_ring_bag,
+                                      self.get_logger().info, self._trace_failed)
         self.period_ns = int(round(opts.sample_period_s * 1e9))
         topics = list(opts.topics)
         self.use_sim_time = bool(self.get_parameter('use_sim_time').value)
@@ -395,6 +474,7 @@ class RecorderNode(Node):
             callback.holder['sub'] = sub
             self._subs.append(sub)
             self._polled.append((sub, callback.record))
+            self._received[resolved] = 0
         self._record: Dict[str, str] = {
             'format': recording.METADATA_FORMAT, 'source': 'recorder_node',
             'version': __version__, 'package_version': __version__,
@@ -403,7 +483,8 @@ class RecorderNode(Node):
             'sample_period_s': repr(float(opts.sample_period_s)),
             'started_at': datetime.datetime.now().astimezone().isoformat(),
             'simulated_plant': 'unknown'}
-        self.bag.add_metadata(recording.METADATA_NAME, self._record)
+        if self.bag is not None:
+            self.bag.add_metadata(recording.METADATA_NAME, self._record)
         self.provenance_done = not opts.controller_node
         self._query: Optional[ControllerQuery] = (
             None if self.provenance_done else ControllerQuery(self, opts.controller_node))
@@ -417,10 +498,31 @@ class RecorderNode(Node):
             logger = self.get_logger()
             apply_realtime(RealtimeOptions(thread_priority=opts.thread_priority),
                            logger.warning, logger.info)
+        self.create_service(Trigger, '~/split_bagfile', self._on_split)
+        self.create_service(Trigger, '~/snapshot', self._on_snapshot)
+        self.trace_error = ''
         self._take = TakeThread(self.context, self._polled, self._lock, opts.batch_period_s,
-                                self._fall_back)
+                                self._fall_back, self._end_round)
+        if self.traces is not None:
+            self.traces.start()
         self._take.start()
-        self.get_logger().info(f'recording {", ".join(self.topics)} to {self.path}')
+        logger = self.get_logger()
+        if self.snapshot_mode:
+            logger.info(f'snapshot mode: keeping {", ".join(self.topics)} in memory; '
+                        f'~/snapshot writes the last {opts.snapshot_duration_s:g} s to '
+                        f'{folder}')
+        else:
+            logger.info(f'recording {", ".join(self.topics)} to {self.path}'
+                        + (f' (split at {opts.max_bag_size} B)' if opts.max_bag_size else '')
+                        + (f' (split after {opts.max_bag_duration} s)'
+                           if opts.max_bag_duration else ''))
+        if self.ring is not None:
+            logger.info(f'ring buffer: the last {opts.ring_duration_s:g} s of every recorded '
+                        f'topic, at most {opts.buffer_max_bytes / 2 ** 20:.0f} MiB in memory '
+                        '(buffer_max_bytes)'
+                        + (f'; a trace of {opts.trace_before_s:g} s before and '
+                           f'{opts.trace_after_s:g} s after each fault goes to {folder}'
+                           if self.traces is not None else ''))
 
     def _fall_back(self) -> None:
         """take_queued does not work on this rclpy: the executor delivers every message."""
@@ -453,9 +555,11 @@ class RecorderNode(Node):
             self.get_logger().warning(
                 f'the controller runs at {float(period):g} s, the recorder counts gaps at '
                 f'{self.options.sample_period_s:g} s: pass the same sample_period_s to both')
+        self._record = record       # the traces' and snapshots' provenance from now on
         try:
             with self._lock:
-                self.bag.add_metadata(recording.METADATA_NAME, record)
+                if self.bag is not None:
+                    self.bag.add_metadata(recording.METADATA_NAME, record)
         except rb.BagError as err:
             self.failure = str(err)
             return
@@ -465,15 +569,24 @@ class RecorderNode(Node):
 
     @property
     def counts(self) -> Dict[str, int]:
-        """Return the messages written per recorded topic (the bag's counts; 0 for none)."""
+        """Return the messages written per recorded topic (the bag's counts; 0 for none).
+
+        In snapshot mode: the messages received (none is written until ~/snapshot).
+        """
         with self._lock:
-            written = dict(self.bag.counts)
+            written = dict(self.bag.counts) if self.bag is not None else dict(self._received)
         return {topic: written.get(topic, 0) for topic in self.topics}
 
     def _callback(self, topic: str, msg_type: str, stamped: bool) -> Any:
         bag = self.bag
         period = self.period_ns
         holder: Dict[str, Any] = {}
+        buffered = self.ring is not None
+        round_ = self._round
+        received = self._received
+        watch = (self._fault_watch if topic.rsplit('/', 1)[-1] == 'controller_state'
+                 else None)
+        traces = self.traces
 
         def record(data: bytes, info: Dict[str, Any]) -> None:
             if self.use_sim_time:
@@ -483,15 +596,25 @@ class RecorderNode(Node):
             if topic not in self._qos_done:
                 self._qos_done[topic] = True
                 qos_yaml, type_hash = self._offered_qos(topic)
+                self._topic_info[topic] = (qos_yaml, type_hash)
             else:
                 qos_yaml = type_hash = None
-            try:
-                bag.write_raw(topic, msg_type, data, log_ns,
-                              info.get('source_timestamp') or log_ns, qos_yaml, type_hash)
-            except rb.BagError as err:
-                self.failure = str(err)
-                self.get_logger().error(f'{err}; stopping, what was written is kept')
-                raise RecorderError(self.failure) from None
+            publish_ns = info.get('source_timestamp') or log_ns
+            received[topic] += 1
+            if bag is not None:
+                try:
+                    bag.write_raw(topic, msg_type, data, log_ns, publish_ns, qos_yaml,
+                                  type_hash)
+                except rb.BagError as err:
+                    self.failure = str(err)
+                    self.get_logger().error(f'{err}; stopping, what was written is kept')
+                    raise RecorderError(self.failure) from None
+            if buffered:
+                round_.append(Record(topic, msg_type, data, log_ns, publish_ns))
+            if watch is not None:
+                new = watch.new_faults(data)
+                if new:
+                    traces.fault(new, log_ns)  # type: ignore[union-attr]
             stamp = header_stamp_ns(data) if stamped else None
             if stamp is not None:
                 last = self._last_stamp.get(topic)
@@ -507,10 +630,86 @@ class RecorderNode(Node):
             if sub is not None:
                 for taken, taken_info in take_queued(sub):
                     record(taken, taken_info)
+            self._end_round()
 
         on_message.holder = holder  # type: ignore[attr-defined]
         on_message.record = record  # type: ignore[attr-defined]
         return on_message
+
+    def _end_round(self) -> None:
+        """Hand the messages of one round to the ring buffer (the data thread's call)."""
+        if self.ring is not None and self._round:
+            batch = self._round[:]
+            self._round.clear()
+            self.ring.append_batch(batch)
+
+    def _write_ring_bag(self, path: pathlib.Path, records: Sequence[Record],
+                        extra: Dict[str, str]) -> int:
+        """Write buffered messages as a bag with the run's provenance; return their count."""
+        record = dict(self._record)
+        record.update(extra)
+        with rb.BagWriter(path, chunk_size=self.options.chunk_size,
+                          compression=self.options.compression,
+                          namespace=self.get_namespace()) as bag:
+            bag.add_metadata(recording.METADATA_NAME, record)
+            for rec in records:
+                qos_yaml, type_hash = self._topic_info.get(rec.topic, (None, None))
+                bag.write_raw(rec.topic, rec.msg_type, rec.data, rec.log_ns, rec.publish_ns,
+                              qos_yaml, type_hash)
+        return len(records)
+
+    def _trace_failed(self, line: str) -> None:
+        """One line for a trace that could not be written; the ring buffer goes on."""
+        self.trace_error = line
+        self.get_logger().error(f'{line}; the ring buffer goes on')
+
+    def _on_split(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        """``~/split_bagfile``: go on in the next file of a split recording."""
+        if not isinstance(self.bag, SplitBagWriter):
+            response.success = False
+            response.message = ('snapshot mode: no recording to split' if self.bag is None
+                                else f'{self.path} is one file; a split recording needs '
+                                'max_bag_size, max_bag_duration or a file_name without .mcap')
+            return response
+        try:
+            with self._lock:
+                path = self.bag.split()
+        except rb.BagError as err:
+            response.success, response.message = False, str(err)
+            return response
+        response.success, response.message = True, str(path)
+        self.get_logger().info(f'split: now writing {path}')
+        return response
+
+    def _on_snapshot(self, request: Trigger.Request, response: Trigger.Response
+                     ) -> Trigger.Response:
+        """``~/snapshot``: write the last snapshot_duration_s of the ring buffer as a bag."""
+        if not self.snapshot_mode or self.ring is None:
+            response.success = False
+            response.message = 'not in snapshot mode (snapshot_duration_s is 0)'
+            return response
+        newest = self.ring.newest_ns
+        if newest is None:
+            response.success, response.message = False, 'nothing received yet'
+            return response
+        start = newest - int(round(self.options.snapshot_duration_s * 1e9))
+        records = self.ring.window(start, newest)
+        path = free_path(self.folder, datetime.datetime.now().strftime(
+            'snapshot_%Y%m%d_%H%M%S.mcap'))
+        try:
+            count = self._write_ring_bag(path, records, {
+                'snapshot_duration_s': repr(self.options.snapshot_duration_s),
+                'snapshot_start_ns': str(start), 'snapshot_end_ns': str(newest)})
+        except (rb.BagError, OSError) as err:
+            line = f'snapshot not written to {path}: {getattr(err, "strerror", None) or err}'
+            self.trace_error = line
+            self.get_logger().error(f'{line}; the ring buffer goes on')
+            response.success, response.message = False, line
+            return response
+        response.success, response.message = True, f'{path}: {count} messages'
+        self.get_logger().info(f'snapshot {path}: {count} messages')
+        return response
 
     def _offered_qos(self, topic: str) -> tuple:
         """Return (offered_qos_profiles YAML, type hash) of the topic's publishers."""
@@ -529,7 +728,8 @@ class RecorderNode(Node):
         """Return the one-line count of messages and drops per topic."""
         parts = [f'{t} {n}' + (f' (dropped {self.dropped[t]})' if t in self.dropped else '')
                  for t, n in self.counts.items()]
-        return f'{self.path}: ' + ', '.join(parts)
+        where = f'{self.folder} (snapshot mode)' if self.bag is None else str(self.path)
+        return f'{where}: ' + ', '.join(parts)
 
     def _publish_diagnostics(self) -> None:
         # The counts published must be in the file: a tool that sees them and then kills the
@@ -537,7 +737,7 @@ class RecorderNode(Node):
         # the file by the open chunk, 482 /angle messages of one 64 KiB chunk). Ending the
         # chunk once a second also bounds what a SIGKILL loses to the last second.
         failed_now = False
-        if self.failure is None:
+        if self.failure is None and self.bag is not None:
             try:
                 with self._lock:
                     self.bag.flush()
@@ -546,10 +746,24 @@ class RecorderNode(Node):
                 failed_now = True
                 self.get_logger().error(f'{err}; stopping, what was written is kept')
         drops = sum(self.dropped.values())
-        level = DiagnosticStatus.ERROR if self.failure else (
+        level = DiagnosticStatus.ERROR if (self.failure or self.trace_error) else (
             DiagnosticStatus.WARN if drops else DiagnosticStatus.OK)
-        message = self.failure or (f'{drops} samples missing' if drops else 'recording')
-        values = [KeyValue(key='file', value=str(self.path))]
+        message = self.failure or self.trace_error or (
+            f'{drops} samples missing' if drops else
+            'snapshot mode' if self.bag is None else 'recording')
+        values = [KeyValue(key='file', value=str(self.path if self.bag is not None
+                                                   else self.folder))]
+        if isinstance(self.bag, SplitBagWriter):
+            values.append(KeyValue(key='current file', value=str(self.bag.file_path)))
+        if self.ring is not None:
+            oldest, newest = self.ring.span()
+            held = (newest - oldest) / 1e9 if oldest is not None else 0.0
+            values += [KeyValue(key='buffer bytes', value=str(self.ring.nbytes)),
+                       KeyValue(key='buffer messages', value=str(self.ring.messages)),
+                       KeyValue(key='buffer s', value=f'{held:.3f}')]
+        if self.traces is not None:
+            values.append(KeyValue(key='traces', value=' '.join(
+                p.name for p in self.traces.written)))
         values += [KeyValue(key=f'count {t}', value=str(n)) for t, n in self.counts.items()]
         values += [KeyValue(key=f'dropped {t}', value=str(n)) for t, n in self.dropped.items()]
         status = DiagnosticStatus(level=level, name=f'{self.get_name()}: bag',
@@ -561,14 +775,21 @@ class RecorderNode(Node):
             raise RecorderError(self.failure)
 
     def close(self) -> None:
-        """Write what is still queued, close the bag (summary and index), log the counts."""
+        """Write what is still queued, close the bag (summary and index), log the counts.
+
+        A fault trace still collecting its after-fault seconds is written with what the
+        ring buffer holds.
+        """
         self._take.stop()
+        if self.traces is not None:
+            self.traces.stop()
         if not self.provenance_done and self.failure is None:
             self.get_logger().warning(
                 f'{self._query.fqn if self._query else "the controller"} never answered: '
                 'the bag has no controller parameters')
         try:
-            self.bag.close()
+            if self.bag is not None:
+                self.bag.close()
         except (rb.BagError, OSError) as err:
             self.get_logger().error(f'closing {self.path}: {err}; chunks written are kept')
         total = sum(self.counts.values())
