@@ -22,6 +22,10 @@ Arguments (DESIGN.md, "Configuration"):
   runs; activation holds the measured angle: no motion until commanded),
   ``max_stamp_skew_s``;
 - ``output_dir`` (``.``) and ``record`` (``true``): every run is recorded there;
+  ``max_bag_size`` (bytes) and ``max_bag_duration`` (s) split it as rosbag2 does (0: one
+  file), ``snapshot_duration_s`` > 0 keeps only the last seconds in memory until
+  ``~/snapshot``, ``trace_on_fault`` (``true``) writes a trace bag around each latched
+  fault (recorder_node's parameters of the same names);
 - ``thread_priority`` (SCHED_FIFO priority of the control thread, e.g. ``80``),
   ``lock_memory`` (``true``: mlockall) and ``cpu_affinity`` (cores, e.g. ``[3]`` or ``3``),
   named as ros2_control's controller_manager names them; empty: the params file's value
@@ -78,6 +82,13 @@ ARGUMENTS = (
      "and its middleware threads; empty: the params file's (0: off)"),
     ('recorder_priority', '0', 'SCHED_FIFO priority (1-99) of recorder_node, below the '
      "controller's and the driver's (0: the normal scheduler)"),
+    ('max_bag_size', '0', 'split the recording into files of this many bytes (at least 1024; '
+     '0: no split by size); a split recording is a rosbag2 folder'),
+    ('max_bag_duration', '0', 'split the recording into files of this many seconds (0: no '
+     'split by duration)'),
+    ('snapshot_duration_s', '0.0', '> 0: keep the last this many seconds in memory and write '
+     'them only on ~/snapshot (no recording otherwise)'),
+    ('trace_on_fault', 'true', 'write a trace bag around each latched fault beside the bags'),
     ('lock_memory', '', "true: the controller locks its memory (mlockall); empty: the params "
      "file's (false)"),
     ('cpu_affinity', '', "cores for the controller's threads, e.g. [3] or 2,3; empty: "
@@ -117,6 +128,24 @@ def recorder_priority(text: str) -> int:
     if not 0 <= priority <= 99:
         raise RuntimeError(f'recorder_priority: {priority} is not in 0..99')
     return priority
+
+
+def recorder_recording(context) -> dict:
+    """Return the recorder's split, snapshot and trace parameters (one-line error if bad)."""
+    value = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
+    out = {}
+    for name, kind in (('max_bag_size', int), ('max_bag_duration', int),
+                       ('snapshot_duration_s', float)):
+        try:
+            out[name] = kind(value(name))
+        except ValueError:
+            raise RuntimeError(f'{name}: not {"an integer" if kind is int else "a number"}: '
+                               f'{value(name)!r}') from None
+    flag = value('trace_on_fault').lower()
+    if flag not in ('true', 'false', '1', '0', 'yes', 'no'):
+        raise RuntimeError(f'trace_on_fault: not true or false: {value("trace_on_fault")!r}')
+    out['trace_on_fault'] = flag in ('true', '1', 'yes')
+    return out
 
 
 def recorder_topics(valve_type: str) -> list:
@@ -195,7 +224,8 @@ def nodes(context) -> list:
             parameters=[{'output_dir': value('output_dir'), 'sample_period_s': period,
                          'sensor_qos': value('sensor_qos'),
                          'thread_priority': recorder_priority(value('recorder_priority')),
-                         'topics': recorder_topics(valve_type)}]))
+                         'topics': recorder_topics(valve_type),
+                         **recorder_recording(context)}]))
     return actions
 
 

@@ -98,7 +98,9 @@ def test_rig_launch_at_1ms_with_one_joint_state(load):
                                   'sensor_qos': 'reliable', 'thread_priority': 0,
                                   'topics': [t.replace('valve_command',
                                                        'valve_command:std_msgs/msg/Float64')
-                                             for t in RECORDER_TOPICS]}]
+                                             for t in RECORDER_TOPICS],
+                                  'max_bag_size': 0, 'max_bag_duration': 0,
+                                  'snapshot_duration_s': 0.0, 'trace_on_fault': True}]
     assert overrides['valve_message'] == 'float64'
     assert ctrl['namespace'] == rec['namespace'] == 'axis'
 
@@ -199,3 +201,20 @@ def test_rigcheck_starts_the_controller_with_the_parameters_rig_launch_gives(loa
     # What rigcheck sets beyond the launch file's overrides: the joint's name (a rig's
     # params file names it) and the sensors' QoS (a launch argument, default reliable).
     assert given - set(overrides) == {'joint_name', 'sensor_qos'}, given - set(overrides)
+
+
+def test_rig_launch_recording_arguments_reach_the_recorder_and_are_checked(load):
+    declared, nodes = load('rig.launch.py')
+    assert declared['trace_on_fault'] == 'true' and declared['max_bag_size'] == '0'
+    params = nodes(sample_period_s='0.001')['recorder_node']['parameters'][0]
+    assert (params['max_bag_size'], params['max_bag_duration'], params['snapshot_duration_s'],
+            params['trace_on_fault']) == (0, 0, 0.0, True)
+    params = nodes(sample_period_s='0.001', max_bag_size='1048576', max_bag_duration='10',
+                   snapshot_duration_s='30', trace_on_fault='false')[
+        'recorder_node']['parameters'][0]
+    assert (params['max_bag_size'], params['max_bag_duration'], params['snapshot_duration_s'],
+            params['trace_on_fault']) == (1048576, 10, 30.0, False)
+    for name, bad in (('max_bag_size', '1e6'), ('max_bag_duration', 'ten'),
+                      ('trace_on_fault', 'maybe')):
+        with pytest.raises(RuntimeError, match=f'{name}: not'):
+            nodes(sample_period_s='0.001', **{name: bad})
