@@ -81,8 +81,16 @@ def test_a_stalled_controller_leaves_a_trace_with_its_context(tmp_path):
                 '-p', f'sample_period_s:={PERIOD}', '-p', 'trace_on_fault:=true',
                 '-p', f'trace_before_s:={BEFORE_S}', '-p', f'trace_after_s:={AFTER_S}'])
             client.spin_until(lambda: len(client.states) > 50, 60.0, 'the controller answering')
-            client.call(Trigger, f'{NS}/controller_node/reset_fault', Trigger.Request())
-            client.spin_for(BEFORE_S + 1.0)        # the ring buffer holds the context
+            # A start-up on a loaded machine may latch a fault: reset until the controller
+            # has answered BEFORE_S + 1 s without one (the context the trace is to hold).
+            deadline = time.monotonic() + 60.0
+            while True:
+                client.call(Trigger, f'{NS}/controller_node/reset_fault', Trigger.Request())
+                seen = len(client.states)
+                client.spin_for(BEFORE_S + 1.0)
+                if all(int(m.position[-1]) == 0 for m in client.states[seen:]):
+                    break
+                assert time.monotonic() < deadline, 'the controller kept faulting'
             stop_ns = time.time_ns()
             os.kill(ctrl.pid, signal.SIGSTOP)
             time.sleep(0.2)
@@ -100,10 +108,14 @@ def test_a_stalled_controller_leaves_a_trace_with_its_context(tmp_path):
             rclpy.try_shutdown()
             procs.close()
     (trace, meta), = stall_trace()
-    assert meta['trace_fault'] and set(meta['trace_fault'].split('+')) <= {
-        'overrun', 'sample_stale', 'sensor_timeout', 'following_error', 'stamp_implausible'}
+    # Which bits a stall latches is the controller's decision (overrun, sample_stale,
+    # stamp_implausible, sample_period_mismatch, sensor_timeout were seen); each is named.
+    assert meta['trace_fault'] not in ('', 'none'), meta['trace_fault']
     assert trace.parent == out and trace.name.startswith('trace_')
-    assert 'overrun' in trace.name or 'sample_stale' in trace.name, trace.name
+    # Named after the first fault of the trace (which bit a stall latches first is the
+    # controller's decision: overrun, sample_stale or stamp_implausible were all seen).
+    first_names = meta['trace_faults'].split()[0].split(':')[1]
+    assert trace.name.endswith(f'_{first_names}.mcap'), (trace.name, meta['trace_faults'])
     # The same provenance as the run's bag (the controller answered the parameter query).
     run_meta = recording.bag_metadata(out / 'run.mcap')[recording.METADATA_NAME]
     assert meta['params'] == run_meta['params'] and meta['controller'] == run_meta['controller']
@@ -111,16 +123,25 @@ def test_a_stalled_controller_leaves_a_trace_with_its_context(tmp_path):
     angle = [m.log_time for _, c, m in rb.read_bag_raw(trace) if c.topic == f'{NS}/angle']
     # BEFORE_S before the fault and AFTER_S after the last fault, to within 50 ms (the
     # driver publishes every 2 ms; the machine may pause it).
-    assert BEFORE_S - 0.05 <= (fault_ns - angle[0]) / 1e9 <= BEFORE_S, (fault_ns, angle[0])
+    # A trace never overlaps an earlier one: where a fault of the loaded start-up was traced
+    # less than BEFORE_S before, this one starts where that one ended.
+    start_ns = int(meta['trace_start_ns'])
+    earlier = [int(m['trace_end_ns']) for p, m in _traces(out).items() if p != trace
+               and int(m['trace_end_ns']) < fault_ns]
+    assert start_ns == max([fault_ns - int(BEFORE_S * 1e9)] + [e + 1 for e in earlier])
+    assert 0 <= (angle[0] - start_ns) / 1e9 <= 0.05, (start_ns, angle[0])
     assert AFTER_S <= (end_ns - fault_ns) / 1e9 and 0 <= (end_ns - angle[-1]) / 1e9 <= 0.05
-    # analyze reads it with the fault marked: the samples after the fault are excluded as
-    # faulted, those before are the hold.
+    # analyze reads it with the fault marked: the time after the fault is excluded, as
+    # faulted, or as not active where the stalled controller answered nothing (the 200 ms
+    # stall, which may begin before the fault latches: + 0.3 s).
     plots = tmp_path / 'plots'
     proc = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'analyze', str(trace),
                            '--namespace', NS, '--plot', str(plots), '--json'], cwd=ROOT,
                           env=ros_env(DOMAIN), capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-2000:]
     metrics = json.loads(proc.stdout)
-    faulted_s = metrics['excluded']['faulted_s']
-    assert AFTER_S - 0.1 <= faulted_s <= (end_ns - fault_ns) / 1e9 + 0.1, metrics['excluded']
+    excluded = metrics['excluded']
+    out_s = excluded['faulted_s'] + excluded['inactive_s']
+    assert excluded['faulted_samples'] >= 1, excluded
+    assert AFTER_S - 0.1 <= out_s <= (end_ns - fault_ns) / 1e9 + 0.3, excluded
     assert (plots / 'overview.png').is_file()

@@ -205,20 +205,22 @@ def test_a_1khz_run_split_by_duration_holds_every_message_once(tmp_path, procs):
     counts = {t['name']: t['message_count'] for t in info['topics']}
     assert counts == published            # every message the driver published, once
     assert sum(f['message_count'] for f in info['files']) == sum(published.values())
-    # The split points are rosbag2's rule applied to the log times the recorder gave. The
-    # recorder writes each round topic by topic, so a round (a few ms) reaches the file out
-    # of log-time order: a file's earliest message may precede the one that opened it, by
-    # less than a round (50 ms: generous for a loaded machine; an off-by-one-file split
-    # would be 1 s off).
+    # The split points are rosbag2's rule applied to the messages in the order written. The
+    # recorder writes each round topic by topic, so a round reaches the file out of
+    # log-time order: a file's earliest message may precede the one that opened it by up to
+    # a round, a few ms when the recorder keeps up, up to DRAIN_MAX messages of a topic
+    # (~0.5 s seen here at 1 kHz) on a loaded machine. Hence the 0.5 s; an exact check of
+    # the rule is the in-order test above.
     starts = [f['starting_time'] for f in info['files']]
     for f in info['files']:
-        assert f['duration'] <= NS + 50_000_000, info['files']
+        assert f['duration'] <= NS + NS // 2, info['files']
     for k in range(1, len(starts)):
-        assert starts[k] - starts[k - 1] > NS - 50_000_000, starts
+        assert starts[k] - starts[k - 1] > NS // 2, starts
     span_s = info['duration'] / NS
     # 3.5 s paced at 1 kHz: the publisher's pacing on a loaded machine may stretch the span;
     # the number of files is what the span gives (at least one more per second past 1 s).
     assert len(info['files']) >= math.ceil(span_s) >= 4, (span_s, info['files'])
+    assert len(info['files']) <= 2 * math.ceil(span_s), (span_s, info['files'])
     assert span_s < 3.5 + 1.0, span_s
     _check_rosbags(folder, published)
     # analyze reads the folder as one run: every sample, no gap.

@@ -23,6 +23,14 @@ sample), so one chunk can hold ~700 messages of one topic: the bound is in time,
 samples. An unwritable folder or a full disk is a one-line error at start (exit status 1);
 a write that fails later stops the recorder with what was written kept.
 
+Split, snapshot, traces (docs/recording.md): ``max_bag_size``/``max_bag_duration`` or
+``~/split_bagfile`` split the recording into a rosbag2 folder as rosbag2 does
+(:mod:`hydraulic_arc.bags.split`); ``snapshot_duration_s`` > 0 writes nothing until
+``~/snapshot`` writes the newest seconds; ``trace_on_fault`` writes a trace bag around each
+newly latched fault (:mod:`hydraulic_arc.bags.trace`). Both cut from a ring buffer
+(:mod:`hydraulic_arc.bags.ring`) that the data thread appends to once per round and that
+only the trace writer's thread or the snapshot service turns into files.
+
 Per topic the node counts messages and, on the stamped sensor topics, samples missing
 between consecutive header stamps at the configured ``sample_period_s`` (the controller's:
 the launch files pass the same value); both go into a log line at close and on /diagnostics.
