@@ -138,7 +138,6 @@ def test_live_messages_are_cdr_identical_to_offline_encoder():
     from hydraulic_arc.nodes.common import ns_to_stamp
     from hydraulic_arc.nodes.controller_node import STATE_NAMES
 
-    assert tuple(STATE_NAMES) == recording.CONTROLLER_STATE_NAMES
     ns = 123 * 10 ** 9 + 456_800_000
     values = [0.1 * i - 0.7 for i in range(len(STATE_NAMES))]
     angle = JointState(name=['axis'], position=[0.25])

@@ -37,6 +37,7 @@ from hydraulic_arc.bags.wire import (CLOCK, DIAGNOSTIC_ARRAY, FLOAT64,  # noqa: 
                                      FLUID_PRESSURE, JOINT_STATE, CdrTemplate, clock_template,
                                      float64_template, fluid_pressure_template,
                                      joint_state_template)
+from hydraulic_arc.core.axis import STATE_NAMES
 from hydraulic_arc.core.controllers import INTERNALS
 
 #: Name of the MCAP Metadata record with the run's set-up.
@@ -47,9 +48,9 @@ METADATA_FORMAT = '2'
 JOINT_NAME = 'axis'
 #: Default period of the ``/diagnostics`` messages of an offline bag (s), as the nodes.
 DIAGNOSTICS_PERIOD_S = 0.25
-#: ``controller_state`` ``name[]``: the internals, then the fault code (0 = none), exactly
-#: what ``controller_node`` publishes (``controller_node.STATE_NAMES``; a test checks).
-CONTROLLER_STATE_NAMES: Tuple[str, ...] = tuple(INTERNALS) + ('fault',)
+#: ``controller_state`` ``name[]``: the internals, then the fault code (0 = none): the axis
+#: core's row, which ``controller_node`` publishes.
+CONTROLLER_STATE_NAMES: Tuple[str, ...] = STATE_NAMES
 
 #: Topics of one lock-step sample, in publication order, with their types.
 SAMPLE_TOPICS: Tuple[Tuple[str, str], ...] = (

@@ -21,52 +21,32 @@ import dataclasses
 import datetime
 import pathlib
 import queue
-import struct
 import threading
 import time
 from typing import Callable, List, Optional, Sequence, Tuple
 
 from hydraulic_arc.bags.ring import Record, RingBuffer
-from hydraulic_arc.bags.wire import WireError, read_joint_state
+from hydraulic_arc.bags.wire import SensorParser
 from hydraulic_arc.core.safety import LATCHING, fault_names
-
-_LE_F64 = struct.Struct('<d')
-
 
 class FaultWatch:
     """
     The fault code of each ``controller_state`` message, and the bits newly latched.
 
-    The code is the message's last ``position`` entry. The first message of a layout is
-    parsed in full (:func:`hydraulic_arc.bags.wire.read_joint_state`); later ones whose
-    bytes before the ``position`` array (frame, names, count) are the same are read at the
-    known offset, one ``unpack`` per message.
+    The code is the ``position`` of the entry named ``fault``, read by a
+    :class:`hydraulic_arc.bags.wire.SensorParser` of that name: the first message of a
+    layout is checked in full, later ones are read at the offset it learnt.
     """
 
     def __init__(self) -> None:
         self.code = 0
-        self._prefix: Optional[bytes] = None
-        self._at = 0
-        self._end = 0
+        self._parser = SensorParser('fault')
 
     def _fault_code(self, data: bytes) -> Optional[int]:
-        end = self._end
-        if (self._prefix is not None and len(data) >= self._at + 8
-                and data[12:end] == self._prefix):
-            value = _LE_F64.unpack_from(data, self._at)[0]
-        else:
-            try:
-                fields = read_joint_state(data)
-            except WireError:
-                return None
-            position = fields.arrays[0]
-            if not position:
-                return None
-            value = position[-1]
-            at, count = fields.spans[0]
-            if data[1] == 1:         # little-endian: the fast path's layout
-                self._at, self._end = at + 8 * (count - 1), at
-                self._prefix = bytes(data[12:at])
+        parsed = self._parser.joint_state(data)
+        if parsed is None or parsed[3]:
+            return None
+        value = parsed[1]
         if value != value or not 0 <= value < 2 ** 31:
             return None              # NaN or no fault code
         return int(value)
