@@ -84,7 +84,8 @@ def test_gc_is_frozen_after_configure_off_while_active_and_run_between_samples()
         assert gc.get_freeze_count() > 0              # what configure built: never scanned
         guard.activated()
         assert not gc.isenabled()                     # no collection inside a sample
-        assert guard.collect_due() == -1 or guard.collections == 1
+        gc.collect()                                  # every generation's count back to 0
+        assert guard.collect_due() == -1 and guard.collections == 0   # nothing due yet
         collections = guard.collections
         garbage = [[] for _ in range(gc.get_threshold()[0] + 10)]   # young generation due
         assert guard.collect_due() >= 0 and guard.collections == collections + 1
