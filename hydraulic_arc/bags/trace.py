@@ -1,6 +1,6 @@
 """Fault traces: the seconds around each newly latched fault, from the ring buffer to a bag.
 
-:class:`FaultWatch` reads the fault code (the last ``position`` entry of each
+:class:`FaultWatch` reads the fault code (the ``position`` of the entry ``fault`` of each
 ``controller_state``) in the data thread and reports the bits that newly latched.
 :class:`TraceWriter` is a thread of its own: it gets those reports through a queue (a put
 that never blocks the data thread), waits until ``after_s`` of log time has passed since
