@@ -17,10 +17,12 @@ import math
 import os
 import signal
 import threading
+import time
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from lifecycle_msgs.srv import ChangeState
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
 import rclpy
@@ -197,6 +199,85 @@ def warn_undeclared(node: Node) -> list[str]:
 def changes_of(parameters: Iterable[Parameter], prefix: str) -> dict[str, Any]:
     """Return name to value of the parameters under ``prefix`` in a set-parameters call."""
     return {p.name: p.value for p in parameters if p.name.startswith(prefix)}
+
+
+# -- the graph and the lifecycle -----------------------------------------------------------
+def refuse_duplicate_name(node: Node, look_s: float) -> None:
+    """Raise ConfigError when another node of this full name is on the domain.
+
+    :param look_s: how long to look (discovery needs a moment); one discovered later still
+        shows through the graph (for the controller: its command publisher).
+    """
+    me = (node.get_name(), node.get_namespace())
+    deadline = time.monotonic() + look_s
+    while time.monotonic() < deadline:
+        if node.get_node_names_and_namespaces().count(me) > 1:
+            raise ConfigError(f'another node named {node.get_fully_qualified_name()} '
+                              'is running on this domain; refusing to start a second '
+                              'node of that name')
+        time.sleep(0.05)
+
+
+def other_publishers(node: Node, topic: str) -> list[str]:
+    """Name the publishers on ``topic`` other than this node's own (one of them)."""
+    me = (node.get_name(), node.get_namespace().rstrip('/'))
+    others, mine = [], False
+    for info in node.get_publishers_info_by_topic(topic):
+        if (info.node_name, info.node_namespace.rstrip('/')) == me and not mine:
+            mine = True
+            continue
+        others.append(endpoint_owner(info))
+    return others
+
+
+def endpoint_owner(info) -> str:
+    """Name the node of a discovered endpoint, or say that discovery has not named it yet.
+
+    DDS discovers an endpoint before the participant data that names its node; until then
+    rclpy reports ``_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_``.
+    """
+    if info.node_name == '_NODE_NAME_UNKNOWN_':
+        gid = ''.join(f'{b:02x}' for b in bytes(info.endpoint_gid)[:8])
+        return f'a node not yet named by discovery (endpoint gid {gid}…)'
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
+def guard_transitions(node, wrap: Callable, on_failure: Callable[[], None]) -> None:
+    """Answer an invalid lifecycle transition ``success: false`` instead of dying.
+
+    rclpy's LifecycleNode lets the RCLError of a transition that is not valid from the
+    current state escape its ``change_state`` service callback, which ends the node's
+    spin, and it offers no hook to check a request first: so the callback of that service
+    (found through the public ``services`` list) is wrapped. A transition whose callback
+    raises is answered ``success: false`` too, after ``on_failure`` (0 V for the controller).
+
+    :param wrap: applied to the guard (the controller's lock).
+    """
+    for service in node.services:
+        if service.srv_type is ChangeState and service.srv_name.endswith('/change_state'):
+            break
+    else:
+        raise RuntimeError('rclpy LifecycleNode without a change_state service')
+    change_state = service.callback
+
+    def guarded(request: ChangeState.Request, response: ChangeState.Response):
+        machine = node._state_machine    # rclpy has no public accessor of it
+        label = request.transition.label
+        ids = {t[0] for t in machine.available_transitions if not label or t[1] == label}
+        wanted = request.transition.id
+        if not ids or (not label and wanted not in ids):
+            node.get_logger().warning(f'change_state {label or wanted} refused: not a '
+                                      f"transition from '{machine.current_state[1]}'")
+            response.success = False
+            return response
+        try:
+            return change_state(request, response)
+        except Exception as exc:  # noqa: BLE001 - the node must keep running
+            node.get_logger().error(f'change_state {label or wanted} failed: {exc}')
+            on_failure()
+            response.success = False
+            return response
+    service.callback = wrap(guarded)
 
 
 # -- configuration files ------------------------------------------------------------------

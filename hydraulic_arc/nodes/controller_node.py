@@ -38,7 +38,6 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from lifecycle_msgs.srv import ChangeState
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -59,7 +58,9 @@ from hydraulic_arc.core.params import ConfigError, ControllerParams, RealtimeOpt
 from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, changes_of,
                                         dataclass_from_node, declare_dataclass, diagnostics,
-                                        load_named_scenario, raw_publisher, run)
+                                        guard_transitions, load_named_scenario,
+                                        other_publishers, raw_publisher,
+                                        refuse_duplicate_name, run)
 from hydraulic_arc.nodes.realtime import GcGuard, apply_realtime, keep_off_shared_memory
 
 __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main',
@@ -118,12 +119,12 @@ class ControllerNode(LifecycleNode):
         # One lock for the axis: the executor's callbacks and the watchdog thread take it.
         self._lock = threading.RLock()
         super().__init__('controller_node', **kwargs)
-        self._guard_change_state()
+        guard_transitions(self, self._locked, lambda: self._publish_command_zero())
         declare_dataclass(self, ControllerParams, 'control.')
         declare_dataclass(self, SafetyParams, 'safety.')
         declare_dataclass(self, ControllerNodeOptions)
         declare_dataclass(self, RealtimeOptions)
-        self._refuse_duplicate_name()
+        refuse_duplicate_name(self, DUPLICATE_CHECK_S)
         self._realtime = dataclass_from_node(self, RealtimeOptions)
         self._realtime_in_effect: dict | None = None
         self._gc = GcGuard(self._realtime.python_gc)
@@ -186,21 +187,6 @@ class ControllerNode(LifecycleNode):
                 return callback(*args, **kwargs)
         return locked
 
-    def _guard_change_state(self) -> None:
-        """Answer an invalid lifecycle transition ``success: false`` instead of dying.
-
-        rclpy's LifecycleNode lets the RCLError of a transition that is not valid from the
-        current state escape its ``change_state`` service callback, which ends the node's
-        spin, and it offers no hook to check a request first: so the callback of that
-        service (found through the public ``services`` list) is wrapped.
-        """
-        for service in self.services:
-            if service.srv_type is ChangeState and service.srv_name.endswith('/change_state'):
-                self._rclpy_change_state = service.callback
-                service.callback = self._locked(self._on_change_state)
-                return
-        raise RuntimeError('rclpy LifecycleNode without a change_state service')
-
     def _watchdog_loop(self) -> None:
         """Tick the watchdog every WATCHDOG_PERIOD_S (steady clock) until stopped."""
         next_at = time.monotonic()
@@ -258,39 +244,7 @@ class ControllerNode(LifecycleNode):
         """Return the axis's safety supervisor."""
         return self.axis.supervisor
 
-    def _refuse_duplicate_name(self) -> None:
-        """Raise ConfigError when another node of this full name is on the domain."""
-        me = (self.get_name(), self.get_namespace())
-        deadline = time.monotonic() + DUPLICATE_CHECK_S
-        while time.monotonic() < deadline:
-            if self.get_node_names_and_namespaces().count(me) > 1:
-                raise ConfigError(f'another node named {self.get_fully_qualified_name()} '
-                                  'is running on this domain; refusing to start a second '
-                                  'controller of that name')
-            time.sleep(0.05)
-
     # -- lifecycle ---------------------------------------------------------------------
-    def _on_change_state(self, request: ChangeState.Request,
-                         response: ChangeState.Response) -> ChangeState.Response:
-        """Run a requested transition only when it is valid from the current state."""
-        available = self._state_machine.available_transitions
-        label = request.transition.label
-        ids = {t[0] for t in available if not label or t[1] == label}
-        wanted = request.transition.id
-        if not ids or (not label and wanted not in ids):
-            state = self._state_machine.current_state[1]
-            self.get_logger().warning(
-                f"change_state {label or wanted} refused: not a transition from '{state}'")
-            response.success = False
-            return response
-        try:
-            return self._rclpy_change_state(request, response)
-        except Exception as exc:  # noqa: BLE001 - the node must keep running
-            self.get_logger().error(f'change_state {label or wanted} failed: {exc}')
-            self._publish_command_zero()
-            response.success = False
-            return response
-
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Load the scenario and subscribe to the sensors."""
         try:
@@ -524,14 +478,7 @@ class ControllerNode(LifecycleNode):
 
     def _check_graph(self) -> None:
         """Latch foreign_commander while another publisher is on the command topic."""
-        me = (self.get_name(), self.get_namespace().rstrip('/'))
-        others, mine = [], 0
-        for info in self.get_publishers_info_by_topic(self._command_topic):
-            who = (info.node_name, info.node_namespace.rstrip('/'))
-            if who == me and not mine:
-                mine = 1          # this node's own publisher
-                continue
-            others.append(_endpoint_owner(info))
+        others = other_publishers(self, self._command_topic)
         had = self.axis.supervisor.faulted
         self.axis.foreign_commanders(others)
         if self.axis.supervisor.faulted and not had:
@@ -662,18 +609,6 @@ def publish_zero_on_exit(node: ControllerNode) -> None:
 
 #: What :func:`main` set for the DDS transport (logged once by the node).
 _TRANSPORT_SET = ''
-
-
-def _endpoint_owner(info) -> str:
-    """Name the node of a discovered endpoint, or say that discovery has not named it yet.
-
-    DDS discovers an endpoint before the participant data that names its node; until then
-    rclpy reports ``_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_``.
-    """
-    if info.node_name == '_NODE_NAME_UNKNOWN_':
-        gid = ''.join(f'{b:02x}' for b in bytes(info.endpoint_gid)[:8])
-        return f'a node not yet named by discovery (endpoint gid {gid}…)'
-    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
 def main(args: list[str] | None = None) -> int:
