@@ -73,7 +73,7 @@ def test_controller_at_1ms_uses_the_1ms_gains_and_answers_without_fault(bag_1ms,
     assert report['controller'] == 'dcarc'
     assert report['gains_files'] == [str(CONFIG_DIR / 'controller.yaml'),
                                      str(CONFIG_DIR / 'controller_1ms.yaml')]
-    assert report['sample_period_s'] == 0.001 and report['sample_period_source'] == 'bag metadata'
+    assert report['sample_period_s'] == 0.001 and report['sample_period_source'] == 'bag params'
     assert report['fault_samples_replayed'] == 0 and report['first_fault'] is None
     assert report['faulted_fraction'] == 0.0
     # Another law on the same states: commands of the same size (the sine's few volts), not
@@ -149,9 +149,14 @@ def test_period_from_the_stamps_of_a_bag_without_metadata(bag_1ms, tmp_path, cap
     # Wall stamps jitter: a median spacing within PERIOD_MATCH of 1 ms is taken as 1 ms,
     # one 0.5 ms off is its own (and has no shipped gains).
     run = analysis.load_run(path)
+    # A recorder's record without the controller's parameters: its own sample_period_s.
+    stamps = run.stamps_ns
+    run.metadata = {recording.METADATA_NAME: {'sample_period_s': '0.002'}}
+    assert replay.bag_sample_period(run) == (0.002, 'bag metadata')
+    run.metadata = {}
     rng = np.random.default_rng(3)
     jitter = rng.integers(-150_000, 150_000, run.stamps_ns.size)
-    run.stamps_ns = run.stamps_ns + jitter - jitter[0]
+    run.stamps_ns = stamps + jitter - jitter[0]
     assert replay.bag_sample_period(run)[0] == 0.001
     run.stamps_ns = run.stamps_ns[0] + np.arange(run.stamps_ns.size) * 1_500_000
     period, source = replay.bag_sample_period(run)

@@ -149,26 +149,23 @@ def bag_sample_period(run: analysis.RunData,
     """
     Return the sample period a bag was recorded at, and where it was read.
 
-    In this order: the ``sample_period_s`` of the ``hydraulic_arc`` record (what the
-    recorder or ``simulate`` was given), the bag's ``control.sample_period_s``, the median
+    In this order: the bag's ``control.sample_period_s`` (the controller's T_s), the
+    ``sample_period_s`` of the ``hydraulic_arc`` record (what the recorder or ``simulate``
+    was given; the recorder's own parameter until the controller's values came), the median
     stamp spacing (a shipped period within :data:`PERIOD_MATCH` of it is taken as that one).
 
     :raises ConfigError: when none of them gives a positive period.
     """
     meta = run.metadata.get(recording.METADATA_NAME, {})
-    try:
-        value = float(meta.get('sample_period_s', 'nan'))
-    except ValueError:
-        value = math.nan
-    if math.isfinite(value) and value > 0.0:
-        return value, 'bag metadata'
     control, _ = params_from_metadata(meta)
-    try:
-        value = float((control or {}).get('sample_period_s', 'nan'))
-    except (TypeError, ValueError):
-        value = math.nan
-    if math.isfinite(value) and value > 0.0:
-        return value, 'bag params'
+    for text, source in (((control or {}).get('sample_period_s'), 'bag params'),
+                         (meta.get('sample_period_s'), 'bag metadata')):
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(value) and value > 0.0:
+            return value, source
     spacing = np.diff(np.unique(run.stamps_ns))
     if spacing.size == 0:
         raise ConfigError(f'{run.path}: no sample period in the bag and too few samples to '
@@ -537,7 +534,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         for key, value in report.items():
-            print(f'{key:40s} {value}')
+            print(f'{key:30s} {value}')
     return 0
 
 
