@@ -491,14 +491,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bag', type=pathlib.Path, metavar='BAG',
                         help='.mcap file or rosbag2 folder with the sensor topics')
     parser.add_argument('--controller', default=None,
-                        help="arcv, dcarc or pid with a shipped gain set (default: the bag's "
-                             'own parameters from its metadata)')
+                        help="arcv, dcarc or pid with the shipped gains for the bag's sample "
+                             "period (default: the bag's own parameters from its metadata)")
     parser.add_argument('--gains', default=None, choices=('tuned', 'paper'),
                         help='shipped gain set instead of the bag\'s parameters (tuned when '
                              '--controller or --params is given)')
     parser.add_argument('--params', type=pathlib.Path, default=None,
                         help='params file whose controller_node.control.* entries overlay '
-                             'the gain set, and whose safety.* entries are the limits')
+                             'the gain set (needed for a period without shipped gains), and '
+                             'whose safety.* entries are the limits')
     parser.add_argument('--config-dir', type=pathlib.Path, default=CONFIG_DIR)
     parser.add_argument('--namespace', default=None,
                         help='axis namespace of the topics (default: the only one there is)')
