@@ -39,6 +39,7 @@ from typing import Any
 from hydraulic_arc.core.axis import STATE_NAMES
 from hydraulic_arc.core.errors import HydraulicArcError
 from hydraulic_arc.core.params import CONFIG_DIR
+from hydraulic_arc.core.setup_config import period_gains_file
 from hydraulic_arc.tools.localhost_dds import localhost_env
 from hydraulic_arc.tools.rigcheck import fifo_permitted
 
@@ -389,10 +390,9 @@ def _controller_arguments(period_s: float, config_dir: pathlib.Path = CONFIG_DIR
         docs/scripts/against_commits.py).
     """
     args = ['--params-file', str(config_dir / 'controller.yaml')]
-    extra = {0.001: 'controller_1ms.yaml', 0.002: 'controller_2ms.yaml'}
-    for value, name in extra.items():
-        if abs(period_s - value) < 1e-12:
-            args += ['--params-file', str(config_dir / name)]
+    overlay = period_gains_file(period_s)
+    if overlay is not None:
+        args += ['--params-file', str(config_dir / overlay)]
     return args + ['-p', f'control.sample_period_s:={period_s!r}', '-p', 'autostart:=true',
                    '-p', 'velocity_source:=angle_message']
 
