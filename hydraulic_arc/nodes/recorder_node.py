@@ -9,8 +9,7 @@ subscriptions, takes all that is queued on every one of them, writes it, and sle
 ``batch_period_s`` before it waits again (~8 messages per wake-up at 1 kHz instead of one);
 the log time of each message is still its DDS receive time. The executor keeps the timers,
 the parameter query and /diagnostics. (rclpy's executor rebuilds its wait set for every
-message: at 1 kHz that was ~190 µs of the recorder's Python thread per message, 77 % of a
-core; docs/rig-load.md.)
+message: at 1 kHz that alone would take most of a core.)
 
 Nothing lost: SIGINT and SIGTERM close the file (summary and index). After a SIGKILL the
 file lacks its summary; every completed chunk is still readable
@@ -230,9 +229,9 @@ def take_queued(sub: Any, limit: int = DRAIN_MAX) -> Iterator[Tuple[Any, Dict[st
     """
     Yield up to ``limit`` messages already queued on a subscription, without the executor.
 
-    Why: rclpy's executor delivers one message per wake-up, ~0.25 ms each on the 2-core dev
-    machine; taking straight from the subscription costs ~10 µs, which is what lets one
-    recorder keep up with a 5 kHz lock-step run (docs/recording.md). It uses
+    Why: rclpy's executor delivers one message per wake-up and rebuilds its wait set each
+    time; taking straight from the subscription costs a small fraction of that, which is
+    what lets one recorder keep up with a 5 kHz lock-step run (docs/recording.md). It uses
     ``sub.handle.take_message(msg_type, raw)``, the call rclpy's own executor makes
     (``Executor._take_subscription``), which is rclpy-internal (rclpy 7.1, Jazzy). Where that
     attribute is missing or takes other arguments (another rclpy version), this yields
@@ -333,11 +332,18 @@ class TakeThread:
         self._thread.start()
 
     def _take_all(self) -> bool:
-        """Write what is queued on every subscription; False when the thread must end."""
+        """Write what is queued on every subscription; False when the thread must end.
+
+        A round's messages are written in the order they were received (DDS receive time),
+        not topic by topic: a split by duration then begins each file where rosbag2's rule
+        says, and the bag reads in time order as rosbag2's does.
+        """
         with self._lock:
-            for sub, record in self._pairs:
-                for data, info in take_queued(sub):
-                    record(data, info)
+            taken = [(info.get('received_timestamp') or 0, data, info, record)
+                     for sub, record in self._pairs for data, info in take_queued(sub)]
+            taken.sort(key=_received)
+            for _, data, info, record in taken:
+                record(data, info)
         self._after_round()
         if not _take_works:
             self._fall_back()
@@ -376,6 +382,10 @@ class TakeThread:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=5.0)
+
+
+def _received(entry: tuple) -> int:
+    return entry[0]
 
 
 def _message_class(msg_type: str) -> Any:
@@ -741,9 +751,8 @@ class RecorderNode(Node):
 
     def _publish_diagnostics(self) -> None:
         # The counts published must be in the file: a tool that sees them and then kills the
-        # recorder must find every message counted (issue 16.3: the counts once ran ahead of
-        # the file by the open chunk, 482 /angle messages of one 64 KiB chunk). Ending the
-        # chunk once a second also bounds what a SIGKILL loses to the last second.
+        # recorder must find every message counted, not ahead of the file by the open chunk.
+        # Ending the chunk once a second also bounds what a SIGKILL loses to the last second.
         failed_now = False
         if self.failure is None and self.bag is not None:
             try:

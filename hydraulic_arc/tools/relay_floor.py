@@ -247,8 +247,8 @@ def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True
     calls is what the node's Python path costs per sample, its two publish calls included
     (to no subscriber). Prints one JSON line: ``python_us_per_sample`` (the mean),
     ``python_us_min`` and ``python_us_p5`` (the fastest sample and the 5th percentile: on a
-    shared VM, whose speed drifts from one second to the next, these compare two trees run
-    at once far better than the mean, docs/per-sample-path.md), ``python_us_p50``,
+    machine whose speed drifts from one second to the next, these compare two trees run at
+    once far better than the mean), ``python_us_p50``,
     ``samples``, ``answered`` (states the node counted), ``sleep``, ``faulted`` and its
     ``reason``.
 
@@ -407,9 +407,9 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
     and ``controller_1ms.yaml`` / ``controller_2ms.yaml`` at 1 kHz / 500 Hz; ``velocity_source:
     angle_message``, ``autostart``, hold: the law runs on every sample), in the other order
     every second round, on localhost DDS (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``,
-    ``ROS_DOMAIN_ID`` = ``domain``). A shared or virtual machine's speed drifts by ±20 % from
-    one ten-second run to the next (docs/per-sample-path.md): one pair says little, the
-    median of the rounds' ratios says what the code costs. (Measured at once instead, each
+    ``ROS_DOMAIN_ID`` = ``domain``). A shared or virtual machine's speed drifts from one
+    ten-second run to the next: one pair says little, the median of the rounds' ratios says
+    what the code costs. (Measured at once instead, each
     pair on its own domain, the four processes crowd two cores and the controller answers
     fewer samples, which flatters its figure per sample.)
 
