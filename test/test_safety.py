@@ -183,3 +183,56 @@ def test_check_age_latches_sample_stale_beyond_the_limit_only():
     assert 'PTP' in s.status()[1] and 'max_sample_age_s to 0' in s.status()[1]
     off = supervisor(max_sample_age_s=0.0)
     assert off.check_age(3600.0) and not off.latched          # 0: the check is off
+
+
+def test_overspeed_latches_zero_and_a_reset_needs_a_sample_below_the_speed():
+    s = supervisor(overspeed_rad_s=5.0)
+    assert s.check_sample(0.0, -4.99, 0.0, now_s=0.0) and not s.faulted
+    assert not s.check_sample(0.0, -5.01, 0.0, now_s=0.01)
+    assert s.latched == Fault.OVERSPEED                  # not sensor_implausible: 5 < 20
+    assert s.limit_command(3.0, 0.0) == 0.0
+    assert 'overspeed' in s.status()[1]
+    ok, message = s.reset(now_s=0.02)
+    assert not ok and 'overspeed' in message
+    assert not s.check_sample(0.0, 6.0, 0.0, now_s=0.03)  # still too fast: still refused
+    assert not s.reset(now_s=0.04)[0]
+    assert not s.check_sample(0.0, 1.0, 0.0, now_s=0.05)  # latched until the reset
+    assert s.reset(now_s=0.06) == (True, 'cleared overspeed')
+    assert s.check_sample(0.0, 1.0, 0.0, now_s=0.07)
+    assert s.limit_command(3.0, 0.0) == 3.0
+
+
+def test_overspeed_is_off_by_default_and_distinct_from_the_plausibility_limit():
+    s = supervisor()
+    assert s.check_sample(0.0, 19.9, 0.0, now_s=0.0) and not s.faulted
+    assert not s.check_sample(0.0, 20.1, 0.0, now_s=0.01)
+    assert s.latched == Fault.SENSOR_IMPLAUSIBLE
+    s = supervisor(overspeed_rad_s=5.0)
+    s.check_sample(0.0, 25.0, 0.0, now_s=0.0)            # implausible, not judged a speed
+    assert s.latched == Fault.SENSOR_IMPLAUSIBLE
+    with pytest.raises(ConfigError, match="'overspeed_rad_s'.*'velocity_limit_rad_s'"):
+        SafetyParams(overspeed_rad_s=20.0)
+
+
+def test_overspeed_is_judged_on_chamber_samples_too():
+    s = supervisor(overspeed_rad_s=5.0)
+    assert not s.check_sample(0.0, 6.0, 0.0, now_s=0.0, chambers=(1e6, 1e6))
+    assert s.latched == Fault.OVERSPEED
+
+
+def test_new_fault_bits_are_latching_and_named():
+    from hydraulic_arc.core.safety import LATCHING
+    assert int(Fault.OVERSPEED) == 1024 and int(Fault.PRESSURE_LIMIT) == 2048
+    assert LATCHING & Fault.OVERSPEED and LATCHING & Fault.PRESSURE_LIMIT
+    assert fault_names(3072) == 'overspeed+pressure_limit'
+
+
+def test_the_latch_hook_hears_only_bits_that_were_not_latched():
+    s = supervisor(overspeed_rad_s=5.0)
+    heard = []
+    s.on_latch = lambda bits, reason: heard.append((bits, reason))
+    s.check_sample(0.0, 6.0, 0.0, now_s=0.0)
+    s.check_sample(0.0, 7.0, 0.0, now_s=0.01)            # the same bit again: not new
+    s.check_sample(math.nan, 0.0, 0.0, now_s=0.02)
+    assert [bits for bits, _ in heard] == [int(Fault.OVERSPEED), int(Fault.SENSOR_IMPLAUSIBLE)]
+    assert heard[0][1].startswith('overspeed: |velocity| 6 rad/s')

@@ -16,7 +16,9 @@ one job:
 5. :class:`~hydraulic_arc.core.reference.ReferenceSchedule` gives (y_d, ẏ_d, ÿ_d);
 6. :class:`~hydraulic_arc.core.controllers.Controller` runs the control law;
 7. :class:`~hydraulic_arc.core.valve.ValveAdapter` makes the value sent;
-8. :class:`~hydraulic_arc.core.loop_stats.LoopStats` counts the answers.
+8. :class:`~hydraulic_arc.core.loop_stats.LoopStats` counts the answers;
+9. :class:`~hydraulic_arc.core.fault_history.FaultHistory` keeps the last faults, each with
+   the latest sample answered and the command in effect when it latched.
 
 The whole decision for a sample is :meth:`Axis._answer`. During the open-loop
 ``excite_valve`` the row is :meth:`ValveExcitation.internals`' (y_d = θ_0, ẏ_d = ÿ_d = 0,
@@ -36,6 +38,7 @@ import numpy as np
 
 from hydraulic_arc.core.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNALS, Controller
 from hydraulic_arc.core.cycle import Backlog
+from hydraulic_arc.core.fault_history import FaultHistory
 from hydraulic_arc.core.loop_stats import LoopStats
 from hydraulic_arc.core.params import ControllerParams, Params, ScenarioParams, spec
 from hydraulic_arc.core.reference import REFERENCE_CHUNK, Hold, ReferenceSchedule
@@ -128,6 +131,9 @@ class Axis:
                          if options.velocity_source == 'estimate' else None)
         self.valve = ValveAdapter(options)
         self.stats = LoopStats()
+        self.history = FaultHistory()
+        self.supervisor.on_latch = self._on_latch
+        self._sample: Sample | None = None     # the latest sample answered
         self.active = False
         self.command_v = 0.0
         self.valve_value = self.valve.offset
@@ -187,6 +193,8 @@ class Axis:
     def activate(self) -> None:
         """Start a fresh run: initial estimates, faults cleared, reference on next sample."""
         self.controller.reset()
+        if self.supervisor.latched:
+            self.history.cleared('activate')
         self.supervisor.arm()
         self.stats.reset()
         self._resync()
@@ -356,12 +364,14 @@ class Axis:
                 reference: tuple[float, float, float] | None, wall_ns: int | None) -> bool:
         """The decision for one sample whose stamp was judged: the command and the row."""
         sup = self.supervisor
+        self._sample = sample
         stamp_ns, theta, omega, p_l, chambers, missing = sample
         self.samples += 1
         self.stamp_ns = stamp_ns if stamp_ns is not None and stamp_ns >= 0 else 0
         if wall_ns is not None and stamp_ok:
             sup.check_age((wall_ns - stamp_ns) * 1e-9)
-        usable = sup.check_sample(theta, omega, p_l, now_s, chambers, missing) and stamp_ok
+        usable = sup.check_sample(theta, omega, p_l, now_s, chambers, missing,
+                                  self.stamps.axis_time_s) and stamp_ok
         if not self.active or not stamp_ok:
             return self._answer_zero(math.nan, math.nan, math.nan)
         schedule = self.reference
@@ -496,6 +506,7 @@ class Axis:
         had_fault = sup.faulted
         ok, message = sup.reset(now_s)
         if ok and had_fault:
+            self.history.cleared('reset_fault')
             self._resync()
             self._restart_reference()     # hold the measured angle at the next sample
             if sup.params.reset_estimates_on_fault_reset:
@@ -513,6 +524,10 @@ class Axis:
         self.supervisor.hold_cause(Fault.FOREIGN_COMMANDER, cause)
         if cause and not was:
             self.stop()
+
+    def _on_latch(self, bits: int, reason: str) -> None:
+        """Record newly latched bits with the latest sample and the command before the 0 V."""
+        self.history.record(bits, reason, self._sample, self.command_v)
 
     # -- status ----------------------------------------------------------------------------
     def status(self, lifecycle: str) -> tuple[int, str]:
@@ -541,7 +556,9 @@ class Axis:
                 'reference': 'hold' if self.reference.hold else 'moving',
                 'measured_sample_period_s': (math.nan if stamps.measured_period_s is None
                                              else stamps.measured_period_s),
-                'last_stamp_ns': stamps.last_ns if stamps.last_ns is not None else -1}
+                'last_stamp_ns': stamps.last_ns if stamps.last_ns is not None else -1,
+                'faults_total': self.history.total,
+                'fault_history': self.history.compact()}
 
     # -- counts of the parts, by their old names ------------------------------------------
     @property

@@ -25,12 +25,16 @@ a sample may be used, whether the axis is in a fault, and what command may leave
 - a sample older than ``max_sample_age_s`` when it is answered (:meth:`check_age`, wall
   stamps only) gives 0 V and the latched fault ``SAMPLE_STALE``: never a command computed
   from old data; the axis core latches ``OVERRUN`` when it had to skip samples for longer
-  than ``max_overrun_s`` (it answers only the newest complete sample).
+  than ``max_overrun_s`` (it answers only the newest complete sample);
+- a plausible sample with |θ̇| > ``overspeed_rad_s`` gives 0 V and the latched fault
+  ``OVERSPEED`` (a speed the axis must not reach; ``velocity_limit_rad_s`` above it is the
+  speed no sensor reading can be believed at, ``SENSOR_IMPLAUSIBLE``).
 
 Latched faults clear only through :meth:`SafetySupervisor.reset` (the node's
 ``~/reset_fault`` service, or a lifecycle deactivate/activate), and only once their cause is
-gone: the latest sample is fresh and plausible. A following error has no lasting cause of
-its own: the node restarts the reference from the measured state on a reset.
+gone: the latest sample is fresh, plausible and below the overspeed. A following error has
+no lasting cause of its own: the node restarts the reference from the measured state on a
+reset.
 """
 
 from __future__ import annotations
@@ -57,13 +61,16 @@ class Fault(enum.IntFlag):
     JOINT_MISSING = 128      #: latched: the configured joint is not in the JointState
     SAMPLE_STALE = 256       #: latched: the sample to answer was older than max_sample_age_s
     OVERRUN = 512            #: latched: the controller skipped samples for max_overrun_s
+    OVERSPEED = 1024         #: latched: |θ̇| above safety.overspeed_rad_s
+    PRESSURE_LIMIT = 2048    #: latched: |P_L| above its hard limit for the set delay
 
 
 _NONE = Fault.NONE
 
 LATCHING = (Fault.SENSOR_TIMEOUT | Fault.SENSOR_IMPLAUSIBLE | Fault.FOLLOWING_ERROR
             | Fault.STAMP_IMPLAUSIBLE | Fault.SAMPLE_PERIOD_MISMATCH | Fault.FOREIGN_COMMANDER
-            | Fault.JOINT_MISSING | Fault.SAMPLE_STALE | Fault.OVERRUN)
+            | Fault.JOINT_MISSING | Fault.SAMPLE_STALE | Fault.OVERRUN | Fault.OVERSPEED
+            | Fault.PRESSURE_LIMIT)
 
 #: diagnostic_msgs/DiagnosticStatus levels (the numbers of the message definition).
 OK, WARN, ERROR = 0, 1, 2
@@ -117,6 +124,10 @@ class SafetyParams(Params):
         3, '', 'This many consecutive samples stamped before the last one (out of order, '
         'within stamp_window_s) latch stamp_implausible; fewer are dropped and counted.',
         1, 1000)
+    overspeed_rad_s: float = spec(
+        0.0, 'rad/s', 'A plausible sample with |θ̇| above this latches overspeed (0 V); '
+        'below velocity_limit_rad_s to act (above it the sample is implausible). 0: off.',
+        0.0, 1e4)
     reset_estimates_on_fault_reset: bool = spec(
         False, '', 'A fault reset also returns the estimates to their initial values.')
 
@@ -126,6 +137,10 @@ class SafetyParams(Params):
             raise ConfigError(f"key 'following_error_window_s' of {name} "
                               f'({self.following_error_window_s:g}) must not be less than '
                               f"'following_error_delay_s' ({self.following_error_delay_s:g})")
+        if 0.0 < self.velocity_limit_rad_s <= self.overspeed_rad_s:
+            raise ConfigError(f"key 'overspeed_rad_s' of {name} ({self.overspeed_rad_s:g}) "
+                              f"must be below 'velocity_limit_rad_s' "
+                              f'({self.velocity_limit_rad_s:g}), or 0 (off)')
         for low, high in (('angle_min_rad', 'soft_angle_min_rad'),
                           ('soft_angle_min_rad', 'soft_angle_max_rad'),
                           ('soft_angle_max_rad', 'angle_max_rad')):
@@ -165,6 +180,16 @@ class SafetySupervisor:
         self._last_sample_stale = ''
         self._error_reset()
         self._causes: dict[Fault, str] = {}
+        #: Called with (new bits, reason) whenever bits latch that were not latched before
+        #: (the axis keeps its fault history with it); None: nobody listens.
+        self.on_latch = None
+        self._last_overspeed = ''         # why the latest sample was too fast, '' when not
+        self._limits_changed()
+
+    def _limits_changed(self) -> None:
+        """Cache the thresholds the per-sample checks compare with (inf: check off)."""
+        p = self.params
+        self._overspeed_rad_s = p.overspeed_rad_s if p.overspeed_rad_s > 0.0 else math.inf
 
     def _error_reset(self) -> None:
         self._above = collections.deque()     # (axis time, seconds above the limit)
@@ -178,6 +203,7 @@ class SafetySupervisor:
         """Use new limits from the next sample on; latched faults stay latched."""
         if params is not None:
             self.params = params
+            self._limits_changed()
         if supply_pressure_pa is not None:
             self.supply_pressure_pa = supply_pressure_pa
         if command_limit_v is not None:
@@ -194,9 +220,12 @@ class SafetySupervisor:
         return int(self.latched) | int(self.active)   # ints: no Flag object per sample
 
     def _latch(self, fault: Fault, reason: str) -> None:
+        new = fault & ~self.latched
         if not self.latched:
             self.reason = reason
         self.latched |= fault
+        if new and self.on_latch is not None:
+            self.on_latch(int(new), reason)
 
     def latch(self, fault: Fault, reason: str) -> None:
         """Latch a fault the caller detected (the first fault's reason is kept)."""
@@ -241,14 +270,17 @@ class SafetySupervisor:
 
     def check_sample(self, theta: float, omega: float, load_pressure_pa: float,
                      now_s: float, chambers: tuple[float, float] | None = None,
-                     missing: str = '') -> bool:
+                     missing: str = '', t_s: float | None = None) -> bool:
         """Record a complete sample's arrival; return True when it may be used.
 
         An implausible sample latches ``SENSOR_IMPLAUSIBLE``; ``missing`` (why the configured
-        joint is absent) latches ``JOINT_MISSING``. A sample may be used only while no
+        joint is absent) latches ``JOINT_MISSING``. A plausible sample faster than
+        ``overspeed_rad_s`` latches ``OVERSPEED``. A sample may be used only while no
         fault is latched.
 
         :param chambers: (P_A, P_B) where the load pressure was formed from them.
+        :param t_s: axis time of the sample (non-decreasing) for the pressure fault's
+            delay; None: ``now_s``.
         """
         self._last_sample_s = now_s
         if missing:
@@ -256,12 +288,15 @@ class SafetySupervisor:
             self._latch(Fault.JOINT_MISSING, missing)
             return False
         p = self.params
+        speed = abs(omega)
         if chambers is None and p.angle_min_rad <= theta <= p.angle_max_rad \
-                and abs(omega) <= p.velocity_limit_rad_s \
+                and speed <= p.velocity_limit_rad_s \
                 and abs(load_pressure_pa) <= self.supply_pressure_pa:
             # The per-sample case: every comparison is False for NaN, so a plausible sample
             # is also a finite one; anything else is told by implausibility() below.
             self._last_sample_plausible = True
+            if speed > self._overspeed_rad_s or self._last_overspeed:
+                self._check_speed(speed)
             return not self.latched
         why = self.implausibility(theta, omega, load_pressure_pa)
         if not why and chambers is not None:
@@ -269,7 +304,18 @@ class SafetySupervisor:
         self._last_sample_plausible = not why
         if why:
             self._latch(Fault.SENSOR_IMPLAUSIBLE, f'sensor implausible: {why}')
+        else:
+            self._check_speed(speed)
         return not self.latched
+
+    def _check_speed(self, speed: float) -> None:
+        """Latch ``OVERSPEED`` for a plausible |θ̇| above the set speed; note it for reset."""
+        if speed > self._overspeed_rad_s:
+            self._last_overspeed = (f'overspeed: |velocity| {speed:.4g} rad/s above '
+                                    f'{self.params.overspeed_rad_s:g} rad/s')
+            self._latch(Fault.OVERSPEED, self._last_overspeed)
+        else:
+            self._last_overspeed = ''
 
     def check_age(self, age_s: float) -> bool:
         """Latch ``SAMPLE_STALE`` when a sample about to be answered is too old.
@@ -361,6 +407,7 @@ class SafetySupervisor:
         self._last_sample_s = None
         self._last_sample_plausible = True
         self._last_sample_stale = ''
+        self._last_overspeed = ''
         self._error_reset()
         for fault, cause in self._causes.items():    # a lasting cause outlives the re-arm
             self._latch(fault, cause)
@@ -380,6 +427,8 @@ class SafetySupervisor:
             return False, 'cause persists: the latest sensor sample is implausible'
         if self._last_sample_stale:
             return False, f'cause persists: {self._last_sample_stale}'
+        if self._last_overspeed:
+            return False, f'cause persists: {self._last_overspeed}'
         for cause in self._causes.values():
             return False, f'cause persists: {cause}'
         cleared = fault_names(self.latched)

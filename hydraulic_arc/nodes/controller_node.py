@@ -25,7 +25,9 @@ process). It also watches the graph: another publisher on its command topic latc
 
 The sensors are read from raw CDR bytes and the command and ``controller_state`` go out
 pre-serialised (:mod:`hydraulic_arc.bags.wire`); ``~/loop_stats`` (std_srvs/Trigger)
-answers with the loop's latency and late samples as JSON (:class:`LoopStats`).
+answers with the loop's latency and late samples as JSON (:class:`LoopStats`), and
+``~/fault_history`` (std_srvs/Trigger) with the last faults, their samples and their clearing
+(:class:`hydraulic_arc.core.fault_history.FaultHistory`).
 """
 
 from __future__ import annotations
@@ -168,6 +170,7 @@ class ControllerNode(LifecycleNode):
         self.create_service(Trigger, '~/reset_fault', self._locked(self._on_reset_fault))
         self.create_service(Trigger, '~/start_scenario', self._locked(self._on_start_scenario))
         self.create_service(Trigger, '~/loop_stats', self._locked(self._on_loop_stats))
+        self.create_service(Trigger, '~/fault_history', self._locked(self._on_fault_history))
         self._publish_enable()
         if options.autostart:
             self.trigger_configure()
@@ -538,6 +541,13 @@ class ControllerNode(LifecycleNode):
         """Answer with :meth:`LoopStats.summary` as JSON (since the last activation)."""
         response.success = True
         response.message = json.dumps(self.axis.stats.summary(self._wall_stamps))
+        return response
+
+    def _on_fault_history(self, request: Trigger.Request,
+                          response: Trigger.Response) -> Trigger.Response:
+        """Answer with the last faults as JSON (``FaultHistory.to_json``), oldest first."""
+        response.success = True
+        response.message = self.axis.history.to_json()
         return response
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
