@@ -621,3 +621,30 @@ def test_a_p2p_start_at_5_khz_evaluates_one_chunk_of_its_reference_not_the_whole
         sample(axis, REAL + k * period_ns, theta=0.01)
         assert (axis.state[I_YD], axis.state[I_YD1]) == (whole[0, k], whole[1, k])
     assert axis.reference.table.evaluated == 4 * REFERENCE_CHUNK and fault(axis) == 0
+
+
+def test_overspeed_in_the_axis_sends_the_offset_and_drops_valve_enable():
+    axis = make({'valve_offset': 0.3}, {'command_ramp_s': 0.0, 'overspeed_rad_s': 3.0})
+    assert sample(axis, REAL)
+    assert sample(axis, REAL + T_NS, theta=-0.002)
+    assert axis.command_v > 0.0 and axis.enabled
+    assert sample(axis, REAL + 2 * T_NS, theta=-0.002, omega=3.5)
+    assert fault(axis) == Fault.OVERSPEED and axis.command_v == 0.0
+    assert axis.valve_value == 0.3 and not axis.enabled
+    assert axis.history.records[-1].omega_rad_s == 3.5
+
+
+def test_the_axis_limits_the_command_near_a_pressure_limit_and_latches_past_the_hard_one():
+    safety = {'command_ramp_s': 0.0, 'pressure_limit_pos_pa': 15e6,
+              'pressure_limit_band_pa': 2e6, 'pressure_fault_pa': 18e6,
+              'pressure_fault_delay_s': 0.0}
+    free, limited = make(), make(None, safety)
+    for axis, p_l in ((free, 14e6), (limited, 14e6)):
+        assert sample(axis, REAL, p_l=p_l)
+        assert sample(axis, REAL + T_NS, theta=-0.002, p_l=p_l)
+    assert free.command_v > 0.0                           # drives up, into the pressure
+    # Half-way into the band: half the command (the law is the same: same state, same gains).
+    assert limited.command_v == pytest.approx(0.5 * free.command_v, rel=1e-12)
+    assert limited.state[I_U] == limited.command_v
+    assert sample(limited, REAL + 2 * T_NS, theta=-0.002, p_l=18.5e6)
+    assert fault(limited) == Fault.PRESSURE_LIMIT and limited.valve_value == 0.0

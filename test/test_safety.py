@@ -236,3 +236,84 @@ def test_the_latch_hook_hears_only_bits_that_were_not_latched():
     s.check_sample(math.nan, 0.0, 0.0, now_s=0.02)
     assert [bits for bits, _ in heard] == [int(Fault.OVERSPEED), int(Fault.SENSOR_IMPLAUSIBLE)]
     assert heard[0][1].startswith('overspeed: |velocity| 6 rad/s')
+
+
+def test_pressure_limits_are_off_by_default():
+    s = supervisor()
+    for p_l in (-PS, -0.99 * PS, 0.0, 0.99 * PS, PS):
+        assert s.limit_command(7.0, 0.0, None, p_l) == 7.0
+        assert s.limit_command(-7.0, 0.0, None, p_l) == -7.0
+
+
+def test_pressure_limit_ramps_down_only_the_part_that_raises_the_pressure():
+    s = supervisor(pressure_limit_pos_pa=15e6, pressure_limit_neg_pa=12e6,
+                   pressure_limit_band_pa=2e6)
+    # Below the band: the full command; in it: the linear ramp; at and past the limit: 0 V.
+    assert s.limit_command(8.0, 0.0, None, 13e6) == 8.0
+    assert s.limit_command(8.0, 0.0, None, 14e6) == pytest.approx(4.0, abs=1e-12)
+    assert s.limit_command(8.0, 0.0, None, 15e6) == 0.0
+    assert s.limit_command(8.0, 0.0, None, 16e6) == 0.0
+    # A command that lowers P_L passes at any pressure, and the negative side is its own.
+    assert s.limit_command(-8.0, 0.0, None, 16e6) == -8.0
+    assert s.limit_command(-8.0, 0.0, None, -10e6) == -8.0
+    assert s.limit_command(-8.0, 0.0, None, -11.5e6) == pytest.approx(-2.0, abs=1e-12)
+    assert s.limit_command(-8.0, 0.0, None, -12e6) == 0.0
+    assert s.limit_command(8.0, 0.0, None, -13e6) == 8.0
+    # The ramp scales the limited command: never beyond the limit.
+    assert s.limit_command(1e3, 0.0, None, 14.5e6) == pytest.approx(2.5, abs=1e-12)
+    assert not s.faulted                                  # limiting is no fault
+
+
+def test_pressure_limit_never_jumps_the_command_changes_by_at_most_limit_dp_over_band():
+    """Swept through the band and beyond at 5 kPa per sample, with a command that changes
+    too: the bound of limit_command's docstring, |Δu_out| ≤ |Δu_in| + 10 V·|ΔP_L|/band,
+    holds at every sample (1e-12 V for rounding) and the output stays within ±10 V."""
+    band = 1e6
+    s = supervisor(pressure_limit_pos_pa=15e6, pressure_limit_neg_pa=15e6,
+                   pressure_limit_band_pa=band)
+    pressures = np.concatenate([np.linspace(13e6, 16e6, 601), np.linspace(16e6, -16e6, 6401)])
+    commands = 12.0 * np.sin(np.arange(pressures.size) * 0.003)
+    out = [s.limit_command(u, 0.0, None, p) for u, p in zip(commands, pressures)]
+    out, clipped = np.array(out), np.clip(commands, -10.0, 10.0)
+    bound = np.abs(np.diff(clipped)) + 10.0 * np.abs(np.diff(pressures)) / band
+    assert np.all(np.abs(np.diff(out)) <= bound + 1e-12)
+    assert np.all(np.abs(out) <= 10.0)
+    assert np.all(np.abs(out) <= np.abs(clipped))          # only ever reduced
+    # A constant command swept through the band: the largest step is 10 V·5 kPa/1 MPa.
+    steps = np.abs(np.diff([s.limit_command(10.0, 0.0, None, p)
+                            for p in np.linspace(13e6, 16e6, 601)]))
+    assert steps.max() == pytest.approx(0.05, rel=1e-6)
+
+
+def test_a_pressure_limit_below_its_band_is_rejected():
+    with pytest.raises(ConfigError, match="'pressure_limit_neg_pa'.*'pressure_limit_band_pa'"):
+        SafetyParams(pressure_limit_neg_pa=5e5, pressure_limit_band_pa=1e6)
+
+
+def test_pressure_fault_latches_after_the_pressure_was_held_above_for_the_delay():
+    s = supervisor(pressure_fault_pa=18e6, pressure_fault_delay_s=0.01)
+    t = 0.0
+    for _ in range(40):                                   # 8 ms above, then a dip: restart
+        assert s.check_sample(0.0, 0.0, -19e6, now_s=0.0, t_s=t)
+        t += 2e-4
+    assert s.check_sample(0.0, 0.0, 17e6, now_s=0.0, t_s=t)
+    t += 2e-4
+    for i in range(51):                                   # 10 ms above: the fault at the last
+        ok = s.check_sample(0.0, 0.0, 19e6, now_s=0.0, t_s=t)
+        assert ok == (i < 50), i
+        t += 2e-4
+    assert s.latched == Fault.PRESSURE_LIMIT and s.limit_command(5.0, 0.0) == 0.0
+    assert 'pressure limit' in s.status()[1]
+    ok, message = s.reset(now_s=0.0)
+    assert not ok and 'pressure_fault_pa' in message
+    s.check_sample(0.0, 0.0, 17.9e6, now_s=0.0, t_s=t)
+    assert s.reset(now_s=0.0) == (True, 'cleared pressure_limit')
+
+
+def test_pressure_fault_with_no_delay_latches_at_once_and_is_off_by_default():
+    s = supervisor(pressure_fault_pa=18e6, pressure_fault_delay_s=0.0)
+    assert not s.check_sample(0.0, 0.0, 18.1e6, now_s=0.0)
+    assert s.latched == Fault.PRESSURE_LIMIT
+    s = supervisor()
+    for i in range(1000):
+        assert s.check_sample(0.0, 0.0, PS, now_s=0.0, t_s=i * 1e-3)

@@ -397,7 +397,7 @@ class Axis:
                         - schedule.scenario.amplitude_rad, 0.0)
         axis_time_s = self.stamps.axis_time_s
         sup.check_following_error(error, axis_time_s)
-        u = sup.limit_command(u_law, theta, self._ramp_limit(axis_time_s))
+        u = sup.limit_command(u_law, theta, self._ramp_limit(axis_time_s), p_l)
         self.steps += 1
         if excitation is not None:
             excitation.internals(state, theta, omega, u_law, u)

@@ -28,13 +28,18 @@ a sample may be used, whether the axis is in a fault, and what command may leave
   than ``max_overrun_s`` (it answers only the newest complete sample);
 - a plausible sample with |θ̇| > ``overspeed_rad_s`` gives 0 V and the latched fault
   ``OVERSPEED`` (a speed the axis must not reach; ``velocity_limit_rad_s`` above it is the
-  speed no sensor reading can be believed at, ``SENSOR_IMPLAUSIBLE``).
+  speed no sensor reading can be believed at, ``SENSOR_IMPLAUSIBLE``);
+- near ``pressure_limit_pos_pa`` (``pressure_limit_neg_pa`` for a negative P_L) the part of
+  the command that would raise |P_L| further ramps down to 0 V over
+  ``pressure_limit_band_pa`` (not latched, never a jump: :meth:`limit_command`); |P_L|
+  above ``pressure_fault_pa`` for ``pressure_fault_delay_s`` (axis time) gives 0 V and the
+  latched fault ``PRESSURE_LIMIT``.
 
 Latched faults clear only through :meth:`SafetySupervisor.reset` (the node's
 ``~/reset_fault`` service, or a lifecycle deactivate/activate), and only once their cause is
-gone: the latest sample is fresh, plausible and below the overspeed. A following error has
-no lasting cause of its own: the node restarts the reference from the measured state on a
-reset.
+gone: the latest sample is fresh, plausible, below the overspeed and below
+``pressure_fault_pa``. A following error has no lasting cause of its own: the node restarts
+the reference from the measured state on a reset.
 """
 
 from __future__ import annotations
@@ -128,6 +133,22 @@ class SafetyParams(Params):
         0.0, 'rad/s', 'A plausible sample with |θ̇| above this latches overspeed (0 V); '
         'below velocity_limit_rad_s to act (above it the sample is implausible). 0: off.',
         0.0, 1e4)
+    pressure_limit_pos_pa: float = spec(
+        0.0, 'Pa', 'Limit of a positive P_L: within pressure_limit_band_pa below it a positive '
+        'command (which raises P_L) ramps down linearly to 0 V at the limit. 0: off.',
+        0.0, 1e9)
+    pressure_limit_neg_pa: float = spec(
+        0.0, 'Pa', 'Limit of a negative P_L, as a magnitude: within the band above −limit a '
+        'negative command ramps down to 0 V at −limit. 0: off.', 0.0, 1e9)
+    pressure_limit_band_pa: float = spec(
+        1e6, 'Pa', 'Width of the ramp below each pressure limit; a command changes by at '
+        'most command_limit_v·|ΔP_L|/band per sample through it.', 1.0, 1e9)
+    pressure_fault_pa: float = spec(
+        0.0, 'Pa', '|P_L| held above this for pressure_fault_delay_s (axis time) latches '
+        'pressure_limit. 0: off.', 0.0, 1e9)
+    pressure_fault_delay_s: float = spec(
+        0.05, 's', 'How long |P_L| may stay above pressure_fault_pa before the fault; 0: at '
+        'once.', 0.0, 60.0)
     reset_estimates_on_fault_reset: bool = spec(
         False, '', 'A fault reset also returns the estimates to their initial values.')
 
@@ -141,6 +162,12 @@ class SafetyParams(Params):
             raise ConfigError(f"key 'overspeed_rad_s' of {name} ({self.overspeed_rad_s:g}) "
                               f"must be below 'velocity_limit_rad_s' "
                               f'({self.velocity_limit_rad_s:g}), or 0 (off)')
+        for key in ('pressure_limit_pos_pa', 'pressure_limit_neg_pa'):
+            value = getattr(self, key)
+            if 0.0 < value < self.pressure_limit_band_pa:
+                raise ConfigError(f"key '{key}' of {name} ({value:g}) must not be less than "
+                                  f"'pressure_limit_band_pa' ({self.pressure_limit_band_pa:g}), "
+                                  f'or 0 (off)')
         for low, high in (('angle_min_rad', 'soft_angle_min_rad'),
                           ('soft_angle_min_rad', 'soft_angle_max_rad'),
                           ('soft_angle_max_rad', 'angle_max_rad')):
@@ -184,12 +211,21 @@ class SafetySupervisor:
         #: (the axis keeps its fault history with it); None: nobody listens.
         self.on_latch = None
         self._last_overspeed = ''         # why the latest sample was too fast, '' when not
+        self._pressure_above_s: float | None = None   # since when |P_L| > pressure_fault_pa
         self._limits_changed()
 
     def _limits_changed(self) -> None:
         """Cache the thresholds the per-sample checks compare with (inf: check off)."""
         p = self.params
         self._overspeed_rad_s = p.overspeed_rad_s if p.overspeed_rad_s > 0.0 else math.inf
+        self._pressure_fault_pa = p.pressure_fault_pa if p.pressure_fault_pa > 0.0 else math.inf
+        # Where the ramps start: a positive command above pos_start, a negative one below
+        # neg_start is scaled down (±inf: that limit is off).
+        band = p.pressure_limit_band_pa
+        self._pos_start_pa = (p.pressure_limit_pos_pa - band if p.pressure_limit_pos_pa > 0.0
+                              else math.inf)
+        self._neg_start_pa = (band - p.pressure_limit_neg_pa if p.pressure_limit_neg_pa > 0.0
+                              else -math.inf)
 
     def _error_reset(self) -> None:
         self._above = collections.deque()     # (axis time, seconds above the limit)
@@ -288,15 +324,16 @@ class SafetySupervisor:
             self._latch(Fault.JOINT_MISSING, missing)
             return False
         p = self.params
-        speed = abs(omega)
+        speed, pressure = abs(omega), abs(load_pressure_pa)
         if chambers is None and p.angle_min_rad <= theta <= p.angle_max_rad \
-                and speed <= p.velocity_limit_rad_s \
-                and abs(load_pressure_pa) <= self.supply_pressure_pa:
+                and speed <= p.velocity_limit_rad_s and pressure <= self.supply_pressure_pa:
             # The per-sample case: every comparison is False for NaN, so a plausible sample
             # is also a finite one; anything else is told by implausibility() below.
             self._last_sample_plausible = True
             if speed > self._overspeed_rad_s or self._last_overspeed:
                 self._check_speed(speed)
+            if pressure > self._pressure_fault_pa or self._pressure_above_s is not None:
+                self._check_pressure(pressure, now_s if t_s is None else t_s)
             return not self.latched
         why = self.implausibility(theta, omega, load_pressure_pa)
         if not why and chambers is not None:
@@ -306,7 +343,23 @@ class SafetySupervisor:
             self._latch(Fault.SENSOR_IMPLAUSIBLE, f'sensor implausible: {why}')
         else:
             self._check_speed(speed)
+            self._check_pressure(pressure, now_s if t_s is None else t_s)
         return not self.latched
+
+    def _check_pressure(self, pressure: float, t_s: float) -> None:
+        """Latch ``PRESSURE_LIMIT`` once |P_L| stayed above the hard limit for the delay."""
+        limit = self._pressure_fault_pa
+        if not pressure > limit:
+            self._pressure_above_s = None
+            return
+        if self._pressure_above_s is None:
+            self._pressure_above_s = t_s
+        held = t_s - self._pressure_above_s
+        delay = self.params.pressure_fault_delay_s
+        if held >= delay - 1e-12:
+            self._latch(Fault.PRESSURE_LIMIT,
+                        f'pressure limit: |P_L| {pressure:.4g} Pa above {limit:g} Pa for '
+                        f'{held:.3g} s (pressure_fault_delay_s {delay:g} s)')
 
     def _check_speed(self, speed: float) -> None:
         """Latch ``OVERSPEED`` for a plausible |θ̇| above the set speed; note it for reset."""
@@ -378,13 +431,22 @@ class SafetySupervisor:
                         f'the last {p.following_error_window_s:g} s')
 
     def limit_command(self, command_v: float, theta: float,
-                      limit_v: float | None = None) -> float:
+                      limit_v: float | None = None, load_pressure_pa: float = 0.0) -> float:
         """Return the command that may go to the valve: finite, limited, 0 V on a fault.
 
         Past a soft limit, a command that drives further out becomes 0 V (positive volts
         drive θ up). Sets or clears the ``SOFT_LIMIT`` bit.
 
+        Near a pressure limit the part of the command that raises |P_L| further is scaled by
+        f = clip((P_lim − P_L)/band, 0, 1) for a positive command and P_lim =
+        ``pressure_limit_pos_pa`` (f = clip((P_L + P_lim,neg)/band, 0, 1) for a negative one):
+        full command below the band, 0 V at the limit and beyond, a command that lowers |P_L|
+        untouched. f is continuous and |f·u| ≤ |u|, so the result never jumps and never
+        leaves ±limit: between two samples it changes by at most |Δu| +
+        ``command_limit_v``·|ΔP_L|/``pressure_limit_band_pa``.
+
         :param limit_v: a lower limit than ``command_limit_v`` (the ramp after activation).
+        :param load_pressure_pa: the measured P_L of the sample.
         """
         self.active = _NONE
         if self.latched or not math.isfinite(command_v):
@@ -396,7 +458,15 @@ class SafetySupervisor:
             return 0.0
         limit = self.command_limit_v if limit_v is None else min(limit_v,
                                                                      self.command_limit_v)
-        return min(max(command_v, -limit), limit)
+        command_v = min(max(command_v, -limit), limit)
+        if command_v > 0.0:
+            if load_pressure_pa > self._pos_start_pa:
+                command_v *= max(p.pressure_limit_pos_pa - load_pressure_pa, 0.0) \
+                    / p.pressure_limit_band_pa
+        elif command_v < 0.0 and load_pressure_pa < self._neg_start_pa:
+            command_v *= max(load_pressure_pa + p.pressure_limit_neg_pa, 0.0) \
+                / p.pressure_limit_band_pa
+        return command_v
 
     # -- lifecycle -------------------------------------------------------------------
     def arm(self) -> None:
@@ -408,6 +478,7 @@ class SafetySupervisor:
         self._last_sample_plausible = True
         self._last_sample_stale = ''
         self._last_overspeed = ''
+        self._pressure_above_s = None
         self._error_reset()
         for fault, cause in self._causes.items():    # a lasting cause outlives the re-arm
             self._latch(fault, cause)
@@ -429,6 +500,9 @@ class SafetySupervisor:
             return False, f'cause persists: {self._last_sample_stale}'
         if self._last_overspeed:
             return False, f'cause persists: {self._last_overspeed}'
+        if self._pressure_above_s is not None:
+            return False, (f'cause persists: |P_L| above pressure_fault_pa '
+                           f'({self.params.pressure_fault_pa:g} Pa)')
         for cause in self._causes.values():
             return False, f'cause persists: {cause}'
         cleared = fault_names(self.latched)
