@@ -47,7 +47,7 @@ from hydraulic_arc.core.safety import OK, WARN, Fault, SafetyParams, SafetySuper
 from hydraulic_arc.core.sample_join import ANGLE, CHANNEL_TOPICS, PRESSURE, PRESSURE_A, \
     PRESSURE_B, VELOCITY, Sample, SampleJoin, channels_of
 from hydraulic_arc.core.stamp_monitor import StampMonitor
-from hydraulic_arc.core.valve import ValveAdapter
+from hydraulic_arc.core.valve import ValveAdapter, parse_flow_table
 from hydraulic_arc.core.velocity import VelocityEstimator
 
 #: Names of controller_state: the internals, then the fault bits (hydraulic_arc.core.safety.Fault).
@@ -89,12 +89,29 @@ class AxisOptions(Params):
         'load', '', 'load: load_pressure topic; chambers: pressure_a − pressure_b.',
         choices=('load', 'chambers'), read_only=True)
     valve_offset: float = spec(0.0, '', 'Added to the value sent (null bias, in the output '
-                               'unit); sent on every stop.', -1e3, 1e3)
+                               'unit): the valve\'s zero offset, also of the dead-band '
+                               'compensation; sent on every stop.', -1e3, 1e3)
     valve_scale: float = spec(1.0, '', 'Output units per volt of command (1: volts; e.g. '
                               '1.0 mA/V for a ±10 mA valve).', 1e-6, 1e3)
     valve_invert: bool = spec(False, '', 'Send −u: a valve wired the other way round.')
     valve_slew_v_per_s: float = spec(0.0, 'V/s', 'Slew limit of the command; 0: none (a '
                                      'stop is never slewed).', 0.0, 1e9)
+    valve_deadband_pos_v: float = spec(
+        0.0, 'V', 'Dead-band compensation: volts added to a command above '
+        'valve_deadband_threshold_v (after the flow table); 0: none.', 0.0, 100.0)
+    valve_deadband_neg_v: float = spec(
+        0.0, 'V', 'Dead-band compensation: volts subtracted from a command below '
+        '−valve_deadband_threshold_v; 0: none.', 0.0, 100.0)
+    valve_deadband_threshold_v: float = spec(
+        0.0, 'V', 'Dead-band compensation: a command within ± this sends the offset (0 V); '
+        'beyond it the steps apply.', 0.0, 100.0)
+    valve_flow_table: str = spec(
+        '', '', 'Flow-linearising table, JSON [[command, output], ...] in volts: piecewise '
+        'linear, both columns increasing, 0 mapped to 0; empty: none. The compensated '
+        'command is clamped to ±control.command_limit_v.')
+
+    def validate(self) -> None:
+        parse_flow_table(self.valve_flow_table)
 
 
 class Axis:
@@ -129,7 +146,7 @@ class Axis:
         self.reference = ReferenceSchedule(control, safety, options, scenario)
         self.velocity = (VelocityEstimator(options.velocity_filter, options.velocity_filter_hz)
                          if options.velocity_source == 'estimate' else None)
-        self.valve = ValveAdapter(options)
+        self.valve = ValveAdapter(options, control.command_limit_v)
         self.stats = LoopStats()
         self.history = FaultHistory()
         self.supervisor.on_latch = self._on_latch
@@ -182,8 +199,8 @@ class Axis:
             self.control = control
         if options is not None:
             self.options = options
-            self.valve.configure(options)
             self.join.set_skew(options.max_stamp_skew_s)
+        self.valve.configure(self.options, self.control.command_limit_v)
         self.supervisor.set_limits(safety, self.control.supply_pressure_pa,
                                    self.control.command_limit_v)
         self.stamps.configure(self.control.sample_period_s, self.supervisor.params)
