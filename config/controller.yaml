@@ -46,6 +46,11 @@
     max_stamp_skew_s: 0.0  # s, 0: the three sensor messages share one stamp; > 0: newest within this skew.
     autostart: false  # Configure and activate at start-up (no lifecycle manager needed).
     diagnostics_period_s: 0.25  # s, Period of the /diagnostics status.
+    # Valve characterisation (docs/nodes.md, "Valve characterisation"); these defaults: none.
+    valve_deadband_pos_v: 0.0  # V, Added to a command above the threshold (after the table).
+    valve_deadband_neg_v: 0.0  # V, Subtracted from a command below −threshold.
+    valve_deadband_threshold_v: 0.0  # V, Within ± this the offset (0 V) goes out.
+    valve_flow_table: ''  # JSON [[command, output], ...] in V, both increasing, 0 to 0; '': none.
     safety:
       sensor_timeout_s: 0.25  # s, No complete sensor sample for this long latches a fault.
       angle_min_rad: -6.5  # rad, Lowest plausible measured angle.
@@ -55,4 +60,10 @@
       following_error_delay_s: 0.05  # s, |e| may exceed its limit this long before the fault.
       soft_angle_min_rad: -3.0  # rad, Below it, no command that drives further down.
       soft_angle_max_rad: 3.0  # rad, Above it, no command that drives further up.
+      overspeed_rad_s: 0.0  # rad/s, |θ̇| above this latches overspeed (0 V); 0: off.
+      pressure_limit_pos_pa: 0.0  # Pa, Positive commands ramp to 0 V at this P_L; 0: off.
+      pressure_limit_neg_pa: 0.0  # Pa, Negative commands ramp to 0 V at −this P_L; 0: off.
+      pressure_limit_band_pa: 1000000.0  # Pa, Width of the ramp below each pressure limit.
+      pressure_fault_pa: 0.0  # Pa, |P_L| above this for the delay latches pressure_limit; 0: off.
+      pressure_fault_delay_s: 0.05  # s, How long |P_L| may stay above pressure_fault_pa.
       reset_estimates_on_fault_reset: false  # A fault reset also returns the estimates to their initial values.
