@@ -16,7 +16,9 @@ one job:
 5. :class:`~hydraulic_arc.core.reference.ReferenceSchedule` gives (y_d, ẏ_d, ÿ_d);
 6. :class:`~hydraulic_arc.core.controllers.Controller` runs the control law;
 7. :class:`~hydraulic_arc.core.valve.ValveAdapter` makes the value sent;
-8. :class:`~hydraulic_arc.core.loop_stats.LoopStats` counts the answers.
+8. :class:`~hydraulic_arc.core.loop_stats.LoopStats` counts the answers;
+9. :class:`~hydraulic_arc.core.fault_history.FaultHistory` keeps the last faults, each with
+   the latest sample answered and the command in effect when it latched.
 
 The whole decision for a sample is :meth:`Axis._answer`. During the open-loop
 ``excite_valve`` the row is :meth:`ValveExcitation.internals`' (y_d = θ_0, ẏ_d = ÿ_d = 0,
@@ -36,6 +38,7 @@ import numpy as np
 
 from hydraulic_arc.core.controllers import I_E, I_U, I_YD, I_YD1, I_YD2, INTERNALS, Controller
 from hydraulic_arc.core.cycle import Backlog
+from hydraulic_arc.core.fault_history import FaultHistory
 from hydraulic_arc.core.loop_stats import LoopStats
 from hydraulic_arc.core.params import ControllerParams, Params, ScenarioParams, spec
 from hydraulic_arc.core.reference import REFERENCE_CHUNK, Hold, ReferenceSchedule
@@ -44,7 +47,7 @@ from hydraulic_arc.core.safety import OK, WARN, Fault, SafetyParams, SafetySuper
 from hydraulic_arc.core.sample_join import ANGLE, CHANNEL_TOPICS, PRESSURE, PRESSURE_A, \
     PRESSURE_B, VELOCITY, Sample, SampleJoin, channels_of
 from hydraulic_arc.core.stamp_monitor import StampMonitor
-from hydraulic_arc.core.valve import ValveAdapter
+from hydraulic_arc.core.valve import ValveAdapter, parse_flow_table
 from hydraulic_arc.core.velocity import VelocityEstimator
 
 #: Names of controller_state: the internals, then the fault bits (hydraulic_arc.core.safety.Fault).
@@ -86,12 +89,29 @@ class AxisOptions(Params):
         'load', '', 'load: load_pressure topic; chambers: pressure_a − pressure_b.',
         choices=('load', 'chambers'), read_only=True)
     valve_offset: float = spec(0.0, '', 'Added to the value sent (null bias, in the output '
-                               'unit); sent on every stop.', -1e3, 1e3)
+                               'unit): the valve\'s zero offset, also of the dead-band '
+                               'compensation; sent on every stop.', -1e3, 1e3)
     valve_scale: float = spec(1.0, '', 'Output units per volt of command (1: volts; e.g. '
                               '1.0 mA/V for a ±10 mA valve).', 1e-6, 1e3)
     valve_invert: bool = spec(False, '', 'Send −u: a valve wired the other way round.')
     valve_slew_v_per_s: float = spec(0.0, 'V/s', 'Slew limit of the command; 0: none (a '
                                      'stop is never slewed).', 0.0, 1e9)
+    valve_deadband_pos_v: float = spec(
+        0.0, 'V', 'Dead-band compensation: volts added to a command above '
+        'valve_deadband_threshold_v (after the flow table); 0: none.', 0.0, 100.0)
+    valve_deadband_neg_v: float = spec(
+        0.0, 'V', 'Dead-band compensation: volts subtracted from a command below '
+        '−valve_deadband_threshold_v; 0: none.', 0.0, 100.0)
+    valve_deadband_threshold_v: float = spec(
+        0.0, 'V', 'Dead-band compensation: a command within ± this sends the offset (0 V); '
+        'beyond it the steps apply.', 0.0, 100.0)
+    valve_flow_table: str = spec(
+        '', '', 'Flow-linearising table, JSON [[command, output], ...] in volts: piecewise '
+        'linear, both columns increasing, 0 mapped to 0; empty: none. The compensated '
+        'command is clamped to ±control.command_limit_v.')
+
+    def validate(self) -> None:
+        parse_flow_table(self.valve_flow_table)
 
 
 class Axis:
@@ -126,8 +146,11 @@ class Axis:
         self.reference = ReferenceSchedule(control, safety, options, scenario)
         self.velocity = (VelocityEstimator(options.velocity_filter, options.velocity_filter_hz)
                          if options.velocity_source == 'estimate' else None)
-        self.valve = ValveAdapter(options)
+        self.valve = ValveAdapter(options, control.command_limit_v)
         self.stats = LoopStats()
+        self.history = FaultHistory()
+        self.supervisor.on_latch = self._on_latch
+        self._sample: Sample | None = None     # the latest sample answered
         self.active = False
         self.command_v = 0.0
         self.valve_value = self.valve.offset
@@ -176,8 +199,8 @@ class Axis:
             self.control = control
         if options is not None:
             self.options = options
-            self.valve.configure(options)
             self.join.set_skew(options.max_stamp_skew_s)
+        self.valve.configure(self.options, self.control.command_limit_v)
         self.supervisor.set_limits(safety, self.control.supply_pressure_pa,
                                    self.control.command_limit_v)
         self.stamps.configure(self.control.sample_period_s, self.supervisor.params)
@@ -187,6 +210,8 @@ class Axis:
     def activate(self) -> None:
         """Start a fresh run: initial estimates, faults cleared, reference on next sample."""
         self.controller.reset()
+        if self.supervisor.latched:
+            self.history.cleared('activate')
         self.supervisor.arm()
         self.stats.reset()
         self._resync()
@@ -356,12 +381,14 @@ class Axis:
                 reference: tuple[float, float, float] | None, wall_ns: int | None) -> bool:
         """The decision for one sample whose stamp was judged: the command and the row."""
         sup = self.supervisor
+        self._sample = sample
         stamp_ns, theta, omega, p_l, chambers, missing = sample
         self.samples += 1
         self.stamp_ns = stamp_ns if stamp_ns is not None and stamp_ns >= 0 else 0
         if wall_ns is not None and stamp_ok:
             sup.check_age((wall_ns - stamp_ns) * 1e-9)
-        usable = sup.check_sample(theta, omega, p_l, now_s, chambers, missing) and stamp_ok
+        usable = sup.check_sample(theta, omega, p_l, now_s, chambers, missing,
+                                  self.stamps.axis_time_s) and stamp_ok
         if not self.active or not stamp_ok:
             return self._answer_zero(math.nan, math.nan, math.nan)
         schedule = self.reference
@@ -387,7 +414,7 @@ class Axis:
                         - schedule.scenario.amplitude_rad, 0.0)
         axis_time_s = self.stamps.axis_time_s
         sup.check_following_error(error, axis_time_s)
-        u = sup.limit_command(u_law, theta, self._ramp_limit(axis_time_s))
+        u = sup.limit_command(u_law, theta, self._ramp_limit(axis_time_s), p_l)
         self.steps += 1
         if excitation is not None:
             excitation.internals(state, theta, omega, u_law, u)
@@ -496,6 +523,7 @@ class Axis:
         had_fault = sup.faulted
         ok, message = sup.reset(now_s)
         if ok and had_fault:
+            self.history.cleared('reset_fault')
             self._resync()
             self._restart_reference()     # hold the measured angle at the next sample
             if sup.params.reset_estimates_on_fault_reset:
@@ -513,6 +541,10 @@ class Axis:
         self.supervisor.hold_cause(Fault.FOREIGN_COMMANDER, cause)
         if cause and not was:
             self.stop()
+
+    def _on_latch(self, bits: int, reason: str) -> None:
+        """Record newly latched bits with the latest sample and the command before the 0 V."""
+        self.history.record(bits, reason, self._sample, self.command_v)
 
     # -- status ----------------------------------------------------------------------------
     def status(self, lifecycle: str) -> tuple[int, str]:
@@ -541,7 +573,9 @@ class Axis:
                 'reference': 'hold' if self.reference.hold else 'moving',
                 'measured_sample_period_s': (math.nan if stamps.measured_period_s is None
                                              else stamps.measured_period_s),
-                'last_stamp_ns': stamps.last_ns if stamps.last_ns is not None else -1}
+                'last_stamp_ns': stamps.last_ns if stamps.last_ns is not None else -1,
+                'faults_total': self.history.total,
+                'fault_history': self.history.compact()}
 
     # -- counts of the parts, by their old names ------------------------------------------
     @property
