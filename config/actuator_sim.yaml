@@ -13,6 +13,16 @@
       valve_time_constant_s: 0.005  # s, Servo-valve time constant τ_v of (5); 0 makes the valve ideal (7).
       coulomb_friction_nm: 0.0  # N·m, Unmodelled Coulomb friction f̃ = -F_c·tanh(θ̇/v_s); 0 in the paper.
       friction_velocity_rad_s: 0.01  # rad/s, Smoothing velocity v_s of the unmodelled friction.
+      # Valve imperfections (0, 0, 0, 1.0: an ideal valve, the paper's; docs/commissioning.md).
+      valve_offset_v: 0.0  # V, Valve zero offset: the command at which the spool is centred (its null); 0: none.
+      valve_deadband_pos_v: 0.0  # V, Spool overlap on the positive side: commands in [offset, offset + this] give no flow, beyond it the spool opens by the excess; 0: none.
+      valve_deadband_neg_v: 0.0  # V, Spool overlap on the negative side: commands in [offset − this, offset] give no flow; 0: none.
+      valve_gain_neg_ratio: 1.0  # Flow gain of the negative side over that of the positive side (unequal metering edges); 1: equal.
+      # End stops (±1e9 rad: none) and their contact.
+      end_stop_min_rad: -1000000000.0  # rad, Lower end stop of the rotor; -1e9: none (no stop within reach).
+      end_stop_max_rad: 1000000000.0  # rad, Upper end stop of the rotor; 1e9: none (no stop within reach).
+      end_stop_stiffness_nm_per_rad: 10000000.0  # N·m/rad, Contact stiffness beyond an end stop (full P_s·D_m presses it in by about 0.4 mrad at the default).
+      end_stop_damping_nms_per_rad: 20000.0  # N·m·s/rad, Contact damping beyond an end stop (pushes out only).
       initial_angle_rad: 0.0  # rad, Initial angle θ(0).
       initial_velocity_rad_s: 0.0  # rad/s, Initial velocity θ̇(0).
       initial_load_pressure_pa: 0.0  # Pa, Initial load pressure P_L(0).

@@ -130,3 +130,140 @@ def test_state_space_6_decays_pressure_as_derived_by_hand(plant_params):
     # Tolerance: the motion the pressure drives (D_m·θ̇ < 4e-11 m³/s) shifts P_L by < 0.1 Pa.
     assert x[2] == pytest.approx(680620.8, abs=1.0)
     assert 0.0 < x[1] < 2e-7 and x[3] == 0.0
+
+
+# The valve's imperfections (dead band, offset, unequal gains) and the end stops.
+
+def _old_rk4_hold(plant, scenario, t0, x, u, period_s, substeps):
+    """rk4_hold as it was before the valve map: the held command drives (5) directly."""
+    if plant.valve_time_constant_s == 0.0:
+        x[3] = u
+    h = period_s / substeps
+    th, om, pl, xv = x[0], x[1], x[2], x[3]
+    for i in range(substeps):
+        t = t0 + i * h
+        a1, b1, c1, d1 = derivative(plant, scenario, t, th, om, pl, xv, u)
+        a2, b2, c2, d2 = derivative(plant, scenario, t + 0.5 * h, th + 0.5 * h * a1,
+                                    om + 0.5 * h * b1, pl + 0.5 * h * c1, xv + 0.5 * h * d1, u)
+        a3, b3, c3, d3 = derivative(plant, scenario, t + 0.5 * h, th + 0.5 * h * a2,
+                                    om + 0.5 * h * b2, pl + 0.5 * h * c2, xv + 0.5 * h * d2, u)
+        a4, b4, c4, d4 = derivative(plant, scenario, t + h, th + h * a3, om + h * b3,
+                                    pl + h * c3, xv + h * d3, u)
+        th += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        om += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        pl += h / 6.0 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+        xv += h / 6.0 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+    x[0], x[1], x[2], x[3] = th, om, pl, xv
+
+
+def _special_commands():
+    rng = np.random.default_rng(3)
+    return np.concatenate([rng.normal(0.0, 3.0, 20000), rng.normal(0.0, 1e-300, 100),
+                           [0.0, -0.0, 5e-324, -5e-324, 10.0, -10.0, np.inf, -np.inf]])
+
+
+def test_ideal_valve_opening_is_the_command_bit_for_bit(plant_params):
+    from hydraulic_arc.core.plant import valve_opening, valve_openings
+    k = plant_params.kernel()
+    u = _special_commands()
+    jitted = np.array([valve_opening(k, float(v)) for v in u])
+    # Bit for bit: the same bytes, so ±0 keeps its sign (np.array_equal would not see it).
+    assert jitted.tobytes() == u.tobytes()
+    assert valve_openings(plant_params, u).tobytes() == u.tobytes()
+    assert math.isnan(valve_opening(k, math.nan))
+
+
+@pytest.mark.parametrize('tau', [0.005, 0.0])
+def test_default_plant_runs_as_before_bit_for_bit(plant_params, tau):
+    # The old integrator, Python and the same derivative, against the compiled new one, over
+    # 0.2 s of a command that crosses zero and sits at exactly 0 V, with the disturbance on.
+    from hydraulic_arc.core.plant import integrate_commands
+    plant = plant_params.replace(valve_time_constant_s=tau)
+    k = plant.kernel()
+    scen = ScenarioParams(disturbance_amplitude_nm=800.0).kernel()
+    ts = 2e-4
+    u = 2.0 * np.sin(np.arange(1000) * ts * 60.0)
+    u[100:150] = 0.0
+    log = np.empty((u.size, 4))
+    x = np.zeros(4)
+    integrate_commands(k, scen, x, u, ts, 2, log)
+    y = np.zeros(4)
+    old = np.empty((u.size, 4))
+    for i in range(u.size):
+        old[i] = y
+        _old_rk4_hold(k, scen, i * ts, y, float(u[i]), ts, 2)
+    assert log.tobytes() == old.tobytes() and x.tobytes() == y.tobytes()
+
+
+def test_valve_dead_band_offset_and_gain_map():
+    from hydraulic_arc.core.plant import valve_opening, valve_openings
+    from hydraulic_arc.core.params import PlantParams
+    p = PlantParams(valve_offset_v=0.1, valve_deadband_pos_v=0.5, valve_deadband_neg_v=0.4,
+                    valve_gain_neg_ratio=0.8)
+    k = p.kernel()
+    # Inside (o − b, o + a) = (−0.3, 0.6): no opening; beyond: the excess (×0.8 below).
+    u = np.array([-0.29, 0.0, 0.1, 0.59, 0.6, 1.6, -0.3, -1.3, -10.0])
+    want = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -0.8, -7.76])
+    got = np.array([valve_opening(k, float(v)) for v in u])
+    # Tolerance: the excess is computed as u − o − a, a few ulps from the decimal figure.
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    np.testing.assert_array_equal(valve_openings(p, u), got)
+    # Continuous at both edges: just outside opens by just the excess.
+    assert valve_opening(k, 0.6 + 1e-9) == pytest.approx(1e-9, abs=1e-15)
+    assert valve_opening(k, -0.3 - 1e-9) == pytest.approx(-0.8e-9, abs=1e-15)
+
+
+def test_dead_band_gives_no_flow_and_holds_the_pressure(plant_params):
+    # A command inside the dead band: the valve stays shut, so from rest nothing moves; a
+    # command 1 V beyond the edge opens the spool by 1 V (the lag settles it within 0.1 s).
+    plant = plant_params.replace(valve_offset_v=0.1, valve_deadband_pos_v=0.5,
+                                 valve_deadband_neg_v=0.4)
+    k = plant.kernel()
+    x = np.zeros(4)
+    for i in range(500):
+        rk4_hold(k, QUIET, i * 2e-4, x, 0.55, 2e-4, 2)
+    assert x.tolist() == [0.0, 0.0, 0.0, 0.0]
+    for i in range(500):
+        rk4_hold(k, QUIET, i * 2e-4, x, 1.6, 2e-4, 2)
+    # After 20 time constants of (5) the spool is within 2e-9 of the excess (exp(−20)).
+    assert x[3] == pytest.approx(1.0, abs=1e-8) and x[1] > 0.0
+
+
+def _p2p_into_a_stop(plant_params, stop_rad):
+    from hydraulic_arc.core.setup_config import load_setup
+    from hydraulic_arc.core.simulation import simulate
+    setup = load_setup('p2p', 'pid')
+    scenario = setup.scenario.replace(move_distance_rad=0.5, duration_s=3.0)
+    plant = plant_params.replace(end_stop_max_rad=stop_rad)
+    return simulate(scenario, setup.controller, plant, None, 'p2p')
+
+
+def test_end_stop_holds_a_move_into_it_and_the_pressure_rises(plant_params):
+    # A 0.5 rad move (PID) into a stop at 0.3 rad. At impact the rotor, at most at the move's
+    # 2 rad/s, presses in by at most v·√(J/k_s) = 2·√(30/1e7) = 3.5 mrad (all its kinetic
+    # energy into the spring; the damper takes some); held there, full P_s·D_m = 4025 N·m
+    # presses the contact in by 0.4 mrad. With the error left the command saturates, the
+    # flow stops and P_L rises towards P_s.
+    free = _p2p_into_a_stop(plant_params, 1e9)
+    hit = _p2p_into_a_stop(plant_params, 0.3)
+    theta, p_l = hit.state[:, 0], hit.state[:, 2]
+    assert free.state[:, 0].max() > 0.49           # the move itself reaches 0.5 rad
+    assert theta.max() < 0.3 + 3.5e-3
+    end = hit.t > 2.5
+    assert np.all(np.abs(theta[end] - 0.3) < 0.5e-3)  # held at the stop, not bounced off
+    assert p_l[end].min() > 0.5 * plant_params.supply_pressure_pa
+    assert p_l[end].min() > 10 * np.abs(free.state[free.t > 2.5, 2]).max()
+    # Free of the stop (before the move reaches it) the two runs are the same run, bit for bit.
+    before = hit.t < 1.0
+    assert hit.state[before].tobytes() == free.state[before].tobytes()
+
+
+def test_end_stop_contact_only_pushes(plant_params):
+    from hydraulic_arc.core.plant import end_stop_torque
+    k = plant_params.replace(end_stop_min_rad=-0.2, end_stop_max_rad=0.3).kernel()
+    assert end_stop_torque(k, 0.301, 0.0) == pytest.approx(-1e4, rel=1e-9)   # k_s·1 mrad
+    assert end_stop_torque(k, -0.201, 0.0) == pytest.approx(1e4, rel=1e-9)
+    assert end_stop_torque(k, 0.2999, 5.0) == 0.0                             # inside
+    # Leaving the stop fast: the damper would pull, the contact gives 0 instead.
+    assert end_stop_torque(k, 0.3001, -1.0) == 0.0
+    assert end_stop_torque(k, -0.2001, 1.0) == 0.0

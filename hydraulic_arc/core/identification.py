@@ -32,7 +32,7 @@ import numpy as np
 
 from hydraulic_arc.core._jit import njit
 from hydraulic_arc.core.params import ConfigError, PlantParams, ScenarioParams
-from hydraulic_arc.core.plant import rk4_hold
+from hydraulic_arc.core.plant import rk4_hold, valve_openings
 
 #: The identified plant parameters (names of ``PlantParams`` / actuator_sim.yaml), in the
 #: order of the parameter vector, then the nuisance torque offset.
@@ -159,7 +159,8 @@ def equation_error(records: Sequence[Record], nominal: PlantParams) -> Estimate:
     def pressure_fit(tau: float):
         xs, ys = [], []
         for rec, b, a, keep, w_f, p_f, dp_f, ts in filt:
-            x_v = valve_lag(rec.u, tau, ts)
+            # The plant file's valve dead band and offset (none by default: x_v is then u).
+            x_v = valve_lag(valve_openings(nominal, rec.u), tau, ts)
             q_f = signal.filtfilt(b, a, _flow_regressor(x_v, rec.p_l, p_s))
             xs.append(np.column_stack([-d_m * w_f, -p_f, q_f])[keep])
             ys.append(dp_f[keep])
@@ -246,13 +247,15 @@ def simulate_record(plant: PlantParams, torque_offset_nm: float, record: Record,
                     substeps: int = 1) -> np.ndarray:
     """Return the (n, 2) simulated θ̇, P_L of ``plant`` driven by ``record.u``.
 
-    The state starts at the record's first measurements, the spool at the first command.
+    The state starts at the record's first measurements, the spool at the opening of the first
+    command (:func:`~hydraulic_arc.core.plant.valve_opening`).
     """
     from hydraulic_arc.core.batch import kernel_records
 
     scenario = ScenarioParams(disturbance_amplitude_nm=0.0, disturbance_bias_nm=0.0).replace(
         disturbance_bias_nm=float(torque_offset_nm))
-    x0 = np.array([record.theta[0], record.omega[0], record.p_l[0], record.u[0]])
+    x0 = np.array([record.theta[0], record.omega[0], record.p_l[0],
+                   float(valve_openings(plant, record.u[:1])[0])])
     out = np.empty((record.u.size, 2))
     _simulate_open_loop(kernel_records([plant]), kernel_records([scenario]), x0,
                         np.ascontiguousarray(record.u, dtype=np.float64), record.period_s,

@@ -219,7 +219,13 @@ def _require_less(owner: str, low_name: str, low: float, high_name: str, high: f
 
 @dataclasses.dataclass(frozen=True)
 class PlantParams(Params):
-    """The true full-order plant, equations (1)-(6), Section 4 values."""
+    """The true full-order plant, equations (1)-(6), Section 4 values.
+
+    Beyond the paper (all off by default, so that the paper's plant is exactly the default):
+    the valve's dead band, zero offset and unequal gains where the command enters (5)
+    (:func:`hydraulic_arc.core.plant.valve_opening`), and end stops with a stiff contact
+    added to (1) (:func:`hydraulic_arc.core.plant.end_stop_torque`).
+    """
 
     inertia_kgm2: float = spec(30.0, 'kg·m²', 'Load inertia J_m.', 1e-6, 1e6)
     viscous_damping_nms_per_rad: float = spec(
@@ -242,6 +248,29 @@ class PlantParams(Params):
         0.0, 1e6)
     friction_velocity_rad_s: float = spec(
         0.01, 'rad/s', 'Smoothing velocity v_s of the unmodelled friction.', 1e-9, 1e3)
+    valve_offset_v: float = spec(
+        0.0, 'V', 'Valve zero offset: the command at which the spool is centred (its null); '
+        '0: none.', -10.0, 10.0)
+    valve_deadband_pos_v: float = spec(
+        0.0, 'V', 'Spool overlap on the positive side: commands in [offset, offset + this] '
+        'give no flow, beyond it the spool opens by the excess; 0: none.', 0.0, 10.0)
+    valve_deadband_neg_v: float = spec(
+        0.0, 'V', 'Spool overlap on the negative side: commands in [offset − this, offset] '
+        'give no flow; 0: none.', 0.0, 10.0)
+    valve_gain_neg_ratio: float = spec(
+        1.0, '', 'Flow gain of the negative side over that of the positive side (unequal '
+        'metering edges); 1: equal.', 0.01, 100.0)
+    end_stop_min_rad: float = spec(
+        -1e9, 'rad', 'Lower end stop of the rotor; -1e9: none (no stop within reach).',
+        -1e9, 1e9)
+    end_stop_max_rad: float = spec(
+        1e9, 'rad', 'Upper end stop of the rotor; 1e9: none (no stop within reach).',
+        -1e9, 1e9)
+    end_stop_stiffness_nm_per_rad: float = spec(
+        1e7, 'N·m/rad', 'Contact stiffness beyond an end stop (full P_s·D_m presses it in by '
+        'about 0.4 mrad at the default).', 0.0, 1e12)
+    end_stop_damping_nms_per_rad: float = spec(
+        2e4, 'N·m·s/rad', 'Contact damping beyond an end stop (pushes out only).', 0.0, 1e12)
     initial_angle_rad: float = spec(0.0, 'rad', 'Initial angle θ(0).', -1e3, 1e3)
     initial_velocity_rad_s: float = spec(0.0, 'rad/s', 'Initial velocity θ̇(0).', -1e3, 1e3)
     initial_load_pressure_pa: float = spec(0.0, 'Pa', 'Initial load pressure P_L(0).',
@@ -251,6 +280,8 @@ class PlantParams(Params):
         if abs(self.initial_load_pressure_pa) >= self.supply_pressure_pa:
             raise ConfigError("key 'initial_load_pressure_pa' of PlantParams must be "
                               "smaller in magnitude than 'supply_pressure_pa'")
+        _require_less('PlantParams', 'end_stop_min_rad', self.end_stop_min_rad,
+                      'end_stop_max_rad', self.end_stop_max_rad)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -2,7 +2,11 @@
 
 State ``x = (θ, θ̇, P_L, x_v)`` with the spool position expressed in volts of command
 (``x_v / (K_v·K_vi)``), so that (5) reads ``τ_v·ẋ_v = −x_v + u`` and the flow law (3)/(4)
-reads ``Q_L = k_to·x_v·√(P_s − sgn(x_v)·P_L)``. The plant parameters are the kernel tuple
+reads ``Q_L = k_to·x_v·√(P_s − sgn(x_v)·P_L)``. The valve's imperfections (dead band, zero
+offset, unequal gains: :func:`valve_opening`) act where the command enters (5); the end stops
+(:func:`end_stop_torque`) add a contact torque to (1). With their defaults (an ideal valve, no
+stops) both are exact identities, so a run is bit for bit what it is without them.
+The plant parameters are the kernel tuple
 of :class:`hydraulic_arc.core.params.PlantParams`; the disturbance is the kernel tuple of
 :class:`hydraulic_arc.core.params.ScenarioParams`, evaluated at every integrator stage time.
 """
@@ -40,6 +44,50 @@ def load_flow(plant, spool_v: float, load_pressure_pa: float) -> float:
 
 
 @njit
+def valve_opening(plant, u: float) -> float:
+    """Return the spool opening (V) that the command u (V) asks of the valve dynamics (5).
+
+    The spool is centred at the command ``o = valve_offset_v`` and overlaps the ports by
+    ``valve_deadband_pos_v`` (a) and ``valve_deadband_neg_v`` (b) of command on either side:
+    a command within (o − b, o + a) opens nothing, one beyond moves the spool by the excess,
+    and the negative side's opening is scaled by ``valve_gain_neg_ratio`` (r)::
+
+        u > o + a:  u − o − a;    u < o − b:  r·(u − o + b);    else 0.
+
+    With o = a = b = 0 and r = 1 this returns u itself, bit for bit (u − 0 − 0 = u and
+    (u − 0 + 0)·1 = u in IEEE arithmetic; inside the band the zero keeps u's sign, so ±0 and
+    NaN also come back unchanged).
+    """
+    edge_pos = plant.valve_offset_v + plant.valve_deadband_pos_v
+    edge_neg = plant.valve_offset_v - plant.valve_deadband_neg_v
+    if u > edge_pos:
+        return u - plant.valve_offset_v - plant.valve_deadband_pos_v
+    if u < edge_neg:
+        return (u - plant.valve_offset_v + plant.valve_deadband_neg_v) \
+            * plant.valve_gain_neg_ratio
+    return 0.0 * u
+
+
+@njit
+def end_stop_torque(plant, theta: float, omega: float) -> float:
+    """Return the contact torque (N·m) of the end stops on the rotor, added to (1).
+
+    Beyond a stop the contact is a spring-damper, ``−k_s·(θ − θ_stop) − c_s·θ̇``, that only
+    pushes the rotor back out (never pulls it in: a unilateral contact, the torque is
+    clipped at 0 when the damper would pull on the way out). 0 inside the travel.
+    """
+    if theta > plant.end_stop_max_rad:
+        push = (plant.end_stop_stiffness_nm_per_rad * (theta - plant.end_stop_max_rad)
+                + plant.end_stop_damping_nms_per_rad * omega)
+        return -push if push > 0.0 else 0.0
+    if theta < plant.end_stop_min_rad:
+        push = (plant.end_stop_stiffness_nm_per_rad * (plant.end_stop_min_rad - theta)
+                - plant.end_stop_damping_nms_per_rad * omega)
+        return push if push > 0.0 else 0.0
+    return 0.0
+
+
+@njit
 def disturbance_torque(scenario, t: float) -> float:
     """Return the external disturbance T_ed(t) (N·m) of Section 4."""
     return (scenario.disturbance_bias_nm + scenario.disturbance_amplitude_nm
@@ -58,14 +106,19 @@ def friction_torque(plant, velocity: float) -> float:
 @njit
 def derivative(plant, scenario, t: float, theta: float, omega: float, p_l: float,
                spool_v: float, u: float):
-    """Return ẋ of the state-space model (6) at time t with command u held.
+    """Return ẋ of the state-space model (6) at time t with the valve opening u held.
 
-    (1): J·θ̈ = P_L·D_m − B_m·θ̇ + T_ed + f̃;  (2): (V_m/4β_e)·Ṗ_L = −D_m·θ̇ − C_tm·P_L + Q_L;
-    (5): τ_v·ẋ_v = −x_v + u (an ideal valve, x_v = u, when τ_v = 0).
+    (1): J·θ̈ = P_L·D_m − B_m·θ̇ + T_ed + f̃ (+ the end stops' contact torque);
+    (2): (V_m/4β_e)·Ṗ_L = −D_m·θ̇ − C_tm·P_L + Q_L;  (5): τ_v·ẋ_v = −x_v + u (an ideal
+    valve, x_v = u, when τ_v = 0), u being :func:`valve_opening` of the command.
     """
     torque = (p_l * plant.displacement_m3_per_rad
               - plant.viscous_damping_nms_per_rad * omega
               + disturbance_torque(scenario, t) + friction_torque(plant, omega))
+    if theta > plant.end_stop_max_rad or theta < plant.end_stop_min_rad:
+        # A separate branch so that a run that never reaches a stop adds nothing (not even
+        # + 0.0, which would turn a torque of −0.0 into +0.0).
+        torque += end_stop_torque(plant, theta, omega)
     flow = load_flow(plant, spool_v, p_l)
     d_p = plant.hydraulic_stiffness_n_per_m5 * (
         -plant.displacement_m3_per_rad * omega - plant.leakage_m5_per_ns * p_l + flow)
@@ -82,9 +135,11 @@ def rk4_hold(plant, scenario, t0: float, x: np.ndarray, u: float, period_s: floa
     """Advance ``x`` in place over one sample with the command held (zero-order hold).
 
     Classical Runge-Kutta 4 with ``substeps`` equal steps; T_ed and f̃ are evaluated at each
-    stage's own time, never held per sample. With an ideal valve (τ_v = 0) the spool
-    follows the held command, x_v = u, as (7) says.
+    stage's own time, never held per sample. The held command u becomes the valve opening
+    of :func:`valve_opening` (dead band, offset, gains) before it drives (5). With an ideal
+    valve (τ_v = 0) the spool follows the held opening, x_v = u, as (7) says.
     """
+    u = valve_opening(plant, u)
     if plant.valve_time_constant_s == 0.0:
         x[3] = u
     h = period_s / substeps
@@ -103,6 +158,19 @@ def rk4_hold(plant, scenario, t0: float, x: np.ndarray, u: float, period_s: floa
         pl += h / 6.0 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
         xv += h / 6.0 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
     x[0], x[1], x[2], x[3] = th, om, pl, xv
+
+
+def valve_openings(plant_params, u: np.ndarray) -> np.ndarray:
+    """Return :func:`valve_opening` of every command in ``u``, vectorised (for the fits)."""
+    u = np.asarray(u, dtype=np.float64)
+    o, a, b = (plant_params.valve_offset_v, plant_params.valve_deadband_pos_v,
+               plant_params.valve_deadband_neg_v)
+    with np.errstate(invalid='ignore'):  # 0·±inf is NaN, as the scalar form gives
+        out = 0.0 * u
+    pos, neg = u > o + a, u < o - b
+    out[pos] = u[pos] - o - a
+    out[neg] = (u[neg] - o + b) * plant_params.valve_gain_neg_ratio
+    return out
 
 
 def initial_state(plant_params) -> np.ndarray:
