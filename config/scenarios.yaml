@@ -1,4 +1,5 @@
-# The six scenarios of Section 4 of the paper, read by both nodes and the offline tools.
+# The six scenarios of Section 4 of the paper and the identification excitations (excite,
+# excite_valve, excite_null: docs/commissioning.md), read by both nodes and the offline tools.
 # Every scenario lists every key, so this file alone says what runs (no YAML anchors:
 # the ROS 2 params parser does not support them). Units: see the README parameter table.
 /**:
@@ -140,3 +141,20 @@
         disturbance_bias_nm: 0.0
         max_frequency_rad_s: 314.1592653589793
         valve_amplitude_v: 0.3
+      excite_null:  # open-loop sweep across the valve's null: triangle +/-1 V, 4 s period, window +/-0.3 rad
+        reference: valve_null
+        duration_s: 20.0
+        amplitude_rad: 0.3
+        frequency_rad_s: 1.5707963267948966
+        init_rate_rad_s: 20.0
+        move_start_s: 0.5
+        move_distance_rad: 0.0
+        max_velocity_rad_s: 2.0
+        max_acceleration_rad_s2: 60.0
+        max_jerk_rad_s3: 400.0
+        disturbance_amplitude_nm: 0.0
+        disturbance_frequency_rad_s: 31.4
+        disturbance_phase_rad: 0.0
+        disturbance_bias_nm: 0.0
+        max_frequency_rad_s: 62.83185307179586
+        valve_amplitude_v: 1.0

@@ -48,9 +48,14 @@ def test_identify_json_and_files(rig, capsys):
     capsys.readouterr()
     out = folder / 'id'
     assert main(['identify', str(bag), '--out', str(out), '--json', '--plot', str(out)]) == 0
-    result = json.loads(capsys.readouterr().out)
-    assert set(result['parameters']) == set(idf.IDENTIFIED)
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    assert set(result['parameters']) == set(idf.IDENTIFIED) | set(idf.VALVE_NULL)
     assert set(result['standard_errors']) == set(idf.IDENTIFIED)
+    # No sweep across null: the valve's null is null, with one warning line saying so.
+    assert all(result['parameters'][k] is None for k in idf.VALVE_NULL)
+    assert result['valve_null'] is None
+    assert 'warning: valve null not identified: no sweep' in captured.err
     for key, true in RIG.items():
         # The aim: within 5 % of the truth from one 10 s bag.
         assert result['parameters'][key] == pytest.approx(true, rel=0.05), key

@@ -63,6 +63,7 @@ class Record:
     p_l: np.ndarray            #: (n,) measured P_L (Pa)
     u: np.ndarray              #: (n,) valve command held over [t_k, t_k+1) (V)
     label: str = ''
+    scenario: str = ''         #: the scenario the bag says it ran ('' if it does not say)
 
     @property
     def period_s(self) -> float:
@@ -73,9 +74,9 @@ class Record:
         """Return the first ``fraction`` of the record and the rest."""
         k = int(round(fraction * self.t.size))
         a = Record(self.t[:k], self.theta[:k], self.omega[:k], self.p_l[:k], self.u[:k],
-                   self.label)
+                   self.label, self.scenario)
         b = Record(self.t[k:], self.theta[k:], self.omega[k:], self.p_l[k:], self.u[k:],
-                   self.label)
+                   self.label, self.scenario)
         return a, b
 
 
@@ -432,7 +433,171 @@ def bounds(value: float, standard_error: float) -> tuple[float, float]:
     return value - m, value + m
 
 
+#: The valve's null (:func:`valve_null`): names of ``PlantParams`` / actuator_sim.yaml.
+VALVE_NULL = ('valve_offset_v', 'valve_deadband_pos_v', 'valve_deadband_neg_v',
+              'valve_gain_neg_ratio')
+#: Zero-phase low-pass of the null fit (Hz, order): the sweep is slow (1 V/s); 20 Hz keeps
+#: the spool lag's and the pressure's transients in and most of the sensor noise out.
+NULL_FILTER_HZ, NULL_FILTER_ORDER = 20.0, 4
+#: Least share of the fitted samples that must lie beyond each edge for the null to count as
+#: excited.
+NULL_MIN_SHARE = 0.02
+#: Least flow gain, over the plant file's k_to, of an opening the fit calls open (below it
+#: the "opening" is the sensor noise: the sweep stayed inside the band).
+NULL_MIN_FLOW_GAIN = 0.2
+#: Largest 95 % half-width (V) of an edge for the null to count as determined.
+NULL_MAX_CI_V = 0.05
+
+
+@dataclasses.dataclass
+class ValveNull:
+    """The valve's null from a sweep across it (:func:`valve_null`).
+
+    What the flow sees is the two edges of the dead band, e₊ = o + a and e₋ = o − b (where
+    the opening starts on either side), the negative side's gain ratio r, and a flow-gain
+    correction s (the measured flow gain over the plant file's k_to); the offset o and the two
+    overlaps a, b are three numbers for two edges and are split by ``offset_v``: given (a
+    data sheet's null, a spool-position measurement), or else the centre of the band.
+    """
+
+    edge_pos_v: float
+    edge_neg_v: float
+    gain_neg_ratio: float
+    flow_gain_ratio: float
+    ci95: dict[str, float]            #: 95 % half-widths of the four, by the names above
+    residual_rms: float               #: rms of the flow residual over rms of the flow
+    samples: int
+    offset_v: float
+    offset_source: str                #: 'given' or 'band centre'
+
+    def parameters(self) -> dict[str, float]:
+        """Return the plant's valve parameters (names of :data:`VALVE_NULL`)."""
+        return {'valve_offset_v': self.offset_v,
+                'valve_deadband_pos_v': max(self.edge_pos_v - self.offset_v, 0.0),
+                'valve_deadband_neg_v': max(self.offset_v - self.edge_neg_v, 0.0),
+                'valve_gain_neg_ratio': self.gain_neg_ratio}
+
+
+def measured_flow(rec: Record, plant: PlantParams, b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Return the load flow Q_L (m³/s) that (2) gives from the measured θ̇ and P_L, filtered.
+
+    ``Q_L = Ṗ_L/K + D_m·θ̇ + C_tm·P_L`` with K = 4β_e/V_m: the flow that moved the rotor,
+    compressed the oil or leaked across, whatever moved or did not move. This is what tells a
+    dead band (no flow: P_L does not rise) from friction (flow into the chambers: P_L rises
+    until the rotor breaks away).
+    """
+    from scipy import signal
+
+    ts = rec.period_s
+    w_f = signal.filtfilt(b, a, rec.omega)
+    p_f = signal.filtfilt(b, a, rec.p_l)
+    return (np.gradient(p_f, ts) / plant.hydraulic_stiffness_n_per_m5
+            + plant.displacement_m3_per_rad * w_f + plant.leakage_m5_per_ns * p_f)
+
+
+def valve_null(records: Sequence[Record], plant: PlantParams,
+               offset_v: float | None = None) -> ValveNull:
+    """Estimate the valve's dead band edges (and offset) from sweeps across null.
+
+    The flow of (2), :func:`measured_flow`, against the flow law (3)/(4) driven by the
+    command through the dead band and the lag (5),
+    ``Q_L = s·k_to·x_v·sgn(g)·√|g|``, x_v = lag(opening(u; e₊, e₋, r)), both sides through
+    the same zero-phase low-pass; least squares on (e₊, e₋, r, s) with K, C_tm, D_m, k_to
+    and τ_v from ``plant`` (identified, or the data sheet's). The standard errors come from
+    the Jacobian with the residual variance, counted over the independent samples of the
+    filtered residual (2·f_c per second, not every sample: the residual is correlated).
+
+    :param offset_v: the known offset that splits the edges into (o, a, b); None: the
+        band's centre.
+    :raises IdentificationError: when the sweeps do not reach beyond both edges, or the
+        edges are not determined to :data:`NULL_MAX_CI_V`.
+    """
+    from scipy import optimize, signal
+
+    if not records:
+        raise IdentificationError('no sweep across the valve null (scenario excite_null)')
+    parts = []
+    for rec in records:
+        ts = rec.period_s
+        nyquist = 0.5 / ts
+        b, a = signal.butter(NULL_FILTER_ORDER, min(NULL_FILTER_HZ / nyquist, 0.9))
+        edge = int(EDGE_S / ts)
+        if rec.t.size < 2 * edge + 50:
+            raise IdentificationError(f'{rec.label or "record"}: too few samples for the '
+                                      'valve null')
+        parts.append((rec, b, a, slice(edge, rec.t.size - edge), measured_flow(rec, plant, b, a)))
+    q_all = np.concatenate([q[keep] for _, _, _, keep, q in parts])
+    q_scale = float(np.sqrt(np.mean(q_all ** 2)))
+    if not q_scale > 0.0:
+        raise IdentificationError('cannot determine the valve null: no flow at all (the sweep '
+                                  'never opens the valve: widen valve_amplitude_v)')
+    amplitude = max(float(max(np.max(np.abs(r.u)) for r, *_ in parts)), 1e-6)
+
+    def model(x: np.ndarray) -> list[np.ndarray]:
+        e_pos, e_neg, r, sg = x
+        trial = plant.replace(valve_offset_v=0.0, valve_deadband_pos_v=0.0,
+                              valve_deadband_neg_v=0.0, valve_gain_neg_ratio=1.0)
+        out = []
+        for rec, b, a, keep, _ in parts:
+            u = rec.u
+            opening = np.where(u > e_pos, u - e_pos, np.where(u < e_neg, r * (u - e_neg), 0.0))
+            x_v = valve_lag(opening, plant.valve_time_constant_s, rec.period_s)
+            q = sg * trial.valve_flow_gain * _flow_regressor(x_v, rec.p_l,
+                                                             plant.supply_pressure_pa)
+            out.append(signal.filtfilt(b, a, q))
+        return out
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([(m[keep] - q[keep]) / q_scale
+                               for m, (_, _, _, keep, q) in zip(model(x), parts)])
+
+    # Start: a band of a quarter of the sweep on either side of 0, equal gains.
+    x0 = np.array([0.25 * amplitude, -0.25 * amplitude, 1.0, 1.0])
+    fit = optimize.least_squares(residuals, x0, method='trf', x_scale=np.array(
+        [0.1 * amplitude, 0.1 * amplitude, 0.1, 0.1]), xtol=1e-12, ftol=1e-12)
+    e_pos, e_neg, r, sg = (float(v) for v in fit.x)
+    u_all = np.concatenate([rec.u[keep] for rec, _, _, keep, _ in parts])
+    # A band of zero width (no dead band: friction alone, say) is an answer; a side the
+    # sweep never opens is not.
+    shares = {'beyond the positive edge': float(np.mean(u_all > e_pos)),
+              'beyond the negative edge': float(np.mean(u_all < e_neg))}
+    short = [k for k, v in shares.items() if not v >= NULL_MIN_SHARE]
+    if not sg > NULL_MIN_FLOW_GAIN:  # the opening the fit found carries (almost) no flow
+        short = list(shares)
+    if short:
+        raise IdentificationError(
+            'cannot determine the valve null: too few commands '
+            f"{', '.join(short) or 'on both sides'} (a sweep across null wider than the dead "
+            'band is needed: scenario excite_null, valve_amplitude_v)')
+    n = fit.fun.size
+    duration = sum((keep.stop - keep.start) * rec.period_s for rec, _, _, keep, _ in parts)
+    n_eff = max(min(n, 2.0 * NULL_FILTER_HZ * duration), 5.0)
+    s2 = float(np.sum(fit.fun ** 2)) / max(n_eff - fit.x.size, 1.0)
+    jac = fit.jac * math.sqrt(n_eff / n)
+    try:
+        with np.errstate(all='ignore'):  # a singular fit gives inf or NaN: undetermined
+            cov = s2 * np.linalg.inv(jac.T @ jac)
+            se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except np.linalg.LinAlgError:
+        se = np.full(4, math.inf)
+    names = ('edge_pos_v', 'edge_neg_v', 'gain_neg_ratio', 'flow_gain_ratio')
+    ci = {k: float(1.96 * v) for k, v in zip(names, se)}
+    if not (ci['edge_pos_v'] <= NULL_MAX_CI_V and ci['edge_neg_v'] <= NULL_MAX_CI_V):
+        raise IdentificationError(
+            'cannot determine the valve null: the dead band edges are uncertain by '
+            f"±{ci['edge_pos_v']:.3g} V / ±{ci['edge_neg_v']:.3g} V (95 %), above "
+            f'{NULL_MAX_CI_V:g} V')
+    if e_pos < e_neg:  # overlapping edges within their error: no band, at their mean
+        e_pos = e_neg = 0.5 * (e_pos + e_neg)
+    if offset_v is None:
+        offset, source = 0.5 * (e_pos + e_neg), 'band centre'
+    else:
+        offset, source = float(offset_v), 'given'
+    return ValveNull(e_pos, e_neg, r, sg, ci,
+                     float(np.sqrt(np.mean(fit.fun ** 2))), int(n), offset, source)
+
+
 __all__ = ['IDENTIFIED', 'TORQUE_OFFSET', 'IdentificationError', 'Record', 'Estimate',
            'equation_error', 'output_error', 'simulate_record', 'valve_lag', 'nrmse',
            'check_determined', 'check_lag_swap', 'bounds', 'CI_SIGMAS', 'DRIFT_FRACTION',
-           'SWAP_DCHI2']
+           'SWAP_DCHI2', 'VALVE_NULL', 'ValveNull', 'valve_null', 'measured_flow']

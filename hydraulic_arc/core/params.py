@@ -409,12 +409,13 @@ class ControllerParams(Params):
 class ScenarioParams(Params):
     """One scenario of Section 4: reference trajectory, disturbance and duration."""
 
-    reference: str = spec('sine', '', 'Reference kind (multisine, valve_prbs: the excitations '
-                          'of docs/commissioning.md).',
-                          choices=('sine', 'p2p', 'multisine', 'valve_prbs'))
+    reference: str = spec('sine', '', 'Reference kind (multisine, valve_prbs, valve_null: the '
+                          'excitations of docs/commissioning.md).',
+                          choices=('sine', 'p2p', 'multisine', 'valve_prbs', 'valve_null'))
     duration_s: float = spec(10.0, 's', 'Simulated time.', 1e-3, 1e5)
     amplitude_rad: float = spec(0.5, 'rad', 'Sine amplitude.', 0.0, 100.0)
-    frequency_rad_s: float = spec(1.0, 'rad/s', 'Sine angular frequency.', 0.0, 1e4)
+    frequency_rad_s: float = spec(1.0, 'rad/s', 'Sine angular frequency (valve_null: of the '
+                                  'sweep, period 2π/this).', 0.0, 1e4)
     init_rate_rad_s: float = spec(
         20.0, 'rad/s', 'Decay rate of the trajectory initialisation that satisfies (23).',
         1e-3, 1e4)
@@ -434,7 +435,8 @@ class ScenarioParams(Params):
         62.83185307179586, 'rad/s', 'Highest excited frequency: the multisine band top, and '
         'π/(PRBS bit time) of valve_prbs.', 1e-3, 1e5)
     valve_amplitude_v: float = spec(
-        0.0, 'V', 'valve_prbs: PRBS command amplitude around the operating point.', 0.0, 10.0)
+        0.0, 'V', 'valve_prbs: PRBS command amplitude; valve_null: the sweep\'s amplitude '
+        'across 0 V.', 0.0, 10.0)
 
 
 for _cls in (PlantParams, SensorParams, ControllerParams, ScenarioParams):

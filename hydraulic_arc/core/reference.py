@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from hydraulic_arc.core.excitation import ValveExcitation
+from hydraulic_arc.core.excitation import OPEN_LOOP_REFERENCES, ValveExcitation
 from hydraulic_arc.core.params import ControllerParams, ScenarioParams
 from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.core.simulation import ReferenceTable
@@ -119,7 +119,7 @@ class ReferenceSchedule:
         self._table = ReferenceTable(
             self.trajectory, len(sample_times(scenario.duration_s, period_s)), period_s,
             REFERENCE_CHUNK if scenario.reference == 'p2p' else None)
-        if scenario.reference == 'valve_prbs':
+        if scenario.reference in OPEN_LOOP_REFERENCES:
             self.excitation = ValveExcitation(
                 scenario, period_s, self.safety, self.control.supply_pressure_pa,
                 self.control.command_limit_v)

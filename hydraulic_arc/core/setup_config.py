@@ -20,8 +20,9 @@ from hydraulic_arc.core.safety import SafetyParams
 
 SCENARIOS = ('sine', 'sine_dist', 'fast_sine', 'fast_sine_dist', 'p2p', 'p2p_dist')
 #: The identification excitations beside the paper's six (docs/commissioning.md); the first
-#: is a reference any controller tracks (nodes included), the second runs open loop (simulate).
-EXCITE_SCENARIOS = ('excite', 'excite_valve')
+#: is a reference any controller tracks (nodes included), the others run open loop (the valve
+#: PRBS, and the slow sweep across the valve's null).
+EXCITE_SCENARIOS = ('excite', 'excite_valve', 'excite_null')
 CONTROLLERS = ('arcv', 'dcarc', 'pid')
 GAIN_SETS = {'tuned': 'controller.yaml', 'paper': 'controller_paper_gains.yaml'}
 #: Shipped overlays of the tuned gains for other sample periods (s): only the values that

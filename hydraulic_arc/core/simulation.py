@@ -17,7 +17,7 @@ import numpy as np
 from hydraulic_arc.core._jit import njit
 from hydraulic_arc.core.controllers import (INTERNALS, KINDS, controller_step,
                                             initial_controller_state)
-from hydraulic_arc.core.excitation import ValveExcitation
+from hydraulic_arc.core.excitation import OPEN_LOOP_REFERENCES, ValveExcitation
 from hydraulic_arc.core.params import ControllerParams, PlantParams, ScenarioParams, SensorParams
 from hydraulic_arc.core.plant import initial_state, rk4_hold
 from hydraulic_arc.core.rundata import RunData
@@ -284,7 +284,7 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
 
     :param scenario: reference, disturbance and duration.
     :param controller: the controller and its gains (``controller.controller`` picks it);
-        a ``valve_prbs`` scenario runs open loop instead
+        a ``valve_prbs`` or ``valve_null`` scenario runs open loop instead
         (:func:`simulate_valve_excitation`).
     :param plant: the true plant.
     :param sensor: the measurement chain (ideal when None).
@@ -294,7 +294,7 @@ def simulate(scenario: ScenarioParams, controller: ControllerParams, plant: Plan
         None or no delay: the command acts within its sample (:func:`closed_loop`).
     """
     sensor = sensor or SensorParams()
-    if scenario.reference == 'valve_prbs':  # open loop: no controller acts (docs/commissioning.md, excite)
+    if scenario.reference in OPEN_LOOP_REFERENCES:  # no controller acts (docs/commissioning.md)
         return simulate_valve_excitation(scenario, plant, sensor, controller.sample_period_s,
                                          controller.command_limit_v, None, scenario_name,
                                          substeps)

@@ -219,7 +219,7 @@ def scenario_trajectory(scenario: ScenarioParams, angle_rad: float = 0.0,
         if velocity_rad_s == 0.0:
             return excite
         return Initialised(excite, t0, angle_rad, velocity_rad_s, scenario.init_rate_rad_s)
-    if scenario.reference == 'valve_prbs':
+    if scenario.reference in ('valve_prbs', 'valve_null'):  # the open-loop excitations
         return Hold(angle_rad)
     raise ValueError(f'unknown reference {scenario.reference!r}')
 

@@ -36,6 +36,7 @@ import numpy as np
 from hydraulic_arc.core.controllers import I_E, INTERNALS
 from hydraulic_arc.core.metrics import result_metrics, tracking_metrics
 from hydraulic_arc.core.errors import ConfigError, HydraulicArcError
+from hydraulic_arc.core.excitation import OPEN_LOOP_REFERENCES
 from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import (CONTROLLERS, EXCITE_SCENARIOS, GAIN_SETS, SCENARIOS,
                                              RunSetup, load_setup)
@@ -555,8 +556,10 @@ def _run(args: argparse.Namespace, setup: RunSetup, children: _Children) -> dict
     if getattr(args, 'save', None):
         np.savez(args.save, t=t, k=k, internals=internals, fault=values[:, len(INTERNALS)],
                  names=np.array(INTERNALS))
-    # excite_valve runs open loop on the node too (Axis): no control law acts, as simulate says.
-    controller = 'open_loop' if setup.scenario.reference == 'valve_prbs' else args.controller
+    # excite_valve and excite_null run open loop on the node too (Axis): no control law acts,
+    # as simulate says.
+    controller = ('open_loop' if setup.scenario.reference in OPEN_LOOP_REFERENCES
+                  else args.controller)
     metrics = tracking_metrics(args.scenario, controller, t, internals[:, I_E],
                                internals, setup.controller.command_limit_v,
                                disturbance_series(setup.scenario, t))

@@ -1,19 +1,25 @@
 """Identify the plant (1)-(6) from excitation bags; write a plant and a controller file.
 
-``python -m hydraulic_arc identify BAG... [--out DIR] [--json] [--plot DIR]`` reads θ̇, P_L
-(``load_pressure``, or ``pressure_a`` − ``pressure_b``) and the sent command u
+``python -m hydraulic_arc identify BAG... [--null BAG] [--out DIR] [--json] [--plot DIR]`` reads
+θ̇, P_L (``load_pressure``, or ``pressure_a`` − ``pressure_b``) and the sent command u
 (``controller_state``'s ``u``) of each bag, fits the physical parameters with
 :mod:`hydraulic_arc.core.identification` on the first ``--train`` share of every bag and scores
-the fit on the rest (NRMSE of a free-run simulation). It writes, into ``--out``:
+the fit on the rest (NRMSE of a free-run simulation). Bags of a sweep across the valve's null
+(scenario ``excite_null``, as the bag records, or named with ``--null``) give the valve's
+dead band and offset instead (:func:`hydraulic_arc.core.identification.valve_null`), with
+the other parameters from the first kind of bag or, without one, from ``--plant``.
+It writes, into ``--out``:
 
 - ``identified_plant.yaml``: ``actuator_sim.yaml``'s format, the nominal file with the
-  identified ``plant.*`` values (``simulate --plant`` runs it as the identified rig);
+  identified ``plant.*`` values, the valve's null included when determined (``simulate
+  --plant`` runs it as the identified rig);
 - ``identified_controller.yaml``: a ``controller_node`` params file whose design model
   (``control.leakage_m5_per_ns``, ``control.valve_flow_gain``,
   ``control.valve_lag_compensation_s``) is the estimate and whose
   bounds Ω_ψ of J and B_m are the confidence intervals widened by the documented margin
   (:data:`hydraulic_arc.core.identification.CI_SIGMAS`, ``DRIFT_FRACTION``), the initial
-  estimates at the identified values; ``simulate --params`` and the node load it;
+  estimates at the identified values; ``simulate --params`` and the node load it (written
+  only when the bags identify the dynamics);
 - ``identification.json``: what ``--json`` prints.
 
 Too little excitation is a one-line error naming the parameters and why, never a guess.
@@ -26,6 +32,7 @@ import dataclasses
 import json
 import math
 import pathlib
+import sys
 from typing import Any, Sequence
 
 import numpy as np
@@ -37,6 +44,8 @@ from hydraulic_arc.core.setup_config import load_plant_file
 
 #: Default limit on the relative standard error of every identified parameter.
 DEFAULT_MAX_RELATIVE_SE = 0.05
+#: The scenario whose bags are sweeps across the valve's null.
+NULL_SCENARIO = 'excite_null'
 
 
 def _pressure_from_chambers(path: pathlib.Path, stamps: np.ndarray, ns: str) -> np.ndarray:
@@ -83,19 +92,82 @@ def load_record(path: 'str | pathlib.Path', namespace: str | None = None) -> idf
     if np.any(np.abs(steps - np.median(steps)) > 0.01 * np.median(steps)):
         raise idf.IdentificationError(f'{path}: the sample stamps are not uniform '
                                       '(missing samples): identification needs a gap-free run')
-    return idf.Record(t, run.angle_rad, run.velocity_rad_s, pressure, u, str(path))
+    return idf.Record(t, run.angle_rad, run.velocity_rad_s, pressure, u, str(path),
+                      run.scenario or '')
 
 
 def identify(records: Sequence[idf.Record], nominal: PlantParams, train: float = 0.7,
-             max_relative_se: float = DEFAULT_MAX_RELATIVE_SE) -> dict[str, Any]:
-    """Run both stages on ``records``; return the result object (``--json``'s).
+             max_relative_se: float = DEFAULT_MAX_RELATIVE_SE,
+             null_records: Sequence[idf.Record] = (),
+             valve_offset_v: float | None = None) -> dict[str, Any]:
+    """Identify the plant from ``records``; return the result object (``--json``'s).
 
-    :param nominal: the data-sheet plant: D_m and P_s are taken from it.
+    Records of scenario ``excite_null`` and ``null_records`` are sweeps across the valve's
+    null: they give the valve's dead band and offset (:func:`identify_valve_null`), the
+    others the dynamics (:func:`identify_dynamics`). ``parameters`` carries the valve's
+    names of :data:`hydraulic_arc.core.identification.VALVE_NULL` too, None where no sweep
+    determines them, with the reason in ``warnings``.
+
+    :param nominal: the data-sheet plant: D_m and P_s are taken from it, and all of the
+        dynamics when no record excites them.
     :param train: share of each record fitted; the rest scores the fit.
+    :param valve_offset_v: the valve's offset when known (it splits the dead band's edges);
+        None: the band's centre.
     :raises hydraulic_arc.core.identification.IdentificationError: too little excitation.
     """
     if not 0.2 <= train <= 1.0:
         raise idf.IdentificationError(f'--train must lie in [0.2, 1], got {train}')
+    sweeps = list(null_records) + [r for r in records if r.scenario == NULL_SCENARIO]
+    dynamic = [r for r in records if r.scenario != NULL_SCENARIO]
+    warnings: list[str] = []
+    if dynamic:
+        result = identify_dynamics(dynamic, nominal, train, max_relative_se)
+        plant = nominal.replace(**result['parameters'])
+    else:
+        plant = nominal
+        result = {
+            'parameters': {k: float(getattr(nominal, k)) for k in idf.IDENTIFIED},
+            'standard_errors': {k: None for k in idf.IDENTIFIED},
+            'relative_standard_errors': {k: None for k in idf.IDENTIFIED},
+            'known': {'displacement_m3_per_rad': nominal.displacement_m3_per_rad,
+                      'supply_pressure_pa': nominal.supply_pressure_pa},
+            'fit': {'method': 'none', 'train_fraction': train}, 'quality': []}
+        warnings.append('no bag excites the dynamics: the six dynamic parameters are the '
+                        '--plant file\'s, not identified')
+    null, why = identify_valve_null(sweeps, plant, valve_offset_v)
+    if null is None:
+        warnings.append(f'valve null not identified: {why}')
+    values = null.parameters() if null is not None else {k: None for k in idf.VALVE_NULL}
+    result['parameters'].update(values)
+    result['valve_null'] = None if null is None else {
+        'edge_pos_v': null.edge_pos_v, 'edge_neg_v': null.edge_neg_v,
+        'gain_neg_ratio': null.gain_neg_ratio, 'flow_gain_ratio': null.flow_gain_ratio,
+        'ci95': null.ci95, 'residual_rms_relative': null.residual_rms,
+        'samples': null.samples, 'offset_source': null.offset_source,
+        'bags': [r.label for r in sweeps]}
+    result['warnings'] = warnings
+    return result
+
+
+def identify_valve_null(sweeps: Sequence[idf.Record], plant: PlantParams,
+                        valve_offset_v: float | None = None
+                        ) -> tuple['idf.ValveNull | None', str]:
+    """Return the valve's null from the sweeps, or None and why not (a one-line reason)."""
+    if not sweeps:
+        return None, ('no sweep across the valve null among the bags (scenario excite_null, '
+                      'or --null BAG)')
+    try:
+        return idf.valve_null(sweeps, plant, valve_offset_v), ''
+    except idf.IdentificationError as err:
+        return None, str(err)
+
+
+def identify_dynamics(records: Sequence[idf.Record], nominal: PlantParams, train: float = 0.7,
+                      max_relative_se: float = DEFAULT_MAX_RELATIVE_SE) -> dict[str, Any]:
+    """Run both stages of the dynamics' fit on ``records``; return their part of the result.
+
+    :raises hydraulic_arc.core.identification.IdentificationError: too little excitation.
+    """
     parts = [r.split(train) for r in records]
     fit_on = [p[0] for p in parts]
     start = idf.equation_error(fit_on, nominal)
@@ -140,7 +212,8 @@ def plant_file_text(nominal_file: pathlib.Path, parameters: dict[str, float]) ->
     doc = yaml.safe_load(nominal_file.read_text())
     plant = node_section(doc, 'actuator_sim_node')['plant']
     for key, value in parameters.items():
-        plant[key] = float(value)
+        if value is not None:  # not determined: the nominal file's value stays
+            plant[key] = float(value)
     head = ('# Identified plant (python -m hydraulic_arc identify): actuator_sim.yaml with the\n'
             '# identified plant.* values; the rest is the nominal file '
             f'{nominal_file.name}.\n')
@@ -182,7 +255,7 @@ def plot_identification(records: Sequence[idf.Record], result: dict[str, Any],
     from hydraulic_arc.tools.plotting import plt
 
     folder.mkdir(parents=True, exist_ok=True)
-    plant = nominal.replace(**result['parameters'])
+    plant = nominal.replace(**{k: v for k, v in result['parameters'].items() if v is not None})
     offset = result['nuisance'][idf.TORQUE_OFFSET]
     fit_fig, fit_ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     res_fig, res_ax = plt.subplots(2, 2, figsize=(10, 6))
@@ -219,8 +292,16 @@ def plot_identification(records: Sequence[idf.Record], result: dict[str, Any],
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``identify`` arguments."""
-    parser.add_argument('bags', nargs='+', type=pathlib.Path, metavar='BAG',
-                        help='.mcap files or rosbag2 folders of excitation runs')
+    parser.add_argument('bags', nargs='*', type=pathlib.Path, metavar='BAG',
+                        help='.mcap files or rosbag2 folders of excitation runs (those of '
+                             'scenario excite_null give the valve null)')
+    parser.add_argument('--null', type=pathlib.Path, action='append', default=[],
+                        metavar='BAG', help='a bag of a sweep across the valve null that does '
+                                            'not record its scenario (repeatable)')
+    parser.add_argument('--valve-offset', type=float, default=None, metavar='V',
+                        help='the valve offset when known (data sheet, spool position): it '
+                             'splits the dead band into its two sides; default: the centre '
+                             'of the band')
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out/identify'),
                         help='folder for identified_plant.yaml, identified_controller.yaml '
                              'and identification.json (default %(default)s)')
@@ -229,8 +310,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--plot', type=pathlib.Path, default=None, metavar='DIR',
                         help='write identify_fit.png and identify_residuals.png')
     parser.add_argument('--plant', type=pathlib.Path, default=CONFIG_DIR / 'actuator_sim.yaml',
-                        help='nominal (data-sheet) plant file: D_m and P_s come from it, and '
-                             'the written plant file starts from it (default: the shipped one)')
+                        help='nominal (data-sheet) plant file: D_m and P_s come from it (all '
+                             'the dynamics for --null bags alone, e.g. an identified plant), '
+                             'and the written plant file starts from it (default: the shipped '
+                             'one)')
     parser.add_argument('--namespace', default=None, help='axis namespace of the topics')
     parser.add_argument('--train', type=float, default=0.7,
                         help='share of each bag fitted; the rest is held out (default 0.7)')
@@ -254,35 +337,57 @@ def run(args: argparse.Namespace) -> int:
     from hydraulic_arc.core.errors import CliError
 
     try:
+        if not args.bags and not args.null:
+            raise idf.IdentificationError('no bag given (BAG..., or --null BAG)')
         nominal = load_plant_file(args.plant)[0]
         records = [load_record(b, args.namespace) for b in args.bags]
-        result = identify(records, nominal, args.train, args.max_relative_se)
+        sweeps = [load_record(b, args.namespace) for b in args.null]
+        result = identify(records, nominal, args.train, args.max_relative_se, sweeps,
+                          args.valve_offset)
     except idf.IdentificationError as err:
         raise CliError(str(err)) from None
     result = _json_safe(result)
+    dynamic = result['fit']['method'] != 'none'
+    for line in result['warnings']:
+        print(f'hydraulic_arc: warning: {line}', file=sys.stderr)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / 'identified_plant.yaml').write_text(
-        plant_file_text(args.plant, result['parameters']))
-    (args.out / 'identified_controller.yaml').write_text(controller_file_text(result))
+    written = [args.out / 'identified_plant.yaml']
+    written[0].write_text(plant_file_text(args.plant, result['parameters']))
+    if dynamic:
+        written.append(args.out / 'identified_controller.yaml')
+        written[1].write_text(controller_file_text(result))
     (args.out / 'identification.json').write_text(json.dumps(result, indent=1))
-    paths = plot_identification(records, result, nominal, args.plot) if args.plot else []
+    fitted = [r for r in records if r.scenario != NULL_SCENARIO]
+    paths = (plot_identification(fitted, result, nominal, args.plot)
+             if args.plot and dynamic else [])
     if args.json:
         print(json.dumps(result))
         return 0
     print(f"{'parameter':32s} {'estimate':>12s} {'std error':>10s} {'rel':>8s}")
-    for k in idf.IDENTIFIED:
-        print(f"{k:32s} {result['parameters'][k]:12.5g} {result['standard_errors'][k]:10.3g} "
-              f"{100 * result['relative_standard_errors'][k]:7.3f}%")
+    if dynamic:
+        for k in idf.IDENTIFIED:
+            print(f"{k:32s} {result['parameters'][k]:12.5g} "
+                  f"{result['standard_errors'][k]:10.3g} "
+                  f"{100 * result['relative_standard_errors'][k]:7.3f}%")
+    null = result['valve_null']
+    if null is not None:
+        ci = null['ci95']
+        print(f"{'valve dead band edges (V)':32s} {null['edge_neg_v']:+.4f} ±{ci['edge_neg_v']:.2g}"
+              f" .. {null['edge_pos_v']:+.4f} ±{ci['edge_pos_v']:.2g} (95 %)")
+        for k in idf.VALVE_NULL:
+            print(f"{k:32s} {result['parameters'][k]:12.5g}")
+        print(f"valve offset: {null['offset_source']}; flow residual "
+              f"{100 * null['residual_rms_relative']:.2f} % of the flow rms")
     for q in result['quality']:
         print(f"{q['bag']}: held-out NRMSE θ̇ {q['nrmse_heldout_velocity']}, "
               f"P_L {q['nrmse_heldout_load_pressure']}")
-    for path in [args.out / 'identified_plant.yaml', args.out / 'identified_controller.yaml',
-                 *paths]:
+    for path in [*written, *paths]:
         print(f'wrote {path}')
     return 0
 
 
-__all__ = ['load_record', 'identify', 'plant_file_text', 'controller_file_text',
+__all__ = ['load_record', 'identify', 'identify_dynamics', 'identify_valve_null',
+           'plant_file_text', 'controller_file_text',
            'plot_identification', 'add_arguments', 'run']
 
 

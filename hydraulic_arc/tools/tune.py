@@ -240,11 +240,12 @@ def build_context(scenario_name: str, controller: str, gains: str, plant_file: p
                   duration_s: float | None, config_dir: pathlib.Path = CONFIG_DIR
                   ) -> dict[str, Any]:
     """Return the evaluation context (plain mappings) from the config files."""
+    from hydraulic_arc.core.excitation import OPEN_LOOP_REFERENCES
     from hydraulic_arc.core.setup_config import load_controller, load_plant_file, load_scenario
 
     plant, sensor = load_plant_file(plant_file)
     scenario = load_scenario(scenario_name, config_dir)
-    if scenario.reference == 'valve_prbs':
+    if scenario.reference in OPEN_LOOP_REFERENCES:
         raise ConfigError(f"scenario '{scenario_name}' runs open loop: nothing to tune")
     if duration_s is not None:
         scenario = scenario.replace(duration_s=duration_s)
