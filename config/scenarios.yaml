@@ -141,7 +141,7 @@
         disturbance_bias_nm: 0.0
         max_frequency_rad_s: 314.1592653589793
         valve_amplitude_v: 0.3
-      excite_null:  # open-loop sweep across the valve's null: triangle +/-1 V, 4 s period, window +/-0.3 rad
+      excite_null:  # open-loop sweep across the valve null: triangle +/-1 V, 4 s, window +/-0.3 rad
         reference: valve_null
         duration_s: 20.0
         amplitude_rad: 0.3

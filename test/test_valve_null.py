@@ -153,4 +153,9 @@ def test_excite_null_is_a_slow_triangle_across_null_guarded_by_its_window():
     # mirrored (no chatter) until it drives out past the other edge.
     assert exc.bounced(t_peak, s.amplitude_rad) == pytest.approx(-s.valve_amplitude_v)
     assert exc.bounced(t_peak + 0.01, 0.0) < 0.0
-    assert exc.bounced(t_peak + period / 2, -s.amplitude_rad) < 0.0  # mirrored back: −(−A)
+    # Half a period on, at the lower edge: the mirrored trough, −(−A) = +A, drives back in,
+    # so it is sent as it is.
+    assert exc.bounced(t_peak + period / 2, -s.amplitude_rad) == pytest.approx(
+        s.valve_amplitude_v)
+    # At the upper edge again, a command driving out flips the sweep back to itself.
+    assert exc.bounced(t_peak + period / 2 + 0.01, s.amplitude_rad) < 0.0

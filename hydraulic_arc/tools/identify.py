@@ -363,8 +363,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
-    print(f"{'parameter':32s} {'estimate':>12s} {'std error':>10s} {'rel':>8s}")
     if dynamic:
+        print(f"{'parameter':32s} {'estimate':>12s} {'std error':>10s} {'rel':>8s}")
         for k in idf.IDENTIFIED:
             print(f"{k:32s} {result['parameters'][k]:12.5g} "
                   f"{result['standard_errors'][k]:10.3g} "
@@ -372,8 +372,9 @@ def run(args: argparse.Namespace) -> int:
     null = result['valve_null']
     if null is not None:
         ci = null['ci95']
-        print(f"{'valve dead band edges (V)':32s} {null['edge_neg_v']:+.4f} ±{ci['edge_neg_v']:.2g}"
-              f" .. {null['edge_pos_v']:+.4f} ±{ci['edge_pos_v']:.2g} (95 %)")
+        print(f"{'valve dead band edges (V)':32s} {null['edge_neg_v']:+.4f} "
+              f"±{ci['edge_neg_v']:.2g} .. {null['edge_pos_v']:+.4f} "
+              f"±{ci['edge_pos_v']:.2g} (95 %)")
         for k in idf.VALVE_NULL:
             print(f"{k:32s} {result['parameters'][k]:12.5g}")
         print(f"valve offset: {null['offset_source']}; flow residual "
