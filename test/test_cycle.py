@@ -3,7 +3,8 @@
 import pytest
 
 from hydraulic_arc.core.axis import ANGLE, PRESSURE, VELOCITY, Axis, AxisOptions
-from hydraulic_arc.core.cycle import WATCHDOG_PERIOD_S, WATCHDOG_STALL_S, Backlog, Watchdog
+from hydraulic_arc.core.cycle import WATCHDOG_PERIOD_S, WATCHDOG_STALL_S, Backlog, Watchdog, \
+    next_tick
 from hydraulic_arc.core.params import ControllerParams
 from hydraulic_arc.core.safety import Fault, SafetyParams
 
@@ -164,3 +165,21 @@ def test_process_stalled_respects_max_overrun_s(stall_s, latched):
     axis.answer_newest(100.0)
     assert axis.process_stalled(stall_s) == latched
     assert bool(axis.supervisor.latched & Fault.OVERRUN) == latched
+
+
+def test_the_ticks_keep_absolute_deadlines_and_a_late_one_restarts_them():
+    # A tick that took 3 ms waits 7 ms for the next: no drift by the tick's own time.
+    at, wait = next_tick(10.0, 10.003)
+    assert at == pytest.approx(10.0 + WATCHDOG_PERIOD_S) and wait == pytest.approx(0.007)
+    ticks, now = [], 10.0
+    scheduled = now
+    for _ in range(100):
+        scheduled, wait = next_tick(scheduled, now)
+        now += wait + 0.002                     # woken on time, 2 ms of work
+        ticks.append(scheduled)
+    assert ticks[-1] == pytest.approx(10.0 + 100 * WATCHDOG_PERIOD_S)     # no drift
+    # 150 ms late (a stall): the next tick is now, not fifteen ticks in a burst.
+    at, wait = next_tick(scheduled, scheduled + 0.150)
+    assert (at, wait) == (scheduled + 0.150, 0.0)
+    at, wait = next_tick(at, at)
+    assert wait == pytest.approx(WATCHDOG_PERIOD_S)

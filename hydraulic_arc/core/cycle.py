@@ -25,6 +25,21 @@ WATCHDOG_PERIOD_S = 0.01
 WATCHDOG_STALL_S = 0.1
 
 
+def next_tick(scheduled_s: float, now_s: float,
+              period_s: float = WATCHDOG_PERIOD_S) -> tuple[float, float]:
+    """Return the watchdog's next tick time and the wait until it (steady clock, s).
+
+    The ticks keep to absolute deadlines, one period apart, so they do not drift with the
+    time each tick takes. A tick already late (the process did not run) restarts the
+    schedule from now instead of a burst of ticks to catch up.
+    """
+    scheduled_s += period_s
+    delay_s = scheduled_s - now_s
+    if delay_s < 0.0:
+        return now_s, 0.0
+    return scheduled_s, delay_s
+
+
 class Backlog:
     """Hold the newest complete sample until it is answered; count what it superseded."""
 

@@ -55,7 +55,7 @@ from hydraulic_arc.bags import wire
 from hydraulic_arc.core.axis import (ANGLE, CHANNEL_TOPICS, PRESSURE, PRESSURE_A,
                                      PRESSURE_B, STATE_NAMES, VELOCITY, Axis, AxisOptions,
                                      LoopStats)
-from hydraulic_arc.core.cycle import WATCHDOG_PERIOD_S, Watchdog
+from hydraulic_arc.core.cycle import Watchdog, next_tick
 from hydraulic_arc.core.params import ConfigError, ControllerParams, RealtimeOptions, spec
 from hydraulic_arc.core.safety import SafetyParams
 from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS, changes_of,
@@ -191,14 +191,11 @@ class ControllerNode(LifecycleNode):
         return locked
 
     def _watchdog_loop(self) -> None:
-        """Tick the watchdog every WATCHDOG_PERIOD_S (steady clock) until stopped."""
+        """Tick the watchdog at the deadlines of :func:`next_tick` until stopped."""
         next_at = time.monotonic()
         failed = False
         while True:
-            next_at += WATCHDOG_PERIOD_S
-            delay = next_at - time.monotonic()
-            if delay < 0.0:               # late (this process stalled): no burst of ticks
-                next_at, delay = time.monotonic(), 0.0
+            next_at, delay = next_tick(next_at, time.monotonic())
             if self._watchdog_stop.wait(delay) or not self.context.ok():
                 return
             try:
