@@ -1,6 +1,6 @@
 """Fault traces: the seconds around each newly latched fault, from the ring buffer to a bag.
 
-:class:`FaultWatch` reads the fault code (the ``position`` of the entry ``fault`` of each
+:class:`FaultWatch` reads the fault code (the last ``position`` entry of each
 ``controller_state``) in the data thread and reports the bits that newly latched.
 :class:`TraceWriter` is a thread of its own: it gets those reports through a queue (a put
 that never blocks the data thread), waits until ``after_s`` of log time has passed since
@@ -21,32 +21,57 @@ import dataclasses
 import datetime
 import pathlib
 import queue
+import struct
 import threading
 import time
 from typing import Callable, List, Optional, Sequence, Tuple
 
 from hydraulic_arc.bags.ring import Record, RingBuffer
-from hydraulic_arc.bags.wire import SensorParser
+from hydraulic_arc.bags.wire import STAMP_AT, WireError, read_joint_state
 from hydraulic_arc.core.safety import LATCHING, fault_names
+
+_LE_F64 = struct.Struct('<d')
+
 
 class FaultWatch:
     """
     The fault code of each ``controller_state`` message, and the bits newly latched.
 
-    The code is the ``position`` of the entry named ``fault``, read by a
-    :class:`hydraulic_arc.bags.wire.SensorParser` of that name: the first message of a
-    layout is checked in full, later ones are read at the offset it learnt.
+    The code is the message's last ``position`` entry (``fault`` in the axis core's row).
+    The first message of a layout is checked in full
+    (:func:`hydraulic_arc.bags.wire.read_joint_state`); later ones whose bytes after the
+    header stamp and before the ``position`` values (frame, names, the count) are the same
+    are read at the known offset, one ``unpack`` per message: this runs in the recorder's
+    data thread for every state.
     """
+
+    #: Where the bytes after the header stamp begin (the layout compared).
+    _AFTER_STAMP = STAMP_AT + 8
 
     def __init__(self) -> None:
         self.code = 0
-        self._parser = SensorParser('fault')
+        self._prefix: Optional[bytes] = None
+        self._at = 0              # the last position entry
+        self._values_at = 0       # the first
 
     def _fault_code(self, data: bytes) -> Optional[int]:
-        parsed = self._parser.joint_state(data)
-        if parsed is None or parsed[3]:
-            return None
-        value = parsed[1]
+        at = self._at
+        if (self._prefix is not None and len(data) >= at + 8
+                and data[self._AFTER_STAMP:self._values_at] == self._prefix):
+            value = _LE_F64.unpack_from(data, at)[0]
+        else:
+            try:
+                fields = read_joint_state(data)
+            except WireError:
+                return None
+            position = fields.arrays[0]
+            if not position:
+                return None
+            value = position[-1]
+            start, count = fields.spans[0]
+            if data[1] == 1:         # little-endian: the fast path's layout
+                self._at, self._values_at = start + 8 * (count - 1), start
+                self._prefix = bytes(data[self._AFTER_STAMP:start])
         if value != value or not 0 <= value < 2 ** 31:
             return None              # NaN or no fault code
         return int(value)
