@@ -5,6 +5,7 @@ Every test runs on ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` with this module'
 domain id and stops every process it starts (:class:`ros_helpers.Processes`).
 """
 
+import json
 import math
 import pathlib
 import subprocess
@@ -369,3 +370,85 @@ def test_replay_reproduces_a_recorded_run_with_faults(ros, procs, tmp_path):
     assert report['fault_mismatch_samples'] == 0, report       # replayed at the same samples
     assert report['resets_replayed'] == 2
     assert report['command_max_abs_difference_v'] <= 1e-9, report
+
+
+# -- the overspeed fault and the fault history ------------------------------------------------
+def start_featured(procs, ros, ns: str, *params: str) -> Axis:
+    """A controller with the overspeed at 2 rad/s, active and enabled."""
+    axis = start(procs, ros, ns, 'autostart:=true', 'safety.overspeed_rad_s:=2.0', *params)
+    axis.wait_ready()
+    axis.wait_controller_matched()
+    axis.spin_until(lambda: axis.enable and axis.enable[-1], 10.0, 'valve_enable true')
+    return axis
+
+
+def fault_history(axis: Axis) -> dict:
+    """The controller's ``~/fault_history`` answer."""
+    result = axis.call(Trigger, 'fault_history', Trigger.Request())
+    assert result.success
+    return json.loads(result.message)
+
+
+def test_overspeed_latches_zero_volts_and_valve_enable_false(ros, procs):
+    rig = start_featured(procs, ros, 'speed', 'valve_offset:=0.25')
+    rig.sample(0.0)
+    state = rig.sample(-0.002, omega=1.9)                  # below the speed: controlling
+    assert fault(state) == 0 and state.position[I_U] != 0.0
+    state = rig.sample(-0.002, omega=2.5)
+    assert fault(state) == Fault.OVERSPEED and state.position[I_U] == 0.0
+    # 0 V is the offset, exactly (the valve adapter's stop, no slew, no compensation).
+    rig.spin_until(lambda: rig.commands and rig.commands[-1] == 0.25, 5.0, '0 V sent')
+    rig.spin_until(lambda: rig.enable and not rig.enable[-1], 5.0, 'valve_enable false')
+    state = rig.sample(-0.002, omega=0.5)                  # latched: still 0 V
+    assert fault(state) == Fault.OVERSPEED and state.position[I_U] == 0.0
+    rig.sample(-0.002, omega=2.5)
+    result = rig.call(Trigger, 'reset_fault', Trigger.Request())
+    assert not result.success and 'overspeed' in result.message, result.message
+    rig.sample(-0.002, omega=0.5)
+    result = rig.call(Trigger, 'reset_fault', Trigger.Request())
+    assert result.success, result.message
+    rig.spin_until(lambda: rig.enable and rig.enable[-1], 5.0, 'valve_enable true again')
+    assert fault(rig.sample(-0.002)) == 0
+
+
+def test_fault_history_lists_the_faults_in_order_and_survives_reset_and_reactivation(ros, procs):
+    rig = start_featured(procs, ros, 'history')
+    assert fault_history(rig)['faults'] == []
+    rig.sample(0.0)
+    rig.sample(0.001, omega=3.0)                           # overspeed
+    rig.sample(0.001)
+    assert rig.call(Trigger, 'reset_fault', Trigger.Request()).success
+    rig.sample(0.001)
+    rig.sample(math.nan)                                   # sensor implausible
+    rig.sample(0.001)
+    assert rig.call(Trigger, 'reset_fault', Trigger.Request()).success
+    answer = fault_history(rig)
+    assert answer['capacity'] == 8 and answer['total'] == 2
+    first, second = answer['faults']
+    assert first['names'] == 'overspeed' and first['bits'] == 1024
+    assert first['omega_rad_s'] == 3.0 and first['theta_rad'] == 0.001
+    assert first['stamp_ns'] == 10 ** 9 + 2 * PERIOD_NS
+    assert second['names'] == 'sensor_implausible' and second['theta_rad'] is None
+    assert second['stamp_ns'] == 10 ** 9 + 5 * PERIOD_NS
+    assert [f['cleared_by'] for f in answer['faults']] == ['reset_fault'] * 2
+    assert first['time_s'] <= first['cleared_s'] <= second['time_s'] <= second['cleared_s']
+    # A third fault, cleared by a deactivate/activate: the history keeps all three.
+    rig.sample(0.001, omega=-2.5)
+    assert rig.transition(Transition.TRANSITION_DEACTIVATE)
+    assert rig.transition(Transition.TRANSITION_ACTIVATE)
+    faults = fault_history(rig)['faults']
+    assert [f['names'] for f in faults] == ['overspeed', 'sensor_implausible', 'overspeed']
+    assert faults[2]['omega_rad_s'] == -2.5 and faults[2]['cleared_by'] == 'activate'
+    assert faults[:2] == answer['faults']
+    # /diagnostics carries the same list.
+    rig.diags.clear()
+
+    def diagnosed():
+        for array in rig.diags:
+            for status in array.status:
+                if status.name == 'controller_node: axis controller':
+                    values = {kv.key: kv.value for kv in status.values}
+                    return json.loads(values['fault_history'])
+        return None
+    rig.spin_until(lambda: diagnosed() is not None, 5.0, 'diagnostics')
+    assert diagnosed() == faults

@@ -676,13 +676,20 @@ class BagWriter:
         finally:
             self._file.close()
         if self._folder is not None:
-            # MetadataIo::write_metadata: metadata.yaml wraps it in rosbag2_bagfile_information.
-            text = yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False)
-            try:
-                (self._folder / 'metadata.yaml').write_text(text, encoding='utf-8')
-            except OSError as err:
-                raise BagError(f'cannot write {self._folder}/metadata.yaml: '
-                               f'{err.strerror or err}') from None
+            write_metadata_yaml(self._folder, info)
+
+
+def write_metadata_yaml(folder: pathlib.Path, info: dict) -> None:
+    """Write a rosbag2 folder's ``metadata.yaml`` (``MetadataIo::write_metadata``: the
+    information wrapped in ``rosbag2_bagfile_information``).
+
+    :raises BagError: one line, where the folder cannot be written.
+    """
+    text = yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False)
+    try:
+        (folder / 'metadata.yaml').write_text(text, encoding='utf-8')
+    except OSError as err:
+        raise BagError(f'cannot write {folder}/metadata.yaml: {err.strerror or err}') from None
 
 
 # ---------------------------------------------------------------------------------------------

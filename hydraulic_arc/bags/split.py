@@ -33,8 +33,6 @@ import os
 import pathlib
 from typing import Any, Dict, List, Optional, Tuple
 
-import yaml
-
 from hydraulic_arc.bags import rosbag_mcap as rb
 from hydraulic_arc.core.errors import BagError
 
@@ -259,9 +257,4 @@ class SplitBagWriter:
                     self._current.file_path.unlink()
                 except OSError:
                     pass
-        text = yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False)
-        try:
-            (self.path / 'metadata.yaml').write_text(text, encoding='utf-8')
-        except OSError as err:
-            raise BagError(f'cannot write {self.path}/metadata.yaml: '
-                           f'{err.strerror or err}') from None
+        rb.write_metadata_yaml(self.path, info)
