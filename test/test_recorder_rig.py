@@ -36,7 +36,7 @@ CONFIG = ROOT / 'config'
 NS = '/trc'
 PERIOD = '0.002'                 # 500 Hz: what the 2-core machine keeps (test_realtime_rig)
 BEFORE_S, AFTER_S = 2.0, 1.0
-DOMAIN, = lease_domains(1, pool=range(60, 70))
+DOMAIN, = lease_domains(1)
 
 
 class Client(Spinner):

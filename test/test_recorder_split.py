@@ -158,7 +158,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 #: The sample topics of a lock-step run (no /diagnostics: the recorder's own would start
 #: the recording before the driver does).
 TOPICS = "['angle','velocity','load_pressure','valve_command','controller_state','/clock']"
-DOMAINS = lease_domains(3, pool=range(60, 70))
+DOMAINS = lease_domains(3)
 
 
 @pytest.fixture

@@ -156,7 +156,7 @@ rclpy = pytest.importorskip('rclpy')
 
 from ros_helpers import NodeSpinner, lease_domains, ros_domain  # noqa: E402
 
-DOMAINS = lease_domains(2, pool=range(60, 70))
+DOMAINS = lease_domains(2)
 
 
 class _Rig:
