@@ -129,7 +129,8 @@ def test_the_walk_passes_a_tree():
 
 #: The tiers, lowest first: a module may import its own tier and those below it, never one
 #: above (the package's face, ``hydraulic_arc/__init__.py``, sits below them all).
-TIERS = ('hydraulic_arc', 'hydraulic_arc.core', 'hydraulic_arc.bags', 'hydraulic_arc.nodes',
+TIERS = ('hydraulic_arc', 'hydraulic_arc.core', 'hydraulic_arc.bags', 'hydraulic_arc.hardware',
+         'hydraulic_arc.nodes',
          'hydraulic_arc.tools', 'hydraulic_arc.__main__')
 
 

@@ -50,7 +50,7 @@ def _import_blocked(modules: list[str], blocked: set[str]) -> subprocess.Complet
                           cwd=PACKAGE.parent, timeout=120)
 
 
-@pytest.mark.parametrize('tier', ['core', 'bags'])
+@pytest.mark.parametrize('tier', ['core', 'bags', 'hardware'])
 def test_tier_imports_without_rclpy_and_matplotlib(tier):
     modules = _modules(tier)
     assert len(modules) >= 2, modules

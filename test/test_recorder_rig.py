@@ -132,8 +132,9 @@ def test_a_stalled_controller_leaves_a_trace_with_its_context(tmp_path):
     assert 0 <= (angle[0] - start_ns) / 1e9 <= 0.05, (start_ns, angle[0])
     assert AFTER_S <= (end_ns - fault_ns) / 1e9 and 0 <= (end_ns - angle[-1]) / 1e9 <= 0.05
     # analyze reads it with the fault marked: the time after the fault is excluded, as
-    # faulted, or as not active where the stalled controller answered nothing (the 200 ms
-    # stall, which may begin before the fault latches: + 0.3 s).
+    # faulted, or as not active where the stalled controller answered nothing. The stall
+    # begins before the fault latches (at the SIGSTOP), and nothing before the SIGSTOP is
+    # excluded (0.3 s of margin: the driver and the recorder on a loaded machine).
     plots = tmp_path / 'plots'
     proc = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'analyze', str(trace),
                            '--namespace', NS, '--plot', str(plots), '--json'], cwd=ROOT,
@@ -143,5 +144,5 @@ def test_a_stalled_controller_leaves_a_trace_with_its_context(tmp_path):
     excluded = metrics['excluded']
     out_s = excluded['faulted_s'] + excluded['inactive_s']
     assert excluded['faulted_samples'] >= 1, excluded
-    assert AFTER_S - 0.1 <= out_s <= (end_ns - fault_ns) / 1e9 + 0.3, excluded
+    assert AFTER_S - 0.1 <= out_s <= (end_ns - stop_ns) / 1e9 + 0.3, excluded
     assert (plots / 'overview.png').is_file()

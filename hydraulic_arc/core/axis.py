@@ -335,17 +335,43 @@ class Axis:
         held = self.backlog.take()
         if held is None:
             return False
-        skipped = self.backlog.last_skipped
         if self.backlog.last_overrun:
-            limit_s = self.supervisor.params.max_overrun_s
-            period_s = self.control.sample_period_s
-            if limit_s > 0.0 and skipped * period_s > limit_s:
-                self.supervisor.latch(
-                    Fault.OVERRUN, f'overrun: {skipped} samples ({skipped * period_s * 1e3:.4g}'
-                    f' ms) skipped in a row before this answer (max_overrun_s '
-                    f'{limit_s * 1e3:g} ms)')
+            self._judge_overrun(self.backlog.last_skipped, 'samples', 'skipped in a row '
+                                'before this answer')
         verdict, sample = held
         return self._answer(verdict, sample, now_s, None, wall_ns)
+
+    def _judge_overrun(self, skipped: int, what: str, how: str) -> bool:
+        """Latch ``OVERRUN`` when ``skipped`` periods exceed ``safety.max_overrun_s``."""
+        limit_s = self.supervisor.params.max_overrun_s
+        period_s = self.control.sample_period_s
+        if limit_s <= 0.0 or skipped * period_s <= limit_s:
+            return False
+        self.supervisor.latch(
+            Fault.OVERRUN, f'overrun: {skipped} {what} ({skipped * period_s * 1e3:.4g} ms) '
+            f'{how} (max_overrun_s {limit_s * 1e3:g} ms)')
+        return True
+
+    def cycle_overrun(self, missed: int) -> bool:
+        """Count a cycle of the in-process loop whose work passed ``missed`` deadlines.
+
+        The same policy as a backlog's skipped samples: counted as an overrun, and more
+        than ``safety.max_overrun_s`` of missed periods in one go latch ``OVERRUN``.
+
+        :return: True when the answer became 0 V (send it now).
+        """
+        backlog = self.backlog
+        backlog.overruns += 1
+        backlog.skipped += missed
+        backlog.longest_overrun = max(backlog.longest_overrun, missed)
+        if not self.active or self.supervisor.fault_code & Fault.OVERRUN:
+            return False
+        if self._judge_overrun(missed, 'cycles', 'missed by one cycle of the control loop'):
+            self.stop()
+            self.state[I_U] = 0.0
+            self.state[I_FAULT] = self.supervisor.fault_code
+            return True
+        return False
 
     def step(self, stamp_ns: int | None, theta: float, omega: float, p_l: float,
              now_s: float, chambers: tuple[float, float] | None = None,
@@ -576,6 +602,11 @@ class Axis:
                 'last_stamp_ns': stamps.last_ns if stamps.last_ns is not None else -1,
                 'faults_total': self.history.total,
                 'fault_history': self.history.compact()}
+
+    @property
+    def last_sample(self) -> Sample | None:
+        """The latest sample answered: (stamp_ns, θ, θ̇, P_L, (P_A, P_B) or None, missing)."""
+        return self._sample
 
     # -- counts of the parts, by their old names ------------------------------------------
     @property

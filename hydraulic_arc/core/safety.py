@@ -68,6 +68,7 @@ class Fault(enum.IntFlag):
     OVERRUN = 512            #: latched: the controller skipped samples for max_overrun_s
     OVERSPEED = 1024         #: latched: |θ̇| above safety.overspeed_rad_s
     PRESSURE_LIMIT = 2048    #: latched: |P_L| above its hard limit for the set delay
+    HARDWARE_ERROR = 4096    #: latched: the hardware interface raised (in-process loop)
 
 
 _NONE = Fault.NONE
@@ -75,7 +76,7 @@ _NONE = Fault.NONE
 LATCHING = (Fault.SENSOR_TIMEOUT | Fault.SENSOR_IMPLAUSIBLE | Fault.FOLLOWING_ERROR
             | Fault.STAMP_IMPLAUSIBLE | Fault.SAMPLE_PERIOD_MISMATCH | Fault.FOREIGN_COMMANDER
             | Fault.JOINT_MISSING | Fault.SAMPLE_STALE | Fault.OVERRUN | Fault.OVERSPEED
-            | Fault.PRESSURE_LIMIT)
+            | Fault.PRESSURE_LIMIT | Fault.HARDWARE_ERROR)
 
 #: diagnostic_msgs/DiagnosticStatus levels (the numbers of the message definition).
 OK, WARN, ERROR = 0, 1, 2

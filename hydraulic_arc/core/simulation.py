@@ -354,6 +354,17 @@ def simulate_valve_excitation(scenario: ScenarioParams, plant: PlantParams,
     return RunData(scenario_name, 'open_loop', t, log_meas, log_int, state=log_x,
                    disturbance_nm=disturbance_series(scenario, t), final_state=sim.x.copy())
 
+def chamber_pressures(load_pressure_pa: float, supply_pressure_pa: float) -> tuple[float, float]:
+    """Return (P_A, P_B) of a symmetric axis with this load pressure P_L = P_A − P_B.
+
+    The plant model (3)-(4) has one state, P_L. For a critically centred, matched four-way
+    valve on a symmetric actuator with return at 0 Pa the chambers move symmetrically about
+    P_s/2: P_A = (P_s + P_L)/2, P_B = (P_s − P_L)/2 (both in [0, P_s] since |P_L| < P_s).
+    """
+    return (0.5 * (supply_pressure_pa + load_pressure_pa),
+            0.5 * (supply_pressure_pa - load_pressure_pa))
+
+
 class ActuatorSim:
     """The simulated actuator, one sample at a time: what ``actuator_sim_node`` wraps.
 

@@ -67,7 +67,7 @@ from hydraulic_arc.nodes.common import (BEST_EFFORT_QOS, CLOCK_QOS, CONTROL_QOS,
                                         period_ns, raw_publisher, raw_subscription, run)
 from hydraulic_arc.core.params import ConfigError, Params, PlantParams, SensorParams, spec
 from hydraulic_arc.core.safety import OK, WARN
-from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, ActuatorSim
+from hydraulic_arc.core.simulation import DEFAULT_SUBSTEPS, ActuatorSim, chamber_pressures
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,15 +134,6 @@ class ActuatorSimOptions(Params):
         if self.publish_period_s <= 0.0:
             return 1
         return int(round(self.publish_period_s / self.sample_period_s))
-
-
-def chamber_pressures(load_pressure_pa: float, supply_pressure_pa: float) -> tuple[float, float]:
-    """Return (P_A, P_B) of a symmetric axis with this load pressure P_L = P_A − P_B.
-
-    Matched, critically centred valve, return at 0 Pa: P_A + P_B = P_s (module docstring).
-    """
-    return (0.5 * (supply_pressure_pa + load_pressure_pa),
-            0.5 * (supply_pressure_pa - load_pressure_pa))
 
 
 class _JointStateWire:

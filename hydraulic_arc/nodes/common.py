@@ -85,6 +85,26 @@ _NO_PUB_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 _NO_SUB_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
+def declare_prefixed(node: Node, prefix: str) -> dict:
+    """Declare every parameter given to ``node`` under ``prefix`` and return them unprefixed.
+
+    For parameters whose names the package cannot know (``hardware_params.*`` of a rig's own
+    interface class): each one given on the command line or in a params file is declared
+    with its value, so that ``ros2 param list`` shows it. rclpy has no public view of the
+    overrides before a parameter is declared, so the node's ``_parameter_overrides`` (the
+    dict rclpy's own ``declare_parameter`` reads) is read.
+    """
+    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    values = {}
+    for name in sorted(overrides):
+        if name.startswith(prefix) and len(name) > len(prefix):
+            if not node.has_parameter(name):
+                node.declare_parameter(name, overrides[name].value,
+                                       ParameterDescriptor(read_only=True))
+            values[name[len(prefix):]] = node.get_parameter(name).value
+    return values
+
+
 def raw_publisher(node: Node, msg_type: type, topic: str, qos: QoSProfile):
     """Create a publisher for pre-serialised bytes (:class:`CdrMessage`) on a hot topic.
 

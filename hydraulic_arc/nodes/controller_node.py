@@ -63,6 +63,7 @@ from hydraulic_arc.nodes.common import (CONTROL_QOS, DIAGNOSTICS_QOS, STATE_QOS,
                                         guard_transitions, load_named_scenario,
                                         other_publishers, raw_publisher,
                                         refuse_duplicate_name, run)
+from hydraulic_arc.nodes.hardware_mode import HardwareMode
 from hydraulic_arc.nodes.realtime import GcGuard, apply_realtime, keep_off_shared_memory
 
 __all__ = ['ControllerNode', 'ControllerNodeOptions', 'LoopStats', 'STATE_NAMES', 'main',
@@ -112,6 +113,17 @@ class ControllerNodeOptions(AxisOptions):
                            'manager needed).', read_only=True)
     diagnostics_period_s: float = spec(0.25, 's', 'Period of the /diagnostics status.',
                                        0.01, 10.0, read_only=True)
+    hardware: str = spec(
+        '', '', "In-process loop: the hardware interface 'package.module:Class' that reads "
+        'the sensors and writes the valve in a control thread of this process, its '
+        'parameters under hardware_params.*; empty: the topic mode (sensor and command '
+        'topics).', read_only=True)
+    monitor_period_s: float = spec(
+        0.01, 's', 'In-process loop: period of the decimated controller_state, joint_states '
+        'and pressure topics.', 0.001, 10.0, read_only=True)
+    trace_dir: str = spec(
+        '', '', 'In-process loop: folder of the full-rate trace bag of every cycle '
+        '(hardware_<date>_<time>.mcap per activation); empty: no trace.', read_only=True)
 
 
 class ControllerNode(LifecycleNode):
@@ -149,7 +161,11 @@ class ControllerNode(LifecycleNode):
         self._rate_hz = 0.0
         self._command_topic = self.resolve_topic_name('valve_command')
         self._multi = options.valve_message == 'float64_multi_array'
-        self._command_pub = self.create_publisher(
+        self.steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        # The in-process loop writes the valve through its interface: no command topic that
+        # a driver on the domain could act on.
+        self.hardware = HardwareMode(self) if options.hardware else None
+        self._command_pub = None if self.hardware else self.create_publisher(
             Float64MultiArray if self._multi else Float64, 'valve_command',
             command_qos(options),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
@@ -163,7 +179,7 @@ class ControllerNode(LifecycleNode):
         if _TRANSPORT_SET:
             self.get_logger().info(f'DDS transport: UDP only, no shared memory '
                                    f'({_TRANSPORT_SET})')
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        steady = self.steady_clock
         self.create_timer(options.diagnostics_period_s, self._locked(self._publish_diagnostics),
                           clock=steady)
         self.create_timer(GRAPH_CHECK_S, self._locked(self._check_graph), clock=steady)
@@ -177,10 +193,30 @@ class ControllerNode(LifecycleNode):
             self.trigger_activate()
         # The watchdog is a thread of its own, not an executor timer: its 0 V must not
         # depend on the executor, which can hold a timer back behind a burst of samples.
+        # The in-process loop judges the sensor timeout and its own overruns every cycle.
         self._watchdog_stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watchdog_loop,
                                           name='controller-watchdog', daemon=True)
-        self._watchdog.start()
+        if self.hardware is None:
+            self._watchdog.start()
+
+    # What the in-process loop (nodes.hardware_mode) shares with the node.
+    axis_lock = property(lambda self: self._lock, doc='The axis lock.')
+    gc = property(lambda self: self._gc, doc='The garbage-collector guard.')
+    realtime_options = property(lambda self: self._realtime, doc='The real-time settings.')
+
+    @property
+    def realtime_in_effect(self) -> dict | None:
+        """The real-time settings that took effect (None: not applied yet)."""
+        return self._realtime_in_effect
+
+    @realtime_in_effect.setter
+    def realtime_in_effect(self, done: dict) -> None:
+        self._realtime_in_effect = done
+
+    def publish_state(self, stamp_ns: int, state: bytes) -> None:
+        """Publish one controller_state row (pre-serialised)."""
+        self._state_pub.publish(self._state.pack_doubles(stamp_ns, state))
 
     def _locked(self, callback):
         """Return ``callback`` run under the axis lock (an executor callback)."""
@@ -258,8 +294,14 @@ class ControllerNode(LifecycleNode):
         # the sensor timeout.
         self.axis.controller.reset()
         self.axis.controller.step(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self._subscribe()
-        if self._realtime_in_effect is None:      # once per process: one warning per setting
+        if self.hardware is not None:
+            if not self.hardware.configure():
+                return TransitionCallbackReturn.FAILURE
+        else:
+            self._subscribe()
+        if self._realtime_in_effect is None and self.hardware is None:
+            # Once per process: one warning per setting. The in-process loop applies them
+            # to its control thread when it starts.
             logger = self.get_logger()
             self._realtime_in_effect = apply_realtime(self._realtime, logger.warning,
                                                       logger.info)
@@ -268,13 +310,18 @@ class ControllerNode(LifecycleNode):
         self._publish_command_zero()
         self.get_logger().info(f'configured: {self.axis.control.controller}, reference '
                                f'{self.options.reference_mode}, scenario '
-                               f'{self.options.scenario}; sensors '
-                               f"{', '.join(self.axis.topics_needed)}")
+                               f'{self.options.scenario}; '
+                               + (f'hardware {self.options.hardware}' if self.hardware else
+                                  f"sensors {', '.join(self.axis.topics_needed)}"))
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Start a fresh run: initial estimates, faults cleared, reference on next sample."""
-        self.axis.activate()
+        if self.hardware is not None:
+            if not self.hardware.activate():
+                return TransitionCallbackReturn.FAILURE
+        else:
+            self.axis.activate()
         self.lifecycle = 'active'
         self._gc.activated()
         self._publish_enable()
@@ -287,7 +334,9 @@ class ControllerNode(LifecycleNode):
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Drop the subscriptions."""
+        """Drop the subscriptions (the hardware interface)."""
+        if self.hardware is not None:
+            self.hardware.cleanup()
         for sub in self._sensor_subs:
             self.destroy_subscription(sub)
         self._sensor_subs = []
@@ -309,6 +358,8 @@ class ControllerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _stop_and_publish(self) -> None:
+        if self.hardware is not None:
+            self.hardware.deactivate()      # outside the axis lock: the thread takes it
         self.axis.deactivate()
         self._publish_command_zero()
         self._publish_enable()
@@ -455,6 +506,9 @@ class ControllerNode(LifecycleNode):
         return self._command.pack(0, value)
 
     def _send(self, value: float) -> None:
+        if self.hardware is not None:
+            self.hardware.write_zero()      # while the control thread runs, it writes
+            return
         self._command_pub.publish(self._command_message(value))
 
     def _publish_command_zero(self) -> None:
@@ -467,10 +521,14 @@ class ControllerNode(LifecycleNode):
     def publish_zero(self) -> None:
         """Publish 0 V and wait briefly until the subscribers have it (shutdown path)."""
         self.stop_watchdog()
+        if self.hardware is not None:
+            self.hardware.deactivate()
         with self._lock:
             self.axis.deactivate()
             self._publish_command_zero()
             self._publish_enable()
+        if self._command_pub is None:
+            return
         try:
             self._command_pub.wait_for_all_acked(Duration(seconds=0.5))
         except Exception:  # noqa: BLE001 - best effort on the way out
@@ -478,6 +536,10 @@ class ControllerNode(LifecycleNode):
 
     def _check_graph(self) -> None:
         """Latch foreign_commander while another publisher is on the command topic."""
+        if self.hardware is not None:       # no command topic: the interface writes
+            if self.axis.enabled != self._enable_sent:
+                self._publish_enable()
+            return
         others = other_publishers(self, self._command_topic)
         had = self.axis.supervisor.faulted
         self.axis.foreign_commanders(others)
@@ -508,8 +570,11 @@ class ControllerNode(LifecycleNode):
                   # What this node's writers matched: a subscriber that sees the publisher
                   # may not be matched by it yet (DDS discovery runs both ways), and a
                   # volatile topic's samples before the match never reach it.
-                  'controller_state_subscribers': self._state_pub.get_subscription_count(),
-                  'valve_command_subscribers': self._command_pub.get_subscription_count()}
+                  'controller_state_subscribers': self._state_pub.get_subscription_count()}
+        if self.hardware is not None:
+            values.update(self.hardware.values())
+        else:
+            values['valve_command_subscribers'] = self._command_pub.get_subscription_count()
         if self._realtime_in_effect is not None:
             values.update({f'rt_{k}': str(v) for k, v in self._realtime_in_effect.items()})
         self._diag_pub.publish(diagnostics(self.get_clock().now().to_msg(),
@@ -537,7 +602,8 @@ class ControllerNode(LifecycleNode):
                        response: Trigger.Response) -> Trigger.Response:
         """Answer with :meth:`LoopStats.summary` as JSON (since the last activation)."""
         response.success = True
-        response.message = json.dumps(self.axis.stats.summary(self._wall_stamps))
+        response.message = json.dumps(self.hardware.loop_stats() if self.hardware is not None
+                                      else self.axis.stats.summary(self._wall_stamps))
         return response
 
     def _on_fault_history(self, request: Trigger.Request,

@@ -122,8 +122,12 @@ def _each_thread(call: Callable[[int], None]) -> None:
 
 
 def apply_realtime(options: RealtimeOptions, warn: Callable[[str], None],
-                   info: Callable[[str], None]) -> dict:
+                   info: Callable[[str], None], this_thread_only: bool = False) -> dict:
     """Apply the settings to every thread of the process; return what took effect.
+
+    :param this_thread_only: the priority and the affinity go to the calling thread alone
+        (the control thread of the in-process loop, where no middleware thread is on the
+        control path); ``lock_memory`` is for the whole process either way.
 
     :param warn: called once per setting that could not be applied, with how to permit it.
     :param info: called once with a summary of what was applied (when anything was asked).
@@ -131,11 +135,12 @@ def apply_realtime(options: RealtimeOptions, warn: Callable[[str], None],
         what is in effect (0, False, [] where not asked or not permitted).
     """
     done = {'thread_priority': 0, 'lock_memory': False, 'cpu_affinity': []}
+    each = (lambda call: call(threading.get_native_id())) if this_thread_only else _each_thread
     if options.cpu_affinity:
         cores = sorted(set(options.cpu_affinity))
         try:
-            _each_thread(lambda tid: os.sched_setaffinity(tid, cores))
-            done['cpu_affinity'] = sorted(os.sched_getaffinity(0))
+            each(lambda tid: os.sched_setaffinity(tid, cores))
+            done['cpu_affinity'] = sorted(os.sched_getaffinity(threading.get_native_id()))
         except OSError as exc:
             allowed = sorted(os.sched_getaffinity(0))
             warn(f'cpu_affinity {cores} not applied ({exc.strerror}): the cores this '
@@ -151,7 +156,7 @@ def apply_realtime(options: RealtimeOptions, warn: Callable[[str], None],
     if options.thread_priority > 0:
         try:
             param = os.sched_param(options.thread_priority)
-            _each_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, param))
+            each(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, param))
             done['thread_priority'] = options.thread_priority
         except OSError as exc:
             why = PRIORITY_HINT if exc.errno == errno.EPERM else exc.strerror
