@@ -84,7 +84,8 @@ def load_interface(spec: str, params: Mapping[str, Any]):
         raise HardwareError(f'hardware {spec!r}: {module_name} has no class {class_name}')
     missing = [name for name in ('read', 'write') if not callable(getattr(cls, name, None))]
     if missing:
-        raise HardwareError(f"hardware {spec!r}: {class_name} has no {', '.join(missing)}()")
+        raise HardwareError(f"hardware {spec!r}: {class_name} has no "
+                            f"{', '.join(name + '()' for name in missing)}")
     try:
         return cls(dict(params))
     except Exception as exc:  # noqa: BLE001 - the rig's class: any error is one line

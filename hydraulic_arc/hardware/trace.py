@@ -5,11 +5,12 @@ encodes messages. So it only stores each cycle's row in :class:`TraceRing`, a fi
 ring in ``/dev/shm`` (numpy memmap: a plain store, no allocation), and a process of its own,
 ``python -m hydraulic_arc.hardware.trace RING BAG META``, at normal priority, copies the
 rows out every :data:`POLL_S`, encodes them in blocks (:mod:`hydraulic_arc.bags.wire`'s
-templates) and writes the bag. The bag is the usual one: ``angle``, ``velocity``,
-``load_pressure`` (or ``pressure_a``/``pressure_b``) and ``controller_state`` for every
-answered sample at its stamp, ``valve_command`` for every cycle at the cycle's system time,
-and the ``hydraulic_arc`` provenance record, so ``analyze``, ``replay`` and ``identify`` read
-it as any run. A second record, ``hydraulic_arc_trace``, gives the cycles written and lost.
+templates) and writes the bag. The bag is a rig's: ``joint_states`` (position and velocity,
+the recorder's input mapping naming it as ``angle`` and ``velocity``), ``load_pressure`` (or
+``pressure_a``/``pressure_b``) and ``controller_state`` for every answered sample at its
+stamp, ``valve_command`` for every cycle at the cycle's system time, and the
+``hydraulic_arc`` provenance record, so ``analyze``, ``replay`` and ``identify`` read it as
+any run. A second record, ``hydraulic_arc_trace``, gives the cycles written and lost.
 
 The ring holds :data:`RING_SECONDS` of cycles. A writer that falls further behind loses the
 oldest rows (counted in ``lost``, never silently); the control thread never waits for it.
@@ -158,10 +159,9 @@ def encode_block(ints: np.ndarray, floats: np.ndarray, joint: str,
     out: Dict[str, tuple] = {}
     n = int(answered.sum())
     if n:
-        out['angle'] = (stamps, joint_state_template([joint], n_position=1).pack(
-            stamps, position=f[:, F_THETA:F_THETA + 1]))
-        out['velocity'] = (stamps, joint_state_template([joint], n_velocity=1).pack(
-            stamps, velocity=f[:, F_OMEGA:F_OMEGA + 1]))
+        out['joint_states'] = (stamps, joint_state_template(
+            [joint], n_position=1, n_velocity=1).pack(
+                stamps, position=f[:, F_THETA:F_THETA + 1], velocity=f[:, F_OMEGA:F_OMEGA + 1]))
         pressure = fluid_pressure_template()
         zeros = np.zeros(n)
         if chambers:
@@ -189,7 +189,7 @@ def write_trace(ring: TraceRing, bag_path: pathlib.Path, metadata: Mapping[str, 
     from hydraulic_arc.bags import rosbag_mcap as rb
     from hydraulic_arc.bags.wire import FLOAT64, FLUID_PRESSURE, JOINT_STATE
 
-    types = {'angle': JOINT_STATE, 'velocity': JOINT_STATE, 'load_pressure': FLUID_PRESSURE,
+    types = {'joint_states': JOINT_STATE, 'load_pressure': FLUID_PRESSURE,
              'pressure_a': FLUID_PRESSURE, 'pressure_b': FLUID_PRESSURE,
              'controller_state': JOINT_STATE, 'valve_command': FLOAT64}
     ns = namespace.rstrip('/') + '/'
@@ -216,6 +216,17 @@ def write_trace(ring: TraceRing, bag_path: pathlib.Path, metadata: Mapping[str, 
             time.sleep(poll_s)
         bag.add_metadata('hydraulic_arc_trace', {k: str(v) for k, v in counts.items()})
     return counts
+
+
+def trace_inputs(namespace: str, chambers: bool) -> Dict[str, str]:
+    """Return the trace's input-to-topic mapping (the recorder's ``inputs`` record key)."""
+    ns = namespace.rstrip('/') + '/'
+    inputs = {'angle': ns + 'joint_states', 'velocity': ns + 'joint_states'}
+    if chambers:
+        inputs.update(pressure_a=ns + 'pressure_a', pressure_b=ns + 'pressure_b')
+    else:
+        inputs['load_pressure'] = ns + 'load_pressure'
+    return inputs
 
 
 def writer_command(ring_path: pathlib.Path, bag_path: pathlib.Path,

@@ -297,6 +297,7 @@ class ControllerNode(LifecycleNode):
         if self.hardware is not None:
             if not self.hardware.configure():
                 return TransitionCallbackReturn.FAILURE
+            self._subscribe_target()
         else:
             self._subscribe()
         if self._realtime_in_effect is None and self.hardware is None:
@@ -404,6 +405,9 @@ class ControllerNode(LifecycleNode):
             # take call, the message type, the handler).
             handle = sub.handle
             self._drains.append((handle, handle.take_message, sub.msg_type, handler))
+        self._subscribe_target()
+
+    def _subscribe_target(self) -> None:
         self._sensor_subs.append(self.create_subscription(
             Float64, 'target_angle', self._locked(self._on_target), CONTROL_QOS))
 

@@ -29,11 +29,13 @@ import time
 from typing import Any, Optional
 
 from sensor_msgs.msg import FluidPressure, JointState
+import yaml
 
 from hydraulic_arc.bags import recording
 from hydraulic_arc.hardware.interface import HardwareError, load_interface
 from hydraulic_arc.hardware.loop import ControlLoop
-from hydraulic_arc.hardware.trace import RING_SECONDS, TraceRing, ring_folder, writer_command
+from hydraulic_arc.hardware.trace import (RING_SECONDS, TraceRing, ring_folder, trace_inputs,
+                                          writer_command)
 from hydraulic_arc.nodes.common import BEST_EFFORT_QOS, declare_prefixed
 from hydraulic_arc.nodes.realtime import apply_realtime
 
@@ -186,7 +188,9 @@ class HardwareMode:
             'controller_node', axis.control.controller, node.options.scenario, period,
             axis.control.to_mapping(), axis.supervisor.params.to_mapping(),
             namespace=node.get_namespace(), hardware=self.spec,
-            hardware_params=json.dumps(self.params, sort_keys=True, default=str))
+            hardware_params=json.dumps(self.params, sort_keys=True, default=str),
+            inputs=yaml.safe_dump(trace_inputs(node.get_namespace(), self.chambers),
+                                  sort_keys=True))
         try:
             self.trace = TraceRing(ring_path, capacity, create=True)
             meta_path.write_text(json.dumps(meta))
