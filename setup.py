@@ -36,6 +36,7 @@ setup(
             'controller_node = hydraulic_arc.nodes.controller_node:main',
             'actuator_sim_node = hydraulic_arc.nodes.actuator_sim_node:main',
             'recorder_node = hydraulic_arc.nodes.recorder_node:main',
+            'udp_device = hydraulic_arc.hardware.udp_device:main',
         ],
     },
 )

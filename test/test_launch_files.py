@@ -218,3 +218,49 @@ def test_rig_launch_recording_arguments_reach_the_recorder_and_are_checked(load)
                       ('trace_on_fault', 'maybe')):
         with pytest.raises(RuntimeError, match=f'{name}: not'):
             nodes(sample_period_s='0.001', **{name: bad})
+
+
+def test_hardware_launch_starts_the_udp_drive_and_the_controller_with_its_interface(load):
+    declared, nodes = load('hardware.launch.py')
+    assert declared['sample_period_s'] is None and declared['device'] == 'true'
+    built = nodes(sample_period_s='0.0002', thread_priority='71', device_priority='70',
+                  trace_dir='/traces')
+    assert set(built) == {'udp_device', 'controller_node'}
+    device, ctrl = built['udp_device'], built['controller_node']
+    args = device['arguments']
+    assert args[args.index('--port') + 1] == '47100' and args[args.index('--rate') + 1] == '5000.0'
+    assert args[args.index('--rt-priority') + 1] == '70'
+    overrides = ctrl['parameters'][-1]
+    assert overrides['hardware'] == 'hydraulic_arc.hardware.udp:UdpAxis'
+    assert overrides['hardware_params.device_port'] == 47100
+    assert overrides['trace_dir'] == '/traces' and overrides['thread_priority'] == 71
+    assert overrides['safety.sensor_timeout_s'] == 0.02 and overrides['autostart'] is False
+    assert overrides['reference_mode'] == 'hold'
+    # No shipped gains at 0.2 ms beyond controller.yaml's own (tuned there).
+    assert ctrl['parameters'][:-1] == [f'{SHARE}/config/controller.yaml']
+    # A rig's own drive: no emulator, the rig's class.
+    built = nodes(sample_period_s='0.001', device='false', hardware='my_rig.bus:Axis1')
+    assert set(built) == {'controller_node'}
+    overrides = built['controller_node']['parameters'][-1]
+    assert overrides['hardware'] == 'my_rig.bus:Axis1'
+    assert 'hardware_params.device_port' not in overrides
+    assert built['controller_node']['parameters'][1] == f'{SHARE}/config/controller_1ms.yaml'
+    for bad, words in ((dict(hardware='no_class'), "package.module:Class"),
+                       (dict(device_port='70000'), 'not in 1..65535'),
+                       (dict(device='maybe'), 'not true or false')):
+        with pytest.raises(RuntimeError, match=words):
+            nodes(sample_period_s='0.001', **bad)
+
+
+def test_rigcheck_hardware_starts_what_hardware_launch_starts(load, tmp_path):
+    from hydraulic_arc.tools import rigcheck_hardware
+
+    _, nodes = load('hardware.launch.py')
+    overrides = nodes(sample_period_s='0.001', device_port='47100',
+                      trace_dir=str(tmp_path))['controller_node']['parameters'][-1]
+    argv = rigcheck_hardware.hardware_commands('udp', 0.001, tmp_path, 47100)['controller']
+    given = dict(a.split(':=', 1) for flag, a in zip(argv, argv[1:])
+                 if flag == '-p')
+    for name in ('hardware', 'hardware_params.device_port', 'trace_dir', 'reference_mode',
+                 'autostart', 'safety.sensor_timeout_s'):
+        assert str(overrides[name]).lower() == given[name].lower(), name

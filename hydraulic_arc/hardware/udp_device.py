@@ -162,6 +162,9 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if '--ros-args' in argv:        # started as a launch Node: the ROS arguments are not ours
+        argv = argv[:argv.index('--ros-args')]
     args = parse_args(argv)
     try:
         counts = run(args)

@@ -28,18 +28,24 @@ import sys
 import time
 from typing import Any, Optional
 
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, JointState
 import yaml
 
 from hydraulic_arc.bags import recording
+from hydraulic_arc.core.axis import I_FAULT
+from hydraulic_arc.core.controllers import I_U
 from hydraulic_arc.hardware.interface import HardwareError, load_interface
 from hydraulic_arc.hardware.loop import ControlLoop
 from hydraulic_arc.hardware.trace import (RING_SECONDS, TraceRing, ring_folder, trace_inputs,
                                           writer_command)
-from hydraulic_arc.nodes.common import BEST_EFFORT_QOS, declare_prefixed
+from hydraulic_arc.nodes.common import declare_prefixed
 from hydraulic_arc.nodes.realtime import apply_realtime
 
 PARAMS_PREFIX = 'hardware_params.'
+#: The decimated sample topics: reliable, as joint_state_broadcaster publishes, keep last 10
+#: (published from the executor's thread, never from the control thread).
+MONITOR_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class HardwareMode:
@@ -64,13 +70,13 @@ class HardwareMode:
         self._state_names = None
         joint = node.options.joint_name or recording.JOINT_NAME
         self._joint = JointState(name=[joint], position=[0.0], velocity=[0.0])
-        self._joint_pub = node.create_publisher(JointState, 'joint_states', BEST_EFFORT_QOS)
+        self._joint_pub = node.create_publisher(JointState, 'joint_states', MONITOR_QOS)
         chambers = node.options.pressure_source == 'chambers'
-        self._pressure_pubs = ([(node.create_publisher(FluidPressure, name, BEST_EFFORT_QOS), i)
+        self._pressure_pubs = ([(node.create_publisher(FluidPressure, name, MONITOR_QOS), i)
                                 for name, i in (('pressure_a', 0), ('pressure_b', 1))]
                                if chambers else
                                [(node.create_publisher(FluidPressure, 'load_pressure',
-                                                       BEST_EFFORT_QOS), None)])
+                                                       MONITOR_QOS), None)])
         self.chambers = chambers
         self._monitor = None
 
@@ -234,10 +240,17 @@ class HardwareMode:
             if sample is None:
                 return
             stamp_ns = axis.stamp_ns
-            state = axis.state.tobytes()
-        if sample == self._last:
+            row = axis.state.copy()
+            fault = axis.supervisor.fault_code
+        # A fault latched in a cycle without a new sample (a read that raised, the sensor
+        # timeout) is shown on the latest row: the bits and the 0 V now in effect.
+        if row[I_FAULT] != fault:
+            row[I_FAULT], row[I_U] = fault, axis.command_v
+        key = (sample, fault)
+        if key == self._last:
             return
-        self._last = sample
+        self._last = key
+        state = row.tobytes()
         node.publish_state(stamp_ns, state)
         stamp = _time(stamp_ns)
         js = self._joint
