@@ -48,6 +48,7 @@ import collections
 import dataclasses
 import enum
 import math
+from typing import NamedTuple
 
 from hydraulic_arc.core.params import ConfigError, Params, spec
 
@@ -76,6 +77,141 @@ LATCHING = (Fault.SENSOR_TIMEOUT | Fault.SENSOR_IMPLAUSIBLE | Fault.FOLLOWING_ER
             | Fault.STAMP_IMPLAUSIBLE | Fault.SAMPLE_PERIOD_MISMATCH | Fault.FOREIGN_COMMANDER
             | Fault.JOINT_MISSING | Fault.SAMPLE_STALE | Fault.OVERRUN | Fault.OVERSPEED
             | Fault.PRESSURE_LIMIT)
+
+class FaultHelp(NamedTuple):
+    """What a fault bit means at the rig: the fault reference of the manual is built from it."""
+
+    cause: str        #: what latches it on a rig
+    check: str        #: what to look at
+    clears: str       #: how it clears
+    parameters: str   #: the parameters that set it, comma-separated
+
+
+#: Cause, check, clearing and parameters of every fault bit (docs/faults.md is generated from
+#: this table; test/test_docs.py checks that every bit of :class:`Fault` has its entry).
+FAULT_HELP: dict[Fault, FaultHelp] = {
+    Fault.SENSOR_TIMEOUT: FaultHelp(
+        'No complete sample (every input topic with one stamp) reached the controller for '
+        '`safety.sensor_timeout_s` on the steady clock while active: the driver stopped or '
+        'stalled, a cable or network link dropped, or one input topic went silent.',
+        '`ros2 topic hz` on every input topic; `/diagnostics` names the topics that have not '
+        'delivered and the stamp skew seen; the driver\'s own log.',
+        '`~/reset_fault` once a fresh, plausible sample has arrived (refused while the latest '
+        'sample is older than the timeout); or deactivate/activate.',
+        'safety.sensor_timeout_s'),
+    Fault.SENSOR_IMPLAUSIBLE: FaultHelp(
+        'A measurement that cannot be believed: not finite, the angle outside '
+        '[`safety.angle_min_rad`, `safety.angle_max_rad`], |θ̇| above '
+        '`safety.velocity_limit_rad_s`, |P_L| above the supply pressure, or a chamber pressure '
+        'outside [0, P_s + `safety.pressure_margin_pa`]. On a rig: a sensor fault, a wrong '
+        'unit (bar for Pa, degrees for rad) or scaling in the driver, an encoder that wrapped.',
+        'The fault reason on `/diagnostics` names the value and its range; compare with '
+        '`ros2 topic echo` of the input; check the driver\'s units (SI: rad, rad/s, Pa).',
+        '`~/reset_fault` once the latest sample is plausible; or deactivate/activate.',
+        'safety.angle_min_rad, safety.angle_max_rad, safety.velocity_limit_rad_s, '
+        'safety.pressure_margin_pa, control.supply_pressure_pa'),
+    Fault.FOLLOWING_ERROR: FaultHelp(
+        '|e| = |θ − y_d| stayed above `safety.following_error_limit_rad` for a total of '
+        '`safety.following_error_delay_s` within `safety.following_error_window_s`: the axis '
+        'cannot follow (blocked, at a stop, supply pressure low, valve not enabled), the sign '
+        'is wrong, the gains do not suit the plant, or a trajectory asks for more than the '
+        'axis can do.',
+        'The sign check of the bring-up; supply pressure; the driver gates the amplifier on '
+        '`valve_enable`; `controller_state` (e, u, u_unsaturated) in the bag: a saturated u '
+        'means the move is too fast for the axis.',
+        '`~/reset_fault` (it has no lasting cause: the reference then holds the measured '
+        'angle); or deactivate/activate.',
+        'safety.following_error_limit_rad, safety.following_error_delay_s, '
+        'safety.following_error_window_s'),
+    Fault.SOFT_LIMIT: FaultHelp(
+        'The angle is past a soft limit and the command would drive it further out: that '
+        'command is cut to 0 V. Not latched: a command back into the range passes.',
+        'The target or scenario amplitude against the soft limits; `/diagnostics` shows WARN '
+        'while it acts.',
+        'By itself, as soon as the command points back into the range or the angle is '
+        'inside the limits again.',
+        'safety.soft_angle_min_rad, safety.soft_angle_max_rad'),
+    Fault.STAMP_IMPLAUSIBLE: FaultHelp(
+        'A sample stamped further ahead of the expected next stamp than '
+        '`safety.stamp_window_s`, further back than that window, invalid (`nanosec` ≥ 10⁹), '
+        'or `safety.max_stamps_behind` samples in a row stamped before the last one: a clock '
+        'step on the driver\'s host (NTP slewing, a reboot), a driver that stamps with '
+        'receive time from several threads, or a replayed stream.',
+        '`/diagnostics` gives both stamps; `ros2 topic echo --field header.stamp` on the '
+        'inputs; the driver\'s clock source (PTP, not NTP, across hosts).',
+        '`~/reset_fault` (re-synchronises to the stream); or deactivate/activate.',
+        'safety.stamp_window_s, safety.max_stamps_behind'),
+    Fault.SAMPLE_PERIOD_MISMATCH: FaultHelp(
+        'The median of 64 stamp differences differs from `control.sample_period_s` by more '
+        'than `safety.sample_period_tolerance`: the driver runs at another rate than the '
+        'launch file\'s `sample_period_s`, its stamps do not advance, or it falls behind and '
+        'publishes fewer samples than its period (an overloaded driver).',
+        '`ros2 topic hz` on the joint state against 1/`sample_period_s`; '
+        '`ros2 param get /axis/controller_node control.sample_period_s`; the fault reason '
+        'names both periods.',
+        '`~/reset_fault` after the rate is fixed (the next 64 samples are judged again); a '
+        'wrong `sample_period_s` needs a restart of the launch with the right one.',
+        'control.sample_period_s, safety.sample_period_tolerance'),
+    Fault.FOREIGN_COMMANDER: FaultHelp(
+        'Another publisher on the controller\'s valve command topic (checked every 0.5 s): a '
+        'second controller, a `ros2 topic pub` left running, a driver\'s own test tool, or a '
+        'second controller of the same name on the domain.',
+        '`ros2 topic info -v` on the command topic lists the publishers; `/diagnostics` '
+        'names the node.',
+        '`~/reset_fault` once the other publisher is gone (refused while it is there).',
+        ''),
+    Fault.JOINT_MISSING: FaultHelp(
+        'The JointState has no entry named `joint_name`: a typo, the driver publishes '
+        'another joint set, or a different message arrives on the topic.',
+        '`ros2 topic echo --once` of the joint state: the `name` array against '
+        '`joint_name`.',
+        '`~/reset_fault` once a message with the joint has arrived (refused while it is '
+        'absent); a wrong `joint_name` (read-only) needs a restart.',
+        'joint_name'),
+    Fault.SAMPLE_STALE: FaultHelp(
+        'The sample about to be answered (or its command about to be published) is older '
+        'than `safety.max_sample_age_s`: system time now minus the header stamp. The '
+        'controller process was starved or stopped, DDS delivered late, or the driver\'s '
+        'clock is not this host\'s (an age of seconds: an unsynchronised driver on another '
+        'host).',
+        '`~/loop_stats` (latency, skipped samples); the real-time settings; with a driver on '
+        'another host, its clock synchronisation (PTP); the reason names the age.',
+        '`~/reset_fault` once the latest sample is fresh again (refused while it is stale); '
+        'or deactivate/activate. With unsynchronised clocks set '
+        '`safety.max_sample_age_s: 0`.',
+        'safety.max_sample_age_s'),
+    Fault.OVERRUN: FaultHelp(
+        'The controller answers only the newest complete sample; it skipped samples in a row '
+        'worth more than `safety.max_overrun_s`, or its process did not run for that long '
+        '(a stall: SIGSTOP, a debugger, swapping, a higher-priority task, a middleware '
+        'lock). The valve held the last command meanwhile.',
+        '`~/loop_stats` (`skipped_samples`, `overruns`) and `/diagnostics` '
+        '(`longest_overrun_samples`); the real-time settings (priority, memory lock, a core '
+        'of its own); `python -m hydraulic_arc rigcheck` at the rig\'s rate on this '
+        'computer; the reason names the samples or the milliseconds.',
+        '`~/reset_fault` once a fresh, plausible sample has arrived; or deactivate/activate.',
+        'safety.max_overrun_s'),
+    Fault.OVERSPEED: FaultHelp(
+        'A plausible sample with |θ̇| above `safety.overspeed_rad_s` (off by default): the '
+        'axis runs away (a wrong sign, a burst hose, a load that drives it) or the limit is '
+        'below the speeds the trajectory asks for.',
+        'The sign check; the trajectory limits (`target_max_velocity_rad_s`) against '
+        '`safety.overspeed_rad_s`; the bag\'s θ̇.',
+        '`~/reset_fault` once the latest sample is below the speed (refused above it); or '
+        'deactivate/activate.',
+        'safety.overspeed_rad_s, safety.velocity_limit_rad_s'),
+    Fault.PRESSURE_LIMIT: FaultHelp(
+        '|P_L| held above `safety.pressure_fault_pa` for `safety.pressure_fault_delay_s` '
+        '(off by default): the axis pushes against a stop or a blocked load, the load is '
+        'beyond the design, or the pressure sensor reads wrong.',
+        'The mechanical stops and the load; the pressure sensors and their sign '
+        '(`pressure_a`/`pressure_b` swapped?); the soft pressure limits '
+        '`safety.pressure_limit_pos_pa`/`_neg_pa` that ramp the command down before it.',
+        '`~/reset_fault` once the latest |P_L| is below `safety.pressure_fault_pa` (refused '
+        'above it); or deactivate/activate.',
+        'safety.pressure_fault_pa, safety.pressure_fault_delay_s, '
+        'safety.pressure_limit_pos_pa, safety.pressure_limit_neg_pa'),
+}
 
 #: diagnostic_msgs/DiagnosticStatus levels (the numbers of the message definition).
 OK, WARN, ERROR = 0, 1, 2
