@@ -11,8 +11,25 @@ it and checks the result against the dataclasses.
 from __future__ import annotations
 
 import importlib
+import pathlib
 import re
+import sys
 from typing import Dict, Tuple
+
+# The manual documents the tree it is built from, not another install of the package.
+_ROOT = str(pathlib.Path(__file__).resolve().parents[2])
+def _use_this_tree() -> None:
+    if sys.path[:1] != [_ROOT]:
+        sys.path.insert(0, _ROOT)
+
+
+_use_this_tree()
+
+
+def on_config(config):  # noqa: D401 - hook API
+    """Import the package from this tree (MkDocs restores sys.path after loading a hook)."""
+    _use_this_tree()
+    return config
 
 #: The parameter dataclasses a page may name, with the module that defines each. The node
 #: options live in the node modules, which import rclpy (installed with the ROS wheels of
