@@ -1,5 +1,6 @@
 # The manual: `mkdocs build --strict` (CI, .ci/run) fails on a broken link, a broken anchor
-# or a page that is missing. The parameter reference is filled in by docs/hooks/parameters.py.
+# or a page that is missing. The parameter reference is filled in by docs/hooks/parameters.py,
+# the fault, gains, verb and metrics tables by docs/hooks/reference.py.
 site_name: hydraulic_arc
 site_description: >-
   Adaptive robust control (Yu & Qi 2014) of a hydraulic rotary servo axis: the law, the
@@ -12,6 +13,7 @@ exclude_docs: |
   /scripts/
 hooks:
   - docs/hooks/parameters.py
+  - docs/hooks/reference.py
 theme:
   name: material
   features:
@@ -40,31 +42,32 @@ validation:
     anchors: warn
 nav:
   - Home: index.md
-  - Command line: cli.md
-  - Reproduce the paper:
-      - The paper, reproduced: paper.md
-      - Tuned gains: gains.md
   - Run on a rig:
-      - Rig bring-up: rig.md
+      - Bring-up checklist: rig.md
+      - Wiring a real driver: driver.md
+      - Fault reference: faults.md
+      - Troubleshooting: troubleshooting.md
+      - Rig load check: rig-load.md
+      - Real-time set-up: realtime.md
       - ROS 2 nodes: nodes.md
       - Parameters: parameters.md
+  - Command line: cli.md
+  - Commissioning: commissioning.md
   - Record, analyze, replay:
       - Recording, analysis and replay: recording.md
       - Foxglove and PlotJuggler layouts: layouts.md
-  - Commissioning: commissioning.md
+  - Reproduce the paper:
+      - The paper, reproduced: paper.md
+      - Tuned gains: gains.md
   - Robustness:
       - Monte Carlo: montecarlo.md
       - Soak test: soak.md
-  - Real time and speed:
-      - Real-time set-up: realtime.md
-      - Rig load check: rig-load.md
-      - Per-sample path: per-sample-path.md
-      - Speed: speed.md
-      - Benchmarks: benchmarks.md
+  - Speed and tests:
+      - Speed and benchmarks: speed.md
+      - Tests: tests.md
       - Test reliability: reliability.md
   - Internals:
       - Equations to code: equations.md
       - Departures from the paper: departures.md
       - Code layout: layout.md
-      - Tests: tests.md
       - ROS 2 without a ROS install: ros_env_notes.md

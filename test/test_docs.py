@@ -2,8 +2,11 @@
 
 The parameter reference (docs/parameters.md) is rendered by the MkDocs hook
 docs/hooks/parameters.py from the parameter dataclasses; here the rendered page is compared
-with the dataclasses' own tables. ``mkdocs build --strict`` itself (broken links, missing
-pages) runs in .ci/run.
+with the dataclasses' own tables. The fault bits, the gains per sample period, the verbs and
+their flags and the metrics keys are rendered by docs/hooks/reference.py from the code and
+the shipped configuration; here each rendered table is checked against its source, and a
+page that carries a hand-written copy of a generated table fails. ``mkdocs build --strict``
+itself (broken links, missing pages) runs in .ci/run.
 """
 
 from __future__ import annotations
@@ -24,12 +27,19 @@ README = (ROOT / 'README.md').read_text(encoding='utf-8')
 DOCS = ROOT / 'docs'
 
 
-def _hook():
-    spec = importlib.util.spec_from_file_location('parameters_hook',
-                                                  DOCS / 'hooks' / 'parameters.py')
+def _load_hook(name: str):
+    spec = importlib.util.spec_from_file_location(f'{name}_hook', DOCS / 'hooks' / f'{name}.py')
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _hook():
+    return _load_hook('parameters')
+
+
+def _reference():
+    return _load_hook('reference')
 
 
 def _readme_command(comment: str) -> str:
@@ -75,7 +85,7 @@ def test_every_page_is_in_the_nav_and_every_figure_on_a_page():
     in_nav = set(pages(config['nav']))
     on_disk = {p.name for p in DOCS.glob('*.md')}
     assert on_disk <= in_nav, f'pages missing from the nav: {sorted(on_disk - in_nav)}'
-    assert config['hooks'] == ['docs/hooks/parameters.py']
+    assert config['hooks'] == ['docs/hooks/parameters.py', 'docs/hooks/reference.py']
     text = ''.join(p.read_text(encoding='utf-8') for p in DOCS.glob('*.md'))
     unused = [p.name for p in (DOCS / 'img').glob('*.png') if f'img/{p.name}' not in text]
     assert not unused, f'figures on no page: {unused}'
@@ -149,3 +159,134 @@ def test_every_hop_of_the_path_exists():
         for part in qualname.split('.'):
             target = getattr(target, part)
         assert callable(target), f'{module_name}:{qualname}'
+
+
+# -- the generated reference tables ------------------------------------------------------
+#: Where each generated table must appear: page -> the markers it carries.
+REFERENCE_PAGES = {
+    'faults.md': ['fault-table', 'fault-reference'],
+    'nodes.md': ['fault-table'],
+    'gains.md': ['gains-table'],
+    'cli.md': ['verb-table', 'metrics-table', 'verb-flags'],
+}
+
+
+def _page(name: str) -> str:
+    return (DOCS / name).read_text(encoding='utf-8')
+
+
+def _generated_rows(reference) -> set[str]:
+    """Every data row of every generated table (header and separator rows left out)."""
+    rows = set()
+    for build in reference.TABLES.values():
+        for line in build().splitlines():
+            if line.startswith('| ') and not line.startswith(reference.HEADERS):
+                rows.add(line)
+    return rows
+
+
+def hand_written_copies(reference, markdown: str) -> list[str]:
+    """Return the lines of a page source that copy a generated table by hand."""
+    rows = _generated_rows(reference)
+    return [line for line in markdown.splitlines()
+            if line.startswith(reference.HEADERS) or line in rows]
+
+
+def test_reference_pages_carry_their_markers_and_render():
+    reference = _reference()
+    for page, expected in REFERENCE_PAGES.items():
+        source = _page(page)
+        assert reference.markers(source) == expected, page
+        rendered = reference.render(source)
+        assert '<!-- ' + expected[0] not in rendered, page
+
+
+def test_no_generated_table_is_written_by_hand():
+    """A pasted fault, gains, verb or metrics table would drift from the code: fail on it."""
+    reference = _reference()
+    # The check itself: a page with a fault row written out instead of the marker fails.
+    row = next(line for line in reference.fault_table().splitlines()
+               if line.startswith('| 512 |'))
+    assert hand_written_copies(reference, '# A page\n\n' + row + '\n') == [row]
+    header = reference.gains_table().splitlines()[0]
+    assert hand_written_copies(reference, header + '\n') == [header]
+    for page in DOCS.glob('*.md'):
+        copies = hand_written_copies(reference, page.read_text(encoding='utf-8'))
+        assert not copies, f'{page.name}: a generated table written by hand: {copies[:3]}'
+
+
+def test_fault_reference_lists_every_bit_with_its_help():
+    from hydraulic_arc.core.safety import FAULT_HELP, Fault
+
+    bits = [f for f in Fault if f]
+    assert set(FAULT_HELP) == set(bits), 'every fault bit needs its FAULT_HELP entry'
+    for f in bits:
+        help_ = FAULT_HELP[f]
+        assert help_.cause and help_.check and help_.clears, f.name
+    reference = _reference()
+    rendered = reference.render(_page('faults.md'))
+    for f in bits:
+        name = f.name.lower()
+        assert f'### {int(f)} `{name}` {{ #{name.replace("_", "-")} }}' in rendered, name
+        assert f'| {int(f)} | `{name}` |' in rendered, name
+        assert ' '.join(FAULT_HELP[f].cause.split()) in rendered, name
+    assert f'| {int(Fault.OVERRUN)} | `overrun` | yes |' in reference.fault_table()
+    assert '| 8 | `soft_limit` | no |' in reference.fault_table()
+
+
+def test_gains_table_is_the_shipped_config():
+    reference = _reference()
+    table = reference.gains_table()
+
+    def control(name):
+        data = yaml.safe_load((ROOT / 'config' / name).read_text(encoding='utf-8'))
+        return data['/**']['ros__parameters']['control']
+    base = control('controller.yaml')
+    rows = {line.split(' | ')[0][2:].strip('`'): line.split(' | ')[1:]
+            for line in table.splitlines()[1:] if line.startswith('| `')}
+    for column, overlay in enumerate((None, 'controller_1ms.yaml', 'controller_2ms.yaml')):
+        values = dict(base, **(control(overlay) if overlay else {}))
+        for key, cells in rows.items():
+            cell = cells[column].strip(' |*')
+            assert cell == f'{values[key]:g}', (overlay, key, cell)
+    assert 'ks1' in rows and 'sample_period_s' in rows
+
+
+def test_verb_tables_are_the_parser():
+    import argparse
+
+    from hydraulic_arc.tools.cli import build_parser
+
+    reference = _reference()
+    rendered = reference.render(_page('cli.md'))
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert len(sub.choices) >= 10
+    for verb, parser in sub.choices.items():
+        assert f'| [`{verb}`](#{verb}) |' in rendered, verb
+        section = rendered.split(f'### `{verb}` {{ #{verb} }}', 1)[1].split('\n### ', 1)[0]
+        for action in parser._actions:
+            for option in action.option_strings:
+                if option not in ('-h', '--help'):
+                    assert f'`{option}' in section, (verb, option)
+    assert '/work/' not in rendered and str(ROOT) not in rendered, 'a machine path in a default'
+
+
+def test_metrics_table_is_what_tracking_metrics_returns(monkeypatch):
+    reference = _reference()
+    keys = reference.metric_keys()
+    assert 'max_abs_error_after_1s_rad' in keys and 'estimates_final' in keys
+    rendered = reference.render(_page('cli.md'))
+    for key in keys:
+        assert f'| `{key}` |' in rendered, key
+    monkeypatch.delitem(reference.METRIC_MEANINGS, 'rms_error_rad')
+    with pytest.raises(reference.ReferenceTableError, match='rms_error_rad'):
+        reference.metrics_table()
+
+
+def test_the_manual_is_no_lab_notebook():
+    """Pages say what holds now; the history is in git."""
+    banned = re.compile(r'done-when|moonshot|\bissue \d|DESIGN\.md|/work/|/tmp/|'
+                        r'before this change', re.IGNORECASE)
+    for page in DOCS.glob('*.md'):
+        found = banned.findall(page.read_text(encoding='utf-8'))
+        assert not found, f'{page.name}: {found}'
