@@ -1,7 +1,9 @@
 """The command line: ``python -m hydraulic_arc VERB`` for machines with or without ROS.
 
 Every verb exits 0 on success and 2 with a one-line ``hydraulic_arc: error: ...`` on bad
-input. Verbs that need ROS (``demo``) import rclpy only when they run.
+input. Verbs that need ROS (``demo``) import rclpy only when they run. A verb's module is
+imported only when that verb is called (``--help`` of the top level imports none of them); a
+verb whose packages of the ``tools`` extra are missing exits 2 with the pip line to run.
 """
 
 from __future__ import annotations
@@ -121,8 +123,13 @@ def cmd_paper(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the argument parser with every verb."""
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """Return the argument parser with every verb.
+
+    :param verb: the verb whose options are wanted; of the verbs in :data:`EXTRA_VERBS`
+        only this one's module is imported, the others are listed with their help alone
+        (None: the top level, no verb module imported; ``'*'``: every verb complete).
+    """
     parser = argparse.ArgumentParser(prog='python -m hydraulic_arc', description=__doc__)
     verbs = parser.add_subparsers(dest='verb', metavar='VERB', required=True)
 
@@ -157,13 +164,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_paper)
 
     for name, module, add, run, help_text in EXTRA_VERBS:
-        _add_optional_verb(verbs, name, module, add, run, help_text)
+        if verb in (name, '*'):
+            _add_optional_verb(verbs, name, module, add, run, help_text)
+        else:
+            verbs.add_parser(name, help=help_text, description=help_text)
     return parser
 
 
 #: Verbs implemented in their own modules: (verb, module, add-arguments function, run
-#: function, help). The module is imported only to build the parser; rclpy is imported
-#: by the run function, never at import time.
+#: function, help). The module is imported only when its verb is called (to build that
+#: verb's parser); rclpy is imported by the run function, never at import time.
 EXTRA_VERBS = (
     ('demo', 'hydraulic_arc.tools.demo', 'add_demo_arguments', 'run_demo',
      'run the ROS nodes in closed loop on localhost DDS'),
@@ -187,6 +197,29 @@ EXTRA_VERBS = (
 )
 
 
+#: The packages of the ``tools`` extra (setup.py): the commissioning and study verbs
+#: (paper, montecarlo, identify, tune, bench, analyze --plot) import them when they run.
+TOOLS_EXTRA = frozenset({'optuna', 'dask', 'distributed', 'matplotlib', 'scipy'})
+TOOLS_INSTALL = "pip install 'hydraulic_arc[tools]'"
+
+
+def missing_tools_package(exc: BaseException) -> str | None:
+    """Return the package of the ``tools`` extra whose absence ``exc`` reports, or None."""
+    if isinstance(exc, ModuleNotFoundError) and exc.name:
+        top = exc.name.split('.')[0]
+        if top in TOOLS_EXTRA:
+            return top
+    return None
+
+
+def chosen_verb(argv: Sequence[str]) -> str | None:
+    """Return the verb of a command line: its first word that is not an option.
+
+    The top level has no option that takes a value, so that word is the verb.
+    """
+    return next((word for word in argv if not word.startswith('-')), None)
+
+
 def _add_optional_verb(verbs, name: str, module: str, add: str, run: str,
                        help_text: str) -> None:
     import importlib
@@ -205,11 +238,20 @@ def _warning_line(message, category, filename, lineno, file=None, line=None) -> 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status."""
     warnings.showwarning = _warning_line
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    func: Callable[[argparse.Namespace], int] = args.func
+    argv = sys.argv[1:] if argv is None else list(argv)
+    verb = chosen_verb(argv)
     try:
+        parser = build_parser(verb)
+        args = parser.parse_args(argv)
+        func: Callable[[argparse.Namespace], int] = args.func
         return func(args)
+    except ModuleNotFoundError as exc:
+        package = missing_tools_package(exc)
+        if package is None:
+            raise
+        print(f'hydraulic_arc: error: {verb} needs {package}, which is not installed: '
+              f'{TOOLS_INSTALL}', file=sys.stderr)
+        return 2
     except (HydraulicArcError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         # One error path: every package error (ConfigError, BagError, WireError, CliError,
         # AnalysisError) derives from HydraulicArcError and is one line.

@@ -29,8 +29,8 @@ class DaskClient:
         try:
             from distributed import Client, LocalCluster
         except ImportError:
-            raise ConfigError('dask distributed is not installed: pip install distributed, '
-                              'or use --scheduler none') from None
+            raise ConfigError("dask distributed is not installed: pip install "
+                              "'hydraulic_arc[tools]', or use --scheduler none") from None
         if scheduler is None:
             # In-process: one worker thread, whose numba kernel uses every core. The
             # dashboard on a free port: None does not switch it off (distributed starts it
