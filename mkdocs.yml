@@ -9,7 +9,6 @@ site_dir: site
 strict: true
 exclude_docs: |
   /hooks/
-  /scripts/
 hooks:
   - docs/hooks/parameters.py
 theme:

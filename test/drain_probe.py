@@ -29,7 +29,7 @@ import rclpy  # noqa: E402
 from hydraulic_arc.bags.wire import (CdrMessage, fluid_pressure_template,  # noqa: E402
                                      joint_state_template, parse_float64)
 from hydraulic_arc.nodes import controller_node  # noqa: E402
-from hydraulic_arc.tools.relay_floor import _controller_arguments  # noqa: E402
+from hydraulic_arc.tools.relay import _controller_arguments  # noqa: E402
 
 PERIOD_NS = 1_000_000
 

@@ -1,6 +1,11 @@
 """The batch kernel against the single-run path: same runs, same numbers."""
 
 import math
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -210,6 +215,27 @@ def test_bench_against_a_json_file(tmp_path, capsys):
         ours['offline_steps_per_s'] / 1e5, rel=1e-12)
     assert cli.main(['bench', '--against', str(tmp_path / 'missing'), '--repeats', '1']) == 2
     assert 'neither a file nor a commit' in capsys.readouterr().err
+
+
+def test_bench_against_a_ref_from_an_installed_copy_is_one_error_line(tmp_path):
+    """An installed copy (no git checkout around it) cannot check out REF: exit 2, one line."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    site = tmp_path / 'site-packages'
+    shutil.copytree(root / 'hydraulic_arc', site / 'hydraulic_arc',
+                    ignore=shutil.ignore_patterns('__pycache__'))
+    out = subprocess.run([sys.executable, '-m', 'hydraulic_arc', 'bench', '--against', 'HEAD',
+                          '--repeats', '1', '--no-ros', '--quick'],
+                         cwd=site, capture_output=True, text=True, timeout=120,
+                         env={**os.environ, 'PYTHONPATH': str(site)})
+    assert out.returncode == 2, out.stderr[-2000:]
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('hydraulic_arc: error: --against HEAD'), lines
+    assert 'no' in lines[0] and 'git checkout' in lines[0]
+    # The same copy inside a checkout that is not the package's: still none of its own.
+    subprocess.run(['git', 'init', '-q', str(tmp_path)], check=True)
+    again = subprocess.run(out.args, cwd=site, capture_output=True, text=True, timeout=120,
+                           env={**os.environ, 'PYTHONPATH': str(site)})
+    assert again.returncode == 2 and 'git checkout' in again.stderr, again.stderr[-2000:]
 
 
 def test_bench_ros_roundtrip_floor():

@@ -9,7 +9,10 @@ finder that raises ImportError for the blocked names, so an indirect import fail
 
 from __future__ import annotations
 
+import ast
+import os
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -80,3 +83,42 @@ def test_the_blocker_bites():
     out = _import_blocked(['hydraulic_arc.nodes.controller_node'], {'rclpy'})
     assert out.returncode != 0
     assert 'blocked by the tier test' in out.stderr
+
+
+BENCHMARKS = PACKAGE.parent / 'benchmarks'
+
+
+def test_every_benchmark_script_is_described_in_its_readme():
+    scripts = sorted(p.name for p in BENCHMARKS.glob('*.py') if p.name != '__init__.py')
+    assert 'relay_floor.py' in scripts and 'valve_study.py' in scripts, scripts
+    readme = (BENCHMARKS / 'README.md').read_text(encoding='utf-8')
+    described = re.findall(r'^\| `(\w+\.py)` \|', readme, re.MULTILINE)
+    assert sorted(described) == scripts
+
+
+def test_the_package_imports_nothing_from_the_benchmarks():
+    """benchmarks/ is not installed: a package module that imported it would fail there."""
+    from test_import_graph import module_sources
+
+    importers = []
+    for name, source in module_sources().items():
+        for node in ast.walk(ast.parse(source)):
+            names = ([alias.name for alias in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ''] if isinstance(node, ast.ImportFrom) else [])
+            if any(n.split('.')[0] == 'benchmarks' for n in names):
+                importers.append(name)
+    assert importers == []
+    assert not (PACKAGE / 'tools' / 'relay_floor.py').exists()
+
+
+@pytest.mark.parametrize('how', ['module', 'file'])
+def test_a_benchmark_runs_as_a_module_and_as_a_file(how):
+    # As the README of benchmarks/ says: from the repository root, the package importable
+    # (here: this tree on PYTHONPATH, as an install of it would be).
+    command = (['-m', 'benchmarks.velocity_study'] if how == 'module'
+               else [str(BENCHMARKS / 'velocity_study.py')])
+    out = subprocess.run([sys.executable, *command, '--help'], capture_output=True, text=True,
+                         cwd=PACKAGE.parent, timeout=120,
+                         env={**os.environ, 'PYTHONPATH': str(PACKAGE.parent)})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert '--cutoffs' in out.stdout

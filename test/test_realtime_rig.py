@@ -347,9 +347,9 @@ def test_the_controller_talks_udp_on_loopback_and_maps_no_shared_memory(rig):
     addresses = _udp_addresses(ctrl.pid)
     assert addresses == {'0100007F'}, addresses          # 127.0.0.1 only
     assert 'DDS transport: UDP only, no shared memory' in procs.output(ctrl)
-    # bench's relay floor (tools/relay_floor.py) runs on the controller's transport, or its
+    # bench's relay floor (tools/relay.py) runs on the controller's transport, or its
     # ratio would count shared memory against UDP as the controller's work.
-    relay = procs.start('relay', ['-m', 'hydraulic_arc.tools.relay_floor', 'relay',
+    relay = procs.start('relay', ['-m', 'hydraulic_arc.tools.relay', 'relay',
                                   '--ros-args', '-r', '__ns:=/relay15'])
     client.spin_until(lambda: ('relay_floor', '/relay15') in
                       client.node.get_node_names_and_namespaces(), 30.0, 'the relay node')

@@ -1,4 +1,9 @@
-"""The relay floor's CPU accounting (no DDS: the measurement itself is bench's)."""
+"""The relay floor's CPU accounting (no DDS: the measurement itself is bench's).
+
+The relay, its driver and the side-by-side measurement are ``hydraulic_arc.tools.relay``
+(bench runs them from an installed copy); the measurement's own command line and the
+Python-path study are ``benchmarks/relay_floor.py`` in the source tree.
+"""
 
 import os
 import sys
@@ -6,7 +11,8 @@ import time
 
 import pytest
 
-from hydraulic_arc.tools import relay_floor
+from benchmarks import relay_floor as study
+from hydraulic_arc.tools import relay as relay_floor
 from hydraulic_arc.tools.localhost_dds import lease_domains, release_domains
 
 
@@ -22,12 +28,16 @@ def test_process_cpu_counts_every_thread_of_the_process():
 
 
 def test_the_entry_point_names_its_commands(capsys):
-    assert relay_floor.main(['nothing']) == 2
-    assert relay_floor.main(['measure', '1000', '--rt-priority']) == 2
+    assert study.main(['nothing']) == 2
+    assert 'python-path' in capsys.readouterr().out
+    assert study.main(['measure', '1000', '--rt-priority']) == 2
     assert '--rt-priority needs a priority' in capsys.readouterr().err
-    assert relay_floor.main(['measure', '1000', '1', '--rt-priority', '99']) == 2
+    assert study.main(['measure', '1000', '1', '--rt-priority', '99']) == 2
     assert capsys.readouterr().err.strip() == \
         'relay floor: rt_priority must lie in 0..98, not 99'
+    # The package's module has only the measurement's child roles.
+    assert relay_floor.main(['measure']) == 2
+    assert 'relay [--look]' in capsys.readouterr().err
 
 
 def test_rounds_alternate_the_order_and_the_figures_are_the_medians(monkeypatch):
@@ -72,7 +82,7 @@ def test_rt_priority_schedules_the_driver_and_both_targets_as_rigcheck_does(monk
     assert result['rt_priority'] == 70 and result['valid'] is True
     (relay, relay_driver), (controller, controller_driver) = calls
     assert relay[:4] == ['chrt', '-f', '71', sys.executable]
-    assert relay_floor._module(relay) == 'hydraulic_arc.tools.relay_floor'
+    assert relay_floor._module(relay) == 'hydraulic_arc.tools.relay'
     assert controller[0] == sys.executable and controller[-2:] == ['-p', 'thread_priority:=71']
     assert relay_driver == controller_driver == ('chrt', '-f', '70')
     calls.clear()
@@ -102,9 +112,9 @@ def test_the_python_path_answers_every_fresh_sample_once():
     pytest.importorskip('rclpy')
     domain = lease_domains(1)[0]
     try:
-        result = relay_floor.measure_python_path(300, domain=domain)
-        alone = relay_floor.measure_python_path(300, domain=domain, publish=False)
-        cold = relay_floor.measure_python_path(300, domain=domain, publish=False, sleep=True)
+        result = study.measure_python_path(300, domain=domain)
+        alone = study.measure_python_path(300, domain=domain, publish=False)
+        cold = study.measure_python_path(300, domain=domain, publish=False, sleep=True)
     finally:
         release_domains([domain])
     # With the publish calls, without them, and without them sleeping between the samples
@@ -130,7 +140,7 @@ def test_the_relay_with_the_look_answers_each_sample_at_most_once():
     domain = lease_domains(1)[0]
     try:
         run = relay_floor._measured_run(
-            [sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'relay', '--look'],
+            [sys.executable, '-m', 'hydraulic_arc.tools.relay', 'relay', '--look'],
             1000.0, 1000, 0.5, localhost_env(domain), 60.0)
     finally:
         release_domains([domain])

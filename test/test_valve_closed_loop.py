@@ -1,23 +1,17 @@
-"""The valve compensation and the pressure limit in closed loop (docs/scripts/valve_study.py).
+"""The valve compensation and the pressure limit in closed loop (benchmarks/valve_study.py).
 
 The axis core with its valve adapter, and the simulator with the valve's dead band, offset
 and an end stop: what docs/nodes.md tabulates, on shorter runs.
 """
 
-import importlib.util
-import pathlib
-
 import pytest
-
-SCRIPT = pathlib.Path(__file__).resolve().parents[1] / 'docs' / 'scripts' / 'valve_study.py'
 
 
 @pytest.fixture(scope='module')
 def study():
-    spec = importlib.util.spec_from_file_location('valve_study', SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from benchmarks import valve_study
+
+    return valve_study
 
 
 def test_the_dead_band_compensation_restores_the_ideal_tracking(study):

@@ -44,7 +44,7 @@ suite's steps at that rate); a no-op compiled call with ``Controller.step``'s ar
 process (composed); the raw MCAP writer (recorder); one run alone × cores (Monte Carlo);
 the batch kernel alone over tune's set (tune); the controller's CPU per sample at 1 kHz
 against a relay node with the same subscriptions and publishers that does no work
-(:func:`hydraulic_arc.tools.relay_floor.measure_relay_floor`, ``controller_cpu_us_per_sample``).
+(:func:`hydraulic_arc.tools.relay.measure_relay_floor`, ``controller_cpu_us_per_sample``).
 The real-time latency figures are absolute: their per-sample work is floored by that relay.
 
 A figure that cannot be measured here (no rclpy, or a run that failed) is null, with the
@@ -74,7 +74,7 @@ from hydraulic_arc.core._jit import njit
 from hydraulic_arc.core.errors import HydraulicArcError
 from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.tools.localhost_dds import lease_domains, localhost_dds
-from hydraulic_arc.tools.relay_floor import measure_relay_floor
+from hydraulic_arc.tools.relay import measure_relay_floor
 
 @dataclasses.dataclass(frozen=True)
 class Figure:
@@ -139,7 +139,7 @@ FLOORS: dict[str, str] = {
     'ros_roundtrip_per_s': 'a Float64 ping-pong between two processes',
     'ros_inprocess_roundtrip_per_s': 'a Float64 ping-pong between two nodes of one process',
     'relay_cpu_us_per_sample': 'a relay node with the controller\'s subscriptions and '
-                               'publishers that does no work (tools/relay_floor.py), CPU '
+                               'publishers that does no work (tools/relay.py), CPU '
                                'per sample at 1 kHz',
     'mcap_raw_msgs_per_s': 'the MCAP writer alone in a tight loop',
     'single_run_x_cores_runs_per_s': 'one run alone, times the cores',
@@ -706,7 +706,7 @@ def run_bench(quick: bool = False, ros: bool = True, progress: Callable[[str], N
     :param ros: measure the ROS figures (False: null, with the reason in ``notes``).
     :param progress: called with the name of each measurement as it starts.
     :param rt_priority: > 0: the relay floor's runs are scheduled as a rig runs them
-        (:func:`hydraulic_arc.tools.relay_floor.measure_relay_floor`): the driver at
+        (:func:`hydraulic_arc.tools.relay.measure_relay_floor`): the driver at
         SCHED_FIFO ``rt_priority``, the relay and the controller at ``rt_priority`` + 1.
     """
     say = progress or (lambda text: None)
@@ -962,6 +962,26 @@ def _bench_child(tree: pathlib.Path, flags: list[str], say: Callable[[str], None
     return json.loads(lines[-1])
 
 
+def _check_checkout(here: pathlib.Path, against: str) -> None:
+    """Raise CliError unless ``here`` is the root of a git checkout (an installed copy is not).
+
+    A copy in site-packages may lie inside some other repository (a venv in a clone): only
+    a checkout whose root is ``here`` itself has this package's commits.
+    """
+    from hydraulic_arc.core.errors import CliError
+
+    try:
+        top = subprocess.run(['git', '-C', str(here), 'rev-parse', '--show-toplevel'],
+                             capture_output=True, text=True)
+    except FileNotFoundError:
+        top = None
+    if top is None or top.returncode != 0 or \
+            pathlib.Path(top.stdout.strip()).resolve() != here.resolve():
+        raise CliError(f'--against {against}: a git ref needs a git checkout of the package, '
+                       f'and {here} is none (an installed copy); run bench from a clone, or '
+                       'pass an earlier bench --json file')
+
+
 def run_against(against: str, repeats: int, flags: list[str],
                 say: Callable[[str], None]) -> dict[str, Any]:
     """Measure ours and ``against`` (a git ref or a bench --json file) side by side.
@@ -971,7 +991,8 @@ def run_against(against: str, repeats: int, flags: list[str],
     for a file: ours ``repeats`` times, each against the file's figures.
 
     :raises hydraulic_arc.core.errors.HydraulicArcError: (CliError) a ref that is neither
-        a file nor a commit, or a bench that fails.
+        a file nor a commit, a ref where the package is no git checkout (an installed
+        copy), or a bench that fails.
     """
     from hydraulic_arc.core.errors import CliError
 
@@ -990,6 +1011,7 @@ def run_against(against: str, repeats: int, flags: list[str],
             ours.append(_bench_child(here, flags, say))
         return {'against': against, 'kind': 'file', 'ours': ours, 'theirs': theirs,
                 'comparison': compare(ours, theirs)}
+    _check_checkout(here, against)
     git = ['git', '-C', str(here)]
     rev = subprocess.run(git + ['rev-parse', '--verify', '--quiet', f'{against}^{{commit}}'],
                          capture_output=True, text=True)

@@ -14,24 +14,19 @@ one JSON line per case:
   on, held, then a move back to 0 rad: the largest |P_L| at the stop, the faults, and the
   tracking after the stop.
 
-    .venv/bin/python docs/scripts/valve_study.py deadband
-    .venv/bin/python docs/scripts/valve_study.py end_stop
+    .venv/bin/python benchmarks/valve_study.py deadband
+    .venv/bin/python benchmarks/valve_study.py end_stop
 """
 
 import argparse
 import json
-import pathlib
-import sys
 
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
-
-from hydraulic_arc.core.axis import ANGLE, PRESSURE, VELOCITY, Axis, AxisOptions  # noqa: E402
-from hydraulic_arc.core.safety import SafetyParams, fault_names  # noqa: E402
-from hydraulic_arc.core.setup_config import load_setup  # noqa: E402
-from hydraulic_arc.core.simulation import ActuatorSim  # noqa: E402
+from hydraulic_arc.core.axis import ANGLE, PRESSURE, VELOCITY, Axis, AxisOptions
+from hydraulic_arc.core.safety import SafetyParams, fault_names
+from hydraulic_arc.core.setup_config import load_setup
+from hydraulic_arc.core.simulation import ActuatorSim
 
 
 def closed_loop(axis: Axis, sim: ActuatorSim, samples: int, period_s: float, k0: int = 0,

@@ -7,7 +7,7 @@ timestamp of controller_state minus its sample's stamp) and the controller's loo
 are collected. The safety limits on age and overrun are off here so that every run lasts
 the whole time. One JSON line per configuration, then a Markdown table.
 
-    .venv/bin/python docs/scripts/realtime_settings.py --seconds 10 --domain 152
+    .venv/bin/python benchmarks/realtime_settings.py --seconds 10 --domain 152
 
 Starts DDS on localhost only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, the given domain).
 """
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'test'))
 
 CONFIGS = [

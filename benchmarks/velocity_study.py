@@ -1,4 +1,4 @@
-"""Velocity source without a velocity topic: ``python -m hydraulic_arc.tools.velocity_study``.
+"""Velocity source without a velocity topic: ``python -m benchmarks.velocity_study``.
 
 Closes the loop offline through :class:`hydraulic_arc.core.axis.Axis` (what controller_node
 runs) and :class:`hydraulic_arc.core.simulation.ActuatorSim` with an encoder of

@@ -1,5 +1,9 @@
 """The rclpy floor of the per-sample path: a relay that does no work, beside controller_node.
 
+This is the part of the floor that ``bench`` runs (``controller_cpu_us_per_sample``), so it
+ships with the package; ``benchmarks/relay_floor.py`` in the source tree adds the studies
+around it (the measurement on its own, the node's Python path without DDS).
+
 What the controller costs per sample is only meaningful next to what rclpy itself costs to
 take the same messages in and put the same messages out. :func:`measure_relay_floor` runs,
 in rounds, one after the other on the same machine:
@@ -236,93 +240,6 @@ def driver_main(rate_hz: float, samples: int, warmup_s: float) -> int:
     return 0
 
 
-# -- the Python path alone ------------------------------------------------------------------
-def python_path_main(samples: int, rate_hz: float = 1000.0, publish: bool = True,
-                     sleep: bool = False) -> int:
-    """Run controller_node in this process and call its sensor callbacks directly.
-
-    No executor and no driver: each sample's JointState and FluidPressure bytes (stamped
-    with the wall clock, 50 µs before they are handed over) go to the subscriptions'
-    callbacks as the executor would hand them over, and the thread's CPU time over the
-    calls is what the node's Python path costs per sample, its two publish calls included
-    (to no subscriber). Prints one JSON line: ``python_us_per_sample`` (the mean),
-    ``python_us_min`` and ``python_us_p5`` (the fastest sample and the 5th percentile: on a
-    machine whose speed drifts from one second to the next, these compare two trees run at
-    once far better than the mean), ``python_us_p50``,
-    ``samples``, ``answered`` (states the node counted), ``sleep``, ``faulted`` and its
-    ``reason``.
-
-    :param publish: False: the two publish calls return at once, so only the node's own
-        Python is measured (``python-path N --no-publish``).
-    :param sleep: sleep between the samples, as the running node waits in its executor,
-        instead of spinning on the clock (``python-path N --sleep``): the node's Python
-        then runs cold, its code and data fetched again after each wait, as it does under a
-        driver (docs/per-sample-path.md, "The cold path").
-    """
-    import rclpy
-
-    from hydraulic_arc.bags.wire import CdrMessage, fluid_pressure_template, joint_state_template
-    from hydraulic_arc.nodes import controller_node
-
-    controller_node._TRANSPORT_SET = controller_node.keep_off_shared_memory()
-    period_ns = int(round(1e9 / rate_hz))
-    rclpy.init(args=['--ros-args', *_controller_arguments(period_ns * 1e-9)])
-    node = controller_node.ControllerNode()
-    try:
-        node.stop_watchdog()             # its 100 Hz ticks are not the path measured here
-        if not publish:
-            node._command_pub.publish = node._state_pub.publish = lambda message: None
-        callbacks = {sub.topic_name.rsplit('/', 1)[-1]: sub.callback
-                     for sub in node._sensor_subs}
-        on_joint, on_pressure = callbacks['angle'], callbacks['load_pressure']
-        joint = CdrMessage(joint_state_template(['vane'], n_position=1, n_velocity=1), None)
-        pressure = CdrMessage(fluid_pressure_template(), None)
-        start_ns = (time.time_ns() // period_ns + 5) * period_ns
-        warmup = 500
-        cpu_ns = []
-        answered_before = 0
-        for k in range(warmup + samples):
-            stamp = start_ns + k * period_ns
-            if sleep:
-                time.sleep(max(stamp + 50_000 - time.time_ns(), 0) * 1e-9)
-            while time.time_ns() < stamp + 50_000:
-                pass
-            if k == warmup:
-                answered_before = node.axis.samples   # the warm-up's answers, however many
-            joint_bytes, pressure_bytes = joint.pack(stamp), pressure.pack(stamp)
-            begin = time.thread_time_ns()
-            on_joint(joint_bytes)
-            on_pressure(pressure_bytes)
-            if k >= warmup:
-                cpu_ns.append(time.thread_time_ns() - begin)
-        ordered = sorted(cpu_ns)
-        print(json.dumps({'python_us_per_sample': sum(cpu_ns) / 1e3 / samples,
-                          'python_us_min': ordered[0] / 1e3,
-                          'python_us_p5': ordered[len(ordered) // 20] / 1e3,
-                          'python_us_p50': ordered[len(ordered) // 2] / 1e3, 'samples': samples,
-                          'answered': node.axis.samples - answered_before,
-                          'sleep': sleep, 'faulted': node.axis.supervisor.faulted,
-                          'reason': node.axis.supervisor.reason}), flush=True)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
-
-def measure_python_path(samples: int = 3000, domain: int = 164,
-                        publish: bool = True, sleep: bool = False) -> dict[str, Any]:
-    """Run :func:`python_path_main` in a child process; return its figures."""
-    done = subprocess.run([sys.executable, '-m', 'hydraulic_arc.tools.relay_floor',
-                           'python-path', str(samples), *([] if publish else ['--no-publish']),
-                           *(['--sleep'] if sleep else [])],
-                          env=localhost_env(domain),
-                          capture_output=True, text=True, timeout=120.0)
-    for line in done.stdout.splitlines():
-        if line.startswith('{'):
-            return json.loads(line)
-    raise HydraulicArcError(f'the python-path run gave no figures: {done.stderr.strip()[-300:]}')
-
-
 # -- the measurement ----------------------------------------------------------------------
 def _module(target: list[str]) -> str:
     """Name a target command by its module (the word after ``-m``)."""
@@ -336,7 +253,7 @@ def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: flo
     """Start ``target``, then the driver; return the target's CPU over the window.
 
     :param target_env: the target's environment where it differs from the driver's
-        ``env`` (another tree on ``PYTHONPATH``: docs/scripts/against_commits.py).
+        ``env`` (another tree on ``PYTHONPATH``: benchmarks/against_commits.py).
     :param driver_prefix: what the driver's command starts with (``chrt -f P``).
     """
     proc = subprocess.Popen(target, env=env if target_env is None else target_env,
@@ -349,7 +266,7 @@ def _measured_run(target: list[str], rate_hz: float, samples: int, warmup_s: flo
             raise HydraulicArcError(f'{_module(target)} exited at start-up: '
                                     f'{proc.stderr.read().strip()[-300:]}')
         driver = subprocess.Popen(
-            [*driver_prefix, sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'driver',
+            [*driver_prefix, sys.executable, '-m', 'hydraulic_arc.tools.relay', 'driver',
              str(rate_hz), str(samples), str(warmup_s)], env=env, stdout=subprocess.PIPE,
             text=True)
         deadline = time.monotonic() + timeout_s
@@ -387,7 +304,7 @@ def _controller_arguments(period_s: float, config_dir: pathlib.Path = CONFIG_DIR
     """The controller's ROS arguments: controller.yaml, the period's overlay, hold, autostart.
 
     :param config_dir: where the YAML files are (another tree's ``config/``:
-        docs/scripts/against_commits.py).
+        benchmarks/against_commits.py).
     """
     args = ['--params-file', str(config_dir / 'controller.yaml')]
     overlay = period_gains_file(period_s)
@@ -447,7 +364,7 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
                 '(needs CAP_SYS_NICE or an rtprio limit: docs/realtime.md)')
         driver_prefix = ('chrt', '-f', str(rt_priority))
         target_prefix = ['chrt', '-f', str(rt_priority + 1)]
-    relay = [*target_prefix, sys.executable, '-m', 'hydraulic_arc.tools.relay_floor', 'relay']
+    relay = [*target_prefix, sys.executable, '-m', 'hydraulic_arc.tools.relay', 'relay']
     controller = [sys.executable, '-m', 'hydraulic_arc.nodes.controller_node',
                   '--ros-args', *_controller_arguments(1.0 / rate_hz),
                   *(['-p', f'thread_priority:={rt_priority + 1}'] if rt_priority else [])]
@@ -476,42 +393,15 @@ def measure_relay_floor(rate_hz: float = 1000.0, samples: int = 5000,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``relay [--look]``, ``driver RATE SAMPLES WARMUP``,
-    ``measure [RATE [ROUNDS]] [--rt-priority P]``,
-    ``python-path [N] [--no-publish] [--sleep]``."""
+    """The child roles of :func:`measure_relay_floor`: ``relay [--look]``,
+    ``driver RATE SAMPLES WARMUP``."""
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == 'relay':
         return relay_main([a for a in argv[1:] if a != '--look'], look='--look' in argv)
     if argv and argv[0] == 'driver':
         return driver_main(float(argv[1]), int(argv[2]), float(argv[3]))
-    if argv and argv[0] == 'python-path':
-        flags = ('--no-publish', '--sleep')
-        numbers = [a for a in argv[1:] if a not in flags]
-        return python_path_main(int(numbers[0]) if numbers else 3000,
-                                publish='--no-publish' not in argv, sleep='--sleep' in argv)
-    if argv and argv[0] == 'measure':
-        words = argv[1:]
-        rt_priority = 0
-        if '--rt-priority' in words:
-            at = words.index('--rt-priority')
-            if at + 1 >= len(words) or not words[at + 1].isdigit():
-                print('relay_floor measure: --rt-priority needs a priority (1..98)',
-                      file=sys.stderr)
-                return 2
-            rt_priority = int(words[at + 1])
-            del words[at:at + 2]
-        rate = float(words[0]) if words else 1000.0
-        rounds = int(words[1]) if len(words) > 1 else ROUNDS
-        try:
-            figures = measure_relay_floor(rate, rounds=rounds, rt_priority=rt_priority)
-        except HydraulicArcError as exc:
-            print(exc, file=sys.stderr)
-            return 2
-        print(json.dumps(figures, indent=1))
-        return 0
-    print('usage: python -m hydraulic_arc.tools.relay_floor relay [--look]'
-          ' | driver RATE SAMPLES WARMUP | measure [RATE [ROUNDS]] [--rt-priority P]'
-          ' | python-path [SAMPLES] [--no-publish] [--sleep]')
+    print('usage: python -m hydraulic_arc.tools.relay relay [--look]'
+          ' | driver RATE SAMPLES WARMUP', file=sys.stderr)
     return 2
 
 

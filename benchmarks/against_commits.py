@@ -14,7 +14,7 @@ one's. Two measurements, in rounds, the trees' order rotated every round:
   (sine_dist, arcv, 0.2 ms, simulator and controller in one process): the controller's
   ``compute_us_p50`` and ``latency_us_p50`` and the loop's ``steps_per_s``.
 
-    .venv/bin/python docs/scripts/against_commits.py --rounds 1 --domain 194 $PWD /tmp/base
+    .venv/bin/python -m benchmarks.against_commits --rounds 1 --domain 194 $PWD /tmp/base
 
 A TREE written ``TREE+python`` is that tree's controller with ``nominal_path: python``: for a
 tree from before the per-sample step was written once, which still had a compiled nominal
@@ -34,11 +34,11 @@ import statistics
 import subprocess
 import sys
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
+from hydraulic_arc.tools import relay as relay_floor
+from hydraulic_arc.tools.localhost_dds import localhost_env
 
-from hydraulic_arc.tools import relay_floor  # noqa: E402
-from hydraulic_arc.tools.localhost_dds import localhost_env  # noqa: E402
+#: This tree: its relay and DDS profile serve every TREE's run.
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 LOCKSTEP = '''import json, sys
 from hydraulic_arc.tools import bench
@@ -87,7 +87,7 @@ def main() -> int:
         trees.append(f'{pathlib.Path(base).resolve()}{plus}{path}')
     rt = opts.rt_priority
     relay = [*(['chrt', '-f', str(rt + 1)] if rt else []), sys.executable, '-m',
-             'hydraulic_arc.tools.relay_floor', 'relay']
+             'hydraulic_arc.tools.relay', 'relay']
     targets = {'relay': (relay, dict(env, PYTHONPATH=str(ROOT)))}
     targets.update({tree: controller(tree, env, rt) for tree in trees})
     running = {name: [] for name in targets}

@@ -5,7 +5,7 @@ The check behind docs/reliability.md ("Soak results", seed 6): a reliable publis
 another process runs, 2 s while that process is stopped (SIGSTOP), 1 s after SIGCONT, and
 prints the longest ``publish()`` of each phase. Run on localhost DDS:
 
-    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=66 python docs/scripts/publish_to_stopped_reader.py
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=66 python benchmarks/publish_to_stopped_reader.py
 """
 
 import os

@@ -7,7 +7,7 @@ its injectors replaced by the stall alone (SIGSTOP of the simulator for 0.4-1.2 
 say so and the soak runs on). ``every_kind_injected`` fails by construction; the figure is
 ``zero_v_in_time`` and the stall rows of the table. Run on localhost DDS:
 
-    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python docs/scripts/stall_soak.py --minutes 3 --seed 1 --out out/stall
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python benchmarks/stall_soak.py --minutes 3 --seed 1 --out out/stall
 """
 
 import argparse
