@@ -8,6 +8,7 @@ domain id and stops every process it starts (:class:`ros_helpers.Processes`).
 import json
 import math
 import pathlib
+import signal
 import subprocess
 import sys
 import time
@@ -230,6 +231,27 @@ def test_hold_on_activation_enable_and_target_move(ros, procs):
                             QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     axis.spin_until(lambda: '/hold/load_pressure: a publisher offers a QoS'
                     in procs.output(proc), 10.0, 'incompatible QoS warning')
+
+
+def test_shutdown_after_a_planned_move_leaks_no_ruckig_object(ros, procs):
+    """SIGINT after a target move (ruckig plans it) exits cleanly, without nanobind's
+    "leaked" report of ruckig objects still alive when the interpreter shut down."""
+    axis = start(procs, ros, 'quiet', 'autostart:=true')
+    axis.wait_ready()
+    axis.spin_until(lambda: axis.enable and axis.enable[-1], 10.0, 'valve_enable true')
+    states = [axis.sample(0.2) for _ in range(50)]
+    pub = ros[0].create_publisher(Float64, '/quiet/target_angle', CONTROL_QOS)
+    axis.spin_until(lambda: pub.get_subscription_count() >= 1, 10.0, 'target sub')
+    pub.publish(Float64(data=0.25))
+    axis.spin_for(0.3)
+    states = [axis.sample(0.2) for _ in range(200)]
+    assert 0.2 < states[-1].position[I_YD] < 0.25, states[-1]     # the planned move runs
+    proc = procs._started[0][0]
+    code, output = procs.stop(proc, signal.SIGINT)
+    assert code is not None, output[-2000:]
+    assert 'moving to 0.25 rad' in output                         # ruckig planned it
+    leaks = [line for line in output.splitlines() if 'nanobind' in line and 'leak' in line]
+    assert leaks == [], '\n'.join(leaks[:5])
 
 
 def test_future_stamp_faults_without_blocking_and_reset_resynchronises(ros, procs):

@@ -58,3 +58,27 @@ def test_move_from_a_moving_reference():
     move = PointToPoint((0.1, 0.5, 2.0), -0.3, 0.0, 2.0, 20.0, 400.0)
     assert move.sample(0.0) == pytest.approx((0.1, 0.5, 2.0))
     assert move.sample(move.duration_s + 1.0) == pytest.approx((-0.3, 0.0, 0.0), abs=1e-12)
+
+
+def test_release_at_exit_drops_the_ruckig_trajectory_and_holds_the_target():
+    """The exit hook releases every live move's ruckig object; a released move has ended."""
+    import gc
+    import weakref
+
+    from hydraulic_arc.core import trajectories
+
+    move = trajectories.PointToPoint((0.0, 0.0, 0.0), 0.3, 1.0, 2.0, 20.0, 400.0)
+    mid = move.sample(1.0 + move.duration_s / 2)
+    assert 0.0 < mid[0] < 0.3 and mid[1] > 0.0
+    assert move in trajectories._PLANNED
+    trajectories.release_plans()
+    assert move._trajectory is None and move not in trajectories._PLANNED
+    assert move.sample(1.0 + move.duration_s / 2) == (0.3, 0.0, 0.0)
+    assert move.sample(0.5) == (0.0, 0.0, 0.0)          # before the move: the start held
+    # The registry is weak: a move that is gone is not kept alive by it.
+    other = trajectories.PointToPoint((0.0, 0.0, 0.0), -0.1, 0.0, 2.0, 20.0, 400.0)
+    assert other in trajectories._PLANNED
+    gone = weakref.ref(other)
+    del other
+    gc.collect()
+    assert gone() is None

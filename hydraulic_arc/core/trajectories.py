@@ -9,11 +9,30 @@ acceleration are continuous, as Figure 8 requires).
 
 from __future__ import annotations
 
+import atexit
+import weakref
 
 import numpy as np
 import ruckig
 
 from hydraulic_arc.core.params import ScenarioParams
+
+#: Every :class:`PointToPoint` that still holds its ruckig trajectory (weakly).
+_PLANNED: weakref.WeakSet = weakref.WeakSet()
+
+
+def release_plans() -> None:
+    """Drop the ruckig trajectory of every move still alive; each then holds its target.
+
+    Registered with :mod:`atexit`: a ruckig object still referenced when the interpreter
+    finalises (the running node's last move) makes ruckig's nanobind bindings report it, and
+    every ruckig type, as leaked: some forty lines on stderr at each node's shutdown.
+    """
+    for move in list(_PLANNED):
+        move.release()
+
+
+atexit.register(release_plans)
 
 
 class Trajectory:
@@ -104,12 +123,21 @@ class PointToPoint(Trajectory):
         self.target_rad = target_rad
         self.t_start = t_start
         self.duration_s = self._trajectory.duration
+        _PLANNED.add(self)
+
+    def release(self) -> None:
+        """Drop the ruckig trajectory (at exit); the move then samples as finished."""
+        self._trajectory = None
+        _PLANNED.discard(self)
 
     def sample(self, t):
         tau = min(max(t - self.t_start, 0.0), self.duration_s)
         if t < self.t_start:
             return self.start[0], 0.0, 0.0
-        pos, vel, acc = self._trajectory.at_time(tau)
+        trajectory = self._trajectory
+        if trajectory is None:           # released at exit: the move has ended at rest
+            return self.target_rad, 0.0, 0.0
+        pos, vel, acc = trajectory.at_time(tau)
         return pos[0], vel[0], acc[0]
 
     def sample_many(self, t):
