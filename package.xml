@@ -20,11 +20,14 @@
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- For the tools verbs on a rig (analyze plot, identify); the nodes do not import them. -->
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <!-- numba, ruckig, mcap and mcap-ros2-support have no rosdep keys: pip install them
-       (see the README, "On a rig"). -->
+  <!-- numba (python3-numba exists, but pip's release is pinned to one that supports numpy 1.26),
+       ruckig (its Python bindings: the ROS ruckig package is the C++ library), mcap and
+       mcap-ros2-support come from pip, into the venv: requirements-rig.txt (README, On a rig).
+       optuna, dask and distributed (the tools extra) likewise. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -45,6 +45,14 @@ def test_colcon_build_installs_the_ros_layout(tmp_path):
         nodes.append('recorder_node')
     for name in nodes:
         assert (lib / name).is_file(), f'lib/hydraulic_arc/{name} missing'
+        # The README's rig install: the nodes start with the interpreter that ran colcon
+        # (a venv's, with the pip-only dependencies), not whatever python3 is on the PATH.
+        shebang = (lib / name).read_text().splitlines()[0]
+        interpreter = pathlib.Path(shebang[2:].split()[0])
+        assert interpreter.parent == pathlib.Path(sys.executable).parent, shebang
+    # Only the package is installed: test/ and benchmarks/ stay in the source tree.
+    site = [p.name for p in (prefix / 'lib').glob('python*/site-packages/*')]
+    assert 'hydraulic_arc' in site and 'benchmarks' not in site and 'test' not in site, site
     share = prefix / 'share'
     assert (share / 'ament_index' / 'resource_index' / 'packages' / 'hydraulic_arc').is_file()
     assert (share / 'hydraulic_arc' / 'package.xml').is_file()

@@ -159,3 +159,32 @@ def test_only_the_package_is_installed(monkeypatch):
     assert 'hydraulic_arc.nodes' in packages and 'hydraulic_arc.tools.soak' in packages
     assert all(p == 'hydraulic_arc' or p.startswith('hydraulic_arc.') for p in packages), \
         packages
+
+
+#: The rosdep keys of package.xml that bring a Python distribution, and which one.
+ROSDEP_PYTHON = {'python3-numpy': 'numpy', 'python3-yaml': 'pyyaml', 'python3-scipy': 'scipy',
+                 'python3-matplotlib': 'matplotlib'}
+
+
+def test_a_rig_gets_every_requirement_from_rosdep_or_the_rig_requirements(monkeypatch):
+    """install_requires = package.xml's rosdep keys + requirements-rig.txt, with one pin."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    setup = _setup_arguments(monkeypatch)
+    keys = [e.text for e in ET.parse(ROOT / 'package.xml').getroot().iter('exec_depend')]
+    python_keys = [k for k in keys if k.startswith('python3-')]
+    assert set(python_keys) <= set(ROSDEP_PYTHON), 'a key to check against rosdep: ' + \
+        ', '.join(sorted(set(python_keys) - set(ROSDEP_PYTHON)))
+    from_apt = {ROSDEP_PYTHON[k] for k in python_keys}
+    lines = [line.split('#')[0].strip()
+             for line in (ROOT / 'requirements-rig.txt').read_text().splitlines()]
+    rig = [line for line in lines if line]
+    base = _names(setup['install_requires'])
+    assert _names(rig) == base - from_apt, (sorted(_names(rig)), sorted(base - from_apt))
+    numba = next(r for r in rig if r.startswith('numba'))
+    assert re.search(r'<\s*0\.62', numba), numba      # the release that supports numpy 1.26
+    readme = (ROOT / 'README.md').read_text(encoding='utf-8')
+    assert 'venv/bin/pip install -r src/hydraulic_arc/requirements-rig.txt' in readme
+    assert 'python3 -m venv --system-site-packages' in readme
+    assert 'pip install --user' not in readme
