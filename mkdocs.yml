@@ -10,7 +10,6 @@ site_dir: site
 strict: true
 exclude_docs: |
   /hooks/
-  /scripts/
 hooks:
   - docs/hooks/parameters.py
   - docs/hooks/reference.py

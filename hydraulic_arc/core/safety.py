@@ -212,6 +212,16 @@ FAULT_HELP: dict[Fault, FaultHelp] = {
         'above it); or deactivate/activate.',
         'safety.pressure_fault_pa, safety.pressure_fault_delay_s, '
         'safety.pressure_limit_pos_pa, safety.pressure_limit_neg_pa'),
+    Fault.HARDWARE_ERROR: FaultHelp(
+        'In the in-process loop (`hardware` set), the hardware interface raised in read(), '
+        'write() or its own thread, or read() returned a malformed sample: a bus error, a '
+        'drive that refused a frame, a bug in the rig\'s interface class.',
+        'The controller\'s log names the method and the exception (the first ten); '
+        '`~/fault_history` keeps it; the drive\'s and the bus\'s own diagnostics.',
+        '`~/reset_fault` once the interface works again (the next read and write must '
+        'succeed, or it latches again); or deactivate/activate, which re-activates the '
+        'interface.',
+        'hardware, hardware_params.*'),
 }
 
 #: diagnostic_msgs/DiagnosticStatus levels (the numbers of the message definition).
