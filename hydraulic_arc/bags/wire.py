@@ -623,6 +623,26 @@ class CdrMessage:
         self._buf[self._at:self._at + 8 * self.count] = doubles
         return bytes(self._buf)
 
+class JointStateWire:
+    """A pre-serialised JointState with one joint's position and velocity (a driver's message,
+    joint_state_broadcaster's for one joint)."""
+
+    def __init__(self, joint: str) -> None:
+        template = joint_state_template([joint], n_position=1, n_velocity=1)
+        fields = template.dtype.fields
+        self._buf = bytearray(template.template)
+        self._stamp_at = fields['sec'][1]
+        self._position_at = fields['position'][1]
+        self._velocity_at = fields['velocity'][1]
+
+    def pack(self, stamp_ns: int, position: float, velocity: float) -> bytes:
+        """Return the message with this stamp, position[0] and velocity[0]."""
+        _LE_STAMP.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, _NS))
+        _LE_F64.pack_into(self._buf, self._position_at, position)
+        _LE_F64.pack_into(self._buf, self._velocity_at, velocity)
+        return bytes(self._buf)
+
+
 
 # ---------------------------------------------------------------------------------------------
 # Many messages of one topic → arrays (analysis, replay)

@@ -2,7 +2,7 @@
 
 The control thread must not wait on a disk, on a lock, or on the GIL held by a thread that
 encodes messages. So it only stores each cycle's row in :class:`TraceRing`, a file-backed
-ring in ``/dev/shm`` (numpy memmap: a plain store, no allocation), and a process of its own,
+ring in ``/dev/shm`` (a memory-mapped file: plain stores, no allocation), and a process of its own,
 ``python -m hydraulic_arc.hardware.trace RING BAG META``, at normal priority, copies the
 rows out every :data:`POLL_S`, encodes them in blocks (:mod:`hydraulic_arc.bags.wire`'s
 templates) and writes the bag. The bag is a rig's: ``joint_states`` (position and velocity,
@@ -22,9 +22,11 @@ writer sees its parent gone, writes what the ring holds and closes the bag.
 from __future__ import annotations
 
 import json
+import mmap
 import os
 import pathlib
 import signal
+import struct
 import sys
 import tempfile
 import time
@@ -51,6 +53,12 @@ N_FLOATS = F_STATE + len(STATE_NAMES)
 H_MAGIC, H_CAPACITY, H_WRITTEN, H_CLOSED, H_CONSUMED = range(5)
 N_HEADER = 8
 MAGIC = 0x48415452   # 'HATR'
+ROW_WORDS = N_INTS + N_FLOATS
+ROW_BYTES = 8 * ROW_WORDS
+ROW_AT = 8 * N_HEADER
+STATE_AT = 8 * (N_INTS + F_STATE)
+_ROW_HEAD = struct.Struct(f'<{N_INTS}q{F_STATE}d')
+_WORD = struct.Struct('<q')
 
 
 def ring_folder() -> pathlib.Path:
@@ -63,6 +71,10 @@ def ring_folder() -> pathlib.Path:
 class TraceRing:
     """The ring of cycle rows, shared between the controller and the writer process.
 
+    A row is :data:`N_INTS` int64 then :data:`N_FLOATS` float64, contiguous: the producer
+    writes it with one ``struct.pack_into`` and one copy of the state row's bytes into the
+    mapped file, a few microseconds, no allocation that grows.
+
     :param path: the backing file.
     :param capacity: rows (create only).
     :param create: make a new file (the controller); False: open one (the writer).
@@ -71,21 +83,20 @@ class TraceRing:
     def __init__(self, path: pathlib.Path, capacity: int = 0, create: bool = False) -> None:
         self.path = pathlib.Path(path)
         if create:
-            size = 8 * (N_HEADER + capacity * (N_INTS + N_FLOATS))
             with open(self.path, 'wb') as f:
-                f.truncate(size)
-        mode = 'r+'
-        self.header = np.memmap(self.path, dtype=np.int64, mode=mode, shape=(N_HEADER,))
+                f.truncate(8 * (N_HEADER + capacity * ROW_WORDS))
+        with open(self.path, 'r+b') as f:
+            self._map = mmap.mmap(f.fileno(), 0)
+        self.header = np.frombuffer(self._map, dtype=np.int64, count=N_HEADER)
         if create:
             self.header[:] = 0
             self.header[H_MAGIC], self.header[H_CAPACITY] = MAGIC, capacity
         elif int(self.header[H_MAGIC]) != MAGIC:
             raise ValueError(f'{self.path}: not a trace ring')
         self.capacity = cap = int(self.header[H_CAPACITY])
-        self.ints = np.memmap(self.path, dtype=np.int64, mode=mode, offset=8 * N_HEADER,
-                              shape=(cap, N_INTS))
-        self.floats = np.memmap(self.path, dtype=np.float64, mode=mode,
-                                offset=8 * (N_HEADER + cap * N_INTS), shape=(cap, N_FLOATS))
+        self.rows = np.frombuffer(self._map, dtype=np.int64, offset=8 * N_HEADER,
+                                  count=cap * ROW_WORDS).reshape(cap, ROW_WORDS)
+        self._buf = memoryview(self._map)
         self.written = int(self.header[H_WRITTEN])
 
     # -- the producer (the control thread) -------------------------------------------------
@@ -94,23 +105,12 @@ class TraceRing:
             state: np.ndarray) -> None:
         """Store one cycle's row (plain stores into the shared file)."""
         n = self.written
-        i = n % self.capacity
-        row = self.ints[i]
-        row[I_CYCLE] = cycle
-        row[I_WALL] = wall_ns
-        row[I_STAMP] = stamp_ns
-        row[I_FLAGS] = flags
-        f = self.floats[i]
-        f[F_LATE] = late_us
-        f[F_THETA] = theta
-        f[F_OMEGA] = omega
-        f[F_PL] = p_l
-        f[F_PA] = p_a
-        f[F_PB] = p_b
-        f[F_VALVE] = value
-        f[F_STATE:] = state
+        at = ROW_AT + (n % self.capacity) * ROW_BYTES
+        _ROW_HEAD.pack_into(self._map, at, cycle, wall_ns, stamp_ns, flags, late_us, theta,
+                            omega, p_l, p_a, p_b, value)
+        self._buf[at + STATE_AT:at + ROW_BYTES] = state.data.cast('B')
         self.written = n + 1
-        self.header[H_WRITTEN] = n + 1
+        _WORD.pack_into(self._map, 8 * H_WRITTEN, n + 1)
 
     def close(self) -> None:
         """Tell the writer that no more rows come."""
@@ -129,15 +129,15 @@ class TraceRing:
         lost = max(0, end - start - self.capacity)
         start += lost
         idx = np.arange(start, end) % self.capacity
-        ints, floats = self.ints[idx].copy(), self.floats[idx].copy()
+        rows = self.rows[idx]                       # a copy
         # A row overwritten while it was copied: the producer passed it meanwhile.
         after = int(self.header[H_WRITTEN])
         overrun = max(0, after - start - self.capacity)
         if overrun:
-            ints, floats = ints[overrun:], floats[overrun:]
+            rows = rows[overrun:]
             lost += overrun
         self.header[H_CONSUMED] = end
-        return end, lost, ints, floats
+        return end, lost, rows[:, :N_INTS], rows[:, N_INTS:].view(np.float64)
 
     @property
     def closed(self) -> bool:

@@ -29,6 +29,7 @@ is always there when the controller reads.
 
 from __future__ import annotations
 
+import select
 import socket
 import struct
 from typing import Any, Mapping
@@ -88,6 +89,8 @@ class UdpAxis(HardwareInterface):
         sock.connect(self.device)       # only the device's datagrams are taken
         sock.setblocking(False)
         self.sock = sock
+        self._poll = select.poll()
+        self._poll.register(sock, select.POLLIN | select.POLLERR)
         self.write(0.0)
 
     def read(self, now_ns: int) -> tuple | None:
@@ -96,7 +99,10 @@ class UdpAxis(HardwareInterface):
         newest = None
         taken = 0
         rx = self._rx
-        while True:
+        ready = self._poll.poll
+        # poll() before each recv: a recv on an empty socket raises, which costs more than
+        # asking first.
+        while ready(0):
             try:
                 n = sock.recv_into(rx)
             except (BlockingIOError, InterruptedError):

@@ -14,7 +14,7 @@ ActuatorSim`) on the grid n·T_s of CLOCK_MONOTONIC. Each cycle it
 
 It prints one JSON line ``{"ready": true, "port": P}`` once bound, event lines as they happen,
 and a JSON summary when it ends (``--duration`` passed, SIGTERM or SIGINT). ``--rt-priority``
-runs its loop at SCHED_FIFO, as a drive's firmware runs.
+runs its loop at SCHED_FIFO, as a drive's firmware runs, and ``--cpu`` on one core.
 """
 
 from __future__ import annotations
@@ -60,6 +60,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                         help='the valve input saturates at ± this (default %(default)g V)')
     parser.add_argument('--rt-priority', type=int, default=0, metavar='PRIO',
                         help='SCHED_FIFO priority of the loop (0: normal scheduling)')
+    parser.add_argument('--cpu', type=int, default=None, metavar='CORE',
+                        help='run on this core only (default: any)')
     args = parser.parse_args(argv)
     if not 1.0 <= args.rate <= 50000.0:
         parser.error(f'--rate must lie in 1..50000 Hz, got {args.rate:g}')
@@ -89,6 +91,8 @@ def run(args: argparse.Namespace) -> dict:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind((args.host, args.port))
     sock.setblocking(False)
+    if args.cpu is not None:
+        os.sched_setaffinity(0, [args.cpu])
     if args.rt_priority > 0:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
     stop = []

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import struct
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -60,7 +59,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from hydraulic_arc.bags import recording
-from hydraulic_arc.bags.wire import CdrMessage, parse_float64
+from hydraulic_arc.bags.wire import CdrMessage, JointStateWire, parse_float64
 from hydraulic_arc.nodes.common import (BEST_EFFORT_QOS, CLOCK_QOS, CONTROL_QOS, STATE_QOS,
                                         DIAGNOSTICS_QOS, changes_of, dataclass_from_node,
                                         declare_dataclass, diagnostics, load_named_scenario,
@@ -136,25 +135,6 @@ class ActuatorSimOptions(Params):
         return int(round(self.publish_period_s / self.sample_period_s))
 
 
-class _JointStateWire:
-    """A pre-serialised JointState with one position and one velocity (a driver's message)."""
-
-    def __init__(self, joint: str) -> None:
-        template = recording.joint_state_template([joint], n_position=1, n_velocity=1)
-        fields = template.dtype.fields
-        self._buf = bytearray(template.template)
-        self._stamp_at = fields['sec'][1]
-        self._position_at = fields['position'][1]
-        self._velocity_at = fields['velocity'][1]
-
-    def pack(self, stamp_ns: int, position: float, velocity: float) -> bytes:
-        """Return the message with this stamp, position[0] and velocity[0]."""
-        struct.pack_into('<iI', self._buf, self._stamp_at, *divmod(stamp_ns, 1_000_000_000))
-        struct.pack_into('<d', self._buf, self._position_at, position)
-        struct.pack_into('<d', self._buf, self._velocity_at, velocity)
-        return bytes(self._buf)
-
-
 class ActuatorSimNode(Node):
     """Publish the simulated sensors, apply the valve command to the plant."""
 
@@ -202,7 +182,7 @@ class ActuatorSimNode(Node):
                                  'position')
         self._velocity = CdrMessage(recording.joint_state_template([joint], n_velocity=1),
                                     'velocity')
-        self._joint = _JointStateWire(joint)
+        self._joint = JointStateWire(joint)
         self._pressure = CdrMessage(recording.fluid_pressure_template(), 'fluid_pressure')
         self._clock_msg = CdrMessage(recording.clock_template())
         self._angle_pub = self._velocity_pub = self._joint_pub = None

@@ -180,7 +180,7 @@ class ControllerNode(LifecycleNode):
             self.get_logger().info(f'DDS transport: UDP only, no shared memory '
                                    f'({_TRANSPORT_SET})')
         steady = self.steady_clock
-        self.create_timer(options.diagnostics_period_s, self._locked(self._publish_diagnostics),
+        self.create_timer(options.diagnostics_period_s, self._publish_diagnostics,
                           clock=steady)
         self.create_timer(GRAPH_CHECK_S, self._locked(self._check_graph), clock=steady)
         self.create_service(Trigger, '~/reset_fault', self._locked(self._on_reset_fault))
@@ -558,15 +558,20 @@ class ControllerNode(LifecycleNode):
             self._publish_enable()
 
     def _publish_diagnostics(self) -> None:
+        """Publish /diagnostics: the axis lock is held only while its values are copied
+        (building and publishing the message outside it take a few hundred µs that the
+        sample path, or the in-process loop's next cycle, must not wait for)."""
+        with self._lock:
+            level, message = self.axis.status(self.lifecycle)
+            axis_values = self.axis.values()
+            samples = self.axis.samples
         now = time.monotonic()
         mark_t, mark_n = self._rate_mark
-        samples = self.axis.samples
         if now > mark_t:
             self._rate_hz = (samples - mark_n) / (now - mark_t)
         self._rate_mark = (now, samples)
-        level, message = self.axis.status(self.lifecycle)
         values = {'lifecycle': self.lifecycle, 'scenario': self.options.scenario,
-                  'reference_mode': self.options.reference_mode, **self.axis.values(),
+                  'reference_mode': self.options.reference_mode, **axis_values,
                   'corrupt_messages': self._corrupt, 'watchdog_stalls': self.cycle.stalls,
                   'sample_rate_hz': self._rate_hz,
                   'gc_collections': self._gc.collections,

@@ -8,7 +8,7 @@ and starts the control thread (:class:`~hydraulic_arc.hardware.loop.ControlLoop`
 activate, and at deactivate stops the thread, writes 0 V and deactivates it. The lifecycle,
 parameters, services and /diagnostics stay the node's.
 
-Monitoring without DDS in the loop: a timer of the executor publishes, every
+Monitoring without DDS in the loop: a thread of its own publishes, every
 ``monitor_period_s``, the latest ``controller_state``, ``joint_states`` (position and
 velocity, as ros2_control's joint_state_broadcaster does) and ``load_pressure`` (or
 ``pressure_a`` / ``pressure_b``), and logs what the control thread left to log. With
@@ -25,6 +25,7 @@ import os
 import pathlib
 import subprocess
 import sys
+import threading
 import time
 from typing import Any, Optional
 
@@ -33,13 +34,14 @@ from sensor_msgs.msg import FluidPressure, JointState
 import yaml
 
 from hydraulic_arc.bags import recording
+from hydraulic_arc.bags.wire import CdrMessage, JointStateWire, fluid_pressure_template
 from hydraulic_arc.core.axis import I_FAULT
 from hydraulic_arc.core.controllers import I_U
 from hydraulic_arc.hardware.interface import HardwareError, load_interface
 from hydraulic_arc.hardware.loop import ControlLoop
 from hydraulic_arc.hardware.trace import (RING_SECONDS, TraceRing, ring_folder, trace_inputs,
                                           writer_command)
-from hydraulic_arc.nodes.common import declare_prefixed
+from hydraulic_arc.nodes.common import declare_prefixed, raw_publisher
 from hydraulic_arc.nodes.realtime import apply_realtime
 
 PARAMS_PREFIX = 'hardware_params.'
@@ -60,7 +62,8 @@ class HardwareMode:
         self.params = declare_prefixed(node, PARAMS_PREFIX)
         self.interface: Any = None
         self.loop: Optional[ControlLoop] = None
-        self.active = False
+        self.active = False               # the control thread runs
+        self.interface_active = False     # between the interface's activate and deactivate
         self.trace: Optional[TraceRing] = None
         self.trace_path: Optional[pathlib.Path] = None
         self.writer: Optional[subprocess.Popen] = None
@@ -69,16 +72,21 @@ class HardwareMode:
         self._last: tuple = ()
         self._state_names = None
         joint = node.options.joint_name or recording.JOINT_NAME
-        self._joint = JointState(name=[joint], position=[0.0], velocity=[0.0])
-        self._joint_pub = node.create_publisher(JointState, 'joint_states', MONITOR_QOS)
+        self.joint = joint
+        # Pre-serialised, as the state row: publishing bytes holds the GIL for a few µs,
+        # converting a Python message for tens (the control thread waits for the GIL).
+        self._joint_wire = JointStateWire(joint)
+        self._pressure_wire = CdrMessage(fluid_pressure_template(), 'fluid_pressure')
+        self._joint_pub = raw_publisher(node, JointState, 'joint_states', MONITOR_QOS)
         chambers = node.options.pressure_source == 'chambers'
-        self._pressure_pubs = ([(node.create_publisher(FluidPressure, name, MONITOR_QOS), i)
+        self._pressure_pubs = ([(raw_publisher(node, FluidPressure, name, MONITOR_QOS), i)
                                 for name, i in (('pressure_a', 0), ('pressure_b', 1))]
                                if chambers else
-                               [(node.create_publisher(FluidPressure, 'load_pressure',
-                                                       MONITOR_QOS), None)])
+                               [(raw_publisher(node, FluidPressure, 'load_pressure',
+                                               MONITOR_QOS), None)])
         self.chambers = chambers
-        self._monitor = None
+        self._monitor: Optional[threading.Thread] = None
+        self._monitor_stop = threading.Event()
 
     # -- lifecycle -------------------------------------------------------------------------
     def configure(self) -> bool:
@@ -90,10 +98,6 @@ class HardwareMode:
         except HardwareError as exc:
             self.node.get_logger().error(str(exc))
             return False
-        if self._monitor is None:
-            self._monitor = self.node.create_timer(self.node.options.monitor_period_s,
-                                                   self.publish_monitor,
-                                                   clock=self.node.steady_clock)
         return True
 
     def activate(self) -> bool:
@@ -105,6 +109,7 @@ class HardwareMode:
             node.get_logger().error(f'hardware {self.spec}: activate() failed: '
                                     f'{type(exc).__name__}: {exc}')
             return False
+        self.interface_active = True
         axis.activate()
         if node.options.trace_dir:
             self._open_trace()
@@ -118,6 +123,10 @@ class HardwareMode:
         sys.setswitchinterval(min(0.005, max(5e-5, axis.control.sample_period_s / 4)))
         self.active = True
         self.loop.start()
+        self._monitor_stop.clear()
+        self._monitor = threading.Thread(target=self._monitor_loop, name='monitor',
+                                         daemon=True)
+        self._monitor.start()
         node.get_logger().info(
             f'hardware {self.spec}: control loop at {1 / axis.control.sample_period_s:g} Hz'
             + (f', trace {self.trace_path}' if self.trace_path else ''))
@@ -129,10 +138,15 @@ class HardwareMode:
             return
         self.active = False
         self.loop.stop()
+        self._monitor_stop.set()
+        if self._monitor is not None and self._monitor is not threading.current_thread():
+            self._monitor.join(timeout=2.0)
+        self._monitor = None
         node = self.node
         with node.axis_lock:
             value = node.axis.deactivate()
             self._write(value)
+        self.interface_active = False
         try:
             self.interface.deactivate()
         except Exception as exc:  # noqa: BLE001
@@ -147,8 +161,9 @@ class HardwareMode:
         self.interface = None
 
     def write_zero(self) -> None:
-        """Write 0 V through the interface now (a fault seen outside the control thread)."""
-        if self.interface is not None and not self.active:
+        """Write 0 V through the activated interface now, while the control thread does not
+        run (it writes every cycle itself)."""
+        if self.interface_active and not self.active:
             self._write(self.node.axis.stop())
 
     def _write(self, value: float) -> None:
@@ -202,7 +217,7 @@ class HardwareMode:
             meta_path.write_text(json.dumps(meta))
             self.writer = subprocess.Popen(
                 writer_command(ring_path, bag, meta_path, node.get_namespace(),
-                               self._joint.name[0]), stdin=subprocess.DEVNULL)
+                               self.joint), stdin=subprocess.DEVNULL)
         except OSError as exc:
             node.get_logger().error(f'trace: cannot start the writer: {exc}: no trace')
             self.trace = None
@@ -226,6 +241,24 @@ class HardwareMode:
                                + (f' ({lost} rows lost: the writer fell behind)' if lost else ''))
 
     # -- monitoring --------------------------------------------------------------------------
+    def _monitor_loop(self) -> None:
+        """Publish the monitor every ``monitor_period_s`` while the loop runs.
+
+        A thread of its own rather than an executor timer: each wake of rclpy's executor
+        builds its wait set over every entity of the lifecycle node (a few hundred µs of
+        Python at 100 Hz); this thread only takes the lock for a copy and publishes bytes.
+        """
+        period = self.node.options.monitor_period_s
+        stop = self._monitor_stop
+        while not stop.wait(period):
+            try:
+                self.publish_monitor()
+            except Exception as exc:  # noqa: BLE001 - monitoring must not end the node
+                if not self.node.context.ok():
+                    return
+                self.node.get_logger().error(f'monitor: {type(exc).__name__}: {exc}',
+                                             throttle_duration_sec=5.0)
+
     def publish_monitor(self) -> None:
         """Publish the latest answer (decimated) and log what the control thread left."""
         node = self.node
@@ -252,17 +285,11 @@ class HardwareMode:
         self._last = key
         state = row.tobytes()
         node.publish_state(stamp_ns, state)
-        stamp = _time(stamp_ns)
-        js = self._joint
-        js.header.stamp = stamp
-        js.position[0], js.velocity[0] = sample[1], sample[2]
-        self._joint_pub.publish(js)
+        self._joint_pub.publish(self._joint_wire.pack(stamp_ns, sample[1], sample[2]))
         chambers = sample[4]
         for pub, i in self._pressure_pubs:
             value = sample[3] if i is None else (chambers[i] if chambers else math.nan)
-            msg = FluidPressure(fluid_pressure=float(value))
-            msg.header.stamp = stamp
-            pub.publish(msg)
+            pub.publish(self._pressure_wire.pack(stamp_ns, float(value)))
 
     def values(self) -> dict:
         """Return the /diagnostics values of the loop."""
@@ -285,13 +312,12 @@ class HardwareMode:
         return values
 
     def loop_stats(self) -> dict:
-        """Return the loop's summary (``~/loop_stats``)."""
-        return self.loop.summary() if self.loop is not None else {'mode': 'hardware'}
-
-
-def _time(stamp_ns: int):
-    from builtin_interfaces.msg import Time
-    return Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+        """Return the loop's summary (``~/loop_stats``), with the collector's work."""
+        if self.loop is None:
+            return {'mode': 'hardware'}
+        gc = self.node.gc
+        return {**self.loop.summary(), 'gc_collections': gc.collections,
+                'gc_longest_us': gc.longest_ns * 1e-3}
 
 
 __all__ = ['HardwareMode', 'PARAMS_PREFIX']

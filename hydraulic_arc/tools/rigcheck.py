@@ -197,7 +197,8 @@ def analyse_bag(path: pathlib.Path, published: Dict[str, Optional[int]], target_
 def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: float,
               out_dir: pathlib.Path, domain_id: int,
               progress: Callable[[str], None] = lambda line: None,
-              recorder_params: Sequence[str] = (), rt_priority: int = 0) -> Dict[str, Any]:
+              recorder_params: Sequence[str] = (), rt_priority: int = 0,
+              controller_params: Sequence[str] = ()) -> Dict[str, Any]:
     """Run the driver, controller and recorder; return the report (see the module doc)."""
     from hydraulic_arc.tools.localhost_dds import localhost_env
 
@@ -211,12 +212,15 @@ def run_check(rate_hz: float, duration_s: float, sensor_qos: str, target_rad: fl
                        'ROS_DOMAIN_ID': str(domain_id)})
     commands = node_commands(period_s, duration_s, sensor_qos, out_dir, bag_name,
                              recorder_params=recorder_params, rt_priority=rt_priority)
+    for param in controller_params:
+        commands['controller'] += ['-p', param]
     procs = Processes(env, out_dir)
     report: Dict[str, Any] = {
         'rate_hz': rate_hz, 'sample_period_s': period_s, 'duration_s': duration_s,
         'sensor_qos': sensor_qos, 'bag': str(bag), 'logs': str(out_dir),
         'cpus': os.cpu_count(), 'domain_id': domain_id,
-        'recorder_params': list(recorder_params), 'rt_priority': rt_priority}
+        'recorder_params': list(recorder_params), 'rt_priority': rt_priority,
+        'controller_params': list(controller_params)}
     driver = None
     try:
         driver = RigClient()
@@ -377,6 +381,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "controller's control thread at PRIO+1 (thread_priority), as on a "
                              'rig; needs CAP_SYS_NICE (docs/realtime.md); default 0: normal '
                              'scheduling')
+    parser.add_argument('--controller-param', action='append', default=[],
+                        metavar='NAME:=VALUE',
+                        help='one more controller_node parameter (repeatable), e.g. '
+                             'python_gc:=automatic')
+    parser.add_argument('--rt-cpu', type=int, default=None, metavar='CORE',
+                        help='with --hardware: run the control thread and the emulated drive '
+                             'on this one core (cpu_affinity), the rest on the others')
     parser.add_argument('--hardware', choices=('sim', 'udp'), default=None,
                         help='check the in-process loop instead of the topic mode: the '
                              'simulated axis in the controller process (sim), or the emulated '
@@ -400,9 +411,11 @@ def run(args: argparse.Namespace) -> int:
     if args.rt_priority and not fifo_permitted(args.rt_priority):
         raise CliError(f'--rt-priority {args.rt_priority}: SCHED_FIFO is not permitted here '
                        '(needs CAP_SYS_NICE or an rtprio limit: docs/realtime.md)')
-    for param in args.recorder_param:
-        if ':=' not in param:
-            raise CliError(f'--recorder-param {param!r}: give it as NAME:=VALUE')
+    for flag, params in (('--recorder-param', args.recorder_param),
+                         ('--controller-param', args.controller_param)):
+        for param in params:
+            if ':=' not in param:
+                raise CliError(f'{flag} {param!r}: give it as NAME:=VALUE')
     if args.out is None:
         out = pathlib.Path(tempfile.mkdtemp(prefix='hydraulic_arc_rigcheck_'))
     else:
@@ -411,11 +424,16 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f'--out {out} is not a folder')
     domain = _domain_id(args.domain_id)
     progress = (lambda line: print(line, file=sys.stderr, flush=True))
+    if args.rt_cpu is not None and (not args.hardware or args.rt_cpu not in
+                                    os.sched_getaffinity(0)):
+        raise CliError(f'--rt-cpu {args.rt_cpu}: needs --hardware and a core of '
+                       f'{sorted(os.sched_getaffinity(0))}')
     if args.hardware:
         from hydraulic_arc.tools.rigcheck_hardware import hardware_table, run_hardware_check
         try:
             report = run_hardware_check(args.hardware, args.rate, args.duration, args.target,
-                                        out, domain, progress, args.rt_priority)
+                                        out, domain, progress, args.rt_priority,
+                                        args.controller_param, args.rt_cpu)
         except RigCheckError as err:
             print(f'hydraulic_arc: error: rigcheck: {err} (logs in {out})', file=sys.stderr)
             return 2
@@ -423,7 +441,8 @@ def run(args: argparse.Namespace) -> int:
         return 0 if all(report['aims'].values()) else 1
     try:
         report = run_check(args.rate, args.duration, args.sensor_qos, args.target, out,
-                           domain, progress, args.recorder_param, args.rt_priority)
+                           domain, progress, args.recorder_param, args.rt_priority,
+                           args.controller_param)
     except RigCheckError as err:
         print(f'hydraulic_arc: error: rigcheck: {err} (logs in {out})', file=sys.stderr)
         return 2

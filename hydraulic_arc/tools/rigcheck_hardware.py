@@ -4,8 +4,9 @@ Started as ``launch/hardware.launch.py`` starts a rig, each in a process group o
 localhost DDS (the run's ``ROS_DOMAIN_ID``; all killed on exit and on Ctrl-C):
 
 - ``udp``: the emulated drive, ``python -m hydraulic_arc.hardware.udp_device`` (the plant on
-  its own clock; with ``--rt-priority P`` at SCHED_FIFO P), and ``controller_node`` with
-  ``hardware:=hydraulic_arc.hardware.udp:UdpAxis``;
+  its own clock; with ``--rt-priority P`` at SCHED_FIFO P + 2, above the control thread: it
+  stands for hardware the controller cannot delay), and ``controller_node`` with
+  ``hardware:=hydraulic_arc.hardware.udp:UdpAxis``; ``--rt-cpu C`` puts both on core C;
 - ``sim``: ``controller_node`` alone with ``hardware:=hydraulic_arc.hardware.sim:SimAxis``
   (the plant in the controller's process, on the wall clock).
 
@@ -31,7 +32,7 @@ import os
 import pathlib
 import sys
 import time
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -51,9 +52,13 @@ WRITER_MODULE = 'hydraulic_arc.hardware.trace'
 
 
 def hardware_commands(mode: str, period_s: float, out_dir: pathlib.Path, device_port: int,
-                      rt_priority: int = 0, config: pathlib.Path = CONFIG_DIR
-                      ) -> Dict[str, List[str]]:
-    """Return the argv of the device (udp only) and the controller (hardware.launch.py's)."""
+                      rt_priority: int = 0, config: pathlib.Path = CONFIG_DIR,
+                      rt_cpu: Optional[int] = None) -> Dict[str, List[str]]:
+    """Return the argv of the device (udp only) and the controller (hardware.launch.py's).
+
+    ``rt_cpu``: the one core of the device and the control thread (the controller's
+    ``cpu_affinity``); the other threads and processes keep the other cores.
+    """
     py = [sys.executable, '-m']
     period = repr(float(period_s))
     commands: Dict[str, List[str]] = {}
@@ -70,12 +75,25 @@ def hardware_commands(mode: str, period_s: float, out_dir: pathlib.Path, device_
     if mode == 'udp':
         commands['device'] = py + ['hydraulic_arc.hardware.udp_device', '--port',
                                    str(device_port), '--rate', repr(1.0 / period_s),
-                                   '--rt-priority', str(rt_priority)]
+                                   '--rt-priority', str(device_priority(rt_priority))]
+        if rt_cpu is not None:
+            commands['device'] += ['--cpu', str(rt_cpu)]
         controller += ['-p', f'hardware_params.device_port:={device_port}']
     if rt_priority > 0:
         controller += ['-p', f'thread_priority:={min(rt_priority + 1, 99)}']
+    if rt_cpu is not None:
+        controller += ['-p', f'cpu_affinity:=[{rt_cpu}]']
     commands['controller'] = controller
     return commands
+
+
+def device_priority(rt_priority: int) -> int:
+    """The emulated drive's SCHED_FIFO priority: above the control thread's (P + 1).
+
+    The drive stands for hardware of its own, which the controller cannot delay: on one
+    core with the control thread, it must keep its clock however long a cycle runs.
+    """
+    return min(rt_priority + 2, 99) if rt_priority > 0 else 0
 
 
 def free_udp_port() -> int:
@@ -151,7 +169,8 @@ def analyse_trace(path: pathlib.Path, target_rad: float, target_sent_ns: Optiona
 def run_hardware_check(mode: str, rate_hz: float, duration_s: float, target_rad: float,
                        out_dir: pathlib.Path, domain_id: int,
                        progress: Callable[[str], None] = lambda line: None,
-                       rt_priority: int = 0) -> Dict[str, Any]:
+                       rt_priority: int = 0, controller_params: Sequence[str] = (),
+                       rt_cpu: Optional[int] = None) -> Dict[str, Any]:
     """Run the device (udp) and the controller; return the report (see the module doc)."""
     from lifecycle_msgs.msg import Transition
     from std_srvs.srv import Trigger
@@ -164,12 +183,16 @@ def run_hardware_check(mode: str, rate_hz: float, duration_s: float, target_rad:
     env = localhost_env(domain_id, PYTHONUNBUFFERED='1')
     os.environ.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                        'ROS_DOMAIN_ID': str(domain_id)})
-    commands = hardware_commands(mode, period_s, out_dir, free_udp_port(), rt_priority)
+    commands = hardware_commands(mode, period_s, out_dir, free_udp_port(), rt_priority,
+                                 rt_cpu=rt_cpu)
+    for param in controller_params:
+        commands['controller'] += ['-p', param]
     procs = Processes(env, out_dir)
     report: Dict[str, Any] = {
         'hardware': mode, 'interface': INTERFACES[mode], 'rate_hz': rate_hz,
         'sample_period_s': period_s, 'duration_s': duration_s, 'cpus': os.cpu_count(),
-        'domain_id': domain_id, 'rt_priority': rt_priority, 'logs': str(out_dir)}
+        'domain_id': domain_id, 'rt_priority': rt_priority, 'logs': str(out_dir),
+        'controller_params': list(controller_params), 'rt_cpu': rt_cpu}
     driver = None
     try:
         driver = RigClient()
@@ -255,8 +278,10 @@ def hardware_table(report: Dict[str, Any]) -> str:
         ('hardware', f"{report['hardware']} ({report['interface']})"),
         ('rate / duration', f"{report['rate_hz']:g} Hz, {report['duration_s']:g} s"),
         ('scheduling', (f"SCHED_FIFO: control thread {min(prio + 1, 99)}"
-                        + (f", device {prio}" if report['hardware'] == 'udp' else '')
-                        if prio else 'normal (no --rt-priority)')),
+                        + (f", device {device_priority(prio)}" if report['hardware'] == 'udp'
+                           else '')
+                        if prio else 'normal (no --rt-priority)')
+         + (f"; on core {report['rt_cpu']}" if report.get('rt_cpu') is not None else '')),
         ('cycles', loop['cycles']),
         ('cycles with a new sample', f"{loop['answered']} ({loop['no_sample']} without)"),
         ('overruns', f"{loop['overruns']} ({loop['overrun_percent']:.3f} % of cycles), "
@@ -265,6 +290,8 @@ def hardware_table(report: Dict[str, Any]) -> str:
         ('wake-up late p50/p99/max', f"{_us(late['p50'])} / {_us(late['p99'])} / "
                                      f"{_us(late['max'])}"),
         ('work per cycle mean/max', f"{_us(work['mean'])} / {_us(work['max'])}"),
+        ('garbage collections', f"{loop.get('gc_collections')} (longest "
+                                f"{_us(loop.get('gc_longest_us'))})"),
         ('faults', f"{f['names']}" + (f" (first at {f['first_s']:.3f} s, "
                                       f"{f['samples_with_fault']} samples)" if f['bits'] else '')),
         ('trace', f"{trace['cycles']} cycles ({trace['valve_commands']} commands, "
