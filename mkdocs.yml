@@ -48,6 +48,7 @@ nav:
       - Troubleshooting: troubleshooting.md
       - Rig load check: rig-load.md
       - Real-time set-up: realtime.md
+      - The loop in the controller's process: hardware.md
       - ROS 2 nodes: nodes.md
       - Parameters: parameters.md
   - Command line: cli.md

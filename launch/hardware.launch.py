@@ -24,7 +24,7 @@ Arguments:
 - ``sensor_timeout_s`` (``0.02``): a drive's samples are judged in cycles, not in the
   quarter second the topic mode allows DDS;
 - ``trace_dir`` (``.``; empty: no trace): the full-rate trace of every cycle;
-  ``monitor_period_s`` (``0.01``): the decimated topics for live views;
+  ``monitor_period_s`` (``0.02``): the decimated topics for live views (50 Hz);
 - ``thread_priority``, ``lock_memory``, ``cpu_affinity``: the control thread's, as in
   rig.launch.py.
 
@@ -58,7 +58,7 @@ ARGUMENTS = (
     ('scenario', '', "the scenario that ~/start_scenario runs (empty: the params file's)"),
     ('sensor_timeout_s', '0.02', 'no new sample for this long latches sensor_timeout'),
     ('trace_dir', '.', 'folder of the full-rate trace bags (empty: no trace)'),
-    ('monitor_period_s', '0.01', 'period of the decimated controller_state and joint_states'),
+    ('monitor_period_s', '0.02', 'period of the decimated controller_state and joint_states'),
     ('thread_priority', '', "SCHED_FIFO priority (1-99) of the control thread; empty: the "
      "params file's (0: off)"),
     ('lock_memory', '', "true: mlockall; empty: the params file's (false)"),

@@ -171,12 +171,13 @@ def test_the_ring_hands_every_row_over_and_counts_what_it_overwrote(tmp_path):
     ring = TraceRing(tmp_path / 'ring', 8, create=True)
     reader = TraceRing(tmp_path / 'ring')
     state = np.arange(len(STATE_NAMES), dtype=float)
+    row = memoryview(state).cast('B')
     for n in range(5):
-        ring.put(n + 1, 100 + n, 200 + n, 1, 0.5, n, 0, 0, 0, 0, -n, state)
+        ring.put(n + 1, 100 + n, 200 + n, 1, 0.5, n, 0, 0, 0, 0, -n, row)
     start, lost, ints, floats = reader.take(0, final=False)     # one row behind the producer
     assert (start, lost, ints[:, 0].tolist()) == (4, 0, [1, 2, 3, 4])
     for n in range(5, 20):
-        ring.put(n + 1, 100 + n, 200 + n, 1, 0.5, n, 0, 0, 0, 0, -n, state)
+        ring.put(n + 1, 100 + n, 200 + n, 1, 0.5, n, 0, 0, 0, 0, -n, row)
     start, lost, ints, floats = reader.take(start, final=True)
     assert lost == 20 - 4 - 8 and ints[:, 0].tolist() == list(range(13, 21))
     assert floats[-1, 6] == -19 and floats[-1, 7:].tolist() == state.tolist()

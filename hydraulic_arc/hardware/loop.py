@@ -72,6 +72,8 @@ class ControlLoop:
         self.phase = getattr(hardware, 'cycle_phase', None)
         #: The interface takes the ``valve_enable`` state too (an ``enable`` attribute).
         self._has_enable = hasattr(hardware, 'enable')
+        #: The state row's bytes for the trace (the row is written in place, never rebound).
+        self._state_bytes = memoryview(axis.state).cast('B')
         self.cycles = 0            # cycles run
         self.answered = 0          # cycles that answered a new sample
         self.no_sample = 0         # cycles whose read brought nothing new
@@ -204,7 +206,7 @@ class ControlLoop:
         if trace is not None:
             trace.put(self.cycles, wall, stamp,
                       (ANSWERED if answered else 0) | (CHAMBERS if self.chambers else 0),
-                      late * 1e-3, theta, omega, p_l, p_a, p_b, value, axis.state)
+                      late * 1e-3, theta, omega, p_l, p_a, p_b, value, self._state_bytes)
 
     def overran(self, missed: int) -> None:
         """Count an overrun that passed ``missed`` deadlines; latch past max_overrun_s."""

@@ -102,13 +102,16 @@ class TraceRing:
     # -- the producer (the control thread) -------------------------------------------------
     def put(self, cycle: int, wall_ns: int, stamp_ns: int, flags: int, late_us: float,
             theta: float, omega: float, p_l: float, p_a: float, p_b: float, value: float,
-            state: np.ndarray) -> None:
-        """Store one cycle's row (plain stores into the shared file)."""
+            state: memoryview) -> None:
+        """Store one cycle's row (plain stores into the shared file).
+
+        :param state: the state row's bytes (``memoryview(row).cast('B')``, made once).
+        """
         n = self.written
         at = ROW_AT + (n % self.capacity) * ROW_BYTES
         _ROW_HEAD.pack_into(self._map, at, cycle, wall_ns, stamp_ns, flags, late_us, theta,
                             omega, p_l, p_a, p_b, value)
-        self._buf[at + STATE_AT:at + ROW_BYTES] = state.data.cast('B')
+        self._buf[at + STATE_AT:at + ROW_BYTES] = state
         self.written = n + 1
         _WORD.pack_into(self._map, 8 * H_WRITTEN, n + 1)
 

@@ -96,13 +96,12 @@ class UdpAxis(HardwareInterface):
     def read(self, now_ns: int) -> tuple | None:
         """Return the newest sample that arrived since the last read, or None."""
         sock = self.sock
+        rx = self._rx
         newest = None
         taken = 0
-        rx = self._rx
-        ready = self._poll.poll
-        # poll() before each recv: a recv on an empty socket raises, which costs more than
-        # asking first.
-        while ready(0):
+        # One datagram per cycle is the rule: take it, then ask (poll) whether more came,
+        # rather than a recv on an empty socket, which raises (dearer than the question).
+        while True:
             try:
                 n = sock.recv_into(rx)
             except (BlockingIOError, InterruptedError):
@@ -110,12 +109,14 @@ class UdpAxis(HardwareInterface):
             except ConnectionRefusedError:
                 # ICMP "port unreachable" of an earlier send: no device (yet). The
                 # sensor timeout judges a device that stays away.
-                continue
+                break
             if n != SAMPLE.size or rx[:4] != SAMPLE_MAGIC:
                 self.malformed += 1
-                continue
-            newest = SAMPLE.unpack_from(rx)
-            taken += 1
+            else:
+                newest = SAMPLE.unpack_from(rx)
+                taken += 1
+            if not self._poll.poll(0):
+                break
         if newest is None:
             return None
         self.received += taken

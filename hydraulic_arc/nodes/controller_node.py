@@ -119,7 +119,7 @@ class ControllerNodeOptions(AxisOptions):
         'parameters under hardware_params.*; empty: the topic mode (sensor and command '
         'topics).', read_only=True)
     monitor_period_s: float = spec(
-        0.01, 's', 'In-process loop: period of the decimated controller_state, joint_states '
+        0.02, 's', 'In-process loop: period of the decimated controller_state, joint_states '
         'and pressure topics.', 0.001, 10.0, read_only=True)
     trace_dir: str = spec(
         '', '', 'In-process loop: folder of the full-rate trace bag of every cycle '

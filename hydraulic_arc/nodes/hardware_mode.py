@@ -70,7 +70,6 @@ class HardwareMode:
         self._runs = 0
         self._realtime: dict | None = None
         self._last: tuple = ()
-        self._state_names = None
         joint = node.options.joint_name or recording.JOINT_NAME
         self.joint = joint
         # Pre-serialised, as the state row: publishing bytes holds the GIL for a few µs,

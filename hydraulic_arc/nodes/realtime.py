@@ -211,6 +211,8 @@ class GcGuard:
         if not self._disabled:
             return -1
         counts, thresholds = gc.get_count(), gc.get_threshold()
+        if counts[0] < thresholds[0]:
+            return -1           # Python's own trigger starts at the youngest generation too
         due = -1
         for generation in range(3):
             if thresholds[generation] and counts[generation] >= thresholds[generation]:
