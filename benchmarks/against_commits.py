@@ -1,6 +1,6 @@
 """Per-sample cost of controller_node at other commits, side by side with the relay floor.
 
-Each TREE is a checkout (``git worktree add /tmp/base 7f68a08``); every figure of a run
+Each TREE is a checkout (``git worktree add ../base 7f68a08``); every figure of a run
 comes from that tree's own code (``PYTHONPATH=TREE``), the driver and the relay from this
 one's. Two measurements, in rounds, the trees' order rotated every round:
 
@@ -14,7 +14,7 @@ one's. Two measurements, in rounds, the trees' order rotated every round:
   (sine_dist, arcv, 0.2 ms, simulator and controller in one process): the controller's
   ``compute_us_p50`` and ``latency_us_p50`` and the loop's ``steps_per_s``.
 
-    .venv/bin/python -m benchmarks.against_commits --rounds 1 --domain 194 $PWD /tmp/base
+    .venv/bin/python -m benchmarks.against_commits --rounds 1 --domain 194 $PWD ../base
 
 A TREE written ``TREE+python`` is that tree's controller with ``nominal_path: python``: for a
 tree from before the per-sample step was written once, which still had a compiled nominal

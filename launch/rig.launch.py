@@ -4,7 +4,7 @@
         joint_states:=/axis_driver/joint_states pressure:=/axis_driver/load_pressure \
         command:=/axis_driver/valve_command output_dir:=$HOME/bags
 
-Arguments (DESIGN.md, "Configuration"):
+Arguments:
 
 - ``namespace`` (``axis``): one namespace per axis; the nodes are ``/<namespace>/...``;
 - ``joint_states``: the driver's JointState with position and velocity: ``angle`` and

@@ -1,9 +1,9 @@
 """The launch files' arguments and the nodes they build, without the launch package.
 
-``launch`` and ``launch_ros`` are not installable here (DESIGN.md, "Local ROS 2"); the
+``launch`` and ``launch_ros`` are not installable from the registries (docs/ros_env_notes.md); the
 README's hand check runs the real ones from source. Here the few classes the files use are
 recording stand-ins, so what is tested is the files' own logic: which arguments exist
-(DESIGN.md, "Configuration"), which remappings, params files and values each node gets.
+(the launch files' docstrings), which remappings, params files and values each node gets.
 """
 
 import importlib.util

@@ -1,4 +1,4 @@
-"""Every bag carries its provenance (DESIGN.md, "Bags"); here the ones simulate writes."""
+"""Every bag carries its provenance (docs/recording.md); here the ones simulate writes."""
 
 import dataclasses
 

@@ -185,7 +185,7 @@ def _verbs():
         from hydraulic_arc.tools.cli import build_parser
     except ImportError as err:
         raise ReferenceTableError(f'cannot import the command line ({err})') from None
-    parser = build_parser()
+    parser = build_parser('*')      # every verb complete (the command line builds one)
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     helps = {c.dest: c.help or '' for c in sub._choices_actions}
     return [(name, helps.get(name, ''), p) for name, p in sub.choices.items()]

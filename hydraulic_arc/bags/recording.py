@@ -4,7 +4,7 @@
 Per sample k (stamp k·T_s as ROS time, log time the same) the bag holds, in this order,
 what the lock-step nodes publish: ``/clock``, ``angle``, ``velocity``, ``load_pressure``,
 ``valve_command`` and ``controller_state``; ``/diagnostics`` a few times a second; and a
-Metadata record ``hydraulic_arc`` (:func:`provenance`, DESIGN.md "Bags") with the controller,
+Metadata record ``hydraulic_arc`` (:func:`provenance`; docs/recording.md) with the controller,
 the scenario, the sample period, the package version and ``params``, a ``/**:`` params file of
 every ``control.*`` and ``safety.*`` value (readable by ``--params`` and ``--params-file``);
 a simulated run adds its plant and scenario (:func:`run_metadata`).
@@ -157,7 +157,7 @@ def provenance(source: str, controller: str, scenario: str, sample_period_s: flo
                control: Mapping[str, Any], safety: Mapping[str, Any],
                **extra: Any) -> Dict[str, str]:
     """
-    Return the ``hydraulic_arc`` Metadata record of a bag (DESIGN.md, "Bags").
+    Return the ``hydraulic_arc`` Metadata record of a bag (docs/recording.md).
 
     Keys: ``format``, ``source``, ``version`` (and ``package_version``, the format-1 name),
     ``controller``, ``scenario``, ``sample_period_s``, ``command_limit_v`` and ``params``:

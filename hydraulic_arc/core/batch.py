@@ -238,7 +238,7 @@ class BatchResult:
         return self.summary.shape[0]
 
     def metrics(self, i: int) -> dict[str, Any]:
-        """Return run ``i``'s summary with the key names of the DESIGN.md metrics."""
+        """Return run ``i``'s summary with the key names of the metrics object (docs/cli.md)."""
         row = self.summary[i]
 
         def num(v: float) -> float | None:

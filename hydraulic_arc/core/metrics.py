@@ -1,4 +1,4 @@
-"""The metrics object of DESIGN.md, computed from logged signals."""
+"""The metrics object (docs/cli.md, "The metrics object"), computed from logged signals."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ _I = {name: i for i, name in enumerate(INTERNALS)}
 def tracking_metrics(scenario: str, controller: str, t: np.ndarray, error: np.ndarray,
                      internals: np.ndarray, command_limit_v: float,
                      true_disturbance_nm: np.ndarray | None) -> dict[str, Any]:
-    """Return the DESIGN.md metrics of one run.
+    """Return the metrics object of one run.
 
     :param t: sample instants (s), starting at the run's start.
     :param error: tracking error θ − y_d (rad) at those instants.
@@ -58,7 +58,7 @@ def tracking_metrics(scenario: str, controller: str, t: np.ndarray, error: np.nd
                                       'T': float(last[_I['t_hat']])}
         inside = ((t_hat[has] >= internals[has, _I['t_low']])
                   & (t_hat[has] <= internals[has, _I['t_high']]))
-        # By construction 1 for arcv (T̂ is projected into this very band); see DESIGN.md.
+        # By construction 1 for arcv (T̂ is projected into this very band); see docs/departures.md.
         metrics['estimate_in_bounds_fraction'] = float(np.mean(inside))
         truth = true_disturbance_nm[has] if true_disturbance_nm is not None else None
         if truth is not None:

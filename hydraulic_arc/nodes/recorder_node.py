@@ -44,7 +44,7 @@ what the controller subscribes to. A driver topic remapped to two inputs (``angl
 ``velocity`` both to ``joint_states``) is recorded once; the bag's ``hydraulic_arc`` record
 maps each input to the topic recorded for it (``inputs``, YAML), which ``analyze`` applies.
 
-Provenance (DESIGN.md, "Bags"): the ``hydraulic_arc`` record is written at start (source,
+Provenance (docs/recording.md): the ``hydraulic_arc`` record is written at start (source,
 namespace, inputs) and again, complete, once the controller node ``controller_node`` (a
 relative name) has answered a parameter query: controller, scenario, sample period,
 version, ``params`` (every ``control.*`` and ``safety.*`` value) and ``node_params`` (every

@@ -225,7 +225,7 @@ def process(raw: Dict[str, RawTopic], path: str = '', namespace: Optional[str] =
         p_stamps, p_values = decode_fluid_pressure(raw[topic_of('load_pressure')].data)
         pressure = _nearest(p_stamps, p_values, stamps, tolerance)
     elif has('pressure_a') and has('pressure_b'):
-        # P_L = P_A − P_B (DESIGN.md, "Topics"), each chamber matched to the sample.
+        # P_L = P_A − P_B (docs/nodes.md, "Topics"), each chamber matched to the sample.
         a_stamps, a_values = decode_fluid_pressure(raw[topic_of('pressure_a')].data)
         b_stamps, b_values = decode_fluid_pressure(raw[topic_of('pressure_b')].data)
         pressure = (_nearest(a_stamps, a_values, stamps, tolerance)
@@ -398,7 +398,7 @@ def load_run(path: 'str | pathlib.Path', namespace: Optional[str] = None,
 
 def run_metrics(run: RunData) -> Dict[str, Any]:
     """
-    Return the DESIGN.md metrics of a recorded run, plus ``bag`` and ``samples_dropped``.
+    Return the metrics object of a recorded run, plus ``bag`` and ``samples_dropped``.
 
     The figures describe control only: samples with a latched fault (the command was 0 V
     and the reference frozen, so |e| there is the freeze, not the law) and sensor samples

@@ -192,8 +192,8 @@ EXTRA_VERBS = (
     ('soak', 'hydraulic_arc.tools.soak', 'add_arguments', 'run',
      'the axis in real time for minutes under a seeded fault injector, with checks'),
     ('rigcheck', 'hydraulic_arc.tools.rigcheck', 'add_arguments', 'run',
-     'driver, controller and recorder at a rig rate: skipped samples, age, faults, drops, '
-     'CPU'),
+     'driver, controller and recorder (or the in-process loop, --hardware) at a rig rate: '
+     'skipped samples, age, overruns, faults, drops, CPU'),
 )
 
 

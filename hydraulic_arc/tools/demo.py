@@ -4,7 +4,7 @@
 any :data:`EXTRA_NODES`, e.g. the recorder) as separate processes on localhost DDS
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, its own ``ROS_DOMAIN_ID``), configures and
 activates the controller through its lifecycle services, starts the simulator, collects
-``controller_state`` and prints the metrics object of DESIGN.md with the loop speed.
+``controller_state`` and prints the metrics object (docs/cli.md) with the loop speed.
 
 In lock-step mode the metrics equal ``python -m hydraulic_arc simulate`` for the same
 scenario and controller (``--compare`` checks it to 1e-9 relative). ``--compose`` runs
@@ -266,7 +266,7 @@ class DemoError(HydraulicArcError):
 class DemoResult:
     """What one closed-loop run of the demo gives: its metrics and the loop figures."""
 
-    metrics: dict[str, Any]          #: the DESIGN.md metrics object, with ``loop`` in it
+    metrics: dict[str, Any]          #: the metrics object, with ``loop`` in it
     exit_status: dict[str, int]      #: each child process's exit status
     logdir: str                      #: where the children's logs are
 
@@ -398,7 +398,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
 
 def metrics_agree(a: dict[str, Any], b: dict[str, Any], rtol: float) -> bool:
-    """Return True when the DESIGN.md metrics keys of two objects agree to ``rtol``."""
+    """Return True when the metrics keys of two objects agree to ``rtol``."""
     def close(x: Any, y: Any) -> bool:
         if isinstance(x, dict) and isinstance(y, dict):
             return x.keys() == y.keys() and all(close(x[k], y[k]) for k in x)

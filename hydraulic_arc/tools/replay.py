@@ -8,7 +8,7 @@ checks, the control law, the safety supervisor) and compares what it commands wi
 was commanded.
 
 Parameters: by default the bag's own, from its ``hydraulic_arc`` metadata record
-(``params``: every ``control.*`` and ``safety.*`` value, DESIGN.md "Bags"); ``--controller``,
+(``params``: every ``control.*`` and ``safety.*`` value, docs/recording.md); ``--controller``,
 ``--gains`` or ``--params`` choose a shipped gain set instead, the one for the bag's sample
 period as ``rig.launch.py``'s ``gains_file auto`` chooses it
 (:func:`hydraulic_arc.core.setup_config.period_gains_file`: ``controller.yaml``, then
