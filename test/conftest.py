@@ -40,6 +40,9 @@ _ROS_TEST = re.compile(r"importorskip\('rclpy|import rclpy|from rclpy|ros_helper
 def pytest_configure(config):
     config.addinivalue_line('markers', 'ros: needs rclpy (ROS 2 wheels or a Jazzy install); '
                             'DDS, where started, on loopback')
+    config.addinivalue_line('markers', 'realtime: runs a loop on real deadlines (the '
+                            'in-process control thread, the UDP drive): it needs the CPU '
+                            'when its deadlines come, not a starved or idle-class share')
 
 
 def pytest_collection_modifyitems(config, items):

@@ -124,6 +124,7 @@ def run_loop(axis, hw, seconds, trace=None):
     return loop
 
 
+@pytest.mark.realtime
 def test_the_loop_answers_every_cycle_and_holds_a_target():
     axis = make_axis(0.001)
     hw = SimAxis({'sample_period_s': 0.001})
@@ -143,6 +144,7 @@ def test_the_loop_answers_every_cycle_and_holds_a_target():
     assert abs(hw.sim.x[0] - 0.05) < 1e-3 and abs(axis.state[I_E]) < 1e-3, hw.sim.x
 
 
+@pytest.mark.realtime
 def test_an_exception_from_the_interface_latches_hardware_error_and_writes_zero():
     axis = make_axis(0.001)
     hw = load_interface('rig_axis:RigAxis', {'sample_period_s': 0.001, 'fail_after': 50})
@@ -183,6 +185,7 @@ def test_the_ring_hands_every_row_over_and_counts_what_it_overwrote(tmp_path):
     assert floats[-1, 6] == -19 and floats[-1, 7:].tolist() == state.tolist()
 
 
+@pytest.mark.realtime
 def test_a_traced_run_reads_back_as_a_run_with_every_cycle(tmp_path):
     from hydraulic_arc.bags import recording
     from hydraulic_arc.tools import analysis
@@ -224,6 +227,7 @@ def device(tmp_path):
     log.close()
 
 
+@pytest.mark.realtime
 def test_a_stopped_udp_device_ends_in_zero_volts_and_a_sensor_timeout(device):
     proc, port = device
     axis = make_axis(0.001, sensor_timeout_s=0.02)
@@ -262,6 +266,7 @@ def test_a_stopped_udp_device_ends_in_zero_volts_and_a_sensor_timeout(device):
     assert 0.02 - 0.002 <= latched.time_s - stopped <= 0.02 + 0.03
 
 
+@pytest.mark.realtime
 def test_the_devices_own_watchdog_zeroes_its_valve_when_commands_stop(device):
     proc, port = device
     hw = load_interface('hydraulic_arc.hardware.udp:UdpAxis', {'device_port': port})
