@@ -428,7 +428,16 @@ def _load_fault_evidence(bits: int, stamps: list, first: int) -> str | None:
     from hydraulic_arc.core.safety import Fault, SafetyParams, fault_names
 
     params = node_params(CONFIG / 'controller.yaml', 'controller_node')
-    gaps = np.diff(stamps[:first + 1]) if first > 0 else np.zeros(1)
+    if first == 0:
+        # Faulted before the test saw an answer: the stream before it is unseen, so no gap
+        # can show; the controller's own measurement of lateness (a stale sample) is then
+        # the evidence for the load faults that came with it.
+        other = bits & ~sum(int(getattr(Fault, n, 0)) for n in LOAD_FAULTS)
+        if other or not bits & getattr(Fault, 'SAMPLE_STALE', 0):
+            return None
+        return (f'{fault_names(bits)}: at the first answer the test saw, with a stale sample '
+                '(measured by the controller) before it')
+    gaps = np.diff(stamps[:first + 1])
     at = int(np.argmax(gaps))
     why = []
     for name, (limit_key, share) in LOAD_FAULTS.items():
