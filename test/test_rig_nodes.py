@@ -243,6 +243,12 @@ def test_rig_run_in_a_namespace_is_recorded_once_with_provenance_and_analyzed(tm
                             controller.update({kv.key: kv.value for kv in status.values})
 
                 node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+                # controller_state is volatile: the recorder gets the first sample's only once
+                # the controller's writer has matched it (discovery runs both ways, and on a
+                # loaded machine the simulator's match can come first).
+                spinner.spin_until(lambda: int(controller.get(
+                    'controller_state_subscribers', 0)) >= 1, 60.0,
+                    "the recorder matched by the controller's controller_state writer")
                 spinner.start_simulator('/rig/actuator_sim_node', 60.0)
                 # Stop the recorder only once it reports every sample written (its counts
                 # on /diagnostics, each second): a loaded machine may lag behind the run.
