@@ -268,7 +268,7 @@ def test_verb_tables_are_the_parser():
             for option in action.option_strings:
                 if option not in ('-h', '--help'):
                     assert f'`{option}' in section, (verb, option)
-    assert '/work/' not in rendered and str(ROOT) not in rendered, 'a machine path in a default'
+    assert str(ROOT) not in rendered, 'a machine path in a default'
 
 
 def test_metrics_table_is_what_tracking_metrics_returns(monkeypatch):
@@ -285,7 +285,8 @@ def test_metrics_table_is_what_tracking_metrics_returns(monkeypatch):
 
 def test_the_manual_is_no_lab_notebook():
     """Pages say what holds now; the history is in git."""
-    banned = re.compile(r'done-when|moonshot|\bissue \d|DESIGN\.md|/work/|/tmp/|'
+    machine = re.escape(str(ROOT.parent)) + '/'      # where this checkout lies
+    banned = re.compile(r'done-when|moonshot|\bissue \d|DESIGN\.md|' + machine + r'|/tmp/|'
                         r'before this change', re.IGNORECASE)
     for page in DOCS.glob('*.md'):
         found = banned.findall(page.read_text(encoding='utf-8'))

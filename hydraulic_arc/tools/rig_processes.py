@@ -232,6 +232,27 @@ def _max(values: np.ndarray) -> Optional[float]:
     return float(finite.max()) if finite.size else None
 
 
+def tracking(e: np.ndarray, yd: np.ndarray, stamps: np.ndarray, target_rad: float,
+             target_sent_ns: Optional[int]) -> Dict[str, Any]:
+    """Return the tracking part of a rig check: max |e| during the move to ``target_rad``
+    (from its sending to the first sample with y_d at the target), while holding it after,
+    and at the end (None where the run has no such part)."""
+    out: Dict[str, Any] = {'target_rad': target_rad, 'move_max_abs_e_rad': None,
+                           'hold_max_abs_e_rad': None, 'hold_s': None,
+                           'final_abs_e_rad': (float(e[-1]) if e.size and np.isfinite(e[-1])
+                                               else None)}
+    if target_sent_ns is not None and e.size:
+        after = np.flatnonzero(stamps >= target_sent_ns)
+        done = after[np.abs(yd[after] - target_rad) < 1e-9] if after.size else after
+        if after.size:
+            end = done[0] if done.size else e.size
+            out['move_max_abs_e_rad'] = _max(e[after[0]:end])
+        if done.size:
+            out['hold_max_abs_e_rad'] = _max(e[done[0]:])
+            out['hold_s'] = float((stamps[-1] - stamps[done[0]]) / 1e9)
+    return out
+
+
 def _percentiles(values: np.ndarray) -> Dict[str, Optional[float]]:
     if values.size == 0:
         return {'p50': None, 'p99': None, 'max': None}

@@ -54,8 +54,9 @@ from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import period_gains_file
 from hydraulic_arc.tools.rig_processes import (DISCOVERY_S, DRIVER_STATUS, HOLD_ERROR_AIM_RAD,
                                                HOLD_S, NAMESPACE, RECORDER_STATUS,
-                                               Processes, RigCheckError, RigClient, _max, _mrad,
-                                               _ms, _percentiles, fifo_permitted, machine_busy)
+                                               Processes, RigCheckError, RigClient, _mrad,
+                                               _ms, _percentiles, fifo_permitted, machine_busy,
+                                               tracking)
 
 JOINT = 'vane'
 #: Aim: sample age p99.
@@ -176,21 +177,8 @@ def analyse_bag(path: pathlib.Path, published: Dict[str, Optional[int]], target_
     }
     e = np.abs(values[:, i_e]) if values.size else np.zeros(0)
     yd = values[:, i_yd] if values.size else np.zeros(0)
-    tracking: Dict[str, Any] = {'target_rad': target_rad, 'move_max_abs_e_rad': None,
-                                'hold_max_abs_e_rad': None, 'hold_s': None,
-                                'final_abs_e_rad': (float(e[-1]) if e.size and np.isfinite(e[-1])
-                                                    else None)}
-    if target_sent_ns is not None and e.size:
-        after = np.flatnonzero(stamps >= target_sent_ns)
-        done = after[np.abs(yd[after] - target_rad) < 1e-9] if after.size else after
-        if after.size:
-            end = done[0] if done.size else e.size
-            tracking['move_max_abs_e_rad'] = _max(e[after[0]:end])
-        if done.size:
-            hold = e[done[0]:]
-            tracking['hold_max_abs_e_rad'] = _max(hold)
-            tracking['hold_s'] = float((stamps[-1] - stamps[done[0]]) / 1e9)
-    report['tracking'] = tracking
+    track = tracking(e, yd, stamps, target_rad, target_sent_ns)
+    report['tracking'] = track
     return report
 
 

@@ -40,7 +40,7 @@ from hydraulic_arc.core.params import CONFIG_DIR
 from hydraulic_arc.core.setup_config import period_gains_file
 from hydraulic_arc.tools.rig_processes import (DISCOVERY_S, HOLD_ERROR_AIM_RAD, HOLD_S,
                                                NAMESPACE, Processes, RigCheckError, RigClient,
-                                               _max, _mrad, cpu_seconds, machine_busy)
+                                               _mrad, cpu_seconds, machine_busy, tracking)
 
 INTERFACES = {'sim': 'hydraulic_arc.hardware.sim:SimAxis',
               'udp': 'hydraulic_arc.hardware.udp:UdpAxis'}
@@ -141,19 +141,7 @@ def analyse_trace(path: pathlib.Path, target_rad: float, target_sent_ns: Optiona
     bits = int(np.bitwise_or.reduce(faults)) if faults.size else 0
     faulted = np.flatnonzero(faults)
     e, yd = np.abs(values[:, i_e]), values[:, i_yd]
-    tracking: Dict[str, Any] = {'target_rad': target_rad, 'move_max_abs_e_rad': None,
-                                'hold_max_abs_e_rad': None, 'hold_s': None,
-                                'final_abs_e_rad': (float(e[-1]) if e.size and np.isfinite(e[-1])
-                                                    else None)}
-    if target_sent_ns is not None and e.size:
-        after = np.flatnonzero(stamps >= target_sent_ns)
-        done = after[np.abs(yd[after] - target_rad) < 1e-9] if after.size else after
-        if after.size:
-            end = done[0] if done.size else e.size
-            tracking['move_max_abs_e_rad'] = _max(e[after[0]:end])
-        if done.size:
-            tracking['hold_max_abs_e_rad'] = _max(e[done[0]:])
-            tracking['hold_s'] = float((stamps[-1] - stamps[done[0]]) / 1e9)
+    track = tracking(e, yd, stamps, target_rad, target_sent_ns)
     t0 = int(stamps[0]) if stamps.size else 0
     return {'trace': {'path': str(path), 'cycles': int(meta.get('cycles', 0)),
                       'valve_commands': len(raw[command_topic].data),
@@ -163,7 +151,7 @@ def analyse_trace(path: pathlib.Path, target_rad: float, target_sent_ns: Optiona
                        'samples_with_fault': int(faulted.size),
                        'first_s': (float((stamps[faulted[0]] - t0) / 1e9) if faulted.size
                                    else None)},
-            'tracking': tracking}
+            'tracking': track}
 
 
 def run_hardware_check(mode: str, rate_hz: float, duration_s: float, target_rad: float,
